@@ -1,0 +1,200 @@
+"""`opacify` command line: run, validate, info, verify.
+
+Exit codes: 0 ok, 1 samples failed or verification found problems, 2 bad input (recipe, folder),
+130 interrupted (re-run the same command to resume).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    ProgressColumn,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+from rich.text import Text
+
+from .recipe import RecipeError, load_recipe
+
+console = Console(stderr=True)
+
+
+class RateColumn(ProgressColumn):
+    """Samples per minute."""
+
+    def render(self, task) -> Text:
+        speed = task.finished_speed or task.speed
+        return Text(f"{speed * 60:.1f} samples/min" if speed else "-- samples/min", style="cyan")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="opacify", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="render a recipe into a dataset folder (resumable)")
+    run.add_argument("recipe", type=Path)
+    run.add_argument("--out", type=Path, required=True, help="dataset folder")
+    run.add_argument("--samples", type=int, help="override the recipe's sample count")
+    run.add_argument("--seed", type=int, help="override the recipe's seed")
+    run.add_argument("--workers", type=int, default=1, help="parallel renderer processes")
+    run.add_argument("--shard", type=int, help="render only job SHARD of --num-shards (0-based)")
+    run.add_argument("--num-shards", type=int, help="number of jobs the shard plan is split over")
+    run.add_argument("--overwrite", action="store_true", help="replace an existing dataset in --out")
+
+    validate = sub.add_parser("validate", help="check a recipe without rendering")
+    validate.add_argument("recipe", type=Path)
+    validate.add_argument("--dry-run", type=int, default=1, metavar="N",
+                          help="also sample the first N scene descriptions (no render)")
+
+    info = sub.add_parser("info", help="summarize a dataset folder")
+    info.add_argument("dir", type=Path)
+    info.add_argument("--json", action="store_true", help="print machine-readable JSON")
+
+    verify = sub.add_parser("verify", help="re-check every shard against the manifest")
+    verify.add_argument("dir", type=Path)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return {"run": cmd_run, "validate": cmd_validate, "info": cmd_info, "verify": cmd_verify}[args.command](args)
+    except RecipeError as err:
+        console.print(f"[red]{err}[/red]", highlight=False)
+        return 2
+    except KeyboardInterrupt:
+        console.print("[yellow]interrupted: finished samples are kept; re-run the same command to resume[/yellow]")
+        return 130
+
+
+def _load(args) -> "Recipe":  # noqa: F821
+    recipe = load_recipe(args.recipe)
+    overrides = {k: getattr(args, k, None) for k in ("samples", "seed")}
+    return recipe.with_overrides(**overrides) if any(v is not None for v in overrides.values()) else recipe
+
+
+def cmd_run(args) -> int:
+    from .pipeline import DatasetExistsError, run
+
+    recipe = _load(args)
+    if (args.shard is None) != (args.num_shards is None) or (
+        args.num_shards is not None and not 0 <= args.shard < args.num_shards
+    ):
+        raise RecipeError("<command line>", [("--shard/--num-shards", (args.shard, args.num_shards),
+                                              "both together, with 0 <= shard < num_shards")])
+    if args.workers < 1:
+        raise RecipeError("<command line>", [("--workers", args.workers, "an integer >= 1")])
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), RateColumn(),
+               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
+    with Progress(*columns, console=console, transient=False) as bar:
+        task = bar.add_task(f"rendering {recipe.name}", total=None)
+
+        def on_event(event: dict) -> None:
+            if event["event"] == "start":
+                bar.update(task, total=event["planned"], completed=event["done"])
+            elif event["event"] == "sample":
+                bar.advance(task)
+                if event.get("failed"):
+                    bar.console.print(f"[red]sample {event['key']} failed: {event['error']}[/red]")
+
+        try:
+            summary = run(recipe, args.out, workers=args.workers, shard=args.shard,
+                          num_shards=args.num_shards, overwrite=args.overwrite, progress=on_event)
+        except DatasetExistsError as err:
+            console.print(f"[red]{err}[/red]")
+            return 2
+    console.print(
+        f"[green]done[/green]: {summary.rendered} rendered, {summary.resumed} resumed, "
+        f"{summary.failed} failed, {summary.shards} shards in {summary.seconds:.1f} s -> {summary.out}"
+    )
+    _print_info(args.out)
+    return 1 if summary.failures else 0
+
+
+def cmd_validate(args) -> int:
+    from .dataset import NamingStore
+    from .sampling import describe, sample_scene
+
+    recipe = _load(args)
+    store = NamingStore()
+    for scene_index in range(min(args.dry_run, recipe.samples)):
+        build = sample_scene(recipe, scene_index, store)
+        describe(recipe, build, 0)
+    console.print(f"[green]ok[/green]: {args.recipe} is a valid recipe "
+                  f"({recipe.samples} samples, {recipe.views_per_scene} views/scene, "
+                  f"{recipe.render.width}x{recipe.render.height}, outputs {', '.join(recipe.outputs)})")
+    return 0
+
+
+def dataset_info(root: Path) -> dict:
+    from .dataset import read_manifest
+
+    manifest = read_manifest(root)
+    sizes = {}
+    for sub in ("shards", "meshes", "environments"):
+        folder = Path(root) / sub
+        sizes[sub] = sum(p.stat().st_size for p in folder.rglob("*") if p.is_file()) if folder.exists() else 0
+    return {
+        "dir": str(root), "name": manifest["recipe"]["name"], "samples": manifest["samples"],
+        "planned_samples": manifest["planned_samples"], "complete": manifest["complete"],
+        "shards": len(manifest["shards"]), "members": manifest["members"], "failures": len(manifest["failures"]),
+        "bytes": sizes, "resolution": [manifest["recipe"]["render"]["width"], manifest["recipe"]["render"]["height"]],
+        "seed": manifest["recipe"]["seed"], "versions": manifest["versions"],
+    }
+
+
+def _print_info(root: Path) -> None:
+    info = dataset_info(root)
+    table = Table(title=f"dataset {info['name']}  ({root})", show_header=False)
+    table.add_row("samples", f"{info['samples']} of {info['planned_samples']} planned"
+                  + ("" if info["complete"] else " (incomplete: run again to resume)"))
+    table.add_row("shards", f"{info['shards']}  ({info['bytes']['shards'] / 1e6:.1f} MB)")
+    table.add_row("members / sample", ", ".join(info["members"]))
+    table.add_row("resolution", "x".join(map(str, info["resolution"])))
+    table.add_row("meshes", f"{info['bytes']['meshes'] / 1e6:.1f} MB")
+    table.add_row("failures", str(info["failures"]))
+    Console().print(table)
+
+
+def cmd_info(args) -> int:
+    try:
+        info = dataset_info(args.dir)
+    except FileNotFoundError as err:
+        console.print(f"[red]{err}[/red]")
+        return 2
+    if args.json:
+        print(json.dumps(info, indent=1))
+    else:
+        _print_info(args.dir)
+    return 0
+
+
+def cmd_verify(args) -> int:
+    from .dataset import verify
+
+    try:
+        problems = verify(args.dir)
+    except FileNotFoundError as err:
+        console.print(f"[red]{err}[/red]")
+        return 2
+    for p in problems:
+        console.print(f"[red]{p}[/red]")
+    if problems:
+        console.print(f"[red]{len(problems)} problem(s) in {args.dir}[/red]")
+        return 1
+    console.print(f"[green]ok[/green]: every shard in {args.dir} matches its manifest")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

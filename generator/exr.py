@@ -1,0 +1,48 @@
+"""OpenEXR read/write of float32 arrays (the only place that touches the OpenEXR API)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import OpenEXR
+
+
+def write_exr(path: str | Path, channels: dict[str, np.ndarray], compression=OpenEXR.ZIP_COMPRESSION) -> None:
+    """Write named float32 channels (each HxW, or one HxWx3 array under "RGB"), atomically."""
+    path = Path(path)
+    data = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in channels.items()}
+    header = {"compression": compression, "type": OpenEXR.scanlineimage}
+    tmp = path.with_name(path.name + ".tmp.exr")
+    with OpenEXR.File(header, data) as f:
+        f.write(str(tmp))
+    os.replace(tmp, path)
+
+
+def exr_bytes(channels: dict[str, np.ndarray]) -> bytes:
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "x.exr"
+        write_exr(p, channels)
+        return p.read_bytes()
+
+
+def read_exr(path: str | Path) -> dict[str, np.ndarray]:
+    """All channels of all parts, keyed by channel name (e.g. "Depth.V", "RGB", "Image")."""
+    out = {}
+    with OpenEXR.File(str(path), separate_channels=False) as f:
+        for part in f.parts:
+            for name, ch in part.channels.items():
+                out[name] = np.array(ch.pixels, dtype=np.float32, copy=True)
+    return out
+
+
+def read_exr_bytes(data: bytes) -> dict[str, np.ndarray]:
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "x.exr"
+        p.write_bytes(data)
+        return read_exr(p)

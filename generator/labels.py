@@ -1,0 +1,58 @@
+"""Raw render passes -> the labels trainers read (pure numpy: testable without Blender)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+TRANSPARENT_PASS_INDEX = 1  # must match the material pass index the Cycles adapter sets
+
+
+def srgb8(linear: np.ndarray) -> np.ndarray:
+    """Linear RGB -> 8-bit sRGB (IEC 61966-2-1 transfer curve, clipped; Blender's "Standard" view)."""
+    x = np.clip(np.nan_to_num(linear, nan=0.0), 0.0, 1.0)
+    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return np.round(srgb * 255.0).astype(np.uint8)
+
+
+def object_mask(object_index: np.ndarray) -> np.ndarray:
+    """uint16 instance ids of the first surface each pixel sees, 0 = background."""
+    return np.rint(np.nan_to_num(object_index)).clip(0, 65535).astype(np.uint16)
+
+
+def transparent_mask(material_index: np.ndarray, mask_obj: np.ndarray) -> np.ndarray:
+    """uint8 1 where the first surface hit has a transparent material (always inside mask_obj)."""
+    hit_transparent = np.rint(np.nan_to_num(material_index)) == TRANSPARENT_PASS_INDEX
+    return (hit_transparent & (mask_obj > 0)).astype(np.uint8)
+
+
+def clean_depth(depth: np.ndarray, mask_obj: np.ndarray) -> np.ndarray:
+    """float32 metres, 0 where no surface; never inf/NaN."""
+    valid = (mask_obj > 0) & np.isfinite(depth) & (depth > 0) & (depth < 1e9)
+    return np.where(valid, depth, 0.0).astype(np.float32)
+
+
+def camera_normals(normal_world: np.ndarray, cam_to_world: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """World-space normals -> unit normals in the OpenCV camera frame; zero where `valid` is False."""
+    rotation = np.asarray(cam_to_world, float)[:3, :3]
+    n = np.nan_to_num(normal_world).reshape(-1, 3) @ rotation  # == R^T n per pixel
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    ok = valid.reshape(-1) & (length[:, 0] > 1e-6)
+    n = np.where(ok[:, None], n / np.maximum(length, 1e-12), 0.0)
+    return n.reshape(normal_world.shape).astype(np.float32)
+
+
+def visible_pixels(mask_obj: np.ndarray, ids) -> dict[int, int]:
+    counts = np.bincount(mask_obj.ravel(), minlength=max(ids, default=0) + 1)
+    return {int(i): int(counts[i]) for i in ids}
+
+
+def make_labels(raw, cam_to_world) -> dict[str, np.ndarray]:
+    """All per-pixel labels of one sample from the transparent render's passes."""
+    mask_obj = object_mask(raw.object_index)
+    depth = clean_depth(raw.depth, mask_obj)
+    return {
+        "mask_obj": mask_obj,
+        "mask_tr": transparent_mask(raw.material_index, mask_obj),
+        "depth": depth,
+        "normal": camera_normals(raw.normal_world, cam_to_world, depth > 0),
+    }

@@ -1,0 +1,271 @@
+"""Run a recipe into a dataset folder: plan -> workers (one long-lived renderer each) -> shards.
+
+The renderer is chosen by name and imported inside the worker, so this module stays bpy-free.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import time
+import traceback
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from . import dataset, labels
+from .dataset import DatasetStore, ShardPlan, Staging
+from .exr import exr_bytes
+from .recipe import Recipe
+from .sampling import SceneBuild, describe, plan, sample_scene
+
+Progress = Callable[[dict], None]
+
+
+class DatasetExistsError(RuntimeError):
+    pass
+
+
+@dataclass
+class RunSummary:
+    out: Path
+    planned: int
+    rendered: int = 0
+    resumed: int = 0
+    failed: int = 0
+    shards: int = 0
+    seconds: float = 0.0
+    failures: list = field(default_factory=list)
+
+
+def make_renderer(name: str, root: Path, threads: int, device: str):
+    if name == "cycles":
+        from .renderers.cycles import CyclesRenderer
+
+        return CyclesRenderer(root, threads=threads, device=device)
+    raise ValueError(f"unknown renderer {name!r}; allowed: cycles")
+
+
+def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict) -> dict[str, bytes]:
+    """The WebDataset members of one sample."""
+    lab = labels.make_labels(raw, desc.camera.cam_to_world)
+    ids = [o.id for o in desc.objects]
+    visible = labels.visible_pixels(lab["mask_obj"], ids)
+    images = {
+        "transparent.png": lambda: dataset.encode_png(labels.srgb8(raw.transparent)),
+        "opaque.png": lambda: dataset.encode_png(labels.srgb8(raw.opaque)),
+        "mask_obj.png": lambda: dataset.encode_png(lab["mask_obj"]),
+        "mask_tr.png": lambda: dataset.encode_png(lab["mask_tr"]),
+        "depth.exr": lambda: exr_bytes({"Z": lab["depth"]}),
+        "normal.exr": lambda: exr_bytes({c: lab["normal"][..., i] for i, c in enumerate("XYZ")}),
+        "transparent.exr": lambda: exr_bytes({"RGB": raw.transparent}),
+        "opaque.exr": lambda: exr_bytes({"RGB": raw.opaque}),
+    }
+    wanted = [m for m in dataset.member_names(recipe) if m != "meta.json"]
+    members = {name: images[name]() for name in wanted}
+    members["meta.json"] = json.dumps(sample_meta(desc, visible, timings, renderer_info), indent=1).encode()
+    return members
+
+
+def sample_meta(desc, visible: dict[int, int], timings: dict, renderer_info: dict) -> dict:
+    c = desc.camera
+    objects = []
+    for o in desc.objects:
+        entry = o.model_dump(mode="json", include={"id", "name", "category", "transparent", "mesh",
+                                                   "object_to_world", "parts", "materials"})
+        entry["material"] = entry["materials"][0]
+        entry["visible_pixels"] = visible[o.id]
+        entry["fully_occluded"] = visible[o.id] == 0
+        objects.append(entry)
+    return {
+        "key": desc.key, "index": desc.index, "scene_index": desc.scene_index, "view_index": desc.view_index,
+        "seed": desc.seed, "render_seed": desc.render.seed,
+        "width": c.width, "height": c.height, "K": c.K, "cam_to_world": c.cam_to_world,
+        "camera_convention": "OpenCV (x right, y down, z forward); world Z up; metres",
+        "objects": objects, "environment": desc.environment.model_dump(mode="json"),
+        "render": {**desc.render.model_dump(mode="json"), **renderer_info},
+        "versions": dataset.software_versions(), "timings": timings,
+        "scene": desc.model_dump(mode="json"),
+    }
+
+
+class Worker:
+    """Renders shards in one long-lived process: the renderer is created once."""
+
+    def __init__(self, recipe: Recipe, root: Path, renderer: str = "cycles", threads: int = 0):
+        self.recipe, self.root = recipe, Path(root)
+        self.store = DatasetStore(self.root)
+        self.renderer = make_renderer(renderer, self.root, threads or recipe.render.threads, recipe.render.device)
+        self.renderer_info = {"renderer": renderer, "device_used": getattr(self.renderer, "device_used", "cpu")}
+        self._build: SceneBuild | None = None
+
+    def scene(self, scene_index: int) -> SceneBuild:
+        if self._build is None or self._build.scene_index != scene_index:
+            self._build = sample_scene(self.recipe, scene_index, self.store)
+        return self._build
+
+    def render_sample(self, scene_index: int, view_index: int) -> tuple[str, dict[str, bytes]]:
+        t0 = time.perf_counter()
+        desc = describe(self.recipe, self.scene(scene_index), view_index)
+        t1 = time.perf_counter()
+        raw = self.renderer.render(desc)
+        t2 = time.perf_counter()
+        timings = {"sample_s": t1 - t0, **raw.timings}
+        members = encode_sample(self.recipe, desc, raw, timings, self.renderer_info)
+        timings["encode_s"] = time.perf_counter() - t2
+        timings["total_s"] = time.perf_counter() - t0
+        return desc.key, members
+
+    def run_shard(self, shard: ShardPlan, progress: Progress | None = None) -> dict:
+        staging = Staging(self.root, shard)
+        pairs = plan(self.recipe, max(shard.indices) + 1)
+        keys = []
+        for index in shard.indices:
+            scene_index, view_index = pairs[index]
+            key = describe_key(scene_index, view_index)
+            keys.append(key)
+            if staging.done(key):
+                _emit(progress, {"event": "sample", "key": key, "resumed": True})
+                continue
+            self._render_with_retries(staging, index, scene_index, view_index, key, progress)
+        record = dataset.write_shard(self.root, shard, staging.samples(keys), staging.failures(keys))
+        staging.remove()
+        _emit(progress, {"event": "shard", "name": record["name"], "count": record["count"]})
+        return record
+
+    def _render_with_retries(self, staging, index, scene_index, view_index, key, progress) -> None:
+        errors = []
+        for attempt in range(self.recipe.retries + 1):
+            try:
+                _, members = self.render_sample(scene_index, view_index)
+                staging.put(key, members)
+                _emit(progress, {"event": "sample", "key": key})
+                return
+            except Exception as err:  # noqa: BLE001 - recorded per sample, the run goes on
+                errors.append(f"{type(err).__name__}: {err}")
+                self._build = None
+                last = traceback.format_exc()
+        staging.fail(key, {"key": key, "index": index, "seed": self.recipe.seed, "attempts": len(errors),
+                           "errors": errors, "traceback": last})
+        _emit(progress, {"event": "sample", "key": key, "failed": True, "error": errors[-1]})
+
+    def close(self) -> None:
+        self.renderer.close()
+
+
+def describe_key(scene_index: int, view_index: int) -> str:
+    from .scene import sample_key
+
+    return sample_key(scene_index, view_index)
+
+
+def _emit(progress: Progress | None, event: dict) -> None:
+    if progress is not None:
+        progress(event)
+
+
+def prepare_output(recipe: Recipe, root: Path, overwrite: bool) -> None:
+    """Refuse to mix a different recipe into an existing dataset; resume the same one."""
+    root = Path(root)
+    state = root / dataset.STATE / "recipe.json"
+    if overwrite and root.exists():
+        for name in ("shards", "meshes", "environments", dataset.STATE, "manifest.json"):
+            target = root / name
+            if target.is_dir():
+                import shutil
+
+                shutil.rmtree(target)
+            elif target.exists():
+                target.unlink()
+    if state.exists():
+        previous = json.loads(state.read_text())
+        if previous["fingerprint"] != dataset.recipe_fingerprint(recipe):
+            raise DatasetExistsError(
+                f"{root} holds a dataset made from a different recipe; pass --overwrite to replace it "
+                "or choose another --out")
+    elif root.exists() and any(root.iterdir()):
+        if (root / "manifest.json").exists():
+            raise DatasetExistsError(f"{root} holds a dataset without resume state; pass --overwrite")
+    root.mkdir(parents=True, exist_ok=True)
+    dataset._write_json_atomic(state, {"fingerprint": dataset.recipe_fingerprint(recipe),
+                                       "recipe": recipe.model_dump(mode="json")})
+
+
+# -- process pool ---------------------------------------------------------------------------
+_WORKER: Worker | None = None
+_QUEUE = None
+
+
+def _init_worker(recipe_json: str, root: str, renderer: str, threads: int, queue) -> None:
+    global _WORKER, _QUEUE
+    _QUEUE = queue
+    _WORKER = Worker(Recipe.model_validate_json(recipe_json), Path(root), renderer, threads)
+
+
+def _run_shard_in_worker(shard: ShardPlan) -> dict:
+    return _WORKER.run_shard(shard, _QUEUE.put)
+
+
+def run(
+    recipe: Recipe,
+    out: Path,
+    *,
+    workers: int = 1,
+    shard: int | None = None,
+    num_shards: int | None = None,
+    overwrite: bool = False,
+    renderer: str = "cycles",
+    progress: Progress | None = None,
+) -> RunSummary:
+    """Render every planned sample not yet in `out`; returns what happened."""
+    out = Path(out)
+    t0 = time.perf_counter()
+    prepare_output(recipe, out, overwrite)
+    plans = dataset.shard_plans(recipe)
+    mine = dataset.select_shards(plans, shard, num_shards)
+    todo = [p for p in mine if dataset.shard_record(out, p) is None]
+    summary = RunSummary(out=out, planned=sum(len(p.indices) for p in mine))
+    _emit(progress, {"event": "start", "planned": summary.planned,
+                     "done": summary.planned - sum(len(p.indices) for p in todo)})
+
+    def on_event(event: dict) -> None:
+        if event["event"] == "sample":
+            summary.resumed += bool(event.get("resumed"))
+            summary.failed += bool(event.get("failed"))
+            summary.rendered += not event.get("resumed") and not event.get("failed")
+        _emit(progress, event)
+
+    if todo:
+        if workers <= 1:
+            worker = Worker(recipe, out, renderer)
+            try:
+                for p in todo:
+                    worker.run_shard(p, on_event)
+            finally:
+                worker.close()
+        else:
+            _run_pool(recipe, out, renderer, workers, todo, on_event)
+    manifest = dataset.write_manifest(out, recipe, plans)
+    summary.shards = len(manifest["shards"])
+    summary.failures = manifest["failures"]
+    summary.seconds = time.perf_counter() - t0
+    return summary
+
+
+def _run_pool(recipe, out, renderer, workers, todo, on_event) -> None:
+    ctx = mp.get_context("spawn")  # fork after bpy/OpenMP is unsafe; each worker imports bpy once
+    queue = ctx.Manager().Queue()
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(recipe.model_dump_json(), str(out), renderer, threads, queue)) as pool:
+        pending = {pool.submit(_run_shard_in_worker, p) for p in todo}
+        while pending:
+            done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            while not queue.empty():
+                on_event(queue.get())
+            for future in done:
+                future.result()
+        while not queue.empty():
+            on_event(queue.get())

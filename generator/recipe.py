@@ -1,0 +1,350 @@
+"""Dataset recipes: a validated YAML file of parameters and distributions (no code, no graph).
+
+Every field is declared once here; docs/recipe-reference.md is generated from these models.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+from .vessels import OPAQUE_PARTS, VESSEL_KINDS
+
+
+class RecipeError(ValueError):
+    """An invalid recipe. `problems` lists (field path, value, what is allowed)."""
+
+    def __init__(self, source: str, problems: list[tuple[str, Any, str]]):
+        self.source = source
+        self.problems = problems
+        lines = [f"invalid recipe {source}:"]
+        lines += [f"  {path}: {value!r}: {allowed}" for path, value, allowed in problems]
+        super().__init__("\n".join(lines))
+
+
+def _as_range(value: Any) -> Any:
+    """A range is `[min, max]`; a bare number means the fixed value `[v, v]`."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return (value, value)
+    return value
+
+
+def _check_range(value: tuple[float, float]) -> tuple[float, float]:
+    lo, hi = value
+    if lo > hi:
+        raise ValueError(f"min must be <= max, got [{lo}, {hi}]")
+    return value
+
+
+Range = Annotated[tuple[float, float], BeforeValidator(_as_range), AfterValidator(_check_range)]
+IntRange = Annotated[tuple[int, int], BeforeValidator(_as_range), AfterValidator(_check_range)]
+RGB = tuple[
+    Annotated[float, Field(ge=0, le=1)],
+    Annotated[float, Field(ge=0, le=1)],
+    Annotated[float, Field(ge=0, le=1)],
+]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RenderSettings(Strict):
+    """Cycles settings shared by both images of the pair."""
+
+    width: int = Field(320, ge=8, le=8192, description="image width in pixels")
+    height: int = Field(240, ge=8, le=8192, description="image height in pixels")
+    samples: int = Field(32, ge=1, le=65536, description="Cycles path-tracing samples per pixel")
+    denoise: bool = Field(False, description="OpenImageDenoise on the RGB images (labels are never denoised)")
+    max_bounces: int = Field(12, ge=1, le=1024, description="Cycles total light bounces")
+    transmission_bounces: int = Field(12, ge=1, le=1024, description="Cycles transmission bounces (glass needs many)")
+    caustics: bool = Field(False, description="reflective/refractive caustics (noisy; off like most datasets)")
+    device: Literal["cpu", "gpu"] = Field("cpu", description="Cycles device; gpu falls back to cpu with a warning")
+    threads: int = Field(0, ge=0, le=1024, description="CPU threads per worker (0 = all cores / workers)")
+    linear_exr: bool = Field(False, description="also store linear `transparent.exr` / `opaque.exr`")
+
+
+class CameraSettings(Strict):
+    """Camera on a spherical cap around the object group, looking at it with jitter."""
+
+    focal_mm: Range = Field((35.0, 35.0), description="lens focal length in mm")
+    sensor_width_mm: float = Field(36.0, gt=0, le=200, description="sensor width in mm (sensor fit AUTO)")
+    distance: Range = Field((0.6, 1.0), description="distance from the look-at point in metres")
+    elevation_deg: Range = Field((25.0, 60.0), description="elevation above the table plane in degrees")
+    azimuth_deg: Range = Field((0.0, 360.0), description="azimuth around the look-at point in degrees")
+    look_at_jitter: float = Field(0.02, ge=0, le=1, description="std-dev (m) of look-at point jitter")
+
+    @field_validator("elevation_deg")
+    @classmethod
+    def _elevation(cls, v):
+        if not (0 <= v[0] and v[1] <= 89.9):
+            raise ValueError("elevation must lie in [0, 89.9] degrees")
+        return v
+
+    @field_validator("distance", "focal_mm")
+    @classmethod
+    def _positive(cls, v):
+        if v[0] <= 0:
+            raise ValueError("must be > 0")
+        return v
+
+
+class TransparentClass(Strict):
+    """One family of transparent materials (glass, plastic, water...)."""
+
+    weight: float = Field(1.0, gt=0, description="relative probability of this class")
+    ior: Range = Field((1.45, 1.55), description="index of refraction")
+    transmission: Range = Field((0.95, 1.0), description="Principled transmission weight")
+    roughness: Range = Field((0.0, 0.05), description="surface roughness")
+    tint_saturation: Range = Field((0.0, 0.25), description="saturation of the colour tint (0 = clear)")
+    absorption_density: Range = Field((0.0, 0.0), description="volume absorption density (1/m) using the tint colour")
+
+    @field_validator("ior")
+    @classmethod
+    def _ior(cls, v):
+        if v[0] < 1.0 or v[1] > 3.0:
+            raise ValueError("IOR must lie in [1.0, 3.0]")
+        return v
+
+    @field_validator("transmission", "roughness", "tint_saturation")
+    @classmethod
+    def _unit(cls, v):
+        if v[0] < 0 or v[1] > 1:
+            raise ValueError("must lie in [0, 1]")
+        return v
+
+
+def _default_classes() -> dict[str, TransparentClass]:
+    return {
+        "glass": TransparentClass(weight=0.6, ior=(1.45, 1.55)),
+        "plastic": TransparentClass(weight=0.4, ior=(1.49, 1.59), roughness=(0.0, 0.15)),
+    }
+
+
+class TransparentObjects(Strict):
+    count: IntRange = Field((1, 3), description="number of transparent objects per scene")
+    kinds: list[str] = Field(list(VESSEL_KINDS), description=f"procedural vessel kinds, from {list(VESSEL_KINDS)}")
+    mesh_folders: list[Path] = Field([], description="folders of user meshes (OBJ/PLY/STL/GLB/glTF), relative to the recipe")
+    user_mesh_probability: float = Field(0.0, ge=0, le=1, description="probability an object is a user mesh instead of a vessel")
+    height: Range = Field((0.08, 0.25), description="vessel height / user-mesh largest extent in metres")
+    wall_thickness: Range = Field((0.002, 0.005), description="vessel wall thickness in metres")
+    decorations: dict[str, float] = Field(
+        {"cap": 0.4, "label": 0.3, "base": 0.1, "block": 0.3},
+        description=f"probability of each opaque part {list(OPAQUE_PARTS)} (mixed materials; holes in mask_tr)",
+    )
+    classes: dict[str, TransparentClass] = Field(
+        default_factory=_default_classes, description="transparent material classes, drawn by weight"
+    )
+    lying_probability: float = Field(0.15, ge=0, le=1, description="probability a vessel lies on its side")
+
+    @field_validator("kinds")
+    @classmethod
+    def _kinds(cls, v):
+        bad = [k for k in v if k not in VESSEL_KINDS]
+        if bad:
+            raise ValueError(f"unknown kinds {bad}; allowed: {list(VESSEL_KINDS)}")
+        return v
+
+    @field_validator("decorations")
+    @classmethod
+    def _decorations(cls, v):
+        for k, p in v.items():
+            if k not in OPAQUE_PARTS:
+                raise ValueError(f"unknown decoration {k!r}; allowed: {list(OPAQUE_PARTS)}")
+            if not 0 <= p <= 1:
+                raise ValueError(f"probability of {k!r} must lie in [0, 1], got {p}")
+        return v
+
+    @field_validator("classes")
+    @classmethod
+    def _classes(cls, v):
+        if not v:
+            raise ValueError("at least one transparent material class is required")
+        return v
+
+    @field_validator("count")
+    @classmethod
+    def _count(cls, v):
+        if v[0] < 0 or v[1] > 32:
+            raise ValueError("count must lie in [0, 32]")
+        return v
+
+    @field_validator("height", "wall_thickness")
+    @classmethod
+    def _pos(cls, v):
+        if v[0] <= 0:
+            raise ValueError("must be > 0")
+        return v
+
+    @model_validator(mode="after")
+    def _sources(self):
+        if not self.kinds and not (self.mesh_folders and self.user_mesh_probability > 0):
+            raise ValueError("no object source: give `kinds` or `mesh_folders` with user_mesh_probability > 0")
+        return self
+
+
+class OpaqueTarget(Strict):
+    """The uniform metallic BSDF of the opaque twin (the seed's stable target domain)."""
+
+    color: RGB = Field((0.8, 0.8, 0.8), description="metal base colour (linear RGB)")
+    roughness: float = Field(0.25, ge=0, le=1, description="metal roughness")
+
+
+class Distractors(Strict):
+    count: IntRange = Field((0, 2), description="opaque distractor primitives per scene")
+    size: Range = Field((0.03, 0.10), description="largest extent in metres")
+    shapes: list[Literal["box", "cylinder", "sphere", "cone", "torus"]] = Field(
+        ["box", "cylinder", "sphere", "cone", "torus"], description="primitive shapes"
+    )
+    roughness: Range = Field((0.2, 0.9), description="roughness of their diffuse/glossy materials")
+    metallic_probability: float = Field(0.2, ge=0, le=1, description="probability a distractor is metallic")
+
+    @field_validator("count")
+    @classmethod
+    def _count(cls, v):
+        if v[0] < 0 or v[1] > 32:
+            raise ValueError("count must lie in [0, 32]")
+        return v
+
+
+class Table(Strict):
+    size: Range = Field((1.2, 2.0), description="side length of the square table top in metres")
+    textures: list[Literal["plain", "checker", "noise", "wood", "marble", "tiles"]] = Field(
+        ["plain", "checker", "noise", "wood", "marble", "tiles"], description="procedural table textures"
+    )
+    roughness: Range = Field((0.3, 0.9), description="table roughness")
+
+    @field_validator("textures")
+    @classmethod
+    def _nonempty(cls, v):
+        if not v:
+            raise ValueError("at least one texture is required")
+        return v
+
+
+class Environment(Strict):
+    """Random HDR lighting: the bpy package's studio HDRIs, procedural skies, user folders."""
+
+    blender_weight: float = Field(1.0, ge=0, description="relative weight of the HDRIs bpy ships (studiolights/world)")
+    procedural_weight: float = Field(1.0, ge=0, description="relative weight of procedural HDRs synthesized here")
+    folder_weight: float = Field(1.0, ge=0, description="relative weight of the user folders' .hdr/.exr files")
+    folders: list[Path] = Field([], description="folders of user .hdr/.exr equirectangular maps, relative to the recipe")
+    strength: Range = Field((0.7, 1.5), description="background strength multiplier")
+    rotation_deg: Range = Field((0.0, 360.0), description="rotation about the world Z axis in degrees")
+
+    @model_validator(mode="after")
+    def _some_source(self):
+        total = self.blender_weight + self.procedural_weight + (self.folder_weight if self.folders else 0)
+        if total <= 0:
+            raise ValueError("all environment weights are 0: nothing to sample from")
+        return self
+
+
+OUTPUTS = ("transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal")
+
+
+class Recipe(Strict):
+    """A dataset recipe. Every random choice flows from (seed, sample index)."""
+
+    name: str = Field("dataset", pattern=r"^[A-Za-z0-9_-]+$", description="dataset name (safe file name)")
+    seed: int = Field(0, ge=0, lt=2**63, description="master seed")
+    samples: int = Field(8, ge=1, le=10_000_000, description="number of samples (views) to render")
+    views_per_scene: int = Field(1, ge=1, le=1000, description="camera views rendered from each built scene")
+    samples_per_shard: int = Field(100, ge=1, le=1_000_000, description="samples per WebDataset shard")
+    split: str = Field("train", pattern=r"^[A-Za-z0-9_]+$", description="split name used in shard names")
+    outputs: list[Literal[OUTPUTS]] = Field(list(OUTPUTS), description=f"members written per sample, from {list(OUTPUTS)}")
+    retries: int = Field(2, ge=0, le=100, description="re-tries of a failing sample before it is recorded as failed")
+    render: RenderSettings = RenderSettings()
+    camera: CameraSettings = CameraSettings()
+    transparent: TransparentObjects = TransparentObjects()
+    opaque_target: OpaqueTarget = OpaqueTarget()
+    distractors: Distractors = Distractors()
+    table: Table = Table()
+    environment: Environment = Environment()
+
+    @field_validator("outputs")
+    @classmethod
+    def _outputs(cls, v):
+        if not v:
+            raise ValueError("at least one output is required")
+        return list(dict.fromkeys(v))
+
+    def with_overrides(self, **overrides: Any) -> "Recipe":
+        """A copy with top-level fields replaced (CLI flags), validated again."""
+        data = self.model_dump()
+        data.update({k: v for k, v in overrides.items() if v is not None})
+        return _validate(data, "<overrides>", base_dir=None)
+
+
+def _resolve_paths(recipe: Recipe, base_dir: Path | None) -> list[tuple[str, Any, str]]:
+    """Make recipe-relative folders absolute; report missing ones."""
+    problems = []
+    for section, attr in (("transparent", "mesh_folders"), ("environment", "folders")):
+        model = getattr(recipe, section)
+        resolved = []
+        for i, folder in enumerate(getattr(model, attr)):
+            path = folder if folder.is_absolute() or base_dir is None else (base_dir / folder)
+            if not path.is_dir():
+                problems.append((f"{section}.{attr}.{i}", str(folder), "an existing folder"))
+            resolved.append(path.resolve())
+        object.__setattr__(model, attr, resolved)
+    return problems
+
+
+def _validate(data: Any, source: str, base_dir: Path | None) -> Recipe:
+    if not isinstance(data, dict):
+        raise RecipeError(source, [("<root>", data, "a mapping of recipe fields")])
+    try:
+        recipe = Recipe.model_validate(data)
+    except ValidationError as err:
+        problems = []
+        for e in err.errors():
+            path = ".".join(str(p) for p in e["loc"]) or "<root>"
+            allowed = e["msg"].removeprefix("Value error, ")
+            if e["type"] == "extra_forbidden":
+                parent = _model_at(e["loc"][:-1])
+                allowed = f"unknown field; allowed: {sorted(parent.model_fields)}" if parent else "unknown field"
+            problems.append((path, e.get("input"), allowed))
+        raise RecipeError(source, problems) from None
+    problems = _resolve_paths(recipe, base_dir)
+    if problems:
+        raise RecipeError(source, problems)
+    return recipe
+
+
+def _model_at(loc: tuple) -> type[BaseModel] | None:
+    model: Any = Recipe
+    for part in loc:
+        field = model.model_fields.get(part) if isinstance(part, str) else None
+        if field is None or not (isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel)):
+            return None if field is None else model
+        model = field.annotation
+    return model
+
+
+def load_recipe(path: str | Path) -> Recipe:
+    """Load and validate a YAML recipe (safe loader: no object construction)."""
+    path = Path(path)
+    if not path.is_file():
+        raise RecipeError(str(path), [("<file>", str(path), "an existing recipe file")])
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise RecipeError(str(path), [("<yaml>", str(err).splitlines()[0], "valid YAML")]) from None
+    return _validate(data or {}, str(path), base_dir=path.parent)
+
+
+def recipe_from_dict(data: dict, base_dir: Path | None = None) -> Recipe:
+    return _validate(data, "<dict>", base_dir)

@@ -1,0 +1,1 @@
+"""Renderer adapters. Each imports its engine; nothing else in `generator` does."""

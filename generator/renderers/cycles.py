@@ -1,0 +1,340 @@
+"""Cycles adapter: SceneDescription -> linear RGB of the pair plus raw label passes.
+
+The only module that imports bpy. It runs inside a long-lived process (the bpy module, or a real
+Blender via `blender -b -P`): the render setup is made once, each scene is built once and
+shared by its views, and both images of the pair come from it by swapping materials.
+Depth, normals, object and material ids come from the passes of the transparent render.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import shutil
+import sys
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+from ..camera import to_blender_camera
+from ..exr import read_exr
+from ..meshes import load_ply
+from ..scene import Material, SceneDescription, SceneObject
+from . import blender_compat as compat
+
+from ..labels import TRANSPARENT_PASS_INDEX
+
+
+@dataclass
+class RawRender:
+    """What one sample's two renders give, before label post-processing (all HxW[xC] float32)."""
+
+    transparent: np.ndarray  # linear RGB
+    opaque: np.ndarray  # linear RGB
+    depth: np.ndarray  # Cycles z-depth; huge where nothing was hit
+    normal_world: np.ndarray
+    object_index: np.ndarray
+    material_index: np.ndarray
+    timings: dict = field(default_factory=dict)
+
+
+class CyclesRenderer:
+    def __init__(self, dataset_dir: str | Path, threads: int = 0, device: str = "cpu"):
+        self.dataset_dir = Path(dataset_dir)
+        self.device = device
+        self._tmp = Path(tempfile.mkdtemp(prefix="opacify-cycles-", dir=_fast_tmp()))
+        self._built_key: str | None = None
+        self._objects: list = []
+        self._materials: dict[int, list] = {}
+        self._images: dict[str, object] = {}
+        self._opaque_material = None
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        self.scene = bpy.context.scene
+        self._setup_render(threads)
+        self._setup_compositor()
+        self._setup_camera()
+        self._setup_world()
+        self.device_used = _setup_device(self.scene, device)
+
+    # -- one-time setup -------------------------------------------------------------------
+    def _setup_render(self, threads: int) -> None:
+        s = self.scene
+        s.render.engine = "CYCLES"
+        s.render.resolution_percentage = 100
+        s.render.film_transparent = False
+        s.render.use_compositing = True
+        if threads > 0:
+            s.render.threads_mode = "FIXED"
+            s.render.threads = threads
+        layer = s.view_layers[0]
+        layer.use_pass_z = True
+        layer.use_pass_normal = True
+        layer.use_pass_object_index = True
+        layer.use_pass_material_index = True
+
+    def _setup_compositor(self) -> None:
+        """A File Output node writes every pass to one multilayer EXR per render."""
+        tree, render_layers, file_output = compat.file_output_tree(self.scene)
+        self._passes_path = Path(compat.set_file_output_path(file_output, self.scene, str(self._tmp), "passes"))
+        file_output.format.color_depth = "32"
+        file_output.format.exr_codec = "NONE"
+        for socket, name, kind in compat.PASS_SOCKETS:
+            compat.link_file_output(tree, render_layers.outputs[socket], file_output, name, kind)
+        self._file_output = file_output
+
+    def _setup_camera(self) -> None:
+        cam = bpy.data.cameras.new("opacify_camera")
+        self.camera = bpy.data.objects.new("opacify_camera", cam)
+        self.scene.collection.objects.link(self.camera)
+        self.scene.camera = self.camera
+
+    def _setup_world(self) -> None:
+        world = bpy.data.worlds.new("opacify_world")
+        self.scene.world = world
+        nodes, links = compat.node_tree(world).nodes, compat.node_tree(world).links
+        nodes.clear()
+        coords = nodes.new("ShaderNodeTexCoord")
+        self._world_mapping = nodes.new("ShaderNodeMapping")
+        self._world_texture = nodes.new("ShaderNodeTexEnvironment")
+        self._world_background = nodes.new("ShaderNodeBackground")
+        out = nodes.new("ShaderNodeOutputWorld")
+        links.new(coords.outputs["Generated"], self._world_mapping.inputs["Vector"])
+        links.new(self._world_mapping.outputs["Vector"], self._world_texture.inputs["Vector"])
+        links.new(self._world_texture.outputs["Color"], self._world_background.inputs["Color"])
+        links.new(self._world_background.outputs["Background"], out.inputs["Surface"])
+
+    # -- per sample -----------------------------------------------------------------------
+    def render(self, desc: SceneDescription) -> RawRender:
+        t0 = time.perf_counter()
+        scene_key = desc.model_dump_json(include={"objects", "environment", "scene_index"})
+        if scene_key != self._built_key:
+            self._clear_scene()
+            self._build_objects(desc.objects)
+            self._set_environment(desc)
+            self._built_key = scene_key
+        self._set_camera(desc)
+        self._set_render_params(desc)
+        t1 = time.perf_counter()
+        passes = self._render_once()
+        t2 = time.perf_counter()
+        self._swap_materials(opaque=desc.opaque_target)
+        try:
+            opaque = self._render_once()["Image"][..., :3]
+        finally:
+            self._swap_materials(opaque=None)
+        t3 = time.perf_counter()
+        return RawRender(
+            transparent=passes["Image"][..., :3],
+            opaque=opaque,
+            depth=passes["Depth.V"],
+            normal_world=np.stack([passes[f"Normal.{c}"] for c in "XYZ"], axis=-1),
+            object_index=passes["IndexOB.V"],
+            material_index=passes["IndexMA.V"],
+            timings={"build_s": t1 - t0, "render_transparent_s": t2 - t1, "render_opaque_s": t3 - t2},
+        )
+
+    def _render_once(self) -> dict[str, np.ndarray]:
+        path = self._passes_path
+        path.unlink(missing_ok=True)
+        with _quiet_stdout():  # Blender prints "Saved: ..." per render; keep the progress bar clean
+            bpy.ops.render.render(write_still=False)
+        if not path.exists():
+            raise RuntimeError(f"Cycles wrote no passes file {path}")
+        # Blender stores rows bottom-up in memory but EXR files top-down, as we want.
+        return read_exr(path)
+
+    def _clear_scene(self) -> None:
+        for obj in self._objects:
+            mesh = obj.data
+            bpy.data.objects.remove(obj, do_unlink=True)
+            bpy.data.meshes.remove(mesh, do_unlink=True)
+        for mats in self._materials.values():
+            for mat in mats:
+                bpy.data.materials.remove(mat, do_unlink=True)
+        if self._opaque_material is not None:
+            bpy.data.materials.remove(self._opaque_material, do_unlink=True)
+        self._objects, self._materials, self._opaque_material = [], {}, None
+        bpy.data.orphans_purge(do_local_ids=True, do_linked_ids=True, do_recursive=True)
+
+    def _build_objects(self, objects: list[SceneObject]) -> None:
+        for desc in objects:
+            vertices, faces, face_part = load_ply(self.dataset_dir / desc.mesh)
+            mesh = _mesh_from_arrays(desc.name, vertices, faces, face_part)
+            obj = bpy.data.objects.new(desc.name, mesh)
+            obj.pass_index = desc.id
+            obj.matrix_world = _matrix(desc.object_to_world)
+            materials = [_make_material(f"{desc.name}_{i}", m) for i, m in enumerate(desc.materials)]
+            for mat in materials:
+                mesh.materials.append(mat)
+            self.scene.collection.objects.link(obj)
+            self._objects.append(obj)
+            self._materials[len(self._objects) - 1] = materials
+
+    def _swap_materials(self, opaque: Material | None) -> None:
+        """Transparent materials -> the one metallic target (or back when `opaque` is None)."""
+        if opaque is not None and self._opaque_material is None:
+            self._opaque_material = _make_material("opaque_target", opaque)
+        for i, obj in enumerate(self._objects):
+            for slot, mat in enumerate(self._materials[i]):
+                if mat.pass_index == TRANSPARENT_PASS_INDEX:
+                    obj.data.materials[slot] = self._opaque_material if opaque is not None else mat
+
+    def _set_environment(self, desc: SceneDescription) -> None:
+        env = desc.environment
+        path = Path(env.path) if Path(env.path).is_absolute() else self.dataset_dir / env.path
+        if not path.is_file():
+            raise FileNotFoundError(f"environment map not found: {path}")
+        image = self._images.get(str(path))
+        if image is None:
+            if len(self._images) >= 16:  # bounded cache: free the oldest HDR
+                bpy.data.images.remove(self._images.pop(next(iter(self._images))))
+            image = bpy.data.images.load(str(path), check_existing=True)
+            self._images[str(path)] = image
+        self._world_texture.image = image
+        self._world_mapping.inputs["Rotation"].default_value = (0.0, 0.0, math.radians(env.rotation_deg))
+        self._world_background.inputs["Strength"].default_value = env.strength
+
+    def _set_camera(self, desc: SceneDescription) -> None:
+        c = desc.camera
+        cam = self.camera.data
+        cam.lens, cam.sensor_width, cam.sensor_height = c.focal_mm, c.sensor_width_mm, c.sensor_height_mm
+        cam.sensor_fit, cam.shift_x, cam.shift_y = c.sensor_fit, c.shift_x, c.shift_y
+        cam.clip_start, cam.clip_end = c.clip_start, c.clip_end
+        self.camera.matrix_world = _matrix(to_blender_camera(np.array(c.cam_to_world)))
+        self.scene.render.resolution_x, self.scene.render.resolution_y = c.width, c.height
+
+    def _set_render_params(self, desc: SceneDescription) -> None:
+        r, cy = desc.render, self.scene.cycles
+        cy.samples = r.samples
+        cy.seed = r.seed
+        cy.use_denoising = r.denoise
+        cy.max_bounces = r.max_bounces
+        cy.transmission_bounces = r.transmission_bounces
+        cy.transparent_max_bounces = max(8, r.transmission_bounces)
+        cy.glossy_bounces = min(r.max_bounces, 8)
+        cy.caustics_reflective = cy.caustics_refractive = r.caustics
+
+    def close(self) -> None:
+        self._clear_scene()
+        shutil.rmtree(self._tmp, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Silence C-level stdout (Blender's own logging) for the duration of a render."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
+def _fast_tmp() -> str | None:
+    return "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
+
+
+def _matrix(rows):
+    from mathutils import Matrix
+
+    return Matrix([list(map(float, r)) for r in np.asarray(rows)])
+
+
+def _mesh_from_arrays(name: str, vertices: np.ndarray, faces: np.ndarray, face_part: np.ndarray):
+    """A Blender mesh with exactly the stored vertices and triangles (no re-triangulation)."""
+    mesh = bpy.data.meshes.new(name)
+    mesh.vertices.add(len(vertices))
+    mesh.vertices.foreach_set("co", vertices.astype(np.float32).ravel())
+    mesh.loops.add(faces.size)
+    mesh.loops.foreach_set("vertex_index", faces.astype(np.int32).ravel())
+    mesh.polygons.add(len(faces))
+    mesh.polygons.foreach_set("loop_start", np.arange(0, faces.size, 3, dtype=np.int32))
+    mesh.polygons.foreach_set("material_index", face_part.astype(np.int32))
+    mesh.update(calc_edges=True)
+    mesh.shade_smooth()
+    mesh.set_sharp_from_angle(angle=math.radians(35.0))  # smooth walls, crisp rims and box edges
+    return mesh
+
+
+def _make_material(name: str, m: Material):
+    mat = bpy.data.materials.new(name)
+    mat.pass_index = TRANSPARENT_PASS_INDEX if m.transparent else 0
+    tree = compat.node_tree(mat)
+    bsdf = tree.nodes.get("Principled BSDF") or tree.nodes.new("ShaderNodeBsdfPrincipled")
+    compat.set_principled(bsdf, base_color=m.base_color, metallic=m.metallic, roughness=m.roughness,
+                          ior=m.ior, transmission=m.transmission)
+    if m.texture is not None:
+        _add_texture(tree, bsdf, m)
+    if m.transparent and m.absorption_density > 0:
+        absorb = tree.nodes.new("ShaderNodeVolumeAbsorption")
+        absorb.inputs["Color"].default_value = (*m.base_color, 1.0)
+        absorb.inputs["Density"].default_value = m.absorption_density
+        output = next(n for n in tree.nodes if n.type == "OUTPUT_MATERIAL")
+        tree.links.new(absorb.outputs["Volume"], output.inputs["Volume"])
+    return mat
+
+
+def _add_texture(tree, bsdf, m: Material) -> None:
+    """Procedural table textures on object coordinates (no UVs needed)."""
+    t, nodes, links = m.texture, tree.nodes, tree.links
+    coords = nodes.new("ShaderNodeTexCoord")
+    mapping = nodes.new("ShaderNodeMapping")
+    mapping.inputs["Scale"].default_value = (t.scale, t.scale, t.scale)
+    links.new(coords.outputs["Object"], mapping.inputs["Vector"])
+    if t.pattern == "plain":
+        return
+    if t.pattern == "checker":
+        tex = nodes.new("ShaderNodeTexChecker")
+        factor = tex.outputs["Fac"]
+    elif t.pattern == "tiles":
+        tex = nodes.new("ShaderNodeTexBrick")
+        factor = tex.outputs["Fac"]
+    elif t.pattern in ("wood", "marble"):
+        tex = nodes.new("ShaderNodeTexWave")
+        tex.wave_type = "RINGS" if t.pattern == "wood" else "BANDS"
+        tex.inputs["Distortion"].default_value = t.distortion
+        factor = tex.outputs["Fac"]
+    else:
+        tex = nodes.new("ShaderNodeTexNoise")
+        tex.inputs["Distortion"].default_value = t.distortion
+        factor = tex.outputs["Fac"]
+    links.new(mapping.outputs["Vector"], tex.inputs["Vector"])
+    mix = nodes.new("ShaderNodeMix")
+    mix.data_type = "RGBA"
+    mix.inputs["A"].default_value = (*t.color_a, 1.0)
+    mix.inputs["B"].default_value = (*t.color_b, 1.0)
+    links.new(factor, mix.inputs["Factor"])
+    links.new(mix.outputs["Result"], bsdf.inputs["Base Color"])
+
+
+def _setup_device(scene, device: str) -> str:
+    """'gpu' uses OptiX/CUDA/HIP/oneAPI when present, else falls back to the CPU with a warning."""
+    if device != "gpu":
+        scene.cycles.device = "CPU"
+        return "cpu"
+    prefs = bpy.context.preferences.addons["cycles"].preferences
+    for backend in ("OPTIX", "CUDA", "HIP", "ONEAPI", "METAL"):
+        try:
+            prefs.compute_device_type = backend
+        except TypeError:
+            continue
+        prefs.get_devices()
+        gpus = [d for d in prefs.devices if d.type == backend]
+        if gpus:
+            for d in prefs.devices:
+                d.use = d.type == backend
+            scene.cycles.device = "GPU"
+            return backend.lower()
+    warnings.warn("no GPU device found for Cycles; rendering on the CPU", RuntimeWarning, stacklevel=2)
+    scene.cycles.device = "CPU"
+    return "cpu"
