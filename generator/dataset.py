@@ -50,6 +50,7 @@ class ShardPlan:
     split: str
     shard: int
     indices: tuple[int, ...]
+    views_per_scene: int = 1
 
     @property
     def name(self) -> str:
@@ -59,7 +60,8 @@ class ShardPlan:
 def shard_plans(recipe: Recipe, samples: int | None = None) -> list[ShardPlan]:
     n = recipe.samples if samples is None else samples
     k = recipe.samples_per_shard
-    return [ShardPlan(recipe.split, s, tuple(range(s * k, min(n, (s + 1) * k)))) for s in range((n + k - 1) // k)]
+    return [ShardPlan(recipe.split, s, tuple(range(s * k, min(n, (s + 1) * k))), recipe.views_per_scene)
+            for s in range((n + k - 1) // k)]
 
 
 def select_shards(plans: list[ShardPlan], shard: int | None, num_shards: int | None) -> list[ShardPlan]:
@@ -133,6 +135,10 @@ class Staging:
 
     def remove(self) -> None:
         shutil.rmtree(self.dir, ignore_errors=True)
+        try:
+            self.dir.parent.rmdir()  # drop the staging folder once no shard is in flight
+        except OSError:
+            pass
 
 
 def write_shard(root: Path, plan: ShardPlan, samples: list[dict], failures: list[dict]) -> dict:
@@ -155,10 +161,39 @@ def write_shard(root: Path, plan: ShardPlan, samples: list[dict], failures: list
 
 
 def shard_record(root: Path, plan: ShardPlan) -> dict | None:
+    """The finished shard's record, or None when it is missing or was planned differently
+    (e.g. the sample count grew and the last shard must take more samples)."""
     path = Path(root) / STATE / "shards" / f"{plan.name}.json"
     if not path.exists() or not (Path(root) / "shards" / f"{plan.name}.tar").exists():
         return None
-    return json.loads(path.read_text())
+    record = json.loads(path.read_text())
+    planned = set(plan_keys(plan))
+    covered = set(record["keys"]) | {f["key"] for f in record["failures"]}
+    return record if covered == planned else None
+
+
+def plan_keys(plan: ShardPlan, views_per_scene: int | None = None) -> list[str]:
+    from .scene import sample_key
+
+    v = views_per_scene or plan.views_per_scene
+    return [sample_key(i // v, i % v) for i in plan.indices]
+
+
+def restage_existing(root: Path, plan: ShardPlan, staging: "Staging") -> int:
+    """Move the samples of an outdated tar of this shard back into staging (no re-render)."""
+    path = Path(root) / "shards" / f"{plan.name}.tar"
+    if not path.exists():
+        return 0
+    wanted, samples = set(plan_keys(plan)), {}
+    with tarfile.open(path) as tar:
+        for info in tar:
+            key, _, member = info.name.partition(".")
+            if key in wanted:
+                samples.setdefault(key, {})[member] = tar.extractfile(info).read()
+    for key, members in samples.items():
+        if not staging.done(key):
+            staging.put(key, members)
+    return len(samples)
 
 
 def sha256_file(path: Path) -> str:

@@ -63,6 +63,7 @@ def save_ply(mesh: trimesh.Trimesh, face_part: np.ndarray, folder: Path) -> str:
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; datasets are shared read-only
         os.replace(tmp, folder / name)  # readers never see a half-written file
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

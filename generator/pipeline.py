@@ -19,7 +19,7 @@ from . import dataset, labels
 from .dataset import DatasetStore, ShardPlan, Staging
 from .exr import exr_bytes
 from .recipe import Recipe
-from .sampling import SceneBuild, describe, plan, sample_scene
+from .sampling import SceneBuild, describe, sample_scene
 
 Progress = Callable[[dict], None]
 
@@ -49,7 +49,8 @@ def make_renderer(name: str, root: Path, threads: int, device: str):
 
 
 def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict) -> dict[str, bytes]:
-    """The WebDataset members of one sample."""
+    """The WebDataset members of one sample (adds encode_s to `timings` before meta.json is written)."""
+    t0 = time.perf_counter()
     lab = labels.make_labels(raw, desc.camera.cam_to_world)
     ids = [o.id for o in desc.objects]
     visible = labels.visible_pixels(lab["mask_obj"], ids)
@@ -65,6 +66,7 @@ def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict)
     }
     wanted = [m for m in dataset.member_names(recipe) if m != "meta.json"]
     members = {name: images[name]() for name in wanted}
+    timings["encode_s"] = time.perf_counter() - t0
     members["meta.json"] = json.dumps(sample_meta(desc, visible, timings, renderer_info), indent=1).encode()
     return members
 
@@ -112,20 +114,16 @@ class Worker:
         t1 = time.perf_counter()
         raw = self.renderer.render(desc)
         t2 = time.perf_counter()
-        timings = {"sample_s": t1 - t0, **raw.timings}
+        timings = {"sample_s": t1 - t0, **raw.timings, "render_s": t2 - t1}
         members = encode_sample(self.recipe, desc, raw, timings, self.renderer_info)
-        timings["encode_s"] = time.perf_counter() - t2
-        timings["total_s"] = time.perf_counter() - t0
         return desc.key, members
 
     def run_shard(self, shard: ShardPlan, progress: Progress | None = None) -> dict:
         staging = Staging(self.root, shard)
-        pairs = plan(self.recipe, max(shard.indices) + 1)
-        keys = []
-        for index in shard.indices:
-            scene_index, view_index = pairs[index]
-            key = describe_key(scene_index, view_index)
-            keys.append(key)
+        dataset.restage_existing(self.root, shard, staging)
+        keys = dataset.plan_keys(shard)
+        for index, key in zip(shard.indices, keys):
+            scene_index, view_index = divmod(index, self.recipe.views_per_scene)
             if staging.done(key):
                 _emit(progress, {"event": "sample", "key": key, "resumed": True})
                 continue
@@ -153,12 +151,6 @@ class Worker:
 
     def close(self) -> None:
         self.renderer.close()
-
-
-def describe_key(scene_index: int, view_index: int) -> str:
-    from .scene import sample_key
-
-    return sample_key(scene_index, view_index)
 
 
 def _emit(progress: Progress | None, event: dict) -> None:
@@ -257,7 +249,7 @@ def run(
 def _run_pool(recipe, out, renderer, workers, todo, on_event) -> None:
     ctx = mp.get_context("spawn")  # fork after bpy/OpenMP is unsafe; each worker imports bpy once
     queue = ctx.Manager().Queue()
-    threads = max(1, (os.cpu_count() or 1) // workers)
+    threads = recipe.render.threads or max(1, (os.cpu_count() or 1) // workers)
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
                              initargs=(recipe.model_dump_json(), str(out), renderer, threads, queue)) as pool:
         pending = {pool.submit(_run_shard_in_worker, p) for p in todo}

@@ -61,16 +61,17 @@ def stable_rotation(mesh: trimesh.Trimesh, rng: np.random.Generator) -> np.ndarr
     return rotations[rng.choice(len(probs), p=probs)]
 
 
-def place_footprints(radii: list[float], rng: np.random.Generator, margin: float = 0.005,
-                     attempts: int = 200) -> list[np.ndarray | None]:
-    """Rejection-sample disjoint circle centres in a disc sized to the objects (None = no room)."""
+def place_footprints(radii: list[float], rng: np.random.Generator, table_half: float,
+                     margin: float = 0.005, attempts: int = 200) -> list[np.ndarray | None]:
+    """Rejection-sample disjoint circle centres in a disc sized to the objects, each circle wholly
+    on the square table top of half-side `table_half` (None = no room)."""
     region = max(0.12, 1.6 * float(np.sqrt(np.sum(np.square(radii)))))
     placed: list[tuple[np.ndarray, float]] = []
     out: list[np.ndarray | None] = []
     for r in radii:
-        spot = None
-        for _ in range(attempts):
-            rho, ang = region * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
+        spot, reach = None, min(region, table_half - r - margin)
+        for _ in range(attempts if reach > 0 else 0):
+            rho, ang = reach * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
             p = np.array([rho * np.cos(ang), rho * np.sin(ang)])
             if all(np.linalg.norm(p - q) >= r + rq + margin for q, rq in placed):
                 spot = p

@@ -5,6 +5,7 @@ Every field is declared once here; docs/recipe-reference.md is generated from th
 
 from __future__ import annotations
 
+import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -48,8 +49,19 @@ def _check_range(value: tuple[float, float]) -> tuple[float, float]:
     return value
 
 
+def _bounded(lo: float | None, hi: float | None):
+    def check(value):
+        if (lo is not None and value[0] < lo) or (hi is not None and value[1] > hi):
+            raise ValueError(f"must lie in [{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]")
+        return value
+
+    return AfterValidator(check)
+
+
 Range = Annotated[tuple[float, float], BeforeValidator(_as_range), AfterValidator(_check_range)]
 IntRange = Annotated[tuple[int, int], BeforeValidator(_as_range), AfterValidator(_check_range)]
+NonNegRange = Annotated[Range, _bounded(0.0, None)]
+UnitRange = Annotated[Range, _bounded(0.0, 1.0)]
 RGB = tuple[
     Annotated[float, Field(ge=0, le=1)],
     Annotated[float, Field(ge=0, le=1)],
@@ -80,10 +92,10 @@ class CameraSettings(Strict):
     """Camera on a spherical cap around the object group, looking at it with jitter."""
 
     focal_mm: Range = Field((35.0, 35.0), description="lens focal length in mm")
-    sensor_width_mm: float = Field(36.0, gt=0, le=200, description="sensor width in mm (sensor fit AUTO)")
+    sensor_width_mm: float = Field(36.0, gt=0, le=200, description="sensor width in mm; Blender sensor fit AUTO maps it to the larger image side")
     distance: Range = Field((0.6, 1.0), description="distance from the look-at point in metres")
     elevation_deg: Range = Field((25.0, 60.0), description="elevation above the table plane in degrees")
-    azimuth_deg: Range = Field((0.0, 360.0), description="azimuth around the look-at point in degrees")
+    azimuth_deg: Annotated[Range, _bounded(-720.0, 720.0)] = Field((0.0, 360.0), description="azimuth around the look-at point in degrees")
     look_at_jitter: float = Field(0.02, ge=0, le=1, description="std-dev (m) of look-at point jitter")
 
     @field_validator("elevation_deg")
@@ -102,14 +114,14 @@ class CameraSettings(Strict):
 
 
 class TransparentClass(Strict):
-    """One family of transparent materials (glass, plastic, water...)."""
+    """One family of transparent materials of the vessel itself (glass, plastic...)."""
 
     weight: float = Field(1.0, gt=0, description="relative probability of this class")
     ior: Range = Field((1.45, 1.55), description="index of refraction")
     transmission: Range = Field((0.95, 1.0), description="Principled transmission weight")
     roughness: Range = Field((0.0, 0.05), description="surface roughness")
     tint_saturation: Range = Field((0.0, 0.25), description="saturation of the colour tint (0 = clear)")
-    absorption_density: Range = Field((0.0, 0.0), description="volume absorption density (1/m) using the tint colour")
+    absorption_density: Annotated[Range, _bounded(0.0, 1e4)] = Field((0.0, 0.0), description="volume absorption density (1/m) using the tint colour")
 
     @field_validator("ior")
     @classmethod
@@ -204,11 +216,11 @@ class OpaqueTarget(Strict):
 
 class Distractors(Strict):
     count: IntRange = Field((0, 2), description="opaque distractor primitives per scene")
-    size: Range = Field((0.03, 0.10), description="largest extent in metres")
+    size: Annotated[Range, _bounded(0.005, 2.0)] = Field((0.03, 0.10), description="largest extent in metres")
     shapes: list[Literal["box", "cylinder", "sphere", "cone", "torus"]] = Field(
         ["box", "cylinder", "sphere", "cone", "torus"], description="primitive shapes"
     )
-    roughness: Range = Field((0.2, 0.9), description="roughness of their diffuse/glossy materials")
+    roughness: UnitRange = Field((0.2, 0.9), description="roughness of their diffuse/glossy materials")
     metallic_probability: float = Field(0.2, ge=0, le=1, description="probability a distractor is metallic")
 
     @field_validator("count")
@@ -220,11 +232,11 @@ class Distractors(Strict):
 
 
 class Table(Strict):
-    size: Range = Field((1.2, 2.0), description="side length of the square table top in metres")
+    size: Annotated[Range, _bounded(0.3, 20.0)] = Field((1.2, 2.0), description="side length of the square table top in metres")
     textures: list[Literal["plain", "checker", "noise", "wood", "marble", "tiles"]] = Field(
         ["plain", "checker", "noise", "wood", "marble", "tiles"], description="procedural table textures"
     )
-    roughness: Range = Field((0.3, 0.9), description="table roughness")
+    roughness: UnitRange = Field((0.3, 0.9), description="table roughness")
 
     @field_validator("textures")
     @classmethod
@@ -241,8 +253,8 @@ class Environment(Strict):
     procedural_weight: float = Field(1.0, ge=0, description="relative weight of procedural HDRs synthesized here")
     folder_weight: float = Field(1.0, ge=0, description="relative weight of the user folders' .hdr/.exr files")
     folders: list[Path] = Field([], description="folders of user .hdr/.exr equirectangular maps, relative to the recipe")
-    strength: Range = Field((0.7, 1.5), description="background strength multiplier")
-    rotation_deg: Range = Field((0.0, 360.0), description="rotation about the world Z axis in degrees")
+    strength: Annotated[Range, _bounded(0.0, 1000.0)] = Field((0.7, 1.5), description="background strength multiplier")
+    rotation_deg: Annotated[Range, _bounded(-720.0, 720.0)] = Field((0.0, 360.0), description="rotation about the world Z axis in degrees")
 
     @model_validator(mode="after")
     def _some_source(self):
@@ -288,6 +300,9 @@ class Recipe(Strict):
         return _validate(data, "<overrides>", base_dir=None)
 
 
+_ASSET_EXTENSIONS = {"transparent": (".obj", ".ply", ".stl", ".glb", ".gltf"), "environment": (".hdr", ".exr")}
+
+
 def _resolve_paths(recipe: Recipe, base_dir: Path | None) -> list[tuple[str, Any, str]]:
     """Make recipe-relative folders absolute; report missing ones."""
     problems = []
@@ -298,6 +313,9 @@ def _resolve_paths(recipe: Recipe, base_dir: Path | None) -> list[tuple[str, Any
             path = folder if folder.is_absolute() or base_dir is None else (base_dir / folder)
             if not path.is_dir():
                 problems.append((f"{section}.{attr}.{i}", str(folder), "an existing folder"))
+            elif not any(p.suffix.lower() in _ASSET_EXTENSIONS[section] for p in path.rglob("*")):
+                problems.append((f"{section}.{attr}.{i}", str(folder),
+                                 f"a folder holding {'/'.join(_ASSET_EXTENSIONS[section])} files"))
             resolved.append(path.resolve())
         object.__setattr__(model, attr, resolved)
     return problems
@@ -325,13 +343,26 @@ def _validate(data: Any, source: str, base_dir: Path | None) -> Recipe:
 
 
 def _model_at(loc: tuple) -> type[BaseModel] | None:
+    """The model class at an error location (descending through dict[str, Model] fields)."""
     model: Any = Recipe
-    for part in loc:
-        field = model.model_fields.get(part) if isinstance(part, str) else None
-        if field is None or not (isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel)):
-            return None if field is None else model
-        model = field.annotation
+    parts = list(loc)
+    while parts:
+        field = model.model_fields.get(parts.pop(0)) if isinstance(model, type) else None
+        if field is None:
+            return None
+        annotation = field.annotation
+        args = typing.get_args(annotation)
+        if typing.get_origin(annotation) is dict and args and _is_model(args[1]) and parts:
+            parts.pop(0)  # the dict key, e.g. a material class name
+            annotation = args[1]
+        if not _is_model(annotation):
+            return None
+        model = annotation
     return model
+
+
+def _is_model(annotation) -> bool:
+    return isinstance(annotation, type) and issubclass(annotation, BaseModel)
 
 
 def load_recipe(path: str | Path) -> Recipe:
@@ -343,7 +374,7 @@ def load_recipe(path: str | Path) -> Recipe:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as err:
         raise RecipeError(str(path), [("<yaml>", str(err).splitlines()[0], "valid YAML")]) from None
-    return _validate(data or {}, str(path), base_dir=path.parent)
+    return _validate({} if data is None else data, str(path), base_dir=path.parent)
 
 
 def recipe_from_dict(data: dict, base_dir: Path | None = None) -> Recipe:

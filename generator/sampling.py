@@ -199,7 +199,9 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
 
     posed = [placement.pose_footprint(np.asarray(c[0].vertices), placement.yaw(rng.uniform(0, 2 * np.pi)) @ c[6])
              for c in candidates]
-    spots = placement.place_footprints([p.radius for p in posed], rng)
+    table_mesh, table_material = _table(recipe, rng)
+    table_half = float(table_mesh.extents[0]) / 2
+    spots = placement.place_footprints([p.radius for p in posed], rng, table_half)
     objects, corners = [], []
     for (mesh, face_part, parts, category, source, materials, _), pose, xy in zip(candidates, posed, spots):
         if xy is None:
@@ -210,8 +212,7 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
             id=len(objects) + 1, name=f"{category}_{len(objects) + 1}", category=category,
             transparent=any(mat.transparent for mat in materials), mesh=store.mesh(mesh, face_part),
             object_to_world=m.tolist(), parts=parts, materials=materials, source=source))
-        corners.append(trimesh.transform_points(mesh.bounds, m))
-    table_mesh, table_material = _table(recipe, rng)
+        corners.append(trimesh.transform_points(mesh.vertices, m))
     objects.append(SceneObject(
         id=len(objects) + 1, name="table", category="table", transparent=False,
         mesh=store.mesh(table_mesh, np.zeros(len(table_mesh.faces), np.uint8)),

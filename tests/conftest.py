@@ -1,0 +1,80 @@
+"""Shared fixtures. Render fixtures use the real bpy / Cycles at tiny sizes, rendered once per session."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from generator import dataset
+from generator.exr import read_exr_bytes
+from generator.recipe import recipe_from_dict
+
+TINY = {
+    "name": "tiny",
+    "seed": 7,
+    "samples": 3,
+    "views_per_scene": 2,
+    "samples_per_shard": 2,
+    "render": {"width": 96, "height": 72, "samples": 4},
+    "camera": {"distance": [0.45, 0.6], "elevation_deg": [30, 55], "focal_mm": [30, 35]},
+    "transparent": {"count": [2, 3], "decorations": {"cap": 0.8, "label": 0.8, "block": 0.8}},
+    "distractors": {"count": [1, 2]},
+}
+
+
+def tiny_recipe(**overrides):
+    data = json.loads(json.dumps(TINY))
+    for key, value in overrides.items():
+        if isinstance(value, dict):
+            data.setdefault(key, {}).update(value)
+        else:
+            data[key] = value
+    return recipe_from_dict(data)
+
+
+@pytest.fixture(scope="session")
+def rendered(tmp_path_factory):
+    """A tiny dataset rendered with the real pipeline: (recipe, folder, decoded samples)."""
+    from generator.pipeline import run
+
+    recipe = tiny_recipe()
+    out = tmp_path_factory.mktemp("rendered")
+    summary = run(recipe, out)
+    assert summary.failed == 0, summary.failures
+    return recipe, out, [decode(s) for s in dataset.read_samples(out)]
+
+
+def decode(sample: dict) -> dict:
+    """Raw webdataset sample -> numpy arrays and parsed meta."""
+    out = {"__key__": sample["__key__"], "meta": json.loads(sample["meta.json"])}
+    for name in ("transparent", "opaque", "mask_obj", "mask_tr"):
+        if f"{name}.png" in sample:
+            out[name] = dataset.decode_png(sample[f"{name}.png"])
+    if "depth.exr" in sample:
+        out["depth"] = read_exr_bytes(sample["depth.exr"])["Z"]
+    if "normal.exr" in sample:
+        n = read_exr_bytes(sample["normal.exr"])
+        out["normal"] = np.stack([n[c] for c in "XYZ"], axis=-1)
+    return out
+
+
+def load_world_meshes(root: Path, meta: dict):
+    """Independent reference: the stored meshes posed by object_to_world, merged into one trimesh,
+    with per-face object id and transparent flag."""
+    import trimesh
+
+    from generator.meshes import load_ply
+
+    meshes, ids, transparent = [], [], []
+    for obj in meta["objects"]:
+        v, f, part = load_ply(Path(root) / obj["mesh"])
+        m = trimesh.Trimesh(v.astype(np.float64), f, process=False)
+        m.apply_transform(np.array(obj["object_to_world"]))
+        meshes.append(m)
+        ids.append(np.full(len(f), obj["id"]))
+        flags = np.array([mat["transparent"] for mat in obj["materials"]])
+        transparent.append(flags[part])
+    return trimesh.util.concatenate(meshes), np.concatenate(ids), np.concatenate(transparent)
