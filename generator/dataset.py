@@ -154,8 +154,11 @@ def write_shard(root: Path, plan: ShardPlan, samples: list[dict], failures: list
         writer.close()
     digest = sha256_file(tmp)
     os.replace(tmp, final)
+    dropped = sorted({d for s in samples if "meta.json" in s
+                      for d in json.loads(s["meta.json"]).get("scene", {}).get("dropped", [])})
     record = {"name": final.name, "path": f"shards/{final.name}", "count": len(samples), "sha256": digest,
-              "bytes": final.stat().st_size, "keys": [s["__key__"] for s in samples], "failures": failures}
+              "bytes": final.stat().st_size, "keys": [s["__key__"] for s in samples], "failures": failures,
+              "dropped": dropped}
     _write_json_atomic(Path(root) / STATE / "shards" / f"{plan.name}.json", record)
     return record
 
@@ -243,6 +246,8 @@ def write_manifest(root: Path, recipe: Recipe, plans: list[ShardPlan], extra: di
         "complete": len(done) == len(plans),
         "shards": [{k: r[k] for k in ("name", "path", "count", "sha256", "bytes", "keys")} for r in done],
         "failures": [f for r in done for f in r["failures"]],
+        # objects left out of scenes: broken user meshes (with their path) or no room on the table
+        "dropped": sorted({d for r in done for d in r.get("dropped", [])}),
         **(extra or {}),
     }
     _write_json_atomic(Path(root) / "manifest.json", manifest)

@@ -39,6 +39,10 @@ def _bounds(metadata) -> list[str]:
         for cls, attr, op in ((at.Ge, "ge", ">="), (at.Gt, "gt", ">"), (at.Le, "le", "<="), (at.Lt, "lt", "<")):
             if isinstance(m, cls):
                 out.append(f"{op} {_num(getattr(m, attr))}")
+        limits = getattr(getattr(m, "func", None), "limits", None)  # recipe._bounded ranges
+        if limits is not None:
+            lo, hi = limits
+            out.append(f"within [{_num(lo) if lo is not None else '-inf'}, {_num(hi) if hi is not None else 'inf'}]")
         pattern = getattr(m, "pattern", None)
         if isinstance(pattern, str):
             out.append(f"matches `{pattern}`")

@@ -55,6 +55,7 @@ def _bounded(lo: float | None, hi: float | None):
             raise ValueError(f"must lie in [{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]")
         return value
 
+    check.limits = (lo, hi)  # read by docgen
     return AfterValidator(check)
 
 

@@ -205,7 +205,7 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
     objects, corners = [], []
     for (mesh, face_part, parts, category, source, materials, _), pose, xy in zip(candidates, posed, spots):
         if xy is None:
-            dropped.append(f"{category}: no free spot on the table")
+            dropped.append(f"scene {scene_index}: {category}: no free spot on the table")
             continue
         m = placement.object_to_world(pose, xy)
         objects.append(SceneObject(

@@ -59,22 +59,3 @@ def decode(sample: dict) -> dict:
         n = read_exr_bytes(sample["normal.exr"])
         out["normal"] = np.stack([n[c] for c in "XYZ"], axis=-1)
     return out
-
-
-def load_world_meshes(root: Path, meta: dict):
-    """Independent reference: the stored meshes posed by object_to_world, merged into one trimesh,
-    with per-face object id and transparent flag."""
-    import trimesh
-
-    from generator.meshes import load_ply
-
-    meshes, ids, transparent = [], [], []
-    for obj in meta["objects"]:
-        v, f, part = load_ply(Path(root) / obj["mesh"])
-        m = trimesh.Trimesh(v.astype(np.float64), f, process=False)
-        m.apply_transform(np.array(obj["object_to_world"]))
-        meshes.append(m)
-        ids.append(np.full(len(f), obj["id"]))
-        flags = np.array([mat["transparent"] for mat in obj["materials"]])
-        transparent.append(flags[part])
-    return trimesh.util.concatenate(meshes), np.concatenate(ids), np.concatenate(transparent)

@@ -7,32 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from generator.camera import pixel_rays
-
-from conftest import load_world_meshes
+from raycast import cast as ray_cast
 
 pytestmark = pytest.mark.render
-
-
-def ray_cast(root: Path, meta: dict):
-    """Per-pixel (z-depth, object id, transparent flag, camera-frame face normal) of the first hit."""
-    import trimesh
-
-    mesh, face_ids, face_transparent = load_world_meshes(root, meta)
-    K, c2w = np.array(meta["K"]), np.array(meta["cam_to_world"])
-    w, h = meta["width"], meta["height"]
-    origins, dirs, _ = pixel_rays(K, c2w, w, h)
-    hits, index_ray, index_tri = trimesh.ray.ray_pyembree.RayMeshIntersector(mesh).intersects_location(
-        origins, dirs, multiple_hits=False)
-    depth, ids = np.zeros(w * h), np.zeros(w * h, int)
-    transparent, normal = np.zeros(w * h, bool), np.zeros((w * h, 3))
-    depth[index_ray] = (hits - c2w[:3, 3]) @ c2w[:3, 2]  # z along the optical axis
-    ids[index_ray] = face_ids[index_tri]
-    transparent[index_ray] = face_transparent[index_tri]
-    n_cam = mesh.face_normals[index_tri] @ c2w[:3, :3]
-    n_cam *= -np.sign(np.sum(n_cam * (dirs[index_ray] @ c2w[:3, :3]), axis=1, keepdims=True))  # face the camera
-    normal[index_ray] = n_cam
-    return depth.reshape(h, w), ids.reshape(h, w), transparent.reshape(h, w), normal.reshape(h, w, 3)
 
 
 @pytest.fixture(scope="module")

@@ -19,6 +19,10 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
+if "embreex" in sys.modules:  # both ship libembree4.so.4; bpy needs its own, newer one loaded first
+    raise ImportError("bpy cannot load after embreex (trimesh's optional Embree backend): "
+                      "uninstall embreex (`pip uninstall embreex`) or import bpy before trimesh")
+
 import bpy
 import numpy as np
 

@@ -1,0 +1,84 @@
+"""An independent ray caster for checking renders: float64 Moller-Trumbore in numpy.
+
+It shares nothing with the renderers: it reads the stored PLY meshes, poses them with
+object_to_world and shoots one ray per pixel centre from K and cam_to_world.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from generator.camera import pixel_rays, project
+from generator.meshes import load_ply
+
+
+def intersect(origin: np.ndarray, dirs: np.ndarray, tri: np.ndarray, budget: int = 1 << 21):
+    """Nearest hit t (inf if none) and triangle index of rays origin + t*dirs against tri (T,3,3)."""
+    t_best, i_best = np.full(len(dirs), np.inf), np.full(len(dirs), -1)
+    v0, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    s = origin - v0  # the rays share one origin: s and q are per triangle
+    q = np.cross(s, e1)
+    t_num = np.einsum("tk,tk->t", e2, q)
+    step = max(1, budget // max(1, len(tri)))
+    for a in range(0, len(dirs), step):
+        d = dirs[a:a + step]
+        p = np.cross(d[:, None, :], e2[None])
+        det = np.einsum("rtk,tk->rt", p, e1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / det
+            u = np.einsum("tk,rtk->rt", s, p) * inv
+            v = (d @ q.T) * inv
+            t = t_num[None] * inv
+        t = np.where((np.abs(det) > 1e-15) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9), t, np.inf)
+        j = np.argmin(t, axis=1)
+        tj = t[np.arange(len(j)), j]
+        better = tj < t_best[a:a + step]
+        t_best[a:a + step][better] = tj[better]
+        i_best[a:a + step][better] = j[better]
+    return t_best, i_best
+
+
+def cast(root: Path, meta: dict):
+    """Per-pixel (z-depth, object id, transparent flag, camera-frame face normal) of the first hit."""
+    K, c2w = np.array(meta["K"]), np.array(meta["cam_to_world"])
+    w, h = meta["width"], meta["height"]
+    origins, dirs, _ = pixel_rays(K, c2w, w, h)  # dirs scaled so that camera z = 1: t is z-depth
+    eye = c2w[:3, 3]
+    depth, ids = np.full(w * h, np.inf), np.zeros(w * h, int)
+    transparent, normal = np.zeros(w * h, bool), np.zeros((w * h, 3))
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    u, v = u.ravel(), v.ravel()
+    for obj in meta["objects"]:
+        verts, faces, part = load_ply(Path(root) / obj["mesh"])
+        m = np.array(obj["object_to_world"])
+        world = verts.astype(np.float64) @ m[:3, :3].T + m[:3, 3]
+        rays = _rays_near(K, c2w, world, u, v)
+        if not len(rays):
+            continue
+        tri = world[faces]
+        t, j = intersect(eye, dirs[rays], tri)
+        closer = t < depth[rays]
+        hit = rays[closer]
+        depth[hit] = t[closer]
+        ids[hit] = obj["id"]
+        flags = np.array([mat["transparent"] for mat in obj["materials"]])
+        transparent[hit] = flags[part[j[closer]]]
+        n = np.cross(tri[j[closer], 1] - tri[j[closer], 0], tri[j[closer], 2] - tri[j[closer], 0])
+        n = (n / np.linalg.norm(n, axis=1, keepdims=True)) @ c2w[:3, :3]
+        n *= -np.sign(np.sum(n * (dirs[hit] @ c2w[:3, :3]), axis=1, keepdims=True))  # face the camera
+        normal[hit] = n
+    depth[~np.isfinite(depth)] = 0
+    return depth.reshape(h, w), ids.reshape(h, w), transparent.reshape(h, w), normal.reshape(h, w, 3)
+
+
+def _rays_near(K, c2w, world, u, v, pad=2):
+    """Pixels inside the projected bounding box of an object (all pixels if it straddles the camera)."""
+    lo, hi = world.min(0), world.max(0)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    uv, z = project(K, c2w, corners)
+    if np.any(z <= 1e-6):
+        return np.arange(len(u))
+    (u0, v0), (u1, v1) = uv.min(0) - pad, uv.max(0) + pad
+    return np.flatnonzero((u >= u0) & (u <= u1) & (v >= v0) & (v <= v1))
