@@ -26,6 +26,27 @@ _HEADER = (
 )
 
 
+def _import_pymeshlab():
+    """Import pymeshlab so that bpy still loads afterwards in the same process.
+
+    pymeshlab and bpy both ship a libembree4.so.4; whichever loads first wins the soname, and
+    bpy needs its newer build (else: "undefined symbol: rtcGetSceneTraversable"). Loading bpy's
+    copy first (the library only, not bpy) serves both.
+    """
+    import ctypes
+    import importlib.util
+
+    spec = importlib.util.find_spec("bpy")
+    for root in (spec.submodule_search_locations or []) if spec else []:
+        embree = Path(root) / "lib" / "libembree4.so.4"
+        if embree.exists():
+            ctypes.CDLL(str(embree))
+            break
+    import pymeshlab
+
+    return pymeshlab
+
+
 class MeshError(Exception):
     """A mesh file could not be read or used; the message names the path and the reason."""
 
@@ -149,7 +170,7 @@ def _read_any(path: Path) -> trimesh.Trimesh:
 
 def _clean(path: Path, mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
     """pymeshlab clean-up: merge/dedupe, drop null faces, orient coherently."""
-    import pymeshlab  # local: heavy import only needed for user meshes
+    pymeshlab = _import_pymeshlab()
 
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(mesh.vertices, np.float64),

@@ -76,3 +76,15 @@ def test_description_is_deterministic_with_user_assets(tmp_path):
 def test_folder_hdris_listing(tmp_path):
     _, sky = user_recipe(tmp_path)
     assert environments.folder_hdris([sky.parent]) == (sky,)
+
+
+def test_bpy_loads_after_user_mesh_cleaning(tmp_path):
+    """pymeshlab and bpy ship different libembree4 builds; cleaning a mesh first must not break bpy."""
+    import subprocess
+    import sys
+
+    trimesh.creation.box().export(tmp_path / "box.stl")
+    code = ("from pathlib import Path; from generator.meshes import load_user_mesh; "
+            f"load_user_mesh(Path({str(tmp_path / 'box.stl')!r}), 0.1); import bpy; print(bpy.app.version_string)")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
