@@ -10,6 +10,12 @@ OUT    ?= data/quickstart
 setup: $(VENV)/.installed
 
 $(VENV)/.installed: pyproject.toml
+	@# Best effort: Mitsuba's fast LLVM variants need libLLVM >= 16; without it the scalar variant runs.
+	@if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null && ! ls /usr/lib/*/libLLVM-19.so* >/dev/null 2>&1; then \
+	  echo "installing libllvm19 (Mitsuba LLVM backend)"; \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libllvm19 >/dev/null) \
+	    || echo "libllvm19 not installed: Mitsuba will use its scalar variant"; \
+	fi
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e ".[test]"

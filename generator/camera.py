@@ -67,6 +67,15 @@ def from_blender_camera(matrix_world: np.ndarray) -> np.ndarray:
     return np.asarray(matrix_world) @ OPENCV_TO_BLENDER
 
 
+# Mitsuba's camera looks along its +Z with +X to the image left and +Y up.
+OPENCV_TO_MITSUBA = np.diag([-1.0, -1.0, 1.0, 1.0])
+
+
+def opencv_to_mitsuba(cam_to_world: np.ndarray) -> np.ndarray:
+    """Mitsuba sensor to_world from an OpenCV camera-to-world."""
+    return np.asarray(cam_to_world) @ OPENCV_TO_MITSUBA
+
+
 def project(K: np.ndarray, cam_to_world: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World points (N,3) -> pixel coordinates (N,2) and camera z-depth (N,)."""
     world_to_cam = np.linalg.inv(cam_to_world)

@@ -24,6 +24,7 @@ from rich.progress import (
 from rich.table import Table
 from rich.text import Text
 
+from .polarization import PolarizationUnavailable
 from .recipe import RecipeError, load_recipe
 
 console = Console(stderr=True)
@@ -56,6 +57,11 @@ def build_parser() -> argparse.ArgumentParser:
     validate.add_argument("--dry-run", type=int, default=1, metavar="N",
                           help="also sample the first N scene descriptions (no render)")
 
+    add = sub.add_parser("add", help="add modalities to an existing dataset from its stored scenes")
+    add.add_argument("dir", type=Path)
+    add.add_argument("--outputs", nargs="+", required=True, metavar="OUTPUT",
+                     help="modalities to add: stokes, plane_distance")
+
     info = sub.add_parser("info", help="summarize a dataset folder")
     info.add_argument("dir", type=Path)
     info.add_argument("--json", action="store_true", help="print machine-readable JSON")
@@ -68,8 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return {"run": cmd_run, "validate": cmd_validate, "info": cmd_info, "verify": cmd_verify}[args.command](args)
+        commands = {"run": cmd_run, "validate": cmd_validate, "add": cmd_add, "info": cmd_info, "verify": cmd_verify}
+        return commands[args.command](args)
     except RecipeError as err:
+        console.print(f"[red]{err}[/red]", highlight=False)
+        return 2
+    except PolarizationUnavailable as err:
         console.print(f"[red]{err}[/red]", highlight=False)
         return 2
     except KeyboardInterrupt:
@@ -94,9 +104,7 @@ def cmd_run(args) -> int:
                                               "both together, with 0 <= shard < num_shards")])
     if args.workers < 1:
         raise RecipeError("<command line>", [("--workers", args.workers, "an integer >= 1")])
-    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), RateColumn(),
-               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
-    with Progress(*columns, console=console, transient=False) as bar:
+    with _progress_bar("rendering") as bar:
         task = bar.add_task(f"rendering {recipe.name}", total=None)
 
         def on_event(event: dict) -> None:
@@ -121,6 +129,33 @@ def cmd_run(args) -> int:
     return 1 if summary.failures else 0
 
 
+def _progress_bar(description: str):
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), RateColumn(),
+               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
+    return Progress(*columns, console=console, transient=False)
+
+
+def cmd_add(args) -> int:
+    from .augment import add_outputs
+
+    with _progress_bar("adding") as bar:
+        task = bar.add_task(f"adding {', '.join(args.outputs)}", total=None)
+
+        def on_event(event: dict) -> None:
+            if event["event"] == "start":
+                bar.update(task, total=event["planned"], completed=0)
+            else:
+                bar.advance(task)
+
+        try:
+            manifest = add_outputs(args.dir, args.outputs, on_event)
+        except FileNotFoundError as err:
+            console.print(f"[red]{err}[/red]")
+            return 2
+    console.print(f"[green]done[/green]: {manifest['samples']} samples now have {', '.join(args.outputs)}")
+    return 0
+
+
 def cmd_validate(args) -> int:
     from .dataset import NamingStore
     from .sampling import describe, sample_scene
@@ -130,6 +165,11 @@ def cmd_validate(args) -> int:
     for scene_index in range(min(args.dry_run, recipe.samples)):
         build = sample_scene(recipe, scene_index, store)
         describe(recipe, build, 0)
+    from .pipeline import check_polarization
+
+    variant = check_polarization(recipe)
+    if variant:
+        console.print(f"polarization: Mitsuba variant {variant}")
     console.print(f"[green]ok[/green]: {args.recipe} is a valid recipe "
                   f"({recipe.samples} samples, {recipe.views_per_scene} views/scene, "
                   f"{recipe.render.width}x{recipe.render.height}, outputs {', '.join(recipe.outputs)})")

@@ -35,13 +35,22 @@ STATE = ".opacify"
 TAR_MTIME = 0  # reproducible tar files
 
 
-def member_names(recipe: Recipe) -> list[str]:
-    """Members every sample of this recipe must have."""
-    ext = {"transparent": "png", "opaque": "png", "mask_obj": "png", "mask_tr": "png",
-           "depth": "exr", "normal": "exr"}
-    names = [f"{o}.{ext[o]}" for o in recipe.outputs] + ["meta.json"]
+OUTPUT_MEMBERS = {
+    "transparent": ["transparent.png"], "opaque": ["opaque.png"], "mask_obj": ["mask_obj.png"],
+    "mask_tr": ["mask_tr.png"], "depth": ["depth.exr"], "normal": ["normal.exr"],
+    "stokes": ["stokes.exr", "polarizers.exr", "dolp.exr", "aolp.exr"],
+    "plane_distance": ["plane_distance.exr"],
+}
+
+
+def member_names(recipe: Recipe, outputs=None) -> list[str]:
+    """Members every sample of this recipe must have (of `outputs`, default all the recipe's)."""
+    outputs = recipe.outputs if outputs is None else outputs
+    names = [m for o in outputs for m in OUTPUT_MEMBERS[o]] + ["meta.json"]
     if recipe.render.linear_exr:
-        names += [f"{o}.exr" for o in ("transparent", "opaque") if o in recipe.outputs]
+        names += [f"{o}.exr" for o in ("transparent", "opaque") if o in outputs]
+    if "stokes" in outputs and recipe.polarization.mosaic:
+        names.append("pol_raw.exr")
     return sorted(names)
 
 

@@ -100,6 +100,40 @@ def _read_header(path: Path, raw: bytes) -> tuple[list[str], int]:
     return raw[:end].decode("ascii", "replace").splitlines(), nl + 1
 
 
+SMOOTH_ANGLE_DEG = 35.0  # the Cycles adapter's auto-smooth angle: smooth walls, sharp rims and box edges
+
+
+def part_ply(path: Path, part: int, folder: Path) -> Path | None:
+    """A PLY of one part's faces of a stored mesh, with vertex normals smoothed like the Cycles
+    adapter's (split at edges sharper than SMOOTH_ANGLE_DEG); vertex positions keep their float32
+    values. Content-named in `folder`; None if the part has no faces. Renderers that take one
+    material per shape (Mitsuba) load these."""
+    vertices, faces, face_part = load_ply(path)
+    if not np.any(face_part == part):
+        return None
+    mesh = trimesh.Trimesh(vertices.astype(np.float64), faces, process=False)
+    shaded = trimesh.graph.smooth_shade(mesh, angle=np.radians(SMOOTH_ANGLE_DEG), facet_minarea=None)
+    sub = shaded.faces[face_part == part]
+    used, inverse = np.unique(sub, return_inverse=True)
+    vert = np.empty(len(used), np.dtype([(c, "<f4") for c in ("x", "y", "z", "nx", "ny", "nz")]))
+    for i, c in enumerate("xyz"):
+        vert[c] = shaded.vertices[used, i]
+        vert["n" + c] = shaded.vertex_normals[used, i]
+    face = np.empty(len(sub), np.dtype([("n", "u1"), ("v", "<i4", (3,))]))
+    face["n"], face["v"] = 3, inverse.reshape(-1, 3)
+    header = ("ply\nformat binary_little_endian 1.0\n"
+              f"element vertex {len(vert)}\n" + "".join(f"property float {c}\n" for c in vert.dtype.names)
+              + f"element face {len(face)}\nproperty list uchar int vertex_indices\nend_header\n")
+    data = header.encode() + vert.tobytes() + face.tobytes()
+    out = Path(folder) / (hashlib.sha256(data).hexdigest()[:16] + ".ply")
+    if not out.exists():
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(out.name + ".tmp")
+        tmp.write_bytes(data)
+        os.replace(tmp, out)
+    return out
+
+
 def load_ply(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Read a PLY -> (vertices float32 (N,3), faces int32 (M,3), face_part uint8 (M,)).
 

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 from . import dataset, labels
 from .dataset import DatasetStore, ShardPlan, Staging
 from .exr import exr_bytes
@@ -48,12 +50,33 @@ def make_renderer(name: str, root: Path, threads: int, device: str):
     raise ValueError(f"unknown renderer {name!r}; allowed: cycles")
 
 
-def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict) -> dict[str, bytes]:
+CYCLES_MEMBERS = {"transparent.png", "opaque.png", "mask_obj.png", "mask_tr.png", "depth.exr", "normal.exr",
+                  "transparent.exr", "opaque.exr", "plane_distance.exr"}
+
+
+def make_polarizer(recipe: Recipe, root: Path):
+    """The Mitsuba adapter for `stokes` (imported only when asked for)."""
+    from .renderers.mitsuba_stokes import MitsubaRenderer
+
+    p = recipe.polarization
+    return MitsubaRenderer(root, spectral=p.spectral, spp=p.samples, max_depth=p.max_depth,
+                           device=recipe.render.device, preference=p.variant)
+
+
+def check_polarization(recipe: Recipe) -> str | None:
+    """Fail before any render when `stokes` is asked for and no polarized variant loads."""
+    if "stokes" not in recipe.outputs:
+        return None
+    from .renderers.mitsuba_stokes import choose_variant
+
+    return choose_variant(recipe.polarization.spectral, recipe.render.device, recipe.polarization.variant)
+
+
+def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict, polar=None) -> dict[str, bytes]:
     """The WebDataset members of one sample (adds encode_s to `timings` before meta.json is written)."""
     t0 = time.perf_counter()
     lab = labels.make_labels(raw, desc.camera.cam_to_world)
-    ids = [o.id for o in desc.objects]
-    visible = labels.visible_pixels(lab["mask_obj"], ids)
+    visible = labels.visible_pixels(lab["mask_obj"], [o.id for o in desc.objects])
     images = {
         "transparent.png": lambda: dataset.encode_png(labels.srgb8(raw.transparent)),
         "opaque.png": lambda: dataset.encode_png(labels.srgb8(raw.opaque)),
@@ -63,12 +86,55 @@ def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict)
         "normal.exr": lambda: exr_bytes({c: lab["normal"][..., i] for i, c in enumerate("XYZ")}),
         "transparent.exr": lambda: exr_bytes({"RGB": raw.transparent}),
         "opaque.exr": lambda: exr_bytes({"RGB": raw.opaque}),
+        "plane_distance.exr": lambda: plane_distance_member(desc, lab["depth"], lab["normal"]),
     }
-    wanted = [m for m in dataset.member_names(recipe) if m != "meta.json"]
+    wanted = [m for m in dataset.member_names(recipe) if m in CYCLES_MEMBERS]
     members = {name: images[name]() for name in wanted}
+    meta = sample_meta(desc, visible, timings, renderer_info)
+    if polar is not None:
+        polar_members, meta["polarization"] = stokes_members(recipe, polar)
+        members.update(polar_members)
     timings["encode_s"] = time.perf_counter() - t0
-    members["meta.json"] = json.dumps(sample_meta(desc, visible, timings, renderer_info), indent=1).encode()
+    members["meta.json"] = json.dumps(meta, indent=1).encode()
     return members
+
+
+def plane_distance_member(desc, depth, normal) -> bytes:
+    """Seed 002 Eq. (7): D(p) = depth(p) * (N(p) . K^-1 p~), so depth = D / (N . K^-1 p~)."""
+    from .polarization import plane_distance
+
+    return exr_bytes({"D": plane_distance(depth, normal, desc.camera.K)})
+
+
+def stokes_members(recipe: Recipe, polar) -> tuple[dict[str, bytes], dict]:
+    """stokes/polarizers/dolp/aolp EXRs of a Mitsuba render, and its meta.json entry."""
+    from . import polarization as pol
+
+    s = [polar.stokes[:, :, i] for i in range(4)]  # (H, W) mono or (H, W, 3) colour
+    suffix = [""] if s[0].ndim == 2 else [".R", ".G", ".B"]
+
+    def channels(prefix_arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        out = {}
+        for name, a in prefix_arrays.items():
+            for i, sfx in enumerate(suffix):
+                out[name + sfx] = a if a.ndim == 2 else a[..., i]
+        return out
+
+    polarizers = pol.polarizer_images(*s[:3])
+    members = {
+        "stokes.exr": exr_bytes(channels({f"S{i}": s[i] for i in range(4)})),
+        "polarizers.exr": exr_bytes(channels(polarizers)),
+        "dolp.exr": exr_bytes(channels({"DoLP": pol.dolp(*s[:3])})),
+        "aolp.exr": exr_bytes(channels({"AoLP": pol.aolp(s[1], s[2])})),
+    }
+    if recipe.polarization.mosaic:
+        members["pol_raw.exr"] = exr_bytes(channels({"raw": pol.mosaic(polarizers)}))
+    meta = {
+        "renderer": "mitsuba", "variant": polar.variant, "spectral": recipe.polarization.spectral,
+        "samples": recipe.polarization.samples, "max_depth": recipe.polarization.max_depth,
+        "aolp_convention": pol.AOLP_CONVENTION, "fallbacks": polar.fallbacks, "seconds": polar.seconds,
+    }
+    return members, meta
 
 
 def sample_meta(desc, visible: dict[int, int], timings: dict, renderer_info: dict) -> dict:
@@ -101,6 +167,7 @@ class Worker:
         self.store = DatasetStore(self.root)
         self.renderer = make_renderer(renderer, self.root, threads or recipe.render.threads, recipe.render.device)
         self.renderer_info = {"renderer": renderer, "device_used": getattr(self.renderer, "device_used", "cpu")}
+        self.polarizer = make_polarizer(recipe, self.root) if "stokes" in recipe.outputs else None
         self._build: SceneBuild | None = None
 
     def scene(self, scene_index: int) -> SceneBuild:
@@ -114,8 +181,10 @@ class Worker:
         t1 = time.perf_counter()
         raw = self.renderer.render(desc)
         t2 = time.perf_counter()
-        timings = {"sample_s": t1 - t0, **raw.timings, "render_s": t2 - t1}
-        members = encode_sample(self.recipe, desc, raw, timings, self.renderer_info)
+        polar = self.polarizer.render(desc) if self.polarizer is not None else None
+        t3 = time.perf_counter()
+        timings = {"sample_s": t1 - t0, **raw.timings, "render_s": t2 - t1, "mitsuba_s": t3 - t2}
+        members = encode_sample(self.recipe, desc, raw, timings, self.renderer_info, polar)
         return desc.key, members
 
     def run_shard(self, shard: ShardPlan, progress: Progress | None = None) -> dict:
@@ -151,6 +220,8 @@ class Worker:
 
     def close(self) -> None:
         self.renderer.close()
+        if self.polarizer is not None:
+            self.polarizer.close()
 
 
 def _emit(progress: Progress | None, event: dict) -> None:
@@ -214,6 +285,7 @@ def run(
     """Render every planned sample not yet in `out`; returns what happened."""
     out = Path(out)
     t0 = time.perf_counter()
+    check_polarization(recipe)
     prepare_output(recipe, out, overwrite)
     plans = dataset.shard_plans(recipe)
     mine = dataset.select_shards(plans, shard, num_shards)

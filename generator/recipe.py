@@ -215,12 +215,15 @@ class OpaqueTarget(Strict):
     roughness: float = Field(0.25, ge=0, le=1, description="metal roughness")
 
 
+PRIMITIVES = ("box", "cylinder", "sphere", "cone", "torus")
+
+
 class Distractors(Strict):
     count: IntRange = Field((0, 2), description="opaque distractor primitives per scene")
     size: Annotated[Range, _bounded(0.005, 2.0)] = Field((0.03, 0.10), description="largest extent in metres")
-    shapes: list[Literal["box", "cylinder", "sphere", "cone", "torus"]] = Field(
-        ["box", "cylinder", "sphere", "cone", "torus"], description="primitive shapes"
-    )
+    shapes: list[Literal[PRIMITIVES + VESSEL_KINDS]] = Field(
+        ["box", "cylinder", "sphere", "cone", "torus"],
+        description="primitive shapes, or vessel kinds for opaque (e.g. painted plastic) vessels")
     roughness: UnitRange = Field((0.2, 0.9), description="roughness of their diffuse/glossy materials")
     metallic_probability: float = Field(0.2, ge=0, le=1, description="probability a distractor is metallic")
 
@@ -265,7 +268,19 @@ class Environment(Strict):
         return self
 
 
-OUTPUTS = ("transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal")
+class Polarization(Strict):
+    """Mitsuba 3 polarized renders of the same scene (when `outputs` has `stokes`)."""
+
+    spectral: bool = Field(False, description="colour (RGB) Stokes images; false = monochrome polarization camera")
+    samples: int = Field(64, ge=1, le=65536, description="Mitsuba samples per pixel")
+    max_depth: int = Field(12, ge=1, le=1024, description="path length (glass needs many bounces)")
+    variant: Literal["auto", "llvm", "scalar", "cuda"] = Field(
+        "auto", description="Mitsuba backend: auto = cuda (device gpu) > llvm (libLLVM >= 16) > scalar")
+    mosaic: bool = Field(False, description="also store `pol_raw.exr`, the 2x2 polarizer-array sensor frame")
+
+
+OUTPUTS = ("transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "stokes", "plane_distance")
+DEFAULT_OUTPUTS = OUTPUTS[:6]
 
 
 class Recipe(Strict):
@@ -277,7 +292,9 @@ class Recipe(Strict):
     views_per_scene: int = Field(1, ge=1, le=1000, description="camera views rendered from each built scene")
     samples_per_shard: int = Field(100, ge=1, le=1_000_000, description="samples per WebDataset shard")
     split: str = Field("train", pattern=r"^[A-Za-z0-9_]+$", description="split name used in shard names")
-    outputs: list[Literal[OUTPUTS]] = Field(list(OUTPUTS), description=f"members written per sample, from {list(OUTPUTS)}")
+    outputs: list[Literal[OUTPUTS]] = Field(
+        list(DEFAULT_OUTPUTS), description=f"modalities written per sample, from {list(OUTPUTS)} "
+        "(stokes = Mitsuba polarization; plane_distance = seed 002 Eq. 7 distance map)")
     retries: int = Field(2, ge=0, le=100, description="re-tries of a failing sample before it is recorded as failed")
     render: RenderSettings = RenderSettings()
     camera: CameraSettings = CameraSettings()
@@ -286,6 +303,7 @@ class Recipe(Strict):
     distractors: Distractors = Distractors()
     table: Table = Table()
     environment: Environment = Environment()
+    polarization: Polarization = Polarization()
 
     @field_validator("outputs")
     @classmethod

@@ -30,7 +30,7 @@ from .scene import (
     Texture,
     sample_key,
 )
-from .vessels import make_vessel
+from .vessels import VESSEL_KINDS, make_vessel
 
 
 LYING_KINDS = ("bottle", "beaker", "vase", "jar", "flask")  # kinds that plausibly rest on their side
@@ -121,7 +121,9 @@ def _transparent_object(recipe: Recipe, rng, user_files: list[Path]):
 def _distractor(recipe: Recipe, rng):
     d = recipe.distractors
     shape, size = _pick(rng, d.shapes), _u(rng, d.size)
-    if shape == "box":
+    if shape in VESSEL_KINDS:  # an opaque vessel, e.g. the seed's opaque plastic bottles
+        mesh = make_vessel(shape, rng, height=size, wall_thickness=0.003).mesh
+    elif shape == "box":
         mesh = trimesh.creation.box(extents=size * rng.uniform(0.4, 1.0, 3))
     elif shape == "cylinder":
         mesh = trimesh.creation.cylinder(radius=size * rng.uniform(0.2, 0.5), height=size, sections=48)

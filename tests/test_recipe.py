@@ -9,6 +9,7 @@ import yaml
 
 from generator import cli
 from generator.recipe import (
+    DEFAULT_OUTPUTS,
     OUTPUTS,
     CameraSettings,
     Recipe,
@@ -47,7 +48,7 @@ def problem_at(problems, field: str):
 def test_empty_mapping_gives_defaults(tmp_path):
     recipe = load_recipe(write(tmp_path, {}))
     assert recipe == Recipe()
-    assert recipe.outputs == list(OUTPUTS)
+    assert recipe.outputs == list(DEFAULT_OUTPUTS) and "stokes" not in recipe.outputs
 
 
 def test_valid_recipe_fields_are_read(tmp_path):

@@ -1,0 +1,103 @@
+"""`opacify add DIR --outputs ...`: add modalities to an existing dataset from its stored scenes.
+
+Each sample's meta.json holds its complete scene description, so a new modality is rendered
+without touching the Cycles images. A shard is rewritten under a temporary name and renamed when
+complete, its record and the manifest keep sha256 and members true, and an interrupted `add`
+resumes: shards that already have the new members are skipped.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tarfile
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import dataset
+from .exr import read_exr_bytes
+from .recipe import OUTPUTS, Recipe, RecipeError
+from .scene import SceneDescription
+
+ADDABLE = ("stokes", "plane_distance")
+
+
+def add_outputs(root: Path, outputs: list[str], progress: Callable[[dict], None] | None = None) -> dict:
+    """Render `outputs` for every sample of the dataset at `root`; returns the new manifest."""
+    root = Path(root)
+    bad = [o for o in outputs if o not in ADDABLE]
+    if bad:
+        raise RecipeError("--outputs", [("--outputs", bad, f"modalities that can be added: {list(ADDABLE)}")])
+    manifest = dataset.read_manifest(root)
+    recipe = Recipe.model_validate(manifest["recipe"])
+    new_outputs = [o for o in OUTPUTS if o in recipe.outputs or o in outputs]
+    recipe = recipe.model_copy(update={"outputs": new_outputs})
+    from .pipeline import check_polarization, make_polarizer, plane_distance_member, stokes_members
+
+    check_polarization(recipe)
+    polarizer = make_polarizer(recipe, root) if "stokes" in outputs else None
+    if progress:
+        progress({"event": "start", "planned": manifest["samples"], "done": 0})
+    try:
+        for shard in manifest["shards"]:
+            _add_to_shard(root, shard, recipe, outputs, polarizer, stokes_members, plane_distance_member, progress)
+    finally:
+        if polarizer is not None:
+            polarizer.close()
+    _write_state(root, recipe)
+    plans = dataset.shard_plans(recipe, manifest["planned_samples"])
+    return dataset.write_manifest(root, recipe, plans)
+
+
+def _add_to_shard(root, shard, recipe, outputs, polarizer, stokes_members, plane_distance_member, progress):
+    path = root / shard["path"]
+    wanted = set(dataset.member_names(recipe, outputs)) - {"meta.json"}
+    samples = _read_tar(path)
+    if all(wanted <= set(s) for s in samples):  # done by an earlier, interrupted `add`
+        for _ in samples:
+            _emit(progress)
+        return
+    for sample in samples:
+        meta = json.loads(sample["meta.json"])
+        desc = SceneDescription.model_validate(meta["scene"])
+        if "stokes" in outputs:
+            members, meta["polarization"] = stokes_members(recipe, polarizer.render(desc))
+            sample.update(members)
+        if "plane_distance" in outputs:
+            depth = read_exr_bytes(sample["depth.exr"])["Z"]
+            n = read_exr_bytes(sample["normal.exr"])
+            normal = np.stack([n[c] for c in "XYZ"], axis=-1)
+            sample["plane_distance.exr"] = plane_distance_member(desc, depth, normal)
+        sample["meta.json"] = json.dumps(meta, indent=1).encode()
+        _emit(progress)
+    split, number = shard["name"].removesuffix(".tar").rsplit("-", 1)
+    plan = dataset.ShardPlan(split, int(number), (), recipe.views_per_scene)
+    old = json.loads((root / dataset.STATE / "shards" / f"{plan.name}.json").read_text())
+    record = dataset.write_shard(root, plan, samples, old["failures"])
+    assert record["keys"] == shard["keys"]
+
+
+def _read_tar(path: Path) -> list[dict]:
+    """All samples of a shard in order, members as bytes (webdataset's grouping by key)."""
+    samples: dict[str, dict] = {}
+    with tarfile.open(path) as tar:
+        for info in tar:
+            key, _, member = info.name.partition(".")
+            samples.setdefault(key, {"__key__": key})[member] = tar.extractfile(info).read()
+    return list(samples.values())
+
+
+def _write_state(root: Path, recipe: Recipe) -> None:
+    """Later `opacify run`s resume with the extended recipe."""
+    state = root / dataset.STATE / "recipe.json"
+    tmp = state.with_name(state.name + ".tmp")
+    tmp.write_text(json.dumps({"fingerprint": dataset.recipe_fingerprint(recipe),
+                               "recipe": recipe.model_dump(mode="json")}))
+    os.replace(tmp, state)
+
+
+def _emit(progress) -> None:
+    if progress:
+        progress({"event": "sample"})
