@@ -117,6 +117,25 @@ def test_normals_unit_and_match_faces(with_reference):
         assert np.percentile(angle, 90) < 15.0
 
 
+def test_renderer_reuses_environments_across_scenes(rendered):
+    """One long-lived renderer going back to an HDR it used before (a cached image) renders it again."""
+    from generator.renderers.cycles import CyclesRenderer
+    from generator.scene import SceneDescription
+
+    _, root, samples = rendered
+    first, other = (SceneDescription.model_validate(s["meta"]["scene"]) for s in (samples[0], samples[2]))
+    renderer = CyclesRenderer(root)
+    try:
+        a = renderer.render(first)
+        renderer.render(other)
+        again = renderer.render(first)
+    finally:
+        renderer.close()
+    np.testing.assert_array_equal(a.depth, again.depth)
+    np.testing.assert_array_equal(a.object_index, again.object_index)
+    assert np.abs(a.transparent - again.transparent).mean() < 1e-6  # same seed, same scene: same image
+
+
 def test_intrinsics_match_blender_projection():
     """K from camera.intrinsics reproduces Blender's own projection (world_to_camera_view)."""
     import bpy

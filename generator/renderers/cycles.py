@@ -199,6 +199,7 @@ class CyclesRenderer:
             if len(self._images) >= 16:  # bounded cache: free the oldest HDR
                 bpy.data.images.remove(self._images.pop(next(iter(self._images))))
             image = bpy.data.images.load(str(path), check_existing=True)
+            image.use_fake_user = True  # cached across scenes: orphans_purge must not free it
             self._images[str(path)] = image
         self._world_texture.image = image
         self._world_mapping.inputs["Rotation"].default_value = (0.0, 0.0, math.radians(env.rotation_deg))
