@@ -5,7 +5,9 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 OUT    ?= data/quickstart
 
-.PHONY: setup demo test bench clean docs
+DIST   ?= dist
+
+.PHONY: setup demo test bench clean docs addon
 
 setup: $(VENV)/.installed
 
@@ -32,6 +34,15 @@ bench: setup
 
 docs: setup
 	$(BIN)/python -m generator.docgen > docs/recipe-reference.md
+
+addon:  # the installable extension zip (same layout as `blender --command extension build`)
+	mkdir -p $(DIST)
+	$(BIN)/python -c "import sys, tomllib, zipfile, pathlib; \
+	m = tomllib.loads(pathlib.Path('blender_addon/blender_manifest.toml').read_text()); \
+	out = pathlib.Path('$(DIST)') / f\"{m['id']}-{m['version']}.zip\"; \
+	z = zipfile.ZipFile(out, 'w', zipfile.ZIP_DEFLATED); \
+	[z.write(p, p.relative_to('blender_addon')) for p in sorted(pathlib.Path('blender_addon').rglob('*')) \
+	 if p.is_file() and '__pycache__' not in p.parts]; z.close(); print(out)"
 
 clean:
 	rm -rf $(VENV) data .pytest_cache

@@ -51,6 +51,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--shard", type=int, help="render only job SHARD of --num-shards (0-based)")
     run.add_argument("--num-shards", type=int, help="number of jobs the shard plan is split over")
     run.add_argument("--overwrite", action="store_true", help="replace an existing dataset in --out")
+    run.add_argument("--resolution", metavar="WxH", help="override render.width x render.height")
+    run.add_argument("--render-samples", type=int, help="override render.samples (Cycles samples per pixel)")
+    run.add_argument("--progress", choices=["bar", "jsonl"], default="bar",
+                     help="progress as a bar on stderr, or JSON lines on stdout (for the add-on and tools)")
 
     validate = sub.add_parser("validate", help="check a recipe without rendering")
     validate.add_argument("recipe", type=Path)
@@ -68,13 +72,39 @@ def build_parser() -> argparse.ArgumentParser:
 
     verify = sub.add_parser("verify", help="re-check every shard against the manifest")
     verify.add_argument("dir", type=Path)
+
+    export = sub.add_parser("export", help="write a dataset in another tool's layout (transcg, cleargrasp, ...)")
+    export.add_argument("dir", type=Path, help="Opacify dataset folder")
+    export.add_argument("--format", required=True, help="exporter name (generator.exporters.EXPORTERS)")
+    export.add_argument("out", type=Path, help="output folder")
+    export.add_argument("--overwrite", action="store_true", help="replace an earlier export in OUT")
+    cn = export.add_argument_group("controlnet (training triplets, see docs/training.md)")
+    cn.add_argument("--size", type=int, help="square crop size in pixels (default 512)")
+    cn.add_argument("--margin", type=float, help="context margin around BBox(M_obj), fraction of its long side (0.1)")
+    cn.add_argument("--prompt", help="prompt template with {trigger} and {category}")
+    cn.add_argument("--trigger", help="trigger token in the prompt (default opcfy)")
+    cn.add_argument("--mask-aug", type=Path, metavar="YAML", help="MaskAugmentation parameters (YAML/JSON file)")
+    cn.add_argument("--mask-aug-strength", type=float, help="perturb M_tr with default MaskAugmentation at this strength")
+    cn.add_argument("--seed", type=int, help="seed of the mask augmentation (default 0)")
+
+    view = sub.add_parser("view", help="contact sheet of a dataset (PNG)")
+    view.add_argument("dir", type=Path)
+    view.add_argument("--samples", type=int, default=16, help="rows (samples) in the sheet")
+    view.add_argument("--tile-height", type=int, default=128, help="tile height in pixels")
+    view.add_argument("--out", type=Path, required=True, help="PNG file to write")
+
+    report = sub.add_parser("report", help="static self-contained HTML report of a dataset")
+    report.add_argument("dir", type=Path)
+    report.add_argument("--out", type=Path, required=True, help="HTML file to write")
+    report.add_argument("--samples", type=int, default=64, help="samples shown in the contact sheets")
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        commands = {"run": cmd_run, "validate": cmd_validate, "add": cmd_add, "info": cmd_info, "verify": cmd_verify}
+        commands = {"run": cmd_run, "validate": cmd_validate, "add": cmd_add, "info": cmd_info, "verify": cmd_verify,
+                    "export": cmd_export, "view": cmd_view, "report": cmd_report}
         return commands[args.command](args)
     except RecipeError as err:
         console.print(f"[red]{err}[/red]", highlight=False)
@@ -90,7 +120,16 @@ def main(argv: list[str] | None = None) -> int:
 def _load(args) -> "Recipe":  # noqa: F821
     recipe = load_recipe(args.recipe)
     overrides = {k: getattr(args, k, None) for k in ("samples", "seed")}
-    return recipe.with_overrides(**overrides) if any(v is not None for v in overrides.values()) else recipe
+    render = {"samples": getattr(args, "render_samples", None)}
+    if getattr(args, "resolution", None):
+        try:
+            render["width"], render["height"] = (int(x) for x in args.resolution.lower().split("x"))
+        except ValueError:
+            raise RecipeError("<command line>", [("--resolution", args.resolution, "WIDTHxHEIGHT, e.g. 640x480")]) \
+                from None
+    if any(v is not None for v in [*overrides.values(), *render.values()]):
+        return recipe.with_overrides(render=render, **overrides)
+    return recipe
 
 
 def cmd_run(args) -> int:
@@ -108,6 +147,8 @@ def cmd_run(args) -> int:
         task = bar.add_task(f"rendering {recipe.name}", total=None)
 
         def on_event(event: dict) -> None:
+            if args.progress == "jsonl":
+                print(json.dumps(event), flush=True)
             if event["event"] == "start":
                 bar.update(task, total=event["planned"], completed=event["done"])
             elif event["event"] == "sample":
@@ -125,7 +166,7 @@ def cmd_run(args) -> int:
         f"[green]done[/green]: {summary.rendered} rendered, {summary.resumed} resumed, "
         f"{summary.failed} failed, {summary.shards} shards in {summary.seconds:.1f} s -> {summary.out}"
     )
-    _print_info(args.out)
+    _print_info(args.out, console)  # stderr: stdout may carry --progress jsonl
     return 1 if summary.failures else 0
 
 
@@ -193,7 +234,7 @@ def dataset_info(root: Path) -> dict:
     }
 
 
-def _print_info(root: Path) -> None:
+def _print_info(root: Path, out: Console | None = None) -> None:
     info = dataset_info(root)
     table = Table(title=f"dataset {info['name']}  ({root})", show_header=False)
     table.add_row("samples", f"{info['samples']} of {info['planned_samples']} planned"
@@ -203,7 +244,7 @@ def _print_info(root: Path) -> None:
     table.add_row("resolution", "x".join(map(str, info["resolution"])))
     table.add_row("meshes", f"{info['bytes']['meshes'] / 1e6:.1f} MB")
     table.add_row("failures", str(info["failures"]))
-    Console().print(table)
+    (out or Console()).print(table)
 
 
 def cmd_info(args) -> int:
@@ -233,6 +274,84 @@ def cmd_verify(args) -> int:
         console.print(f"[red]{len(problems)} problem(s) in {args.dir}[/red]")
         return 1
     console.print(f"[green]ok[/green]: every shard in {args.dir} matches its manifest")
+    return 0
+
+
+def cmd_export(args) -> int:
+    from .exporters import EXPORTERS
+
+    if args.format not in EXPORTERS:
+        console.print(f"[red]unknown export format {args.format!r}; allowed: {', '.join(sorted(EXPORTERS))}[/red]")
+        return 2
+    with _progress_bar("exporting") as bar:
+        task = bar.add_task(f"exporting {args.format}", total=None)
+
+        def on_event(event: dict) -> None:
+            if event["event"] == "start":
+                bar.update(task, total=event["planned"], completed=0)
+            elif event["event"] == "sample":
+                bar.advance(task)
+
+        try:
+            summary = EXPORTERS[args.format](args.dir, args.out, progress=on_event, overwrite=args.overwrite,
+                                             **_exporter_options(EXPORTERS[args.format], args))
+        except (FileNotFoundError, FileExistsError, ValueError) as err:
+            console.print(f"[red]{err}[/red]")
+            return 2
+    console.print(f"[green]done[/green]: {args.format} export of {args.dir} -> {args.out} "
+                  f"({', '.join(f'{k} {v}' for k, v in summary.items() if k in ('samples', 'scenes', 'triplets'))})")
+    return 0
+
+
+def _exporter_options(exporter, args) -> dict:
+    """The format-specific options given on the command line that this exporter accepts."""
+    import inspect
+
+    opts = {k: getattr(args, k, None) for k in ("size", "margin", "prompt", "trigger", "seed")}
+    if getattr(args, "mask_aug", None) is not None or getattr(args, "mask_aug_strength", None) is not None:
+        import yaml
+
+        from .maskaug import MaskAugmentation
+
+        data = yaml.safe_load(args.mask_aug.read_text()) if args.mask_aug else {}
+        if args.mask_aug_strength is not None:
+            data["strength"] = args.mask_aug_strength
+        opts["augmentation"] = MaskAugmentation(**(data or {}))
+    params = inspect.signature(exporter).parameters
+    return {k: v for k, v in opts.items() if v is not None and k in params}
+
+
+def cmd_view(args) -> int:
+    from .dataset import read_manifest
+    from .viewer import view
+
+    try:
+        read_manifest(args.dir)
+    except FileNotFoundError as err:
+        console.print(f"[red]{err}[/red]")
+        return 2
+
+    with _progress_bar("viewing") as bar:
+        task = bar.add_task("contact sheet", total=min(args.samples, read_manifest(args.dir)["samples"]))
+        sheet = view(args.dir, args.out, samples=args.samples, tile_height=args.tile_height,
+                     progress=lambda e: bar.advance(task))
+    console.print(f"[green]done[/green]: {args.out} ({sheet.shape[1]}x{sheet.shape[0]})")
+    return 0
+
+
+def cmd_report(args) -> int:
+    from .dataset import read_manifest
+    from .report import report
+
+    try:
+        total = read_manifest(args.dir)["samples"]
+    except FileNotFoundError as err:
+        console.print(f"[red]{err}[/red]")
+        return 2
+    with _progress_bar("report") as bar:
+        task = bar.add_task("statistics + contact sheets", total=total + min(args.samples, total))
+        report(args.dir, args.out, max_samples=args.samples, progress=lambda e: bar.advance(task))
+    console.print(f"[green]done[/green]: {args.out}")
     return 0
 
 

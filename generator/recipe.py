@@ -312,10 +312,11 @@ class Recipe(Strict):
             raise ValueError("at least one output is required")
         return list(dict.fromkeys(v))
 
-    def with_overrides(self, **overrides: Any) -> "Recipe":
-        """A copy with top-level fields replaced (CLI flags), validated again."""
+    def with_overrides(self, render: dict | None = None, **overrides: Any) -> "Recipe":
+        """A copy with top-level fields (and `render` fields) replaced (CLI flags), validated again."""
         data = self.model_dump()
         data.update({k: v for k, v in overrides.items() if v is not None})
+        data["render"].update({k: v for k, v in (render or {}).items() if v is not None})
         return _validate(data, "<overrides>", base_dir=None)
 
 

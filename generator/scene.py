@@ -70,7 +70,7 @@ class Camera(Model):
 
 
 class EnvironmentMap(Model):
-    source: Literal["blender", "procedural", "folder"]
+    source: Literal["blender", "procedural", "folder", "scene"]  # "scene": a user's own world (add-on)
     name: str
     path: str  # absolute for blender/folder; dataset-relative "environments/<hash>.exr" for procedural
     rotation_deg: float

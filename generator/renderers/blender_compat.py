@@ -35,6 +35,7 @@ def file_output_tree(scene):
         tree = scene.node_tree
         tree.nodes.clear()
     render_layers = tree.nodes.new("CompositorNodeRLayers")
+    render_layers.scene = scene  # else it shows the context scene's layers
     file_output = tree.nodes.new("CompositorNodeOutputFile")
     file_output.format.file_format = "OPEN_EXR_MULTILAYER"
     if not IS_5:
@@ -43,6 +44,12 @@ def file_output_tree(scene):
         composite = tree.nodes.new("CompositorNodeComposite")
         tree.links.new(render_layers.outputs["Image"], composite.inputs["Image"])
     return tree, render_layers, file_output
+
+
+def remove_compositor(scene) -> None:
+    """Free the compositor node tree file_output_tree made for `scene`."""
+    if IS_5 and scene.compositing_node_group is not None:
+        bpy.data.node_groups.remove(scene.compositing_node_group)
 
 
 def set_file_output_path(node, scene, directory: str, name: str) -> str:

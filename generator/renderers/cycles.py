@@ -49,17 +49,23 @@ class RawRender:
 
 
 class CyclesRenderer:
-    def __init__(self, dataset_dir: str | Path, threads: int = 0, device: str = "cpu"):
+    """Renders SceneDescriptions. Headless (scene=None) it owns the whole Blender session and resets
+    it to factory settings; given a scene (the add-on's preview), it builds only inside that scene
+    and never purges the user's data."""
+
+    def __init__(self, dataset_dir: str | Path, threads: int = 0, device: str = "cpu", scene=None):
         self.dataset_dir = Path(dataset_dir)
         self.device = device
+        self._owns_session = scene is None
         self._tmp = Path(tempfile.mkdtemp(prefix="opacify-cycles-", dir=_fast_tmp()))
         self._built_key: str | None = None
         self._objects: list = []
         self._materials: dict[int, list] = {}
         self._images: dict[str, object] = {}
         self._opaque_material = None
-        bpy.ops.wm.read_factory_settings(use_empty=True)
-        self.scene = bpy.context.scene
+        if self._owns_session:
+            bpy.ops.wm.read_factory_settings(use_empty=True)
+        self.scene = bpy.context.scene if scene is None else scene
         self._setup_render(threads)
         self._setup_compositor()
         self._setup_camera()
@@ -76,21 +82,9 @@ class CyclesRenderer:
         if threads > 0:
             s.render.threads_mode = "FIXED"
             s.render.threads = threads
-        layer = s.view_layers[0]
-        layer.use_pass_z = True
-        layer.use_pass_normal = True
-        layer.use_pass_object_index = True
-        layer.use_pass_material_index = True
 
     def _setup_compositor(self) -> None:
-        """A File Output node writes every pass to one multilayer EXR per render."""
-        tree, render_layers, file_output = compat.file_output_tree(self.scene)
-        self._passes_path = Path(compat.set_file_output_path(file_output, self.scene, str(self._tmp), "passes"))
-        file_output.format.color_depth = "32"
-        file_output.format.exr_codec = "NONE"
-        for socket, name, kind in compat.PASS_SOCKETS:
-            compat.link_file_output(tree, render_layers.outputs[socket], file_output, name, kind)
-        self._file_output = file_output
+        self._passes_path = configure_passes(self.scene, self._tmp)
 
     def _setup_camera(self) -> None:
         cam = bpy.data.cameras.new("opacify_camera")
@@ -114,8 +108,8 @@ class CyclesRenderer:
         links.new(self._world_background.outputs["Background"], out.inputs["Surface"])
 
     # -- per sample -----------------------------------------------------------------------
-    def render(self, desc: SceneDescription) -> RawRender:
-        t0 = time.perf_counter()
+    def build(self, desc: SceneDescription) -> None:
+        """Make the Blender scene show `desc` (objects once per scene, then camera and settings)."""
         scene_key = desc.model_dump_json(include={"objects", "environment", "scene_index"})
         if scene_key != self._built_key:
             self._clear_scene()
@@ -124,6 +118,10 @@ class CyclesRenderer:
             self._built_key = scene_key
         self._set_camera(desc)
         self._set_render_params(desc)
+
+    def render(self, desc: SceneDescription) -> RawRender:
+        t0 = time.perf_counter()
+        self.build(desc)
         t1 = time.perf_counter()
         passes = self._render_once()
         t2 = time.perf_counter()
@@ -144,14 +142,7 @@ class CyclesRenderer:
         )
 
     def _render_once(self) -> dict[str, np.ndarray]:
-        path = self._passes_path
-        path.unlink(missing_ok=True)
-        with _quiet_stdout():  # Blender prints "Saved: ..." per render; keep the progress bar clean
-            bpy.ops.render.render(write_still=False)
-        if not path.exists():
-            raise RuntimeError(f"Cycles wrote no passes file {path}")
-        # Blender stores rows bottom-up in memory but EXR files top-down, as we want.
-        return read_exr(path)
+        return render_passes(self.scene, self._passes_path)
 
     def _clear_scene(self) -> None:
         for obj in self._objects:
@@ -164,7 +155,8 @@ class CyclesRenderer:
         if self._opaque_material is not None:
             bpy.data.materials.remove(self._opaque_material, do_unlink=True)
         self._objects, self._materials, self._opaque_material = [], {}, None
-        bpy.data.orphans_purge(do_local_ids=True, do_linked_ids=True, do_recursive=True)
+        if self._owns_session:  # never purge a user's unused data blocks
+            bpy.data.orphans_purge(do_local_ids=True, do_linked_ids=True, do_recursive=True)
 
     def _build_objects(self, objects: list[SceneObject]) -> None:
         for desc in objects:
@@ -225,9 +217,46 @@ class CyclesRenderer:
         cy.glossy_bounces = min(r.max_bounces, 8)
         cy.caustics_reflective = cy.caustics_refractive = r.caustics
 
+    def release(self) -> None:
+        """Stop managing the built scene but keep it (the add-on's preview): frees temp files only."""
+        for image in self._images.values():
+            image.use_fake_user = False
+        self._objects, self._materials, self._images = [], {}, {}
+        shutil.rmtree(self._tmp, ignore_errors=True)
+
     def close(self) -> None:
         self._clear_scene()
+        for image in self._images.values():
+            image.use_fake_user = False
         shutil.rmtree(self._tmp, ignore_errors=True)
+
+
+def configure_passes(scene, directory: Path) -> Path:
+    """Enable the label passes and a compositor whose File Output node writes them all to one
+    multilayer EXR per render; returns that file's path."""
+    scene.render.engine = "CYCLES"  # the Render Layers node offers the engine's passes
+    layer = scene.view_layers[0]
+    layer.use_pass_z = layer.use_pass_normal = True
+    layer.use_pass_object_index = layer.use_pass_material_index = True
+    scene.render.use_compositing = True
+    tree, render_layers, file_output = compat.file_output_tree(scene)
+    path = Path(compat.set_file_output_path(file_output, scene, str(directory), "passes"))
+    file_output.format.color_depth = "32"
+    file_output.format.exr_codec = "NONE"
+    for socket, name, kind in compat.PASS_SOCKETS:
+        compat.link_file_output(tree, render_layers.outputs[socket], file_output, name, kind)
+    return path
+
+
+def render_passes(scene, passes_path: Path) -> dict[str, np.ndarray]:
+    """Render `scene` once; its compositor writes every pass to `passes_path` (a multilayer EXR)."""
+    passes_path.unlink(missing_ok=True)
+    with _quiet_stdout():  # Blender prints "Saved: ..." per render; keep the progress bar clean
+        bpy.ops.render.render(write_still=False, scene=scene.name)
+    if not passes_path.exists():
+        raise RuntimeError(f"Cycles wrote no passes file {passes_path}")
+    # Blender keeps rows bottom-up in memory, EXR files top-down: read_exr gives image order.
+    return read_exr(passes_path)
 
 
 @contextlib.contextmanager
