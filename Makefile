@@ -4,6 +4,9 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 OUT    ?= data/quickstart
+# Blender 4.5 LTS compatibility environment (the same pins, bpy swapped)
+BPY45  ?= 4.5.15
+VENV45 ?= .venv-bpy45
 
 DIST   ?= dist
 
@@ -12,11 +15,14 @@ DIST   ?= dist
 setup: $(VENV)/.installed
 
 $(VENV)/.installed: pyproject.toml
-	@# Best effort: Mitsuba's fast LLVM variants need libLLVM >= 16; without it the scalar variant runs.
-	@if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null && ! ls /usr/lib/*/libLLVM-19.so* >/dev/null 2>&1; then \
-	  echo "installing libllvm19 (Mitsuba LLVM backend)"; \
-	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libllvm19 >/dev/null) \
-	    || echo "libllvm19 not installed: Mitsuba will use its scalar variant"; \
+	@# Best effort, as root with apt: libLLVM >= 16 for Mitsuba's fast LLVM variants (else the scalar
+	@# variant runs) and Chromium for the HTML report test (else that one test skips).
+	@missing=""; ls /usr/lib/*/libLLVM-19.so* >/dev/null 2>&1 || missing="libllvm19"; \
+	command -v chromium >/dev/null || missing="$$missing chromium"; \
+	if [ -n "$$missing" ] && [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	  echo "installing Debian packages:$$missing"; \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null) \
+	    || echo "could not install$$missing: see docs/quickstart.md"; \
 	fi
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
@@ -26,9 +32,23 @@ $(VENV)/.installed: pyproject.toml
 demo: setup
 	$(BIN)/opacify run recipes/quickstart.yaml --out $(OUT)
 
-test: setup
+test: setup $(VENV45)/.installed
 	$(BIN)/python -m pytest -q
+	@echo "== Blender 4.5 LTS (bpy $(BPY45)): render, add-on, polarization and resume tests =="
+	$(VENV45)/bin/python -m pytest -q tests/test_render.py tests/test_addon.py tests/test_polarization.py tests/test_resume.py
 
+test-blender45: $(VENV45)/.installed
+	$(VENV45)/bin/python -m pytest -q tests/test_render.py tests/test_addon.py tests/test_polarization.py tests/test_resume.py
+
+$(VENV45)/.installed: pyproject.toml $(VENV)/.installed
+	test -x $(VENV45)/bin/python || $(PYTHON) -m venv $(VENV45)
+	$(VENV45)/bin/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -c "import tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; \
+	print('\n'.join([d for d in p['dependencies'] if not d.startswith('bpy')] + ['bpy==$(BPY45)'] \
+	+ p['optional-dependencies']['test']))" > $(VENV45)/requirements.txt
+	$(VENV45)/bin/python -m pip install --quiet -r $(VENV45)/requirements.txt
+	$(VENV45)/bin/python -m pip install --quiet --no-deps -e .
+	touch $@
 bench: setup
 	$(BIN)/python bench/bench_pipeline.py
 

@@ -6,13 +6,13 @@ import bpy
 
 IS_5 = bpy.app.version >= (5, 0, 0)
 
-# (Render Layers socket, file-output item name, socket kind)
+# (Render Layers socket, file-output item name, socket kind); 5.0 renamed the index sockets
 PASS_SOCKETS = (
     ("Image", "Image", "RGBA"),
     ("Depth", "Depth", "FLOAT"),
     ("Normal", "Normal", "VECTOR"),
-    ("Object Index", "IndexOB", "FLOAT"),
-    ("Material Index", "IndexMA", "FLOAT"),
+    ("Object Index" if IS_5 else "IndexOB", "IndexOB", "FLOAT"),
+    ("Material Index" if IS_5 else "IndexMA", "IndexMA", "FLOAT"),
 )
 
 

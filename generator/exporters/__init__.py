@@ -1,0 +1,17 @@
+"""Dataset exporters: ``opacify export DIR --format NAME OUT``.
+
+``EXPORTERS`` maps a format name to ``export(root, out, **options) -> dict`` (a summary). Each
+format lives in its own module here and is registered by an explicit import below; importing this
+package has no other side effects.
+"""
+
+from __future__ import annotations
+
+from .cleargrasp import export_cleargrasp
+from .controlnet import export_controlnet
+from .transcg import export_transcg
+
+EXPORTERS = {}
+EXPORTERS["controlnet"] = export_controlnet
+EXPORTERS["transcg"] = export_transcg
+EXPORTERS["cleargrasp"] = export_cleargrasp

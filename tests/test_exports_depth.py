@@ -1,0 +1,200 @@
+"""TransCG and ClearGrasp exports of a real rendered dataset, checked against the layouts' specs."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from generator import dataset
+from generator.cli import main
+from generator.exporters import EXPORTERS
+from generator.exporters.cleargrasp import export_cleargrasp
+from generator.exporters.transcg import export_transcg
+from generator.exr import read_exr
+
+
+def _read(path):
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    assert img is not None, path
+    return img
+
+
+@pytest.fixture(scope="module")
+def transcg(rendered, tmp_path_factory):
+    _, root, samples = rendered
+    out = tmp_path_factory.mktemp("transcg") / "out"
+    events = []
+    summary = export_transcg(root, out, progress=events.append)
+    return out, summary, samples, events
+
+
+def _by_key(samples):
+    return {s["__key__"]: s for s in samples}
+
+
+def test_registry_has_depth_formats():
+    assert EXPORTERS["transcg"] is export_transcg and EXPORTERS["cleargrasp"] is export_cleargrasp
+
+
+def test_transcg_metadata_is_what_the_loader_reads(transcg):
+    out, summary, samples, events = transcg
+    top = json.loads((out / "metadata.json").read_text())
+    scenes = sorted({s["meta"]["scene_index"] for s in samples})
+    assert top["total_scenes"] == len(scenes) == summary["scenes"]
+    assert top["train"] == list(range(1, len(scenes) + 1)) and top["test"] == []
+    assert top["train_samples"] == len(samples) and top["test_samples"] == 0
+    assert top["perspective_num"] == max(sum(s["meta"]["scene_index"] == i for s in samples) for i in scenes)
+    # replay the official loader (Galaxies99/TransCG datasets/transcg.py): every listed file exists
+    for name in ("1-camIntrinsics.npy", "2-camIntrinsics.npy"):
+        K = np.load(out / "camera_intrinsics" / name)
+        assert K.shape == (3, 3) and K.dtype == np.float64
+    found = []
+    for scene_id in top["train"]:
+        meta = json.loads((out / f"scene{scene_id}" / "metadata.json").read_text())
+        assert meta["split"] == "train" and meta["type"] in ("cluttered", "isolated")
+        assert meta["L515_valid_perspective_list"] == []
+        for view in meta["D435_valid_perspective_list"]:
+            folder = out / f"scene{scene_id}" / str(view)
+            for f in ("rgb1.png", "depth1.png", "depth1-gt.png", "depth1-gt-mask.png"):
+                assert (folder / f).is_file(), folder / f
+            found.append(meta["opacify"]["keys"][str(view)])
+    assert sorted(found) == sorted(s["__key__"] for s in samples)
+    assert [e["event"] for e in events] == ["start"] + ["sample"] * len(samples)
+
+
+def test_transcg_files_match_the_spec(transcg):
+    out, _, samples, _ = transcg
+    by_key = _by_key(samples)
+    for scene_dir in sorted(out.glob("scene*")):
+        smeta = json.loads((scene_dir / "metadata.json").read_text())
+        for view, key in smeta["opacify"]["keys"].items():
+            s, folder = by_key[key], scene_dir / view
+            meta = s["meta"]
+            assert int(view) == meta["view_index"]
+            rgb = _read(folder / "rgb1.png")
+            assert rgb.dtype == np.uint8 and rgb.shape == (meta["height"], meta["width"], 3)
+            np.testing.assert_array_equal(rgb[..., ::-1], s["transparent"])
+            gt = _read(folder / "depth1-gt.png")
+            assert gt.dtype == np.uint16 and gt.shape == s["depth"].shape
+            # millimetres: within 0.5 mm of the metre GT, 0 exactly where there is no surface
+            np.testing.assert_array_equal(gt == 0, s["depth"] == 0)
+            assert np.abs(gt.astype(np.float64) / 1000 - s["depth"]).max() <= 0.0005 + 1e-6
+            assert 100 < gt[gt > 0].min() and gt.max() < 5000  # tabletop: 0.1 m .. 5 m in mm
+            raw = _read(folder / "depth1.png")
+            assert raw.dtype == np.uint16 and raw.shape == gt.shape
+            assert np.all(raw[s["mask_tr"] > 0] == 0)  # no depth_raw member: glass returns nothing
+            seen = (s["mask_tr"] == 0) & (gt > 0)
+            opaque = seen & (raw > 0)
+            assert opaque.sum() > 0.6 * seen.sum()  # off the glass the sensor mostly returns depth
+            assert np.median(np.abs(raw[opaque].astype(float) - gt[opaque])) < 5  # mm: noise, not an offset
+            mask = _read(folder / "depth1-gt-mask.png")
+            assert mask.dtype == np.uint8 and set(np.unique(mask)) <= {0, 255}
+            ids = [o["id"] for o in meta["objects"] if o["transparent"]]
+            np.testing.assert_array_equal(mask > 0, np.isin(s["mask_obj"], ids))
+            assert np.all(mask[s["mask_tr"] > 0] == 255)  # M_tr is inside the transparent-object mask
+            np.testing.assert_allclose(np.load(folder / "camIntrinsics.npy"), meta["K"])
+            for o in meta["objects"]:
+                pose = np.load(folder / "pose" / f"{o['id']}.npy")
+                expect = np.linalg.inv(np.array(meta["cam_to_world"])) @ np.array(o["object_to_world"])
+                np.testing.assert_allclose(pose, expect, atol=1e-9)
+    top = json.loads((out / "metadata.json").read_text())
+    first = next(s for s in samples if s["__key__"] == samples[0]["__key__"])
+    np.testing.assert_allclose(np.load(out / "camera_intrinsics" / "1-camIntrinsics.npy"), first["meta"]["K"])
+    assert top["opacify"]["intrinsics_uniform"] == all(np.allclose(s["meta"]["K"], first["meta"]["K"]) for s in samples)
+
+
+def test_transcg_uses_depth_raw_member_when_present(rendered, tmp_path):
+    """A dataset whose samples carry depth_raw.png: the export copies it into depth1.png."""
+    _, root, samples = rendered
+    src = tmp_path / "with_raw"
+    shutil.copytree(root / "meshes", src / "meshes")
+    manifest = dataset.read_manifest(root)
+    raws, tars = {}, []
+    for shard in manifest["shards"]:
+        members = []
+        for sample in dataset.read_samples(root):
+            if sample["__key__"] not in shard["keys"]:
+                continue
+            sample = {k: v for k, v in sample.items() if k == "__key__" or not k.startswith("__")}
+            raw = np.random.default_rng(len(raws)).integers(1, 3000, (72, 96)).astype(np.uint16)
+            raws[sample["__key__"]] = raw
+            sample["depth_raw.png"] = dataset.encode_png(raw)
+            members.append(sample)
+        (src / shard["path"]).parent.mkdir(parents=True, exist_ok=True)
+        (src / shard["path"]).write_bytes(dataset.tar_bytes(members))
+        tars.append(shard["path"])
+    (src / "manifest.json").write_text(json.dumps(manifest))
+    out = tmp_path / "out"
+    summary = export_transcg(src, out)
+    assert summary["raw_depth"] == ["depth_raw.png"]
+    for scene_dir in out.glob("scene*"):
+        for view, key in json.loads((scene_dir / "metadata.json").read_text())["opacify"]["keys"].items():
+            np.testing.assert_array_equal(_read(scene_dir / view / "depth1.png"), raws[key])
+    assert len(raws) == len(samples) and tars
+
+
+def test_cleargrasp_files_match_the_spec(rendered, tmp_path):
+    _, root, samples = rendered
+    out = tmp_path / "cg"
+    summary = export_cleargrasp(root, out)
+    assert summary["samples"] == len(samples)
+    pattern = {"rgb-imgs": r"\d{9}-rgb\.jpg", "depth-imgs-rectified": r"\d{9}-depth-rectified\.exr",
+               "camera-normals": r"\d{9}-cameraNormals\.exr", "segmentation-masks": r"\d{9}-segmentation-mask\.png",
+               "json-files": r"\d{9}-masks\.json"}
+    for folder, rx in pattern.items():
+        names = sorted(p.name for p in (out / folder).iterdir() if p.is_file())
+        assert len(names) == len(samples) and all(re.fullmatch(rx, n) for n in names), (folder, names)
+    for i, s in enumerate(samples):  # export order = dataset order
+        stem, meta = f"{i:09d}", s["meta"]
+        info = json.loads((out / "json-files" / f"{stem}-masks.json").read_text())
+        assert info["opacify"]["key"] == s["__key__"]
+        rgb = _read(out / "rgb-imgs" / f"{stem}-rgb.jpg")
+        assert rgb.dtype == np.uint8 and rgb.shape == s["transparent"].shape
+        assert np.abs(rgb[..., ::-1].astype(int) - s["transparent"]).mean() < 6  # JPEG q95
+        depth = read_exr(out / "depth-imgs-rectified" / f"{stem}-depth-rectified.exr")
+        assert set(depth) == {"RGB"}  # channels R, G, B (ClearGrasp's exr_loader reads R)
+        assert depth["RGB"].dtype == np.float32
+        np.testing.assert_array_equal(depth["RGB"][..., 0], s["depth"])  # metres, z-depth
+        np.testing.assert_array_equal(depth["RGB"][..., 2], s["depth"])
+        n = read_exr(out / "camera-normals" / f"{stem}-cameraNormals.exr")["RGB"]
+        np.testing.assert_allclose(n, s["normal"] * np.array([1, -1, -1], np.float32), atol=1e-6)
+        facing = s["depth"] > 0
+        assert np.mean(n[facing][:, 2] > 0) > 0.95  # ClearGrasp frame: z towards the camera
+        assert np.allclose(np.linalg.norm(n[facing], axis=1), 1, atol=1e-3)
+        seg = _read(out / "segmentation-masks" / f"{stem}-segmentation-mask.png")
+        assert seg.dtype == np.uint8 and seg.ndim == 2
+        ids = {o["id"] for o in meta["objects"] if o["transparent"]}
+        assert set(np.unique(seg)) - {0} <= ids and set(np.unique(seg)) - {0}
+        assert set(info["variants"]["masks_and_poses_by_pixel_value"]) == {str(i) for i in ids}
+        K = np.array(meta["K"])
+        fov = info["camera"]["field_of_view"]
+        assert meta["width"] / 2 / math.tan(fov["x_axis_rads"] / 2) == pytest.approx(K[0, 0])
+        assert meta["height"] / 2 / math.tan(fov["y_axis_rads"] / 2) == pytest.approx(K[1, 1])
+        assert (info["image"]["width_px"], info["image"]["height_px"]) == (meta["width"], meta["height"])
+        cam = np.array(info["camera"]["world_pose"]["matrix_4x4"])
+        np.testing.assert_allclose(cam[:3, 3], np.array(meta["cam_to_world"])[:3, 3])
+        np.testing.assert_allclose(cam[:3, 2], -np.array(meta["cam_to_world"])[:3, 2], atol=1e-9)  # Blender -Z forward
+        w, x, y, z = info["camera"]["world_pose"]["rotation"]["quaternion"]
+        assert w * w + x * x + y * y + z * z == pytest.approx(1)
+        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+        np.testing.assert_allclose(R, cam[:3, :3], atol=1e-6)
+
+
+def test_cli_export(rendered, tmp_path):
+    _, root, samples = rendered
+    out = tmp_path / "tcg"
+    assert main(["export", str(root), "--format", "transcg", str(out)]) == 0
+    assert (out / "metadata.json").is_file()
+    assert main(["export", str(root), "--format", "transcg", str(out)]) == 2  # not empty, no --overwrite
+    assert main(["export", str(root), "--format", "transcg", str(out), "--overwrite"]) == 0
+    assert main(["export", str(root), "--format", "cleargrasp", str(tmp_path / "cg")]) == 0
+    assert len(list((tmp_path / "cg" / "rgb-imgs").iterdir())) == len(samples)
+    assert main(["export", str(root), "--format", "nope", str(tmp_path / "x")]) == 2
