@@ -66,6 +66,17 @@ def build_parser() -> argparse.ArgumentParser:
     add.add_argument("--outputs", nargs="+", required=True, metavar="OUTPUT",
                      help="modalities to add: stokes, plane_distance")
 
+    ev = sub.add_parser("eval", help="score depth predictions against a dataset's ground truth")
+    ev.add_argument("pred_dir", type=Path, help="one <key>.npy / .exr (metres) or .png (uint16 mm) per sample")
+    ev.add_argument("dir", type=Path, help="Opacify dataset folder")
+    ev.add_argument("--region", choices=["tr", "obj", "all", "non_tr", "every"], default="every",
+                    help="report this region (tr = transparent M_tr, obj = objects, all = valid image)")
+    ev.add_argument("--align", choices=["median", "scale", "scale_shift"], default=None,
+                    help="align relative-depth predictions before scoring")
+    ev.add_argument("--aggregate", choices=["image", "pixel"], default="image",
+                    help="mean of per-image metrics (the papers') or pooled over all pixels")
+    ev.add_argument("--json", type=Path, help="write the metrics here (default PRED_DIR/metrics.json)")
+
     info = sub.add_parser("info", help="summarize a dataset folder")
     info.add_argument("dir", type=Path)
     info.add_argument("--json", action="store_true", help="print machine-readable JSON")
@@ -104,7 +115,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         commands = {"run": cmd_run, "validate": cmd_validate, "add": cmd_add, "info": cmd_info, "verify": cmd_verify,
-                    "export": cmd_export, "view": cmd_view, "report": cmd_report}
+                    "export": cmd_export, "view": cmd_view, "report": cmd_report,
+                    "eval": cmd_eval}
         return commands[args.command](args)
     except RecipeError as err:
         console.print(f"[red]{err}[/red]", highlight=False)
@@ -194,6 +206,27 @@ def cmd_add(args) -> int:
             console.print(f"[red]{err}[/red]")
             return 2
     console.print(f"[green]done[/green]: {manifest['samples']} samples now have {', '.join(args.outputs)}")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from .evaluate import evaluate
+    from .metrics import format_table
+
+    try:
+        result = evaluate(args.pred_dir, args.dir, align=args.align, aggregate=args.aggregate)
+    except (FileNotFoundError, ValueError) as err:
+        console.print(f"[red]{err}[/red]")
+        return 2
+    regions = result["regions"] if args.region == "every" else \
+        {args.region: result["regions"].get(args.region, {})}
+    Console().print(format_table(regions, title=f"depth metrics ({result['samples']} samples, "
+                                                f"{args.aggregate} mean)"))
+    if result["missing"]:
+        console.print(f"[yellow]{len(result['missing'])} samples had no prediction[/yellow]")
+    out = args.json or args.pred_dir / "metrics.json"
+    out.write_text(json.dumps(result, indent=1))
+    console.print(f"metrics written to {out}")
     return 0
 
 

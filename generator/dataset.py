@@ -40,6 +40,7 @@ OUTPUT_MEMBERS = {
     "mask_tr": ["mask_tr.png"], "depth": ["depth.exr"], "normal": ["normal.exr"],
     "stokes": ["stokes.exr", "polarizers.exr", "dolp.exr", "aolp.exr"],
     "plane_distance": ["plane_distance.exr"],
+    "depth_raw": ["depth_raw.png"],
 }
 
 

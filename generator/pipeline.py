@@ -91,12 +91,29 @@ def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict,
     wanted = [m for m in dataset.member_names(recipe) if m in CYCLES_MEMBERS]
     members = {name: images[name]() for name in wanted}
     meta = sample_meta(desc, visible, timings, renderer_info)
+    if "depth_raw" in recipe.outputs:
+        members["depth_raw.png"], meta["depth_raw"] = raw_depth_member(recipe, desc, raw, lab)
     if polar is not None:
         polar_members, meta["polarization"] = stokes_members(recipe, polar)
         members.update(polar_members)
     timings["encode_s"] = time.perf_counter() - t0
     members["meta.json"] = json.dumps(meta, indent=1).encode()
     return members
+
+
+def raw_depth_member(recipe: Recipe, desc, raw, lab) -> tuple[bytes, dict]:
+    """Simulated raw sensor depth (uint16 mm, 0 = invalid) and its meta.json entry."""
+    from . import sensor_depth as sd
+
+    settings = recipe.sensor_depth
+    if settings.model == "stereo":
+        if raw.ir_pair is None:
+            raise RuntimeError("sensor_depth.model 'stereo' needs the IR pair render")
+        result = sd.stereo_raw_depth(*raw.ir_pair, desc.camera.K, settings)
+        return dataset.encode_png(result), sd.sensor_meta(settings)
+    result = sd.simulate(lab["depth"], raw.depth_behind, lab["mask_obj"], lab["mask_tr"], desc.objects,
+                         desc.camera.K, sd.sensor_rng(recipe.seed, desc.index), settings)
+    return dataset.encode_png(result.raw_mm), sd.sensor_meta(settings, result, lab["mask_tr"])
 
 
 def plane_distance_member(desc, depth, normal) -> bytes:
@@ -168,6 +185,7 @@ class Worker:
         self.renderer = make_renderer(renderer, self.root, threads or recipe.render.threads, recipe.render.device)
         self.renderer_info = {"renderer": renderer, "device_used": getattr(self.renderer, "device_used", "cpu")}
         self.polarizer = make_polarizer(recipe, self.root) if "stokes" in recipe.outputs else None
+        self.wants_behind = "depth_raw" in recipe.outputs and recipe.sensor_depth.model == "rule"
         self._build: SceneBuild | None = None
 
     def scene(self, scene_index: int) -> SceneBuild:
@@ -179,7 +197,13 @@ class Worker:
         t0 = time.perf_counter()
         desc = describe(self.recipe, self.scene(scene_index), view_index)
         t1 = time.perf_counter()
-        raw = self.renderer.render(desc)
+        raw = self.renderer.render(desc, behind=self.wants_behind)
+        if "depth_raw" in self.recipe.outputs and self.recipe.sensor_depth.model == "stereo":
+            from .renderers.stereo_ir import render_ir_pair
+
+            t_ir = time.perf_counter()
+            raw.ir_pair = render_ir_pair(self.renderer, desc, self.recipe.sensor_depth)
+            raw.timings["render_ir_pair_s"] = time.perf_counter() - t_ir
         t2 = time.perf_counter()
         polar = self.polarizer.render(desc) if self.polarizer is not None else None
         t3 = time.perf_counter()

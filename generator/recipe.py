@@ -21,6 +21,7 @@ from pydantic import (
     model_validator,
 )
 
+from .sensor_depth import SensorDepth
 from .vessels import OPAQUE_PARTS, VESSEL_KINDS
 
 
@@ -279,7 +280,8 @@ class Polarization(Strict):
     mosaic: bool = Field(False, description="also store `pol_raw.exr`, the 2x2 polarizer-array sensor frame")
 
 
-OUTPUTS = ("transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "stokes", "plane_distance")
+OUTPUTS = ("transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "stokes", "plane_distance",
+           "depth_raw")
 DEFAULT_OUTPUTS = OUTPUTS[:6]
 
 
@@ -294,7 +296,8 @@ class Recipe(Strict):
     split: str = Field("train", pattern=r"^[A-Za-z0-9_]+$", description="split name used in shard names")
     outputs: list[Literal[OUTPUTS]] = Field(
         list(DEFAULT_OUTPUTS), description=f"modalities written per sample, from {list(OUTPUTS)} "
-        "(stokes = Mitsuba polarization; plane_distance = seed 002 Eq. 7 distance map)")
+        "(stokes = Mitsuba polarization; plane_distance = seed 002 Eq. 7 distance map; "
+        "depth_raw = simulated raw sensor depth)")
     retries: int = Field(2, ge=0, le=100, description="re-tries of a failing sample before it is recorded as failed")
     render: RenderSettings = RenderSettings()
     camera: CameraSettings = CameraSettings()
@@ -304,6 +307,7 @@ class Recipe(Strict):
     table: Table = Table()
     environment: Environment = Environment()
     polarization: Polarization = Polarization()
+    sensor_depth: SensorDepth = Field(SensorDepth(), description="raw sensor depth model (when `outputs` has depth_raw)")
 
     @field_validator("outputs")
     @classmethod

@@ -40,8 +40,9 @@ def intersect(origin: np.ndarray, dirs: np.ndarray, tri: np.ndarray, budget: int
     return t_best, i_best
 
 
-def cast(root: Path, meta: dict):
-    """Per-pixel (z-depth, object id, transparent flag, camera-frame face normal) of the first hit."""
+def cast(root: Path, meta: dict, skip_transparent: bool = False):
+    """Per-pixel (z-depth, object id, transparent flag, camera-frame face normal) of the first hit;
+    with `skip_transparent`, transparent faces are ignored (what a depth sensor sees behind glass)."""
     K, c2w = np.array(meta["K"]), np.array(meta["cam_to_world"])
     w, h = meta["width"], meta["height"]
     origins, dirs, _ = pixel_rays(K, c2w, w, h)  # dirs scaled so that camera z = 1: t is z-depth
@@ -52,6 +53,12 @@ def cast(root: Path, meta: dict):
     u, v = u.ravel(), v.ravel()
     for obj in meta["objects"]:
         verts, faces, part = load_ply(Path(root) / obj["mesh"])
+        flags = np.array([mat["transparent"] for mat in obj["materials"]])
+        if skip_transparent:
+            keep = ~flags[part]
+            faces, part = faces[keep], part[keep]
+            if not len(faces):
+                continue
         m = np.array(obj["object_to_world"])
         world = verts.astype(np.float64) @ m[:3, :3].T + m[:3, 3]
         rays = _rays_near(K, c2w, world, u, v)
@@ -63,7 +70,6 @@ def cast(root: Path, meta: dict):
         hit = rays[closer]
         depth[hit] = t[closer]
         ids[hit] = obj["id"]
-        flags = np.array([mat["transparent"] for mat in obj["materials"]])
         transparent[hit] = flags[part[j[closer]]]
         n = np.cross(tri[j[closer], 1] - tri[j[closer], 0], tri[j[closer], 2] - tri[j[closer], 0])
         n = (n / np.linalg.norm(n, axis=1, keepdims=True)) @ c2w[:3, :3]

@@ -51,7 +51,7 @@ def test_transcg_metadata_is_what_the_loader_reads(transcg):
     assert top["train_samples"] == len(samples) and top["test_samples"] == 0
     assert top["perspective_num"] == max(sum(s["meta"]["scene_index"] == i for s in samples) for i in scenes)
     # replay the official loader (Galaxies99/TransCG datasets/transcg.py): every listed file exists
-    for name in ("1-camIntrinsics.npy", "2-camIntrinsics.npy"):
+    for name in ("1-camIntrinsics-D435.npy", "2-camIntrinsics-L515.npy", "camIntrinsics-D435.npy"):
         K = np.load(out / "camera_intrinsics" / name)
         assert K.shape == (3, 3) and K.dtype == np.float64
     found = []
@@ -105,7 +105,7 @@ def test_transcg_files_match_the_spec(transcg):
                 np.testing.assert_allclose(pose, expect, atol=1e-9)
     top = json.loads((out / "metadata.json").read_text())
     first = next(s for s in samples if s["__key__"] == samples[0]["__key__"])
-    np.testing.assert_allclose(np.load(out / "camera_intrinsics" / "1-camIntrinsics.npy"), first["meta"]["K"])
+    np.testing.assert_allclose(np.load(out / "camera_intrinsics" / "1-camIntrinsics-D435.npy"), first["meta"]["K"])
     assert top["opacify"]["intrinsics_uniform"] == all(np.allclose(s["meta"]["K"], first["meta"]["K"]) for s in samples)
 
 

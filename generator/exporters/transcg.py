@@ -5,8 +5,9 @@ Follows the layout of the TransCG release as its official loader (``Galaxies99/T
 
     OUT/metadata.json                          {total_scenes, perspective_num, camera_num, train, test,
                                                 train_samples, test_samples}
-    OUT/camera_intrinsics/1-camIntrinsics.npy  3x3 float64 K of camera 1 (TransCG: RealSense D435)
-    OUT/camera_intrinsics/2-camIntrinsics.npy  camera 2 (TransCG: L515); the same K (no camera-2 views)
+    OUT/camera_intrinsics/1-camIntrinsics-D435.npy  3x3 float64 K of camera 1 (TransCG: RealSense D435)
+    OUT/camera_intrinsics/2-camIntrinsics-L515.npy  camera 2 (TransCG: L515); the same K (no camera-2 views)
+    (also camIntrinsics-D435.npy / camIntrinsics-L515.npy, the names of TransCG's first release)
     OUT/scene{N}/metadata.json                 {type, split, D435_valid_perspective_list,
                                                 L515_valid_perspective_list, object_list}
     OUT/scene{N}/{view}/rgb1.png               8-bit RGB (the transparent render)
@@ -31,6 +32,10 @@ import numpy as np
 from .. import dataset
 from ..exr import read_exr_bytes
 from ..sensor_depth import SensorDepth, sensor_rng, simulate_raw_depth
+
+INTRINSICS_FILES = ("1-camIntrinsics-D435.npy", "2-camIntrinsics-L515.npy", "camIntrinsics-D435.npy",
+                    "camIntrinsics-L515.npy")
+
 
 LAYOUT_VERSION = "TransCG v1 release layout (Galaxies99/TransCG README + datasets/transcg.py loader)"
 REQUIRED = ("transparent.png", "depth.exr", "mask_obj.png", "mask_tr.png", "meta.json")
@@ -155,8 +160,10 @@ def export_transcg(root: Path, out: Path, progress: Callable[[dict], None] | Non
         raise ValueError(f"{root} holds no samples to export")
     uniform = all(np.allclose(K, Ks[0]) for K in Ks)
     (out / "camera_intrinsics").mkdir(exist_ok=True)
-    for cam in (1, 2):
-        np.save(out / "camera_intrinsics" / f"{cam}-camIntrinsics.npy", Ks[0])
+    # TransCG's loader (datasets/transcg.py) reads 1-camIntrinsics-D435.npy / 2-camIntrinsics-L515.npy;
+    # its first release read camIntrinsics-D435.npy / camIntrinsics-L515.npy: write both.
+    for name in INTRINSICS_FILES:
+        np.save(out / "camera_intrinsics" / name, Ks[0])
     inverse = {v: k for k, v in scenes.items()}
     for number, vs in views.items():
         scene_meta = {

@@ -46,6 +46,8 @@ class RawRender:
     object_index: np.ndarray
     material_index: np.ndarray
     timings: dict = field(default_factory=dict)
+    depth_behind: np.ndarray | None = None  # z-depth with transparent materials invisible (sensor models)
+    ir_pair: tuple | None = None  # (left, right) IR images of the active-stereo sensor model
 
 
 class CyclesRenderer:
@@ -119,7 +121,8 @@ class CyclesRenderer:
         self._set_camera(desc)
         self._set_render_params(desc)
 
-    def render(self, desc: SceneDescription) -> RawRender:
+    def render(self, desc: SceneDescription, behind: bool = False) -> RawRender:
+        """The pair and label passes; with `behind`, also the depth seen through the glass."""
         t0 = time.perf_counter()
         self.build(desc)
         t1 = time.perf_counter()
@@ -131,14 +134,17 @@ class CyclesRenderer:
         finally:
             self._swap_materials(opaque=None)
         t3 = time.perf_counter()
+        depth_behind = self._render_behind(desc) if behind else None
         return RawRender(
+            depth_behind=depth_behind,
             transparent=passes["Image"][..., :3],
             opaque=opaque,
             depth=passes["Depth.V"],
             normal_world=np.stack([passes[f"Normal.{c}"] for c in "XYZ"], axis=-1),
             object_index=passes["IndexOB.V"],
             material_index=passes["IndexMA.V"],
-            timings={"build_s": t1 - t0, "render_transparent_s": t2 - t1, "render_opaque_s": t3 - t2},
+            timings={"build_s": t1 - t0, "render_transparent_s": t2 - t1, "render_opaque_s": t3 - t2,
+                     **({"render_behind_s": time.perf_counter() - t3} if behind else {})},
         )
 
     def _render_once(self) -> dict[str, np.ndarray]:
@@ -172,14 +178,35 @@ class CyclesRenderer:
             self._objects.append(obj)
             self._materials[len(self._objects) - 1] = materials
 
-    def _swap_materials(self, opaque: Material | None) -> None:
-        """Transparent materials -> the one metallic target (or back when `opaque` is None)."""
+    def _swap_materials(self, opaque: Material | None, replacement=None) -> None:
+        """Transparent materials -> the one metallic target, or `replacement`, or back (both None)."""
         if opaque is not None and self._opaque_material is None:
             self._opaque_material = _make_material("opaque_target", opaque)
+        swap_in = replacement if replacement is not None else self._opaque_material if opaque is not None else None
         for i, obj in enumerate(self._objects):
             for slot, mat in enumerate(self._materials[i]):
                 if mat.pass_index == TRANSPARENT_PASS_INDEX:
-                    obj.data.materials[slot] = self._opaque_material if opaque is not None else mat
+                    obj.data.materials[slot] = swap_in if swap_in is not None else mat
+
+    def _render_behind(self, desc: SceneDescription) -> np.ndarray:
+        """Depth of the first non-transparent surface: transparent materials become a Transparent BSDF
+        (alpha 0), which Cycles' depth pass looks through; one sample is enough for depth."""
+        invisible = bpy.data.materials.new("opacify_invisible")
+        tree = compat.node_tree(invisible)
+        tree.nodes.clear()
+        out = tree.nodes.new("ShaderNodeOutputMaterial")
+        tree.links.new(tree.nodes.new("ShaderNodeBsdfTransparent").outputs["BSDF"], out.inputs["Surface"])
+        samples, denoise = self.scene.cycles.samples, self.scene.cycles.use_denoising
+        self.scene.cycles.samples, self.scene.cycles.use_denoising = 1, False
+        try:
+            self._swap_materials(opaque=None, replacement=invisible)
+            passes = self._render_once()
+        finally:
+            self._swap_materials(opaque=None)
+            self.scene.cycles.samples, self.scene.cycles.use_denoising = samples, denoise
+            bpy.data.materials.remove(invisible)
+        depth = passes["Depth.V"]
+        return np.where((passes["IndexOB.V"] > 0.5) & (depth < 1e9), depth, 0.0).astype(np.float32)
 
     def _set_environment(self, desc: SceneDescription) -> None:
         env = desc.environment

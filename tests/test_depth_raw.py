@@ -1,0 +1,96 @@
+"""Raw sensor depth wired into real renders, the behind-glass pass, and `opacify eval`."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from generator import dataset, sensor_depth
+from generator.cli import main
+from generator.renderers.cycles import CyclesRenderer
+from generator.scene import SceneDescription
+
+from conftest import decode, tiny_recipe
+from raycast import cast
+
+pytestmark = pytest.mark.render
+
+OUTPUTS = ["transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "depth_raw"]
+
+
+@pytest.fixture(scope="module")
+def raw_dataset(tmp_path_factory):
+    from generator.pipeline import run
+
+    recipe = tiny_recipe(name="raw", samples=2, views_per_scene=1, outputs=OUTPUTS,
+                         sensor_depth={"profile": "realsense_d435", "transparent": {"missing": 0.5, "behind": 0.5}})
+    out = tmp_path_factory.mktemp("raw")
+    summary = run(recipe, out)
+    assert summary.failed == 0, summary.failures
+    return recipe, out, list(dataset.read_samples(out))
+
+
+def test_behind_glass_pass_matches_ray_cast_without_glass(raw_dataset):
+    _, root, samples = raw_dataset
+    renderer = CyclesRenderer(root)
+    try:
+        for s in samples:
+            meta = json.loads(s["meta.json"])
+            raw = renderer.render(SceneDescription.model_validate(meta["scene"]), behind=True)
+            ref, ids, _, _ = cast(root, meta, skip_transparent=True)
+            mask_tr = dataset.decode_png(s["mask_tr.png"]) == 1
+            both = mask_tr & (ref > 0) & (raw.depth_behind > 0)
+            assert both.sum() > 30
+            rel = np.abs(raw.depth_behind[both] - ref[both]) / ref[both]
+            assert np.median(rel) < 1e-3, "behind-glass depth must be the surface behind the glass"
+            gt = dataset.decode_png(s["mask_obj.png"])
+            assert np.all(raw.depth_behind[mask_tr] >= 0)
+            assert np.mean(raw.depth_behind[mask_tr & (ref > 0)] > raw.depth[mask_tr & (ref > 0)]) > 0.95
+            assert gt.shape == raw.depth_behind.shape
+    finally:
+        renderer.close()
+
+
+def test_raw_depth_member(raw_dataset):
+    recipe, root, samples = raw_dataset
+    assert dataset.verify(root) == []
+    outcomes = set()
+    for s in samples:
+        d = decode(s)
+        raw = dataset.decode_png(s["depth_raw.png"])
+        assert raw.dtype == np.uint16 and raw.shape == d["depth"].shape
+        entry = d["meta"]["depth_raw"]
+        assert entry["model"] == "rule" and entry["unit_m"] == 0.001 and entry["invalid"] == 0
+        z = raw.astype(float) / 1000
+        tr, opaque = d["mask_tr"] == 1, (d["mask_tr"] == 0) & (d["depth"] > 0) & (raw > 0)
+        profile = sensor_depth.PROFILES["realsense_d435"]
+        err = np.abs(z[opaque] - d["depth"][opaque])
+        assert np.mean(err < 3 * profile.sigma(d["depth"][opaque]) + 0.002) > 0.99
+        # on glass the sensor returns nothing or something clearly behind the glass surface
+        valid_tr = tr & (raw > 0)
+        assert np.all(z[valid_tr] > d["depth"][valid_tr] - 0.005)
+        outcomes |= {"missing" if entry["stats"]["transparent_missing"] > 0 else "",
+                     "behind" if entry["stats"]["transparent_behind"] > 0 else ""}
+    assert {"missing", "behind"} <= outcomes
+
+
+def test_eval_command(raw_dataset, tmp_path):
+    _, root, samples = raw_dataset
+    perfect, sensor = tmp_path / "perfect", tmp_path / "sensor"
+    perfect.mkdir(), sensor.mkdir()
+    for s in samples:
+        d = decode(s)
+        np.save(perfect / f"{s['__key__']}.npy", d["depth"])
+        (sensor / f"{s['__key__']}.png").write_bytes(s["depth_raw.png"])
+    assert main(["eval", str(perfect), str(root)]) == 0
+    result = json.loads((perfect / "metrics.json").read_text())
+    assert result["samples"] == len(samples)
+    assert result["regions"]["all"]["rmse"] == pytest.approx(0, abs=1e-6)
+    assert result["regions"]["all"]["delta_1.05"] == pytest.approx(1.0)
+    assert main(["eval", str(sensor), str(root), "--region", "tr"]) == 0
+    result = json.loads((sensor / "metrics.json").read_text())["regions"]
+    assert result["tr"]["rmse"] > 2 * result["non_tr"]["rmse"], "raw depth must fail on the glass"
+    assert result["tr"]["delta_1.05"] < result["non_tr"]["delta_1.05"] - 0.3
+    assert main(["eval", str(tmp_path / "nothing"), str(root)]) == 2
