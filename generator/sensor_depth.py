@@ -132,7 +132,9 @@ class StereoSettings(_Strict):
     baseline_m: float | None = Field(None, gt=0, le=1, description="left-right IR baseline; default: the profile's (D435 50 mm)")
     pattern_density: float = Field(0.12, gt=0, le=1, description="fraction of projector pixels that are dots")
     pattern_dot_px: float = Field(1.0, gt=0, le=16, description="dot radius in projector pixels")
-    pattern_size: int = Field(1024, ge=64, le=8192, description="projector pattern texture side in pixels")
+    pattern_size: int | None = Field(None, ge=64, le=8192, description="projector pattern texture side in pixels "
+                                     "(default: about one projector pixel per camera pixel)")
+    ambient: float = Field(0.05, ge=0, le=1, description="environment / other lights' strength during IR renders")
     projector_strength: float = Field(20.0, gt=0, description="projector spot-light power in W (the dot pattern needs contrast)")
     samples: int = Field(16, ge=1, le=4096, description="Cycles samples of each IR render (no denoising)")
     block_size: int = Field(5, ge=1, le=31, description="SGBM matching block size (odd)")

@@ -75,9 +75,11 @@ def _pattern(size: int, density: float, dot_px: float, seed: int) -> np.ndarray:
 
 
 def projector_pattern(desc, settings) -> np.ndarray:
-    """float32 NxN dot pattern of the projector (fixed per dataset seed)."""
+    """float32 NxN dot pattern of the projector (fixed per dataset seed); N = pattern_size, or
+    matched to the camera's resolution when that is unset."""
     s = _stereo_settings(settings)
-    return _pattern(int(s.pattern_size), float(s.pattern_density), float(s.pattern_dot_px), int(desc.seed))
+    size = s.pattern_size or matched_pattern_size(desc.camera, settings)
+    return _pattern(int(size), float(s.pattern_density), float(s.pattern_dot_px), int(desc.seed))
 
 
 def projector_half_tangent(K, width: int, height: int, offset_m: float, min_depth_m: float) -> float:
@@ -88,6 +90,19 @@ def projector_half_tangent(K, width: int, height: int, offset_m: float, min_dept
     tx = max(abs(-0.5 - cx), abs(width - 0.5 - cx)) / fx + abs(offset_m) / max(min_depth_m, 1e-3)
     ty = max(abs(-0.5 - cy), abs(height - 0.5 - cy)) / fy
     return float(math.hypot(tx, ty) * CONE_MARGIN)
+
+
+def matched_pattern_size(camera, settings=None, projector_offset: float = 0.5) -> int:
+    """Pattern side giving about one projector pixel per camera pixel for `camera` (a scene Camera).
+
+    The default ``pattern_size`` (1024) suits ~640x480; at tiny test sizes the dots of a 1024 pattern
+    are ~8x smaller than a pixel and average out (SGBM then finds almost nothing).
+    """
+    baseline = baseline_of(settings) if settings is not None else 0.050
+    profile = getattr(settings, "sensor", None)
+    min_depth = profile.min_depth_m if profile is not None and profile.min_depth_m > 0 else 0.2
+    t = projector_half_tangent(camera.K, camera.width, camera.height, projector_offset * baseline, min_depth)
+    return int(min(max(math.ceil(2 * t * camera.K[0][0] / 8) * 8, 64), 8192))
 
 
 def _light_node_tree(light):
@@ -105,8 +120,7 @@ def _pattern_image(pattern: np.ndarray):
     rgba[..., :3] = pattern[::-1, :, None]  # Blender rows are bottom-up: image row 0 = pattern's last row
     rgba[..., 3] = 1.0
     image.pixels.foreach_set(rgba.ravel())
-    image.update()
-    image.pack()
+    image.update()  # a generated image: Cycles reads its pixels from memory, nothing is written to disk
     return image
 
 
@@ -156,9 +170,8 @@ def _make_projector(scene, image, half_tangent: float, power_w: float):
     return obj
 
 
-def _dim_ambient(scene, ambient: float) -> list:
-    """Scale the world's Background strengths and every other light; returns undo records."""
-    undo = []
+def _dim_ambient(scene, ambient: float, undo: list) -> None:
+    """Scale the world's Background strengths and every other light, appending undo records."""
     world = scene.world
     tree = getattr(world, "node_tree", None) if world is not None else None
     if tree is not None:
@@ -174,23 +187,24 @@ def _dim_ambient(scene, ambient: float) -> list:
         if obj.type == "LIGHT":
             undo.append((obj.data, "energy", obj.data.energy))
             obj.data.energy = obj.data.energy * ambient
-    return undo
 
 
-def render_ir_pair(renderer, desc, settings, *, ambient: float = AMBIENT_FRACTION,
+def render_ir_pair(renderer, desc, settings, *, ambient: float | None = None,
                    projector_offset: float = 0.5, timings: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Left and right linear IR images (float32 HxW) of `desc`'s active-stereo pair.
 
     renderer          a CyclesRenderer (``desc`` is built first; the build is cached per scene)
     desc              the sample's SceneDescription; the left IR camera is ``desc.camera``
     settings          ``sensor_depth.SensorDepth`` (its ``stereo`` and profile) or a StereoSettings
-    ambient           world / other-light strength factor during the IR renders
+    ambient           world / other-light strength factor during the IR renders (default: the
+                      settings' ``stereo.ambient``)
     projector_offset  projector position on the baseline, as a fraction of it from the left camera
                       (0 = at the left camera, 0.5 = between the cameras like a RealSense D4xx)
     timings           optional dict receiving ``ir_left_s`` / ``ir_right_s``
     """
     renderer.build(desc)
     scene, s = renderer.scene, _stereo_settings(settings)
+    ambient = getattr(s, "ambient", AMBIENT_FRACTION) if ambient is None else ambient
     profile = getattr(settings, "sensor", None)
     cam = desc.camera
     c2w = np.asarray(cam.cam_to_world, float)
@@ -203,8 +217,7 @@ def render_ir_pair(renderer, desc, settings, *, ambient: float = AMBIENT_FRACTIO
     saved += [(scene, "camera", scene.camera)]
     added_objects, image, light_data, right = [], None, None, None
     try:
-        undo = _dim_ambient(scene, ambient)
-        saved += undo
+        _dim_ambient(scene, ambient, saved)
         image = _pattern_image(projector_pattern(desc, settings))
         projector = _make_projector(scene, image, half_t, float(s.projector_strength))
         light_data = projector.data
