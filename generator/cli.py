@@ -1,6 +1,7 @@
 """`opacify` command line: run, validate, info, verify.
 
 Exit codes: 0 ok, 1 samples failed or verification found problems, 2 bad input (recipe, folder),
+3 storage error (disk full, unwritable output: free space and re-run to resume),
 130 interrupted (re-run the same command to resume).
 """
 
@@ -47,7 +48,17 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=Path, required=True, help="dataset folder")
     run.add_argument("--samples", type=int, help="override the recipe's sample count")
     run.add_argument("--seed", type=int, help="override the recipe's seed")
-    run.add_argument("--workers", type=int, default=1, help="parallel renderer processes")
+    run.add_argument("--workers", type=int, default=None,
+                     help="parallel renderer processes (default 1), or Ray actors with --backend ray "
+                          "(default: cluster CPUs // --num-cpus-per-worker)")
+    run.add_argument("--backend", choices=["process", "ray"], default="process",
+                     help="process: a process pool on this machine; ray: Ray actors on a cluster (pip install .[ray])")
+    run.add_argument("--address", help="Ray cluster to join: auto, HOST:PORT or ray://HOST:10001 "
+                                       "(default: $RAY_ADDRESS, else a local Ray instance)")
+    run.add_argument("--num-cpus-per-worker", type=float, default=None,
+                     help="Ray: CPUs reserved per actor = its Cycles threads (default 1)")
+    run.add_argument("--num-gpus-per-worker", type=float, default=None,
+                     help="Ray: GPUs reserved per actor (default 0; set with render.device gpu)")
     run.add_argument("--shard", type=int, help="render only job SHARD of --num-shards (0-based)")
     run.add_argument("--num-shards", type=int, help="number of jobs the shard plan is split over")
     run.add_argument("--overwrite", action="store_true", help="replace an existing dataset in --out")
@@ -83,6 +94,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     verify = sub.add_parser("verify", help="re-check every shard against the manifest")
     verify.add_argument("dir", type=Path)
+    verify.add_argument("--rebuild-manifest", action="store_true",
+                        help="first rebuild manifest.json and .opacify/shards/ from the shard tars alone")
+    verify.add_argument("--recipe", type=Path,
+                        help="with --rebuild-manifest: the recipe, when DIR/.opacify/recipe.json is gone")
 
     export = sub.add_parser("export", help="write a dataset in another tool's layout (transcg, cleargrasp, ...)")
     export.add_argument("dir", type=Path, help="Opacify dataset folder")
@@ -127,6 +142,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         console.print("[yellow]interrupted: finished samples are kept; re-run the same command to resume[/yellow]")
         return 130
+    except OSError as err:  # dataset.StorageError: disk full, quota, read-only target
+        if args.command != "run":
+            raise
+        console.print(f"[red]storage error: {err}[/red]", highlight=False)
+        return 3
 
 
 def _load(args) -> "Recipe":  # noqa: F821
@@ -153,8 +173,12 @@ def cmd_run(args) -> int:
     ):
         raise RecipeError("<command line>", [("--shard/--num-shards", (args.shard, args.num_shards),
                                               "both together, with 0 <= shard < num_shards")])
-    if args.workers < 1:
+    if args.workers is not None and args.workers < 1:
         raise RecipeError("<command line>", [("--workers", args.workers, "an integer >= 1")])
+    ray_flags = {"address": args.address, "num_cpus_per_worker": args.num_cpus_per_worker,
+                 "num_gpus_per_worker": args.num_gpus_per_worker}
+    if args.backend != "ray" and any(v is not None for v in ray_flags.values()):
+        raise RecipeError("<command line>", [("--address/--num-*-per-worker", "", "only with --backend ray")])
     with _progress_bar("rendering") as bar:
         task = bar.add_task(f"rendering {recipe.name}", total=None)
 
@@ -167,10 +191,17 @@ def cmd_run(args) -> int:
                 bar.advance(task)
                 if event.get("failed"):
                     bar.console.print(f"[red]sample {event['key']} failed: {event['error']}[/red]")
+            elif event["event"] == "workers_lost":
+                bar.console.print(f"[yellow]lost renderer worker(s) (exit codes {event['exitcodes']}); "
+                                  f"resubmitting {', '.join(event['resubmitting'])}"
+                                  + (f"; {', '.join(event['crashed_samples'])} used an attempt"
+                                     if event["crashed_samples"] else "") + "[/yellow]")
 
         try:
-            summary = run(recipe, args.out, workers=args.workers, shard=args.shard,
-                          num_shards=args.num_shards, overwrite=args.overwrite, progress=on_event)
+            summary = run(recipe, args.out, workers=args.workers or (0 if args.backend == "ray" else 1),
+                          shard=args.shard, num_shards=args.num_shards, overwrite=args.overwrite,
+                          progress=on_event, backend=args.backend,
+                          ray_options={k: v for k, v in ray_flags.items() if v is not None})
         except DatasetExistsError as err:
             console.print(f"[red]{err}[/red]")
             return 2
@@ -294,9 +325,14 @@ def cmd_info(args) -> int:
 
 
 def cmd_verify(args) -> int:
-    from .dataset import verify
+    from .dataset import rebuild_manifest, verify
 
     try:
+        if args.rebuild_manifest:
+            manifest = rebuild_manifest(args.dir, load_recipe(args.recipe) if args.recipe else None)
+            console.print(f"rebuilt {args.dir}/manifest.json from the shards: {len(manifest['shards'])} shards, "
+                          f"{manifest['samples']} of {manifest['planned_samples']} samples"
+                          + ("" if manifest["complete"] else " (incomplete: run again to render the rest)"))
         problems = verify(args.dir)
     except FileNotFoundError as err:
         console.print(f"[red]{err}[/red]")

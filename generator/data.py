@@ -16,6 +16,7 @@ the members of the modalities asked for, and yield dicts keyed by modality name:
 | ``stokes`` | ``stokes.exr`` (``S0..S3``) | float32 (H, W, 4), colour: (H, W, 4, 3) |
 | ``polarizers`` | ``polarizers.exr`` (``I0, I45, I90, I135``) | float32 (H, W, 4), colour: (H, W, 4, 3) |
 | ``dolp``, ``aolp``, ``pol_raw``, ``plane_distance`` | ``*.exr`` | float32 (H, W), colour: (H, W, 3) |
+| ``depth_raw`` | ``depth_raw.png`` | uint16 (H, W) simulated sensor depth, millimetres, 0 = invalid |
 | ``meta`` | ``meta.json`` | dict |
 
 plus ``__key__`` (the sample key) and ``__url__`` (the shard). Shard order is the manifest's, or a
@@ -52,6 +53,7 @@ MODALITIES: dict[str, tuple[str, tuple[str, ...] | None]] = {
     "aolp": ("aolp.exr", ("AoLP",)),
     "pol_raw": ("pol_raw.exr", ("raw",)),
     "plane_distance": ("plane_distance.exr", ("D",)),
+    "depth_raw": ("depth_raw.png", None),
     "meta": ("meta.json", None),
 }
 MEMBER_TO_MODALITY = {member: name for name, (member, _) in MODALITIES.items()}

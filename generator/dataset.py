@@ -33,6 +33,30 @@ from .recipe import Recipe
 
 STATE = ".opacify"
 TAR_MTIME = 0  # reproducible tar files
+DISK_ERRNOS = {28, 122, 30, 5}  # ENOSPC, EDQUOT, EROFS, EIO: the storage, not the sample, is at fault
+
+
+class StorageError(OSError):
+    """Writing to the dataset folder failed (disk full, quota, read-only, I/O error).
+
+    Not a sample failure: the run stops, finished and staged samples are kept, and running the
+    same command again after freeing space resumes where it stopped."""
+
+    def __init__(self, path, what: str, cause: OSError):
+        self.path = str(path)
+        super().__init__(getattr(cause, "errno", None) or 0,
+                         f"{what}: writing {path} failed: {cause.strerror or cause}; finished samples are kept "
+                         "- free space (or fix the target) and run the same command again to resume")
+
+    def __reduce__(self):  # picklable across process pools and Ray
+        return (_storage_error, (self.errno, self.strerror, self.path))
+
+
+def _storage_error(errno_, message, path):
+    err = StorageError.__new__(StorageError)
+    OSError.__init__(err, errno_, message)
+    err.path = path
+    return err
 
 
 OUTPUT_MEMBERS = {
@@ -41,6 +65,7 @@ OUTPUT_MEMBERS = {
     "stokes": ["stokes.exr", "polarizers.exr", "dolp.exr", "aolp.exr"],
     "plane_distance": ["plane_distance.exr"],
     "depth_raw": ["depth_raw.png"],
+    "per_object": ["per_object_depth.exr", "per_object_mask.exr"],
 }
 
 
@@ -120,14 +145,42 @@ class Staging:
     def put(self, key: str, members: dict[str, bytes]) -> None:
         tmp = self.dir / f"{key}.tmp"
         shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir(parents=True)
-        for name, data in members.items():
-            (tmp / name).write_bytes(data)
-        os.replace(tmp, self.dir / key)
+        try:
+            tmp.mkdir(parents=True)
+            for name, data in members.items():
+                (tmp / name).write_bytes(data)
+            os.replace(tmp, self.dir / key)
+        except OSError as err:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise StorageError(tmp, f"could not stage sample {key}", err) from err
 
     def fail(self, key: str, record: dict) -> None:
         self.dir.mkdir(parents=True, exist_ok=True)
         _write_json_atomic(self.dir / f"{key}.failed.json", record)
+
+    # Crash accounting. A worker marks the sample it is rendering as in flight (with its pid);
+    # if that process dies (SIGKILL, os.abort in Blender, OOM kill), the marker survives it and
+    # is turned into a crash record, so the retry budget `recipe.retries` also counts crashes.
+    def begin(self, key: str, attempt: int) -> None:
+        self.dir.mkdir(parents=True, exist_ok=True)
+        _write_json_atomic(self.dir / f"{key}.inflight.json", {"key": key, "pid": os.getpid(), "attempt": attempt})
+
+    def end(self, key: str) -> None:
+        (self.dir / f"{key}.inflight.json").unlink(missing_ok=True)
+
+    def inflight(self) -> list[dict]:
+        if not self.dir.is_dir():
+            return []
+        return [json.loads(p.read_text()) for p in sorted(self.dir.glob("*.inflight.json"))]
+
+    def crashes(self, key: str) -> list[dict]:
+        path = self.dir / f"{key}.crashes.json"
+        return json.loads(path.read_text()) if path.exists() else []
+
+    def add_crash(self, key: str, error: str) -> None:
+        """Turn the in-flight marker of `key` into a crash record (one used attempt)."""
+        _write_json_atomic(self.dir / f"{key}.crashes.json", [*self.crashes(key), {"error": error}])
+        self.end(key)
 
     def samples(self, keys: list[str]) -> list[dict]:
         out = []
@@ -157,20 +210,47 @@ def write_shard(root: Path, plan: ShardPlan, samples: list[dict], failures: list
     shard_dir.mkdir(parents=True, exist_ok=True)
     final = shard_dir / f"{plan.name}.tar"
     tmp = shard_dir / f".{plan.name}.tar.tmp"
-    with open(tmp, "wb") as stream:
-        writer = wds.TarWriter(stream, encoder=False, mtime=TAR_MTIME)
-        for sample in samples:
-            writer.write(sample)
-        writer.close()
+    writer = None
+    try:
+        with open(tmp, "wb") as stream:
+            writer = wds.TarWriter(stream, encoder=False, mtime=TAR_MTIME)
+            for sample in samples:
+                writer.write(sample)
+            writer.close()
+            stream.flush()
+            os.fsync(stream.fileno())  # network filesystems report a full disk here, not at write()
+    except OSError as err:
+        if writer is not None:  # drop the half-written tar stream without flushing it into a closed file
+            for obj in (writer.tarstream, getattr(writer.tarstream, "fileobj", None)):
+                if obj is not None:
+                    obj.closed = True
+        tmp.unlink(missing_ok=True)  # never leave a partial shard behind, under any name
+        raise StorageError(tmp, f"could not write shard {plan.name}", err) from err
     digest = sha256_file(tmp)
     os.replace(tmp, final)
     dropped = sorted({d for s in samples if "meta.json" in s
                       for d in json.loads(s["meta.json"]).get("scene", {}).get("dropped", [])})
     record = {"name": final.name, "path": f"shards/{final.name}", "count": len(samples), "sha256": digest,
               "bytes": final.stat().st_size, "keys": [s["__key__"] for s in samples], "failures": failures,
-              "dropped": dropped}
-    _write_json_atomic(Path(root) / STATE / "shards" / f"{plan.name}.json", record)
+              "dropped": dropped, "sample_sha256": {s["__key__"]: sample_digest(s) for s in samples}}
+    record_path = Path(root) / STATE / "shards" / f"{plan.name}.json"
+    try:
+        _write_json_atomic(record_path, record)
+    except OSError as err:  # the tar is whole; without its record a re-run re-tars it from itself
+        raise StorageError(record_path, f"could not record shard {plan.name}", err) from err
     return record
+
+
+def sample_digest(sample: dict) -> str:
+    """SHA-256 (16 hex digits) over one sample's member names and bytes: names the corrupted sample."""
+    return _combine_digests({k: hashlib.sha256(v).digest() for k, v in sample.items() if not k.startswith("__")})
+
+
+def _combine_digests(member_digests: dict[str, bytes]) -> str:
+    h = hashlib.sha256()
+    for name in sorted(member_digests):
+        h.update(name.encode() + b"\0" + member_digests[name])
+    return h.hexdigest()[:16]
 
 
 def shard_record(root: Path, plan: ShardPlan) -> dict | None:
@@ -264,6 +344,53 @@ def write_manifest(root: Path, recipe: Recipe, plans: list[ShardPlan], extra: di
     return manifest
 
 
+def rebuild_manifest(root: Path, recipe: Recipe | None = None) -> dict:
+    """Rebuild DIR/.opacify/shards/*.json and manifest.json from the shard tars alone.
+
+    The recipe comes from `recipe` or DIR/.opacify/recipe.json (written by every run). Each planned
+    shard whose tar reads whole gets a fresh record (keys, sha256, per-sample digests, dropped
+    objects from meta.json). Failures kept in an existing record are kept; a planned key absent
+    from a tar without a record is recorded as failed with error "absent from the shard". Damaged
+    tars are left out (the manifest is then incomplete: run again to re-render them)."""
+    root = Path(root)
+    if recipe is None:
+        state = root / STATE / "recipe.json"
+        if not state.exists():
+            raise FileNotFoundError(f"no recipe for {root}: {state} is missing; pass the recipe (--recipe FILE)")
+        recipe = Recipe.model_validate(json.loads(state.read_text())["recipe"])
+    plans = shard_plans(recipe)
+    rebuilt = []
+    for plan in plans:
+        path = root / "shards" / f"{plan.name}.tar"
+        if not path.is_file():
+            continue
+        members, digests, error = _scan_tar(path)
+        if error is not None:
+            continue
+        planned = plan_keys(plan)
+        keys = [k for k in planned if k in members]
+        old_path = root / STATE / "shards" / f"{plan.name}.json"
+        old_failures = {f["key"]: f for f in json.loads(old_path.read_text())["failures"]} if old_path.exists() else {}
+        failures = []
+        for index, key in zip(plan.indices, planned):
+            if key not in members:
+                failures.append(old_failures.get(key) or {
+                    "key": key, "index": index, "seed": recipe.seed, "attempts": None,
+                    "errors": ["absent from the shard (manifest rebuilt from the tars; original error unknown)"]})
+        dropped = set()
+        with tarfile.open(path) as tar:
+            for info in tar:
+                if info.name.endswith(".meta.json"):
+                    meta = json.loads(tar.extractfile(info).read())
+                    dropped.update(meta.get("scene", {}).get("dropped", []))
+        record = {"name": path.name, "path": f"shards/{path.name}", "count": len(keys), "sha256": sha256_file(path),
+                  "bytes": path.stat().st_size, "keys": keys, "failures": failures, "dropped": sorted(dropped),
+                  "sample_sha256": {k: digests[k] for k in keys}}
+        _write_json_atomic(old_path, record)
+        rebuilt.append(plan.name)
+    return write_manifest(root, recipe, plans)
+
+
 def read_manifest(root: Path) -> dict:
     path = Path(root) / "manifest.json"
     if not path.is_file():
@@ -281,37 +408,119 @@ def verify(root: Path) -> list[str]:
         if not path.is_file():
             problems.append(f"{shard['name']}: missing file {path}")
             continue
-        if sha256_file(path) != shard["sha256"]:
+        sha_ok = sha256_file(path) == shard["sha256"]
+        if not sha_ok:
             problems.append(f"{shard['name']}: sha256 mismatch (file changed or corrupted)")
-        try:
-            members = _tar_members(path)
-        except (tarfile.TarError, OSError, EOFError) as err:
-            problems.append(f"{shard['name']}: unreadable tar ({err})")
-            continue
+        members, digests, error = _scan_tar(path)
+        if error is not None:
+            last = list(members)[-1] if members else None
+            problems.append(f"{shard['name']}: unreadable tar ({error})"
+                            + (f"; last sample read: {last}" if last else "; no sample readable"))
         if sorted(members) != sorted(shard["keys"]):
+            missing = [k for k in shard["keys"] if k not in members]
+            extra = sorted(set(members) - set(shard["keys"]))
             problems.append(f"{shard['name']}: keys differ from the manifest "
-                            f"({len(members)} in the tar, {shard['count']} listed)")
+                            f"({len(members)} in the tar, {shard['count']} listed)"
+                            + (f"; missing {', '.join(missing)}" if missing else "")
+                            + (f"; not listed {', '.join(extra)}" if extra else ""))
         for key, names in members.items():
             if names != expected:
                 problems.append(f"{shard['name']}/{key}: members {sorted(names)} != expected {sorted(expected)}")
+        if not sha_ok:  # name the changed sample(s) from the per-sample digests of the shard record
+            record_path = Path(root) / STATE / "shards" / f"{shard['name'].removesuffix('.tar')}.json"
+            known = json.loads(record_path.read_text()).get("sample_sha256", {}) if record_path.exists() else {}
+            for key, digest in digests.items():
+                if key in known and known[key] != digest:
+                    problems.append(f"{shard['name']}/{key}: sample content changed (corrupted bytes)")
     return problems
 
 
-def _tar_members(path: Path) -> dict[str, set[str]]:
+def _scan_tar(path: Path) -> tuple[dict[str, set[str]], dict[str, str], str | None]:
+    """Members per key, per-sample digests and the read error (None if the tar reads to its end)."""
     members: dict[str, set[str]] = {}
-    with tarfile.open(path) as tar:
-        for info in tar:
-            key, _, ext = info.name.partition(".")
-            members.setdefault(key, set()).add(ext)
-            tar.extractfile(info).read()  # read through: detects truncation
+    data: dict[str, dict[str, bytes]] = {}  # member sha256 per key (not the bytes: shards are ~1 GB)
+    error = None
+    try:
+        with tarfile.open(path) as tar:
+            for info in tar:
+                key, _, ext = info.name.partition(".")
+                payload = tar.extractfile(info).read()  # read through: detects truncation
+                if len(payload) != info.size:
+                    raise EOFError(f"member {info.name} truncated")
+                members.setdefault(key, set()).add(ext)
+                data.setdefault(key, {})[ext] = hashlib.sha256(payload).digest()
+            end = tar.offset
+        with open(path, "rb") as f:  # tarfile stops silently at a cut header: check the end marker
+            f.seek(end)
+            tail = f.read(1024)
+        if len(tail) < 1024 or tail.strip(b"\0"):
+            error = "truncated: no end-of-archive marker after the last member"
+    except (tarfile.TarError, OSError, EOFError) as err:
+        error = f"{type(err).__name__}: {err}"
+    return members, {k: _combine_digests(v) for k, v in data.items()}, error
+
+
+def _tar_members(path: Path) -> dict[str, set[str]]:
+    members, _, error = _scan_tar(path)
+    if error is not None:
+        raise tarfile.ReadError(error)
     return members
 
 
-def read_samples(root: Path):
-    """Iterate all samples of a dataset with the webdataset library (dicts of raw bytes)."""
+class CorruptShardError(RuntimeError):
+    """A shard could not be read whole (truncated, bit-flipped, missing) while streaming."""
+
+
+def read_samples(root: Path, on_error: str = "raise", check_sha256: bool = False):
+    """Iterate all samples of a dataset with the webdataset library (dicts of raw bytes).
+
+    on_error="raise" (default) fails loudly on a damaged shard (webdataset's reraise_exception) with
+    CorruptShardError naming it; "skip" warns and goes on (warn_and_continue), yielding only whole
+    samples. check_sha256=True also hashes each shard against the manifest before streaming it
+    (a second read; catches bit flips inside payloads, which tar headers do not) and raises / skips
+    the whole shard on a mismatch."""
+    import warnings
+
+    if on_error not in ("raise", "skip"):
+        raise ValueError(f"on_error must be 'raise' or 'skip', not {on_error!r}")
     manifest = read_manifest(root)
-    urls = [str(Path(root) / s["path"]) for s in manifest["shards"]]
-    return iter(wds.WebDataset(urls, shardshuffle=False))
+    expected = set(manifest["members"])
+    shards = []
+    for s in manifest["shards"]:
+        path = Path(root) / s["path"]
+        if check_sha256 and (not path.is_file() or sha256_file(path) != s["sha256"]):
+            message = f"{s['name']}: {'missing' if not path.is_file() else 'sha256 mismatch'} ({path})"
+            if on_error == "raise":
+                raise CorruptShardError(message)
+            warnings.warn(f"skipping shard {message}", stacklevel=2)
+            continue
+        shards.append(s)
+    urls = [str(Path(root) / s["path"]) for s in shards]
+    handler = wds.reraise_exception if on_error == "raise" else wds.warn_and_continue
+    stream = wds.WebDataset(urls, shardshuffle=False, handler=handler, empty_check=False)
+
+    def samples():
+        iterator, url = iter(stream), None
+        while True:
+            try:
+                sample = next(iterator)
+            except StopIteration:
+                return
+            except Exception as err:  # noqa: BLE001 - only reached with on_error="raise"
+                raise CorruptShardError(f"damaged shard while streaming {root} (after {url or 'the start'}): "
+                                        f"{type(err).__name__}: {err}") from err
+            url = sample.get("__url__", url)
+            names = {k for k in sample if not k.startswith("__")}
+            if not expected <= names:  # extra members are fine (added by exporters / tools)
+                message = (f"{Path(str(url)).name}: sample {sample.get('__key__')} is incomplete "
+                           f"(missing {sorted(expected - names)})")
+                if on_error == "raise":
+                    raise CorruptShardError(message)
+                warnings.warn(f"skipping {message}", stacklevel=2)
+                continue
+            yield sample
+
+    return samples()
 
 
 def decode_png(data: bytes) -> np.ndarray:

@@ -91,6 +91,9 @@ def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict,
     wanted = [m for m in dataset.member_names(recipe) if m in CYCLES_MEMBERS]
     members = {name: images[name]() for name in wanted}
     meta = sample_meta(desc, visible, timings, renderer_info)
+    from .compose import pose_lens_extras  # markers, distortion, per-object passes (opt-in sections)
+
+    pose_lens_extras(recipe, desc, raw, members, meta)
     if "depth_raw" in recipe.outputs:
         members["depth_raw.png"], meta["depth_raw"] = raw_depth_member(recipe, desc, raw, lab)
     if polar is not None:
@@ -227,17 +230,34 @@ class Worker:
         return record
 
     def _render_with_retries(self, staging, index, scene_index, view_index, key, progress) -> None:
-        errors = []
-        for attempt in range(self.recipe.retries + 1):
+        """Render one sample, `recipe.retries` re-tries; a process that died on it (its in-flight
+        marker survives) used one attempt, so a sample that keeps crashing Blender ends as failed."""
+        for marker in staging.inflight():
+            if marker["key"] == key:  # left by a process that died (a killed earlier run, a lost worker)
+                staging.add_crash(key, f"renderer process {marker['pid']} died while rendering "
+                                       f"(killed, crashed or aborted; attempt {marker['attempt'] + 1})")
+        errors = [c["error"] for c in staging.crashes(key)]
+        last = "(no Python traceback: the renderer process died)"
+        for attempt in range(len(errors), self.recipe.retries + 1):
+            staging.begin(key, attempt)
             try:
+                _fault_hook(key)
                 _, members = self.render_sample(scene_index, view_index)
-                staging.put(key, members)
-                _emit(progress, {"event": "sample", "key": key})
-                return
             except Exception as err:  # noqa: BLE001 - recorded per sample, the run goes on
+                staging.end(key)
+                if isinstance(err, OSError) and err.errno in dataset.DISK_ERRNOS:
+                    raise  # the storage is at fault, not the sample: stop, keep everything, resume later
                 errors.append(f"{type(err).__name__}: {err}")
                 self._build = None
                 last = traceback.format_exc()
+                continue
+            except BaseException:  # Ctrl-C / SystemExit: not an attempt
+                staging.end(key)
+                raise
+            staging.put(key, members)
+            staging.end(key)
+            _emit(progress, {"event": "sample", "key": key})
+            return
         staging.fail(key, {"key": key, "index": index, "seed": self.recipe.seed, "attempts": len(errors),
                            "errors": errors, "traceback": last})
         _emit(progress, {"event": "sample", "key": key, "failed": True, "error": errors[-1]})
@@ -251,6 +271,17 @@ class Worker:
 def _emit(progress: Progress | None, event: dict) -> None:
     if progress is not None:
         progress(event)
+
+
+FAULT_ABORT_ENV = "OPACIFY_FAULT_ABORT_KEYS"
+
+
+def _fault_hook(key: str) -> None:
+    """Test hook: OPACIFY_FAULT_ABORT_KEYS="s0000002_v000,..." makes the worker call os.abort() right
+    before rendering those samples - the way a Blender crash (segfault, abort) looks to the pipeline."""
+    keys = os.environ.get(FAULT_ABORT_ENV)
+    if keys and key in keys.split(","):
+        os.abort()
 
 
 def prepare_output(recipe: Recipe, root: Path, overwrite: bool) -> None:
@@ -287,8 +318,14 @@ _QUEUE = None
 
 def _init_worker(recipe_json: str, root: str, renderer: str, threads: int, queue) -> None:
     global _WORKER, _QUEUE
+    import sys
+
+    # A parent that already imported bpy has bpy's scripts/modules on sys.path (spawn copies it):
+    # there `import bpy` would find the pure-Python bpy package instead of the bpy module.
+    sys.path[:] = [p for p in sys.path if not ("/bpy/" in p.replace(os.sep, "/") and "/scripts" in p)]
     _QUEUE = queue
     _WORKER = Worker(Recipe.model_validate_json(recipe_json), Path(root), renderer, threads)
+    queue.put({"event": "worker", "pid": os.getpid()})
 
 
 def _run_shard_in_worker(shard: ShardPlan) -> dict:
@@ -305,8 +342,16 @@ def run(
     overwrite: bool = False,
     renderer: str = "cycles",
     progress: Progress | None = None,
+    backend: str = "process",
+    ray_options: dict | None = None,
 ) -> RunSummary:
-    """Render every planned sample not yet in `out`; returns what happened."""
+    """Render every planned sample not yet in `out`; returns what happened.
+
+    backend "process" (default): `workers` processes on this machine (1 = in this process);
+    "ray": long-lived Ray actors (generator.backends.run_ray; `ray_options` = address,
+    num_cpus_per_worker, num_gpus_per_worker). Both run the same deterministic shard plan."""
+    if backend not in ("process", "ray"):
+        raise ValueError(f"unknown backend {backend!r}; allowed: process, ray")
     out = Path(out)
     t0 = time.perf_counter()
     check_polarization(recipe)
@@ -318,15 +363,24 @@ def run(
     _emit(progress, {"event": "start", "planned": summary.planned,
                      "done": summary.planned - sum(len(p.indices) for p in todo)})
 
+    seen: set[str] = set()
+
     def on_event(event: dict) -> None:
         if event["event"] == "sample":
+            if event["key"] in seen:  # a shard resubmitted after a lost worker re-reports its staged samples
+                return
+            seen.add(event["key"])
             summary.resumed += bool(event.get("resumed"))
             summary.failed += bool(event.get("failed"))
             summary.rendered += not event.get("resumed") and not event.get("failed")
         _emit(progress, event)
 
     if todo:
-        if workers <= 1:
+        if backend == "ray":
+            from .backends import run_ray
+
+            run_ray(recipe, out, renderer, workers, todo, on_event, **(ray_options or {}))
+        elif workers <= 1:
             worker = Worker(recipe, out, renderer)
             try:
                 for p in todo:
@@ -342,18 +396,92 @@ def run(
     return summary
 
 
+MAX_IDLE_RESTARTS = 3  # pool restarts in a row that render nothing before the run gives up
+
+
 def _run_pool(recipe, out, renderer, workers, todo, on_event) -> None:
+    """Shards over a process pool. A worker that dies (SIGKILL, OOM, Blender abort) breaks the pool
+    (BrokenProcessPool): the pool is restarted and the unfinished shards resubmitted; their staged
+    samples are reused and the sample the dead process was rendering uses up one attempt."""
     ctx = mp.get_context("spawn")  # fork after bpy/OpenMP is unsafe; each worker imports bpy once
-    queue = ctx.Manager().Queue()
+    manager = ctx.Manager()
+    queue = manager.Queue()
     threads = recipe.render.threads or max(1, (os.cpu_count() or 1) // workers)
-    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                             initargs=(recipe.model_dump_json(), str(out), renderer, threads, queue)) as pool:
-        pending = {pool.submit(_run_shard_in_worker, p) for p in todo}
-        while pending:
+    initargs = (recipe.model_dump_json(), str(out), renderer, threads, queue)
+    remaining = {p.name: p for p in todo}
+    idle = 0
+    progress = {"n": 0}
+
+    def counted(event: dict) -> None:
+        progress["n"] += event["event"] in ("sample", "shard")
+        on_event(event)
+
+    try:
+        while remaining:
+            before = progress["n"]
+            exitcodes = _pool_pass(ctx, min(workers, len(remaining)), initargs, queue, remaining, counted)
+            if exitcodes is None:
+                return
+            crashed = _account_crashes(out, remaining.values(), exitcodes)
+            on_event({"event": "workers_lost", "exitcodes": exitcodes, "crashed_samples": crashed,
+                      "resubmitting": sorted(remaining)})
+            idle = 0 if progress["n"] > before or crashed else idle + 1
+            if idle >= MAX_IDLE_RESTARTS:
+                raise RuntimeError(f"worker processes died {idle} times in a row without rendering a sample "
+                                   f"(exit codes {exitcodes}); see the worker output above")
+    finally:
+        manager.shutdown()
+
+
+def _pool_pass(ctx, workers, initargs, queue, remaining, on_event) -> dict | None:
+    """One process pool over the remaining shards; None when all finished, else the workers' exit codes."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    procs, broken = {}, False
+    pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=initargs)
+    try:
+        futures = {pool.submit(_run_shard_in_worker, p): p.name for p in remaining.values()}
+        pending = set(futures)
+        while pending and not broken:
             done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-            while not queue.empty():
-                on_event(queue.get())
+            procs.update(getattr(pool, "_processes", None) or {})  # pid -> Process, for exit codes
+            _drain(queue, on_event)
             for future in done:
-                future.result()
-        while not queue.empty():
-            on_event(queue.get())
+                try:
+                    future.result()
+                except BrokenProcessPool:
+                    broken = True
+                else:
+                    remaining.pop(futures[future])
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+    _drain(queue, on_event)
+    if not broken:
+        return None
+    return {pid: proc.exitcode for pid, proc in procs.items()}
+
+
+def _drain(queue, on_event) -> None:
+    while not queue.empty():
+        on_event(queue.get())
+
+
+def _account_crashes(out, plans, exitcodes: dict) -> list[str]:
+    """After a pool broke: the sample a dead worker was rendering used one attempt; samples of
+    workers the pool itself stopped (SIGTERM) did not. Returns the keys charged with a crash."""
+    import signal
+
+    charged = []
+    for plan in plans:
+        staging = Staging(out, plan)
+        for marker in staging.inflight():
+            code = exitcodes.get(marker["pid"])
+            if code == -signal.SIGTERM:
+                staging.end(marker["key"])
+                continue
+            how = (f"signal {signal.Signals(-code).name}" if code is not None and code < 0 and -code in
+                   signal.valid_signals() else f"exit code {code}")
+            staging.add_crash(marker["key"], f"renderer process {marker['pid']} died with {how} while rendering "
+                                             f"(attempt {marker['attempt'] + 1})")
+            charged.append(marker["key"])
+    return charged

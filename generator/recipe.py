@@ -90,6 +90,23 @@ class RenderSettings(Strict):
     linear_exr: bool = Field(False, description="also store linear `transparent.exr` / `opaque.exr`")
 
 
+class LensDistortion(Strict):
+    """Lens model (OpenCV conventions). K stays the pinhole matrix of the model; images are rendered
+    undistorted at a margin and warped (see docs/poses-and-lenses.md)."""
+
+    model: Literal["none", "opencv", "fisheye"] = Field("none", description="none = ideal pinhole; opencv = "
+                                                        "k1,k2,p1,p2[,k3[,k4,k5,k6]]; fisheye = equidistant k1..k4")
+    coeffs: list[float] = Field([], description="coefficients in OpenCV's order (cv2.projectPoints / cv2.fisheye)")
+
+    @model_validator(mode="after")
+    def _count(self):
+        allowed = {"none": (0,), "opencv": (4, 5, 8), "fisheye": (4,)}[self.model]
+        if len(self.coeffs) not in allowed:
+            raise ValueError(f"model {self.model!r} takes {' or '.join(map(str, allowed))} coefficients, "
+                             f"got {len(self.coeffs)}")
+        return self
+
+
 class CameraSettings(Strict):
     """Camera on a spherical cap around the object group, looking at it with jitter."""
 
@@ -99,6 +116,7 @@ class CameraSettings(Strict):
     elevation_deg: Range = Field((25.0, 60.0), description="elevation above the table plane in degrees")
     azimuth_deg: Annotated[Range, _bounded(-720.0, 720.0)] = Field((0.0, 360.0), description="azimuth around the look-at point in degrees")
     look_at_jitter: float = Field(0.02, ge=0, le=1, description="std-dev (m) of look-at point jitter")
+    distortion: LensDistortion = Field(LensDistortion(), description="lens distortion model")
 
     @field_validator("elevation_deg")
     @classmethod
@@ -269,6 +287,43 @@ class Environment(Strict):
         return self
 
 
+ARUCO_DICTIONARIES = tuple(f"DICT_{b}X{b}_{n}" for b in (4, 5, 6, 7) for n in (50, 100, 250, 1000)) + (
+    "DICT_ARUCO_ORIGINAL", "DICT_APRILTAG_16h5", "DICT_APRILTAG_25h9", "DICT_APRILTAG_36h10",
+    "DICT_APRILTAG_36h11", "DICT_ARUCO_MIP_36h12")
+
+
+class Markers(Strict):
+    """An ArUco pose plate on the table; the objects stand on it (seed 004 section 2.1)."""
+
+    enabled: bool = Field(False, description="put the marker plate in every scene")
+    dictionary: Literal[ARUCO_DICTIONARIES] = Field("DICT_5X5_100", description="cv2.aruco predefined dictionary")
+    size_m: float = Field(0.05, gt=0.001, le=2.0, description="marker side (black border included) in metres")
+    spacing_m: float = Field(0.01, ge=0, le=2.0, description="gap between neighbouring markers in metres")
+    margin_m: float = Field(0.01, ge=0, le=2.0, description="white plate border around the marker grid in metres")
+    rows: int = Field(4, ge=1, le=64, description="marker grid rows")
+    cols: int = Field(4, ge=1, le=64, description="marker grid columns")
+    layout: Literal["border", "grid"] = Field(
+        "border", description="border = markers on the grid's outer ring, objects inside it; grid = every cell")
+    ids: list[Annotated[int, Field(ge=0)]] = Field([], description="marker ids, row by row (default 0, 1, 2...)")
+    count: int | None = Field(None, ge=1, le=4096, description="use only the first `count` marker cells")
+    thickness_m: float = Field(0.006, gt=0, le=0.5, description="plate thickness in metres")
+    yaw_deg: Annotated[Range, _bounded(-720.0, 720.0)] = Field((0.0, 360.0), description="plate rotation about world Z")
+    pixels_per_bit: int = Field(12, ge=1, le=256, description="texture pixels per marker bit")
+
+    @model_validator(mode="after")
+    def _ids(self):
+        cells = self.rows * self.cols
+        if self.layout == "border" and self.rows > 2 and self.cols > 2:
+            cells -= (self.rows - 2) * (self.cols - 2)
+        if self.count is not None and self.count > cells:
+            raise ValueError(f"count {self.count} > {cells} marker cells")
+        if self.ids and len(self.ids) > cells:
+            raise ValueError(f"{len(self.ids)} ids for {cells} marker cells")
+        if len(set(self.ids)) != len(self.ids):
+            raise ValueError("marker ids must be distinct")
+        return self
+
+
 class Polarization(Strict):
     """Mitsuba 3 polarized renders of the same scene (when `outputs` has `stokes`)."""
 
@@ -281,7 +336,7 @@ class Polarization(Strict):
 
 
 OUTPUTS = ("transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "stokes", "plane_distance",
-           "depth_raw")
+           "depth_raw", "per_object")
 DEFAULT_OUTPUTS = OUTPUTS[:6]
 
 
@@ -297,7 +352,8 @@ class Recipe(Strict):
     outputs: list[Literal[OUTPUTS]] = Field(
         list(DEFAULT_OUTPUTS), description=f"modalities written per sample, from {list(OUTPUTS)} "
         "(stokes = Mitsuba polarization; plane_distance = seed 002 Eq. 7 distance map; "
-        "depth_raw = simulated raw sensor depth)")
+        "depth_raw = simulated raw sensor depth; per_object = each object's own depth and mask, "
+        "rendered alone)")
     retries: int = Field(2, ge=0, le=100, description="re-tries of a failing sample before it is recorded as failed")
     render: RenderSettings = RenderSettings()
     camera: CameraSettings = CameraSettings()
@@ -307,6 +363,7 @@ class Recipe(Strict):
     table: Table = Table()
     environment: Environment = Environment()
     polarization: Polarization = Polarization()
+    markers: Markers = Field(Markers(), description="ArUco pose plate (off by default)")
     sensor_depth: SensorDepth = Field(SensorDepth(), description="raw sensor depth model (when `outputs` has depth_raw)")
 
     @field_validator("outputs")

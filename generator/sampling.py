@@ -15,14 +15,16 @@ from typing import Protocol
 import numpy as np
 import trimesh
 
-from . import environments, placement
+from . import environments, markers, placement
 from .camera import intrinsics, look_at
 from .meshes import MeshError, list_mesh_files, load_user_mesh
 from .recipe import Recipe
 from .rng import SCENE, VIEW, render_seed, rng_for
 from .scene import (
     Camera,
+    Distortion,
     EnvironmentMap,
+    ImageTexture,
     Material,
     RenderParams,
     SceneDescription,
@@ -50,6 +52,7 @@ class SceneBuild:
     environment: EnvironmentMap
     bounds: np.ndarray  # (2,3) world AABB of the placed objects (table excluded)
     dropped: list[str] = field(default_factory=list)
+    markers: dict | None = None  # the pose plate's meta.json entry (recipe `markers.enabled`)
 
 
 def _u(rng, r) -> float:
@@ -203,6 +206,13 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
              for c in candidates]
     table_mesh, table_material = _table(recipe, rng)
     table_half = float(table_mesh.extents[0]) / 2
+    plate = None
+    if recipe.markers.enabled:  # objects stand on the plate (inside its marker ring), plate on the table
+        plate = _plate(recipe.markers.model_dump_json())
+        plate_to_world = np.eye(4)
+        plate_to_world[:3, :3] = placement.yaw(np.radians(_u(rng, recipe.markers.yaw_deg)))
+        on_plate = plate_to_world @ trimesh.transformations.translation_matrix([0, 0, plate.thickness])
+        table_half = plate.free_half
     spots = placement.place_footprints([p.radius for p in posed], rng, table_half)
     objects, corners = [], []
     for (mesh, face_part, parts, category, source, materials, _), pose, xy in zip(candidates, posed, spots):
@@ -210,18 +220,40 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
             dropped.append(f"scene {scene_index}: {category}: no free spot on the table")
             continue
         m = placement.object_to_world(pose, xy)
+        if plate is not None:
+            m = on_plate @ m
         objects.append(SceneObject(
             id=len(objects) + 1, name=f"{category}_{len(objects) + 1}", category=category,
             transparent=any(mat.transparent for mat in materials), mesh=store.mesh(mesh, face_part),
             object_to_world=m.tolist(), parts=parts, materials=materials, source=source))
         corners.append(trimesh.transform_points(mesh.vertices, m))
+    marker_meta = None
+    if plate is not None:
+        texture = markers.store_texture(store, plate.png)
+        mesh = markers.plate_mesh(plate)
+        sx, sy = plate.size
+        material = Material(name="marker_plate", transparent=False, material_class="marker_plate",
+                            base_color=[1.0, 1.0, 1.0], roughness=0.6,
+                            image=ImageTexture(path=texture, extent=[-sx / 2, -sy / 2, sx / 2, sy / 2]))
+        objects.append(SceneObject(
+            id=len(objects) + 1, name="marker_plate", category="marker_plate", transparent=False,
+            mesh=store.mesh(mesh, np.zeros(len(mesh.faces), np.uint8)), object_to_world=plate_to_world.tolist(),
+            parts=["body"], materials=[material]))
+        marker_meta = markers.plate_meta(recipe.markers.dictionary, plate, plate_to_world, len(objects), texture)
     objects.append(SceneObject(
         id=len(objects) + 1, name="table", category="table", transparent=False,
         mesh=store.mesh(table_mesh, np.zeros(len(table_mesh.faces), np.uint8)),
         object_to_world=np.eye(4).tolist(), parts=["body"], materials=[table_material]))
     bounds = np.array([[-0.05, -0.05, 0], [0.05, 0.05, 0.1]]) if not corners else np.concatenate(corners)
     bounds = np.stack([bounds.min(0), bounds.max(0)])
-    return SceneBuild(scene_index, objects, _environment(recipe, rng, store), bounds, dropped)
+    return SceneBuild(scene_index, objects, _environment(recipe, rng, store), bounds, dropped, marker_meta)
+
+
+@lru_cache(maxsize=8)
+def _plate(settings_json: str) -> markers.Plate:
+    from .recipe import Markers
+
+    return markers.make_plate(Markers.model_validate_json(settings_json))
 
 
 def sample_camera(recipe: Recipe, build: SceneBuild, view_index: int) -> Camera:
@@ -235,7 +267,8 @@ def sample_camera(recipe: Recipe, build: SceneBuild, view_index: int) -> Camera:
     focal = _u(rng, c.focal_mm)
     K = intrinsics(r.width, r.height, focal, c.sensor_width_mm)
     return Camera(width=r.width, height=r.height, focal_mm=focal, sensor_width_mm=c.sensor_width_mm,
-                  K=K.tolist(), cam_to_world=look_at(eye, target).tolist())
+                  K=K.tolist(), cam_to_world=look_at(eye, target).tolist(),
+                  distortion=Distortion(model=c.distortion.model, coeffs=list(c.distortion.coeffs)))
 
 
 def describe(recipe: Recipe, build: SceneBuild, view_index: int) -> SceneDescription:
@@ -247,8 +280,9 @@ def describe(recipe: Recipe, build: SceneBuild, view_index: int) -> SceneDescrip
         camera=sample_camera(recipe, build, view_index), environment=build.environment,
         render=RenderParams(samples=r.samples, denoise=r.denoise, max_bounces=r.max_bounces,
                             transmission_bounces=r.transmission_bounces, caustics=r.caustics,
-                            device=r.device, seed=render_seed(recipe.seed, index)),
-        opaque_target=opaque_target(recipe), dropped=build.dropped)
+                            device=r.device, seed=render_seed(recipe.seed, index),
+                            per_object="per_object" in recipe.outputs),
+        opaque_target=opaque_target(recipe), dropped=build.dropped, markers=build.markers)
 
 
 def plan(recipe: Recipe, samples: int | None = None) -> list[tuple[int, int]]:

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_serializer
 
 Matrix4 = list[list[float]]
 RGBList = list[float]
@@ -15,6 +15,33 @@ RGBList = list[float]
 
 class Model(BaseModel):
     model_config = ConfigDict(extra="forbid")
+
+
+def _drop_unset_optional(data: dict, **defaults) -> dict:
+    """Leave opt-in fields out of dumps while they hold their default, so descriptions (and
+    meta.json) of recipes that do not use them stay byte-identical to before they existed."""
+    for name, default in defaults.items():
+        if name in data and data[name] == default:
+            del data[name]
+    return data
+
+
+class Distortion(Model):
+    """Lens distortion in OpenCV's conventions; K stays the pinhole matrix of the model.
+
+    opencv: coeffs k1, k2, p1, p2[, k3[, k4, k5, k6]] (cv2.projectPoints);
+    fisheye: coeffs k1, k2, k3, k4 (cv2.fisheye, equidistant)."""
+
+    model: Literal["none", "opencv", "fisheye"] = "none"
+    coeffs: list[float] = Field(default_factory=list)
+
+
+class ImageTexture(Model):
+    """An image (dataset-relative, e.g. textures/<hash>.png) mapped on object x/y coordinates:
+    the image's left/right edges at extent[0]/extent[2], bottom/top edges at extent[1]/extent[3]."""
+
+    path: str
+    extent: list[float]  # xmin, ymin, xmax, ymax in the object frame (metres)
 
 
 class Texture(Model):
@@ -40,6 +67,11 @@ class Material(Model):
     absorption_density: float = 0.0
     material_class: str = ""  # e.g. "glass", "plastic", "metal", "painted"
     texture: Texture | None = None
+    image: ImageTexture | None = None  # e.g. the marker plate's ArUco texture
+
+    @model_serializer(mode="wrap")
+    def _serialize(self, handler):
+        return _drop_unset_optional(handler(self), image=None)
 
 
 class SceneObject(Model):
@@ -67,6 +99,11 @@ class Camera(Model):
     cam_to_world: Matrix4  # OpenCV axes
     clip_start: float = 0.01
     clip_end: float = 100.0
+    distortion: Distortion = Field(default_factory=Distortion)
+
+    @model_serializer(mode="wrap")
+    def _serialize(self, handler):
+        return _drop_unset_optional(handler(self), distortion={"model": "none", "coeffs": []})
 
 
 class EnvironmentMap(Model):
@@ -86,6 +123,11 @@ class RenderParams(Model):
     caustics: bool
     device: str
     seed: int  # Cycles noise seed, the same for both images of the pair
+    per_object: bool = False  # also render each object alone (depth + visibility, seed 004 Eq. 1-3)
+
+    @model_serializer(mode="wrap")
+    def _serialize(self, handler):
+        return _drop_unset_optional(handler(self), per_object=False)
 
 
 class SceneDescription(Model):
@@ -100,6 +142,11 @@ class SceneDescription(Model):
     render: RenderParams
     opaque_target: Material  # replaces every transparent material in the opaque twin
     dropped: list[str] = Field(default_factory=list)  # objects that found no free spot, or broken meshes
+    markers: dict | None = None  # the ArUco pose plate: dictionary, plate_to_world, markers [{id, corners_world}]
+
+    @model_serializer(mode="wrap")
+    def _serialize(self, handler):
+        return _drop_unset_optional(handler(self), markers=None)
 
 
 def sample_key(scene_index: int, view_index: int) -> str:

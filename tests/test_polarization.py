@@ -292,3 +292,19 @@ def test_no_variant_error_names_the_fix(monkeypatch):
 
 def test_environment_pool_has_bpy_hdris():
     assert environments.blender_hdris(), "bpy ships studio-light HDRIs; the polarized tests use them"
+
+
+def test_loader_reads_polarization_members(polarized):
+    """generator.data decodes the Mitsuba members of real renders with the documented dtype/shape."""
+    from generator.data import iter_samples
+
+    _, root, raw = polarized
+    samples = list(iter_samples(root, modalities=["transparent", "stokes", "polarizers", "dolp", "aolp",
+                                                  "plane_distance"]))
+    assert len(samples) == len(raw)
+    for s, r in zip(samples, raw):
+        h, w = s["transparent"].shape[:2]
+        assert s["stokes"].shape == (h, w, 4) and s["stokes"].dtype == np.float32
+        np.testing.assert_array_equal(s["stokes"][..., 0], read_exr_bytes(r["stokes.exr"])["S0"])
+        assert s["polarizers"].shape == (h, w, 4)
+        assert s["dolp"].shape == (h, w) and s["aolp"].shape == (h, w) and s["plane_distance"].shape == (h, w)

@@ -7,6 +7,7 @@ package has no other side effects.
 
 from __future__ import annotations
 
+from .bop import export_bop
 from .cleargrasp import export_cleargrasp
 from .controlnet import export_controlnet
 from .transcg import export_transcg
@@ -15,3 +16,4 @@ EXPORTERS = {}
 EXPORTERS["controlnet"] = export_controlnet
 EXPORTERS["transcg"] = export_transcg
 EXPORTERS["cleargrasp"] = export_cleargrasp
+EXPORTERS["bop"] = export_bop

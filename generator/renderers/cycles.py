@@ -26,6 +26,7 @@ if "embreex" in sys.modules:  # both ship libembree4.so.4; bpy needs its own, ne
 import bpy
 import numpy as np
 
+from .. import lens
 from ..camera import to_blender_camera
 from ..exr import read_exr
 from ..meshes import load_ply
@@ -48,6 +49,8 @@ class RawRender:
     timings: dict = field(default_factory=dict)
     depth_behind: np.ndarray | None = None  # z-depth with transparent materials invisible (sensor models)
     ir_pair: tuple | None = None  # (left, right) IR images of the active-stereo sensor model
+    per_object_ids: list | None = None  # object ids of per_object_depth's planes (desc.render.per_object)
+    per_object_depth: np.ndarray | None = None  # (N, H, W) z-depth of each object rendered alone, 0 = miss
 
 
 class CyclesRenderer:
@@ -65,6 +68,8 @@ class CyclesRenderer:
         self._materials: dict[int, list] = {}
         self._images: dict[str, object] = {}
         self._opaque_material = None
+        self._lens: lens.RenderCamera | None = None  # the undistorted render + warp of a distorted camera
+        self._lens_key = None
         if self._owns_session:
             bpy.ops.wm.read_factory_settings(use_empty=True)
         self.scene = bpy.context.scene if scene is None else scene
@@ -135,8 +140,12 @@ class CyclesRenderer:
             self._swap_materials(opaque=None)
         t3 = time.perf_counter()
         depth_behind = self._render_behind(desc) if behind else None
+        t4 = time.perf_counter()
+        per_object = self._render_per_object(desc) if desc.render.per_object else None
         return RawRender(
             depth_behind=depth_behind,
+            per_object_ids=None if per_object is None else [o.id for o in desc.objects],
+            per_object_depth=per_object,
             transparent=passes["Image"][..., :3],
             opaque=opaque,
             depth=passes["Depth.V"],
@@ -144,11 +153,35 @@ class CyclesRenderer:
             object_index=passes["IndexOB.V"],
             material_index=passes["IndexMA.V"],
             timings={"build_s": t1 - t0, "render_transparent_s": t2 - t1, "render_opaque_s": t3 - t2,
-                     **({"render_behind_s": time.perf_counter() - t3} if behind else {})},
+                     **({"render_behind_s": t4 - t3} if behind else {}),
+                     **({"render_per_object_s": time.perf_counter() - t4} if per_object is not None else {})},
         )
 
     def _render_once(self) -> dict[str, np.ndarray]:
-        return render_passes(self.scene, self._passes_path)
+        passes = render_passes(self.scene, self._passes_path)
+        if self._lens is not None:  # undistorted render at a margin -> the distorted image
+            passes = lens.warp_passes(passes, self._lens)
+        return passes
+
+    def _render_per_object(self, desc: SceneDescription) -> np.ndarray:
+        """Each object alone (the others hidden), 1 sample: its unoccluded z-depth I_n, 0 where it is
+        not hit (seed 004 Eq. 1-3). Transparent objects keep their material: I_n is the first surface."""
+        cy = self.scene.cycles
+        saved = (cy.samples, cy.use_denoising, [o.hide_render for o in self._objects])
+        cy.samples, cy.use_denoising = 1, False
+        planes = []
+        try:
+            for obj, o in zip(self._objects, desc.objects):
+                for other in self._objects:
+                    other.hide_render = other is not obj
+                p = self._render_once()
+                hit = (np.abs(p["IndexOB.V"] - o.id) < 0.5) & (p["Depth.V"] < 1e9) & (p["Depth.V"] > 0)
+                planes.append(np.where(hit, p["Depth.V"], 0.0).astype(np.float32))
+        finally:
+            cy.samples, cy.use_denoising = saved[0], saved[1]
+            for other, hidden in zip(self._objects, saved[2]):
+                other.hide_render = hidden
+        return np.stack(planes)
 
     def _clear_scene(self) -> None:
         for obj in self._objects:
@@ -172,6 +205,9 @@ class CyclesRenderer:
             obj.pass_index = desc.id
             obj.matrix_world = _matrix(desc.object_to_world)
             materials = [_make_material(f"{desc.name}_{i}", m) for i, m in enumerate(desc.materials)]
+            for mat, m in zip(materials, desc.materials):
+                if m.image is not None:
+                    _add_image(compat.node_tree(mat), m, self.dataset_dir)
             for mat in materials:
                 mesh.materials.append(mat)
             self.scene.collection.objects.link(obj)
@@ -232,6 +268,15 @@ class CyclesRenderer:
         cam.clip_start, cam.clip_end = c.clip_start, c.clip_end
         self.camera.matrix_world = _matrix(to_blender_camera(np.array(c.cam_to_world)))
         self.scene.render.resolution_x, self.scene.render.resolution_y = c.width, c.height
+        self._lens = None
+        if lens.is_distorted(c.distortion):  # render a wider pinhole, warp in _render_once
+            key = c.model_dump_json(include={"width", "height", "K", "distortion", "sensor_width_mm",
+                                             "sensor_height_mm"})
+            if key != self._lens_key:
+                self._lens_rc, self._lens_key = lens.render_camera(c), key
+            rc = self._lens = self._lens_rc
+            cam.lens, cam.sensor_fit, cam.shift_x, cam.shift_y = rc.focal_mm, "AUTO", rc.shift_x, rc.shift_y
+            self.scene.render.resolution_x, self.scene.render.resolution_y = rc.width, rc.height
 
     def _set_render_params(self, desc: SceneDescription) -> None:
         r, cy = desc.render, self.scene.cycles
@@ -343,6 +388,23 @@ def _make_material(name: str, m: Material):
         output = next(n for n in tree.nodes if n.type == "OUTPUT_MATERIAL")
         tree.links.new(absorb.outputs["Volume"], output.inputs["Volume"])
     return mat
+
+
+def _add_image(tree, m: Material, dataset_dir: Path) -> None:
+    """An image (the marker plate's ArUco grid) on object x/y coordinates, crisp (closest texel)."""
+    nodes, links = tree.nodes, tree.links
+    bsdf = next(n for n in nodes if n.type == "BSDF_PRINCIPLED")
+    x0, y0, x1, y1 = m.image.extent
+    coords = nodes.new("ShaderNodeTexCoord")
+    mapping = nodes.new("ShaderNodeMapping")  # POINT: (v * scale) rotated, + location
+    mapping.inputs["Scale"].default_value = (1.0 / (x1 - x0), 1.0 / (y1 - y0), 1.0)
+    mapping.inputs["Location"].default_value = (-x0 / (x1 - x0), -y0 / (y1 - y0), 0.0)
+    tex = nodes.new("ShaderNodeTexImage")
+    tex.image = bpy.data.images.load(str(dataset_dir / m.image.path), check_existing=True)
+    tex.interpolation, tex.extension = "Closest", "EXTEND"
+    links.new(coords.outputs["Object"], mapping.inputs["Vector"])
+    links.new(mapping.outputs["Vector"], tex.inputs["Vector"])
+    links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
 
 
 def _add_texture(tree, bsdf, m: Material) -> None:
