@@ -40,7 +40,9 @@ def _bounds(metadata) -> list[str]:
             if isinstance(m, cls):
                 out.append(f"{op} {_num(getattr(m, attr))}")
         limits = getattr(getattr(m, "func", None), "limits", None)  # recipe._bounded ranges
-        if limits is not None:
+        if limits is not None and getattr(m.func, "exclusive_low", False):
+            out.append(f"> {_num(limits[0])}")
+        elif limits is not None:
             lo, hi = limits
             out.append(f"within [{_num(lo) if lo is not None else '-inf'}, {_num(hi) if hi is not None else 'inf'}]")
         pattern = getattr(m, "pattern", None)

@@ -64,6 +64,17 @@ Range = Annotated[tuple[float, float], BeforeValidator(_as_range), AfterValidato
 IntRange = Annotated[tuple[int, int], BeforeValidator(_as_range), AfterValidator(_check_range)]
 NonNegRange = Annotated[Range, _bounded(0.0, None)]
 UnitRange = Annotated[Range, _bounded(0.0, 1.0)]
+CountRange = Annotated[IntRange, _bounded(0, 32)]
+
+
+def _positive(value):
+    if value[0] <= 0:
+        raise ValueError("must be > 0")
+    return value
+
+
+_positive.limits, _positive.exclusive_low = (0.0, None), True  # read by docgen
+PositiveRange = Annotated[Range, AfterValidator(_positive)]
 RGB = tuple[
     Annotated[float, Field(ge=0, le=1)],
     Annotated[float, Field(ge=0, le=1)],
@@ -110,52 +121,26 @@ class LensDistortion(Strict):
 class CameraSettings(Strict):
     """Camera on a spherical cap around the object group, looking at it with jitter."""
 
-    focal_mm: Range = Field((35.0, 35.0), description="lens focal length in mm")
+    focal_mm: PositiveRange = Field((35.0, 35.0), description="lens focal length in mm")
     sensor_width_mm: float = Field(36.0, gt=0, le=200, description="sensor width in mm; Blender sensor fit AUTO maps it to the larger image side")
-    distance: Range = Field((0.6, 1.0), description="distance from the look-at point in metres")
-    elevation_deg: Range = Field((25.0, 60.0), description="elevation above the table plane in degrees")
+    distance: PositiveRange = Field((0.6, 1.0), description="distance from the look-at point in metres")
+    elevation_deg: Annotated[Range, _bounded(0.0, 89.9)] = Field((25.0, 60.0), description="elevation above the table plane in degrees")
     azimuth_deg: Annotated[Range, _bounded(-720.0, 720.0)] = Field((0.0, 360.0), description="azimuth around the look-at point in degrees")
     look_at_jitter: float = Field(0.02, ge=0, le=1, description="std-dev (m) of look-at point jitter")
     distortion: LensDistortion = Field(LensDistortion(), description="lens distortion model")
 
-    @field_validator("elevation_deg")
-    @classmethod
-    def _elevation(cls, v):
-        if not (0 <= v[0] and v[1] <= 89.9):
-            raise ValueError("elevation must lie in [0, 89.9] degrees")
-        return v
-
-    @field_validator("distance", "focal_mm")
-    @classmethod
-    def _positive(cls, v):
-        if v[0] <= 0:
-            raise ValueError("must be > 0")
-        return v
 
 
 class TransparentClass(Strict):
     """One family of transparent materials of the vessel itself (glass, plastic...)."""
 
     weight: float = Field(1.0, gt=0, description="relative probability of this class")
-    ior: Range = Field((1.45, 1.55), description="index of refraction")
-    transmission: Range = Field((0.95, 1.0), description="Principled transmission weight")
-    roughness: Range = Field((0.0, 0.05), description="surface roughness")
-    tint_saturation: Range = Field((0.0, 0.25), description="saturation of the colour tint (0 = clear)")
+    ior: Annotated[Range, _bounded(1.0, 3.0)] = Field((1.45, 1.55), description="index of refraction")
+    transmission: UnitRange = Field((0.95, 1.0), description="Principled transmission weight")
+    roughness: UnitRange = Field((0.0, 0.05), description="surface roughness")
+    tint_saturation: UnitRange = Field((0.0, 0.25), description="saturation of the colour tint (0 = clear)")
     absorption_density: Annotated[Range, _bounded(0.0, 1e4)] = Field((0.0, 0.0), description="volume absorption density (1/m) using the tint colour")
 
-    @field_validator("ior")
-    @classmethod
-    def _ior(cls, v):
-        if v[0] < 1.0 or v[1] > 3.0:
-            raise ValueError("IOR must lie in [1.0, 3.0]")
-        return v
-
-    @field_validator("transmission", "roughness", "tint_saturation")
-    @classmethod
-    def _unit(cls, v):
-        if v[0] < 0 or v[1] > 1:
-            raise ValueError("must lie in [0, 1]")
-        return v
 
 
 def _default_classes() -> dict[str, TransparentClass]:
@@ -166,12 +151,12 @@ def _default_classes() -> dict[str, TransparentClass]:
 
 
 class TransparentObjects(Strict):
-    count: IntRange = Field((1, 3), description="number of transparent objects per scene")
+    count: CountRange = Field((1, 3), description="number of transparent objects per scene")
     kinds: list[str] = Field(list(VESSEL_KINDS), description=f"procedural vessel kinds, from {list(VESSEL_KINDS)}")
     mesh_folders: list[Path] = Field([], description="folders of user meshes (OBJ/PLY/STL/GLB/glTF), relative to the recipe")
     user_mesh_probability: float = Field(0.0, ge=0, le=1, description="probability an object is a user mesh instead of a vessel")
-    height: Range = Field((0.08, 0.25), description="vessel height / user-mesh largest extent in metres")
-    wall_thickness: Range = Field((0.002, 0.005), description="vessel wall thickness in metres")
+    height: PositiveRange = Field((0.08, 0.25), description="vessel height / user-mesh largest extent in metres")
+    wall_thickness: PositiveRange = Field((0.002, 0.005), description="vessel wall thickness in metres")
     decorations: dict[str, float] = Field(
         {"cap": 0.4, "label": 0.3, "base": 0.1, "block": 0.3},
         description=f"probability of each opaque part {list(OPAQUE_PARTS)} (mixed materials; holes in mask_tr)",
@@ -206,19 +191,6 @@ class TransparentObjects(Strict):
             raise ValueError("at least one transparent material class is required")
         return v
 
-    @field_validator("count")
-    @classmethod
-    def _count(cls, v):
-        if v[0] < 0 or v[1] > 32:
-            raise ValueError("count must lie in [0, 32]")
-        return v
-
-    @field_validator("height", "wall_thickness")
-    @classmethod
-    def _pos(cls, v):
-        if v[0] <= 0:
-            raise ValueError("must be > 0")
-        return v
 
     @model_validator(mode="after")
     def _sources(self):
@@ -238,20 +210,13 @@ PRIMITIVES = ("box", "cylinder", "sphere", "cone", "torus")
 
 
 class Distractors(Strict):
-    count: IntRange = Field((0, 2), description="opaque distractor primitives per scene")
+    count: CountRange = Field((0, 2), description="opaque distractor primitives per scene")
     size: Annotated[Range, _bounded(0.005, 2.0)] = Field((0.03, 0.10), description="largest extent in metres")
     shapes: list[Literal[PRIMITIVES + VESSEL_KINDS]] = Field(
         ["box", "cylinder", "sphere", "cone", "torus"],
         description="primitive shapes, or vessel kinds for opaque (e.g. painted plastic) vessels")
     roughness: UnitRange = Field((0.2, 0.9), description="roughness of their diffuse/glossy materials")
     metallic_probability: float = Field(0.2, ge=0, le=1, description="probability a distractor is metallic")
-
-    @field_validator("count")
-    @classmethod
-    def _count(cls, v):
-        if v[0] < 0 or v[1] > 32:
-            raise ValueError("count must lie in [0, 32]")
-        return v
 
 
 class Table(Strict):
