@@ -94,3 +94,23 @@ def test_eval_command(raw_dataset, tmp_path):
     assert result["tr"]["rmse"] > 2 * result["non_tr"]["rmse"], "raw depth must fail on the glass"
     assert result["tr"]["delta_1.05"] < result["non_tr"]["delta_1.05"] - 0.3
     assert main(["eval", str(tmp_path / "nothing"), str(root)]) == 2
+
+
+def test_stereo_model_through_the_pipeline(tmp_path):
+    """`sensor_depth.model: stereo` renders the IR pair per sample and stores SGBM's depth_raw.png."""
+    from generator.pipeline import run
+
+    recipe = tiny_recipe(name="stereo", samples=1, views_per_scene=1, outputs=OUTPUTS,
+                         sensor_depth={"model": "stereo", "stereo": {"samples": 8}})
+    summary = run(recipe, tmp_path / "out")
+    assert summary.failed == 0, summary.failures
+    (s,) = list(dataset.read_samples(tmp_path / "out"))
+    d = decode(s)
+    raw = dataset.decode_png(s["depth_raw.png"])
+    assert raw.dtype == np.uint16 and raw.shape == d["depth"].shape
+    meta = d["meta"]
+    assert meta["depth_raw"]["model"] == "stereo" and meta["timings"]["render_ir_pair_s"] > 0
+    table = (d["mask_obj"] == max(o["id"] for o in meta["objects"])) & (raw > 0)  # the table is the last id
+    assert table.sum() > 200
+    rel = np.abs(raw[table] / 1000 - d["depth"][table]) / d["depth"][table]
+    assert np.median(rel) < 0.05
