@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 
@@ -182,9 +183,12 @@ def cmd_run(args) -> int:
     with _progress_bar("rendering") as bar:
         task = bar.add_task(f"rendering {recipe.name}", total=None)
 
+        stop = _StopOnSigint(bar.console)
+
         def on_event(event: dict) -> None:
             if args.progress == "jsonl":
                 print(json.dumps(event), flush=True)
+            stop.check()
             if event["event"] == "start":
                 bar.update(task, total=event["planned"], completed=event["done"])
             elif event["event"] == "sample":
@@ -198,6 +202,7 @@ def cmd_run(args) -> int:
                                      if event["crashed_samples"] else "") + "[/yellow]")
 
         try:
+            stop.install()
             summary = run(recipe, args.out, workers=args.workers or (0 if args.backend == "ray" else 1),
                           shard=args.shard, num_shards=args.num_shards, overwrite=args.overwrite,
                           progress=on_event, backend=args.backend,
@@ -205,12 +210,42 @@ def cmd_run(args) -> int:
         except DatasetExistsError as err:
             console.print(f"[red]{err}[/red]")
             return 2
+        finally:
+            stop.uninstall()
     console.print(
         f"[green]done[/green]: {summary.rendered} rendered, {summary.resumed} resumed, "
         f"{summary.failed} failed, {summary.shards} shards in {summary.seconds:.1f} s -> {summary.out}"
     )
     _print_info(args.out, console)  # stderr: stdout may carry --progress jsonl
     return 1 if summary.failures else 0
+
+
+class _StopOnSigint:
+    """Ctrl-C stops after the current sample; a second Ctrl-C stops at once.
+
+    Blender runs Python callbacks during a render and swallows exceptions raised in them, so a
+    KeyboardInterrupt raised there would be lost: the first SIGINT only sets a flag, checked between
+    samples (in the progress callback, our own code)."""
+
+    def __init__(self, out: Console):
+        self.out, self.requested, self.previous = out, False, None
+
+    def _handler(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        self.out.print("[yellow]stopping after the current sample (Ctrl-C again to stop now)[/yellow]")
+
+    def install(self) -> None:
+        self.previous = signal.signal(signal.SIGINT, self._handler)
+
+    def uninstall(self) -> None:
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+
+    def check(self) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
 
 
 def _progress_bar(description: str):
