@@ -13,6 +13,7 @@ either absent or whole, so re-running the same command resumes with no duplicate
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import io
 import json
@@ -311,15 +312,22 @@ def recipe_fingerprint(recipe: Recipe) -> str:
 
 
 def software_versions() -> dict:
+    """Versions of the packages that shape a sample (a fresh copy; looked up once per process)."""
+    return dict(_software_versions())
+
+
+@functools.lru_cache(maxsize=1)
+def _software_versions() -> tuple[tuple[str, str | None], ...]:
+    # importlib.metadata scans site-packages on every call: not per sample
     from importlib.metadata import PackageNotFoundError, version
 
-    out = {"opacify": __version__}
+    out = [("opacify", __version__)]
     for pkg in ("bpy", "mitsuba", "numpy", "trimesh", "webdataset", "OpenEXR"):
         try:
-            out[pkg] = version(pkg)
+            out.append((pkg, version(pkg)))
         except PackageNotFoundError:
-            out[pkg] = None
-    return out
+            out.append((pkg, None))
+    return tuple(out)
 
 
 def write_manifest(root: Path, recipe: Recipe, plans: list[ShardPlan], extra: dict | None = None) -> dict:
