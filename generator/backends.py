@@ -1,7 +1,8 @@
 """The Ray backend: the deterministic shard plan executed by long-lived Ray actors.
 
-Each actor holds one `pipeline.Worker` (one renderer, created once) and renders whole shards
-into the shared dataset folder, exactly as a process-pool worker does; the driver only hands out
+Each actor holds one `pipeline.Worker` (one renderer, created once, or every `recycle_after`
+renders) and renders whole shards into the shared dataset folder (or the shared staging folder
+of an fsspec URL it publishes to), exactly as a process-pool worker does; the driver only hands out
 shards and collects progress. An actor that dies (node lost, SIGKILL, Blender abort) fails its
 call with RayActorError: the sample it was rendering is charged one attempt (its in-flight
 marker carries the actor's pid), a fresh actor replaces it and the shard is resubmitted; staged
@@ -24,9 +25,11 @@ MAX_IDLE_REPLACEMENTS = 3  # actors lost in a row, without any sample rendered, 
 class ShardActor:
     """One renderer per actor; `run_shard` renders a whole shard and returns its record."""
 
-    def __init__(self, recipe_json: str, root: str, renderer: str, threads: int, queue):
+    def __init__(self, recipe_json: str, root: str, renderer: str, threads: int, queue, publish: str | None = None,
+                 recycle_after: int = 0):
         self.queue = queue
-        self.worker = pipeline.Worker(Recipe.model_validate_json(recipe_json), Path(root), renderer, threads)
+        self.worker = pipeline.Worker(Recipe.model_validate_json(recipe_json), Path(root), renderer, threads,
+                                      publish=publish, recycle_after=recycle_after)
 
     def pid(self) -> int:
         return os.getpid()
@@ -37,7 +40,10 @@ class ShardActor:
 
 def run_ray(recipe: Recipe, out: Path, renderer: str, workers: int, todo, on_event, *,
             address: str | None = None, num_cpus_per_worker: float | None = None,
-            num_gpus_per_worker: float | None = None) -> None:
+            num_gpus_per_worker: float | None = None, publish: str | None = None, recycle_after: int = 0) -> None:
+    """`out`: the dataset (or staging) folder, at the same path on every node; `publish`: an fsspec URL
+    each actor uploads its finished shards to; `recycle_after`: renders before an actor re-creates
+    its renderer (0 = never)."""
     try:
         import ray
         from ray.util.queue import Queue
@@ -50,14 +56,14 @@ def run_ray(recipe: Recipe, out: Path, renderer: str, workers: int, todo, on_eve
                  log_to_driver=True)
     try:
         _run_actors(ray, Queue, recipe, out, renderer, workers, todo, on_event, num_cpus_per_worker,
-                    num_gpus_per_worker)
+                    num_gpus_per_worker, (publish, recycle_after))
     finally:
         if started:
             ray.shutdown()
 
 
 def _run_actors(ray, Queue, recipe, out, renderer, workers, todo, on_event, num_cpus_per_worker,
-                num_gpus_per_worker) -> None:
+                num_gpus_per_worker, worker_options: tuple) -> None:
     cpus = num_cpus_per_worker or 1
     gpus = num_gpus_per_worker or 0
     if not workers:
@@ -68,7 +74,7 @@ def _run_actors(ray, Queue, recipe, out, renderer, workers, todo, on_event, num_
     queue = Queue(actor_options={"num_cpus": 0})
     remote = ray.remote(ShardActor).options(num_cpus=cpus, num_gpus=gpus, max_restarts=0, max_task_retries=0,
                                             runtime_env={"env_vars": env} if env else None)
-    args = (recipe.model_dump_json(), str(Path(out).resolve()), renderer, threads, queue)
+    args = (recipe.model_dump_json(), str(Path(out).resolve()), renderer, threads, queue, *worker_options)
 
     def new_actor():
         actor = remote.remote(*args)

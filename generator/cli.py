@@ -46,7 +46,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="render a recipe into a dataset folder (resumable)")
     run.add_argument("recipe", type=Path)
-    run.add_argument("--out", type=Path, required=True, help="dataset folder")
+    run.add_argument("--out", type=_path_or_url, required=True,
+                     help="dataset folder, or an fsspec URL (s3://bucket/prefix, gs://..., file:///abs/path)")
+    run.add_argument("--staging", type=Path, help="with a URL --out: the local folder samples and shards are staged "
+                                                  "in before upload (default: a cache folder named after the URL)")
+    run.add_argument("--recycle-after", type=int, default=0, metavar="N",
+                     help="re-create each worker's Blender session after N renders, to bound its memory "
+                          "(default 0: never); outputs are unchanged")
     run.add_argument("--samples", type=int, help="override the recipe's sample count")
     run.add_argument("--seed", type=int, help="override the recipe's seed")
     run.add_argument("--workers", type=int, default=None,
@@ -64,6 +70,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--num-shards", type=int, help="number of jobs the shard plan is split over")
     run.add_argument("--overwrite", action="store_true", help="replace an existing dataset in --out")
     run.add_argument("--resolution", metavar="WxH", help="override render.width x render.height")
+    run.add_argument("--device", choices=["cpu", "gpu"], help="override render.device: gpu renders Cycles on "
+                     "OptiX/CUDA/HIP/oneAPI and Mitsuba on cuda when present, else the CPU with a warning")
     run.add_argument("--render-samples", type=int, help="override render.samples (Cycles samples per pixel)")
     run.add_argument("--progress", choices=["bar", "jsonl"], default="bar",
                      help="progress as a bar on stderr, or JSON lines on stdout (for the add-on and tools)")
@@ -90,11 +98,11 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", type=Path, help="write the metrics here (default PRED_DIR/metrics.json)")
 
     info = sub.add_parser("info", help="summarize a dataset folder")
-    info.add_argument("dir", type=Path)
+    info.add_argument("dir", type=_path_or_url, help="dataset folder or fsspec URL")
     info.add_argument("--json", action="store_true", help="print machine-readable JSON")
 
     verify = sub.add_parser("verify", help="re-check every shard against the manifest")
-    verify.add_argument("dir", type=Path)
+    verify.add_argument("dir", type=_path_or_url, help="dataset folder or fsspec URL")
     verify.add_argument("--rebuild-manifest", action="store_true",
                         help="first rebuild manifest.json and .opacify/shards/ from the shard tars alone")
     verify.add_argument("--recipe", type=Path,
@@ -127,6 +135,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _path_or_url(text: str):
+    """A local folder (Path), or an fsspec URL kept as a string (Path would fold its "//")."""
+    from .storage import Target, is_url
+
+    if not is_url(text):
+        return Path(text)
+    try:
+        Target(text)  # an unknown protocol, or its driver (s3fs, gcsfs, ...) not installed
+    except (ImportError, ValueError) as err:
+        raise argparse.ArgumentTypeError(f"{text}: {err}") from None
+    return text
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -153,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
 def _load(args) -> "Recipe":  # noqa: F821
     recipe = load_recipe(args.recipe)
     overrides = {k: getattr(args, k, None) for k in ("samples", "seed")}
-    render = {"samples": getattr(args, "render_samples", None)}
+    render = {"samples": getattr(args, "render_samples", None), "device": getattr(args, "device", None)}
     if getattr(args, "resolution", None):
         try:
             render["width"], render["height"] = (int(x) for x in args.resolution.lower().split("x"))
@@ -180,6 +201,10 @@ def cmd_run(args) -> int:
                  "num_gpus_per_worker": args.num_gpus_per_worker}
     if args.backend != "ray" and any(v is not None for v in ray_flags.values()):
         raise RecipeError("<command line>", [("--address/--num-*-per-worker", "", "only with --backend ray")])
+    if args.recycle_after < 0:
+        raise RecipeError("<command line>", [("--recycle-after", args.recycle_after, "an integer >= 0 (0 = never)")])
+    if args.staging is not None and isinstance(args.out, Path):
+        raise RecipeError("<command line>", [("--staging", str(args.staging), "only with an fsspec URL --out")])
     with _progress_bar("rendering") as bar:
         task = bar.add_task(f"rendering {recipe.name}", total=None)
 
@@ -205,7 +230,8 @@ def cmd_run(args) -> int:
             stop.install()
             summary = run(recipe, args.out, workers=args.workers or (0 if args.backend == "ray" else 1),
                           shard=args.shard, num_shards=args.num_shards, overwrite=args.overwrite,
-                          progress=on_event, backend=args.backend,
+                          progress=on_event, backend=args.backend, staging=args.staging,
+                          recycle_after=args.recycle_after,
                           ray_options={k: v for k, v in ray_flags.items() if v is not None})
         except DatasetExistsError as err:
             console.print(f"[red]{err}[/red]")
@@ -245,7 +271,9 @@ class _StopOnSigint:
 
     def check(self) -> None:
         if self.requested:
-            raise KeyboardInterrupt
+            from .pipeline import StopRequested  # workers of a pool finish their current sample too
+
+            raise StopRequested
 
 
 def _progress_bar(description: str):
@@ -316,12 +344,17 @@ def cmd_validate(args) -> int:
     return 0
 
 
-def dataset_info(root: Path) -> dict:
+def dataset_info(root) -> dict:
+    from . import storage
     from .dataset import read_manifest
 
-    manifest = read_manifest(root)
+    url = storage.is_url(root)
+    manifest = (storage.read_manifest if url else read_manifest)(root)
     sizes = {}
     for sub in ("shards", "meshes", "environments"):
+        if url:
+            sizes[sub] = storage.tree_bytes(root, sub)
+            continue
         folder = Path(root) / sub
         sizes[sub] = sum(p.stat().st_size for p in folder.rglob("*") if p.is_file()) if folder.exists() else 0
     return {
@@ -360,8 +393,11 @@ def cmd_info(args) -> int:
 
 
 def cmd_verify(args) -> int:
+    from . import storage
     from .dataset import rebuild_manifest, verify
 
+    if storage.is_url(args.dir):  # the same two, reading and writing through fsspec
+        rebuild_manifest, verify = storage.rebuild_manifest, storage.verify
     try:
         if args.rebuild_manifest:
             manifest = rebuild_manifest(args.dir, load_recipe(args.recipe) if args.recipe else None)

@@ -74,6 +74,14 @@ def pose_lens_extras(recipe, desc, raw, members: dict, meta: dict) -> None:
     from .lens import meta_entry
 
     meta["distortion"] = meta_entry(desc.camera.distortion)
+    if desc.camera.housing is not None:
+        from .lens import water_calibration
+
+        meta["housing"] = desc.camera.housing.model_dump()
+        meta["water_calibration"] = water_calibration(desc.camera)
+    if desc.water is not None:
+        meta["water"] = desc.water.model_dump(include={"name", "ior", "absorption", "scattering", "turbidity",
+                                                       "anisotropy"}) | {"caustics": desc.water.caustics is not None}
     if desc.markers is not None:
         meta["markers"] = desc.markers
     depths = getattr(raw, "per_object_depth", None)

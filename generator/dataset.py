@@ -67,6 +67,7 @@ OUTPUT_MEMBERS = {
     "plane_distance": ["plane_distance.exr"],
     "depth_raw": ["depth_raw.png"],
     "per_object": ["per_object_depth.exr", "per_object_mask.exr"],
+    "augmented": ["augmented.png"],
 }
 
 
@@ -260,7 +261,11 @@ def shard_record(root: Path, plan: ShardPlan) -> dict | None:
     path = Path(root) / STATE / "shards" / f"{plan.name}.json"
     if not path.exists() or not (Path(root) / "shards" / f"{plan.name}.tar").exists():
         return None
-    record = json.loads(path.read_text())
+    return record_if_planned(json.loads(path.read_text()), plan)
+
+
+def record_if_planned(record: dict, plan: ShardPlan) -> dict | None:
+    """`record` if it covers exactly the planned keys of `plan` (rendered or failed), else None."""
     planned = set(plan_keys(plan))
     covered = set(record["keys"]) | {f["key"] for f in record["failures"]}
     return record if covered == planned else None
@@ -330,10 +335,19 @@ def _software_versions() -> tuple[tuple[str, str | None], ...]:
     return tuple(out)
 
 
-def write_manifest(root: Path, recipe: Recipe, plans: list[ShardPlan], extra: dict | None = None) -> dict:
-    records = [shard_record(root, p) for p in plans]
+def write_manifest(root: Path, recipe: Recipe, plans: list[ShardPlan], extra: dict | None = None,
+                   records: list[dict | None] | None = None) -> dict:
+    """DIR/manifest.json from the shard records (those in DIR, or `records`: one per plan, None = not done)."""
+    records = [shard_record(root, p) for p in plans] if records is None else records
+    manifest = build_manifest(recipe, plans, records, extra)
+    _write_json_atomic(Path(root) / "manifest.json", manifest)
+    return manifest
+
+
+def build_manifest(recipe: Recipe, plans: list[ShardPlan], records: list[dict | None],
+                   extra: dict | None = None) -> dict:
     done = [r for r in records if r is not None]
-    manifest = {
+    return {
         "format": "opacify-webdataset/1",
         "recipe": recipe.model_dump(mode="json"),
         "recipe_fingerprint": recipe_fingerprint(recipe),
@@ -348,8 +362,6 @@ def write_manifest(root: Path, recipe: Recipe, plans: list[ShardPlan], extra: di
         "dropped": sorted({d for r in done for d in r.get("dropped", [])}),
         **(extra or {}),
     }
-    _write_json_atomic(Path(root) / "manifest.json", manifest)
-    return manifest
 
 
 def rebuild_manifest(root: Path, recipe: Recipe | None = None) -> dict:
@@ -367,36 +379,42 @@ def rebuild_manifest(root: Path, recipe: Recipe | None = None) -> dict:
             raise FileNotFoundError(f"no recipe for {root}: {state} is missing; pass the recipe (--recipe FILE)")
         recipe = Recipe.model_validate(json.loads(state.read_text())["recipe"])
     plans = shard_plans(recipe)
-    rebuilt = []
     for plan in plans:
         path = root / "shards" / f"{plan.name}.tar"
         if not path.is_file():
             continue
-        members, digests, error = _scan_tar(path)
-        if error is not None:
-            continue
-        planned = plan_keys(plan)
-        keys = [k for k in planned if k in members]
         old_path = root / STATE / "shards" / f"{plan.name}.json"
-        old_failures = {f["key"]: f for f in json.loads(old_path.read_text())["failures"]} if old_path.exists() else {}
-        failures = []
-        for index, key in zip(plan.indices, planned):
-            if key not in members:
-                failures.append(old_failures.get(key) or {
-                    "key": key, "index": index, "seed": recipe.seed, "attempts": None,
-                    "errors": ["absent from the shard (manifest rebuilt from the tars; original error unknown)"]})
-        dropped = set()
-        with tarfile.open(path) as tar:
-            for info in tar:
-                if info.name.endswith(".meta.json"):
-                    meta = json.loads(tar.extractfile(info).read())
-                    dropped.update(meta.get("scene", {}).get("dropped", []))
-        record = {"name": path.name, "path": f"shards/{path.name}", "count": len(keys), "sha256": sha256_file(path),
-                  "bytes": path.stat().st_size, "keys": keys, "failures": failures, "dropped": sorted(dropped),
-                  "sample_sha256": {k: digests[k] for k in keys}}
-        _write_json_atomic(old_path, record)
-        rebuilt.append(plan.name)
+        record = rebuild_record(recipe, plan, path, json.loads(old_path.read_text()) if old_path.exists() else None)
+        if record is not None:
+            _write_json_atomic(old_path, record)
     return write_manifest(root, recipe, plans)
+
+
+def rebuild_record(recipe: Recipe, plan: ShardPlan, path: Path, old: dict | None) -> dict | None:
+    """A fresh shard record from the tar at `path` (None when it does not read whole); failures
+    come from the `old` record where it has them."""
+    members, digests, error = _scan_tar(path)
+    if error is not None:
+        return None
+    planned = plan_keys(plan)
+    keys = [k for k in planned if k in members]
+    old_failures = {f["key"]: f for f in old["failures"]} if old else {}
+    failures = []
+    for index, key in zip(plan.indices, planned):
+        if key not in members:
+            failures.append(old_failures.get(key) or {
+                "key": key, "index": index, "seed": recipe.seed, "attempts": None,
+                "errors": ["absent from the shard (manifest rebuilt from the tars; original error unknown)"]})
+    dropped = set()
+    with tarfile.open(path) as tar:
+        for info in tar:
+            if info.name.endswith(".meta.json"):
+                meta = json.loads(tar.extractfile(info).read())
+                dropped.update(meta.get("scene", {}).get("dropped", []))
+    name = f"{plan.name}.tar"
+    return {"name": name, "path": f"shards/{name}", "count": len(keys), "sha256": sha256_file(path),
+            "bytes": path.stat().st_size, "keys": keys, "failures": failures, "dropped": sorted(dropped),
+            "sample_sha256": {k: digests[k] for k in keys}}
 
 
 def read_manifest(root: Path) -> dict:
@@ -416,30 +434,42 @@ def verify(root: Path) -> list[str]:
         if not path.is_file():
             problems.append(f"{shard['name']}: missing file {path}")
             continue
-        sha_ok = sha256_file(path) == shard["sha256"]
-        if not sha_ok:
-            problems.append(f"{shard['name']}: sha256 mismatch (file changed or corrupted)")
-        members, digests, error = _scan_tar(path)
-        if error is not None:
-            last = list(members)[-1] if members else None
-            problems.append(f"{shard['name']}: unreadable tar ({error})"
-                            + (f"; last sample read: {last}" if last else "; no sample readable"))
-        if sorted(members) != sorted(shard["keys"]):
-            missing = [k for k in shard["keys"] if k not in members]
-            extra = sorted(set(members) - set(shard["keys"]))
-            problems.append(f"{shard['name']}: keys differ from the manifest "
-                            f"({len(members)} in the tar, {shard['count']} listed)"
-                            + (f"; missing {', '.join(missing)}" if missing else "")
-                            + (f"; not listed {', '.join(extra)}" if extra else ""))
-        for key, names in members.items():
-            if names != expected:
-                problems.append(f"{shard['name']}/{key}: members {sorted(names)} != expected {sorted(expected)}")
-        if not sha_ok:  # name the changed sample(s) from the per-sample digests of the shard record
-            record_path = Path(root) / STATE / "shards" / f"{shard['name'].removesuffix('.tar')}.json"
-            known = json.loads(record_path.read_text()).get("sample_sha256", {}) if record_path.exists() else {}
-            for key, digest in digests.items():
-                if key in known and known[key] != digest:
-                    problems.append(f"{shard['name']}/{key}: sample content changed (corrupted bytes)")
+        record = Path(root) / STATE / "shards" / f"{shard['name'].removesuffix('.tar')}.json"
+        problems += verify_shard(shard, path, expected, lambda: _sample_digests(record))
+    return problems
+
+
+def _sample_digests(record_path: Path) -> dict[str, str]:
+    return json.loads(record_path.read_text()).get("sample_sha256", {}) if record_path.exists() else {}
+
+
+def verify_shard(shard: dict, path: Path, expected: set[str], known_digests) -> list[str]:
+    """Problems of one shard file against its manifest entry; `known_digests()` gives the record's
+    per-sample digests (read only when the sha256 differs, to name the changed samples)."""
+    problems = []
+    sha_ok = sha256_file(path) == shard["sha256"]
+    if not sha_ok:
+        problems.append(f"{shard['name']}: sha256 mismatch (file changed or corrupted)")
+    members, digests, error = _scan_tar(path)
+    if error is not None:
+        last = list(members)[-1] if members else None
+        problems.append(f"{shard['name']}: unreadable tar ({error})"
+                        + (f"; last sample read: {last}" if last else "; no sample readable"))
+    if sorted(members) != sorted(shard["keys"]):
+        missing = [k for k in shard["keys"] if k not in members]
+        extra = sorted(set(members) - set(shard["keys"]))
+        problems.append(f"{shard['name']}: keys differ from the manifest "
+                        f"({len(members)} in the tar, {shard['count']} listed)"
+                        + (f"; missing {', '.join(missing)}" if missing else "")
+                        + (f"; not listed {', '.join(extra)}" if extra else ""))
+    for key, names in members.items():
+        if names != expected:
+            problems.append(f"{shard['name']}/{key}: members {sorted(names)} != expected {sorted(expected)}")
+    if not sha_ok:  # name the changed sample(s) from the per-sample digests of the shard record
+        known = known_digests()
+        for key, digest in digests.items():
+            if key in known and known[key] != digest:
+                problems.append(f"{shard['name']}/{key}: sample content changed (corrupted bytes)")
     return problems
 
 

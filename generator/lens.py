@@ -10,6 +10,11 @@ K in meta.json stays the pinhole matrix of the model: a camera-frame point X lan
 wider pinhole ``K_render`` whose image covers every distorted pixel's ray, and each distorted
 pixel (u, v) reads the render at K_render · undistort(u, v): bilinear for RGB, nearest for ids,
 depth (z-depth is unchanged by the warp: the ray is the same) and normals. Pure numpy + OpenCV.
+
+A flat-port ``housing`` (underwater) adds Snell's law between lens and scene: the lens maps pixels
+to air rays as above, the port bends each into its water ray (``port_to_water``), and the render is
+a pinhole in the water at the same centre of projection. A thin port at the centre of projection
+makes this exact (its glass only shifts rays by a fraction of its thickness, which is neglected).
 """
 
 from __future__ import annotations
@@ -28,7 +33,10 @@ def coeff_counts(model: str) -> tuple[int, ...]:
 
 
 def is_distorted(distortion) -> bool:
-    return distortion is not None and distortion.model != "none" and any(c != 0 for c in distortion.coeffs)
+    """Whether the lens is not an ideal pinhole (a fisheye is not one even with k1..k4 = 0)."""
+    if distortion is None or distortion.model == "none":
+        return False
+    return distortion.model == "fisheye" or any(c != 0 for c in distortion.coeffs)
 
 
 def _criteria():
@@ -37,11 +45,41 @@ def _criteria():
     return (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
 
 
-def project(points_cam: np.ndarray, K, distortion) -> np.ndarray:
-    """Camera-frame points (N,3), z > 0 -> distorted pixels (N,2) (OpenCV's own projection)."""
+def needs_warp(camera) -> bool:
+    """Whether a camera's image differs from its pinhole render (lens distortion or a port)."""
+    return is_distorted(camera.distortion) or getattr(camera, "housing", None) is not None
+
+
+def port_to_water(xy: np.ndarray, ior: float) -> np.ndarray:
+    """Normalized ray coordinates on the air side of a flat port -> in the water (Snell's law at a
+    plane perpendicular to the axis: the ray stays in its plane, sin(theta_w) = sin(theta_a) / n)."""
+    xy = np.asarray(xy, np.float64)
+    r_a = np.hypot(xy[:, 0], xy[:, 1])
+    sin_w = r_a / np.sqrt(1 + r_a * r_a) / ior
+    r_w = sin_w / np.sqrt(1 - sin_w * sin_w)
+    return xy * np.where(r_a > 0, r_w / np.maximum(r_a, 1e-300), 1 / ior)[:, None]
+
+
+def water_to_port(xy: np.ndarray, ior: float) -> np.ndarray:
+    """The inverse of port_to_water; NaN beyond the port's critical angle (no air ray reaches it)."""
+    xy = np.asarray(xy, np.float64)
+    r_w = np.hypot(xy[:, 0], xy[:, 1])
+    sin_a = ior * r_w / np.sqrt(1 + r_w * r_w)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r_a = np.where(sin_a < 1, sin_a / np.sqrt(1 - sin_a * sin_a), np.nan)
+    return xy * np.where(r_w > 0, r_a / np.maximum(r_w, 1e-300), ior)[:, None]
+
+
+def project(points_cam: np.ndarray, K, distortion, housing=None) -> np.ndarray:
+    """Camera-frame points (N,3), z > 0 -> distorted pixels (N,2) (OpenCV's own projection; behind a
+    flat-port `housing`, the point's water ray is first refracted to its air ray)."""
     import cv2
 
-    pts = np.asarray(points_cam, np.float64).reshape(-1, 1, 3)
+    pts = np.asarray(points_cam, np.float64).reshape(-1, 3)
+    if housing is not None:
+        air = water_to_port(pts[:, :2] / pts[:, 2:3], housing.ior)
+        pts = np.column_stack([air, np.ones(len(air))])
+    pts = pts.reshape(-1, 1, 3)
     K = np.asarray(K, np.float64)
     zero = np.zeros(3)
     if distortion is None or distortion.model == "none":
@@ -51,6 +89,20 @@ def project(points_cam: np.ndarray, K, distortion) -> np.ndarray:
     else:
         uv, _ = cv2.fisheye.projectPoints(pts, zero, zero, K, np.asarray(distortion.coeffs, np.float64))
     return uv.reshape(-1, 2)
+
+
+def pixel_rays(uv: np.ndarray, camera) -> tuple[np.ndarray, np.ndarray]:
+    """Image pixels (N,2) -> normalized coordinates (N,2) of their rays in the scene (in the water
+    behind a housing) and a validity flag."""
+    uv = np.asarray(uv, np.float64).reshape(-1, 2)
+    K = np.asarray(camera.K, np.float64)
+    if is_distorted(camera.distortion):
+        xy, ok = undistort_pixels(uv, K, camera.distortion)
+    else:
+        xy, ok = (uv - K[:2, 2]) / np.diag(K)[:2], np.ones(len(uv), bool)
+    if getattr(camera, "housing", None) is not None:
+        xy = port_to_water(xy, camera.housing.ior)
+    return xy, ok
 
 
 def undistort_pixels(uv: np.ndarray, K, distortion) -> tuple[np.ndarray, np.ndarray]:
@@ -90,16 +142,18 @@ class RenderCamera:
 
 
 def render_camera(camera, max_scale: float = MAX_RENDER_SCALE) -> RenderCamera:
-    """K_render and the remap tables for a distorted `camera` (scene.Camera)."""
+    """K_render and the remap tables for a distorted (or port-housed) `camera` (scene.Camera)."""
     from .camera import intrinsics
 
     w, h, K = camera.width, camera.height, np.asarray(camera.K, np.float64)
     u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    xy, ok = undistort_pixels(np.column_stack([u.ravel(), v.ravel()]), K, camera.distortion)
+    xy, ok = pixel_rays(np.column_stack([u.ravel(), v.ravel()]), camera)
     if not ok.any():
         raise ValueError("distortion model maps no pixel to a valid ray")
     lo, hi = xy[ok].min(0), xy[ok].max(0)
     f = float(max(K[0, 0], K[1, 1]))
+    if getattr(camera, "housing", None) is not None:  # the port magnifies by ~n: keep the pitch
+        f *= camera.housing.ior
     span = np.maximum(hi - lo, 1e-6)
     # same pixel pitch as the distorted image's centre, unless that makes the render too large
     f_r = min(f, max_scale * w / span[0], max_scale * h / span[1])
@@ -153,3 +207,45 @@ def meta_entry(distortion) -> dict:
     if distortion is None:
         return {"model": "none", "coeffs": []}
     return {"model": distortion.model, "coeffs": [float(c) for c in distortion.coeffs]}
+
+
+def water_calibration(camera, grid: int = 64) -> dict:
+    """What an in-water calibration of a port-housed camera gives (seed 004: "the distortion model
+    calibrated for the right medium"): the pinhole K with the focal length times n and the lens's own
+    model (opencv k1, k2, p1, p2, k3 / fisheye k1..k4) fitted by least squares to the exact port
+    mapping over the image. Tools without a port model (cv2.solvePnP, BOP) can use it; rms_px and
+    max_px say how far it is from the exact mapping."""
+    n = camera.housing.ior
+    K = np.array(camera.K, np.float64)
+    K_w = K.copy()
+    K_w[0, 0] *= n
+    K_w[1, 1] *= n
+    u, v = np.meshgrid(np.linspace(0, camera.width - 1, grid), np.linspace(0, camera.height - 1, grid))
+    uv = np.column_stack([u.ravel(), v.ravel()])
+    xy, ok = pixel_rays(uv, camera)
+    xy, uv = xy[ok], uv[ok]
+    target = (uv - K_w[:2, 2]) / np.diag(K_w)[:2]  # distorted normalized coordinates under K_w
+    x, y = xy[:, 0], xy[:, 1]
+    r2 = x * x + y * y
+    if camera.distortion.model == "fisheye":
+        from .scene import Distortion
+
+        r = np.sqrt(r2)
+        theta = np.arctan(r)
+        theta_d = np.hypot(target[:, 0], target[:, 1])
+        keep = r > 1e-9
+        A = np.column_stack([theta[keep] ** (2 * i + 3) for i in range(4)])
+        coeffs = np.linalg.lstsq(A, theta_d[keep] - theta[keep], rcond=None)[0]
+        model = Distortion(model="fisheye", coeffs=coeffs.tolist())
+    else:
+        from .scene import Distortion
+
+        # x_d = x (1 + k1 r2 + k2 r4 + k3 r6) + 2 p1 x y + p2 (r2 + 2 x2), y_d likewise: linear in the coefficients
+        ax = np.column_stack([x * r2, x * r2**2, 2 * x * y, r2 + 2 * x * x, x * r2**3])
+        ay = np.column_stack([y * r2, y * r2**2, r2 + 2 * y * y, 2 * x * y, y * r2**3])
+        b = np.concatenate([target[:, 0] - x, target[:, 1] - y])
+        coeffs = np.linalg.lstsq(np.vstack([ax, ay]), b, rcond=None)[0]
+        model = Distortion(model="opencv", coeffs=coeffs.tolist())  # k1, k2, p1, p2, k3
+    residual = np.linalg.norm(project(np.column_stack([xy, np.ones(len(xy))]), K_w, model) - uv, axis=1)
+    return {"K": K_w.tolist(), "distortion": model.model_dump(), "rms_px": float(np.sqrt(np.mean(residual**2))),
+            "max_px": float(residual.max())}

@@ -116,3 +116,50 @@ def plate_meta(dictionary: str, plate: Plate, plate_to_world: np.ndarray, object
             "plate_size_m": list(plate.size), "thickness_m": plate.thickness, "texture": texture,
             "corner_order": "top-left, top-right, bottom-right, bottom-left of the marker image (cv2.aruco)",
             "markers": out}
+
+
+def detect(image_rgb: np.ndarray, dictionary: str) -> list[tuple[int, np.ndarray]]:
+    """cv2.aruco markers in an RGB image: [(id, corners 4x2 in detector order)], sub-pixel corners."""
+    import cv2
+
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    detector = cv2.aruco.ArucoDetector(aruco_dictionary(dictionary), params)
+    corners, ids, _ = detector.detectMarkers(cv2.cvtColor(np.ascontiguousarray(image_rgb), cv2.COLOR_RGB2GRAY))
+    return [(int(i), c.reshape(4, 2)) for c, i in zip(corners, np.ravel(ids) if ids is not None else [])]
+
+
+def camera_pose_from_image(image_rgb: np.ndarray, meta: dict) -> tuple[np.ndarray | None, int]:
+    """The seed's pose tracking on one sample: detect the plate's markers in the image, turn their
+    corners into scene rays (meta.json's K, distortion and flat-port housing) and solve PnP with
+    RANSAC against the recorded corners. Returns (cam_to_world in OpenCV axes or None, markers found)."""
+    import cv2
+
+    from .lens import pixel_rays
+    from .scene import Camera
+
+    recorded = {m["id"]: np.asarray(m["corners_world"], np.float64) for m in meta["markers"]["markers"]}
+    found = [(i, c) for i, c in detect(image_rgb, meta["markers"]["dictionary"]) if i in recorded]
+    if len(found) < 2:
+        return None, len(found)
+    camera = Camera.model_validate(meta["scene"]["camera"])
+    rays, ok = pixel_rays(np.concatenate([c for _, c in found]), camera)
+    world = np.concatenate([recorded[i] for i, _ in found])
+    rays, world = rays[ok], world[ok]
+    eye3, none = np.eye(3), np.zeros(5)
+    tol = 2.0 / float(camera.K[0][0])  # 2 px, in normalized ray coordinates
+    good, rvec, tvec, _ = cv2.solvePnPRansac(world, rays, eye3, none, reprojectionError=tol)
+    if not good:
+        return None, len(found)
+    rvec, tvec = cv2.solvePnPRefineLM(world, rays, eye3, none, rvec, tvec)
+    w2c = np.eye(4)
+    w2c[:3, :3], w2c[:3, 3] = cv2.Rodrigues(rvec)[0], tvec.ravel()
+    return np.linalg.inv(w2c), len(found)
+
+
+def pose_error(estimated: np.ndarray, true: np.ndarray, target: np.ndarray) -> tuple[float, float]:
+    """(rotation error in degrees, camera position error as a fraction of its distance to `target`)."""
+    R = estimated[:3, :3].T @ true[:3, :3]
+    angle = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+    distance = np.linalg.norm(true[:3, 3] - target)
+    return angle, float(np.linalg.norm(estimated[:3, 3] - true[:3, 3]) / distance)

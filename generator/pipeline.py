@@ -17,10 +17,10 @@ from typing import Callable
 
 import numpy as np
 
-from . import dataset, labels
+from . import dataset, labels, storage
 from .dataset import DatasetStore, ShardPlan, Staging
 from .exr import exr_bytes
-from .recipe import Recipe
+from .recipe import Recipe, RecipeError
 from .sampling import SceneBuild, describe, sample_scene
 
 Progress = Callable[[dict], None]
@@ -30,9 +30,13 @@ class DatasetExistsError(RuntimeError):
     pass
 
 
+class StopRequested(KeyboardInterrupt):
+    """Stop after the current sample (the CLI's first Ctrl-C); a plain KeyboardInterrupt stops at once."""
+
+
 @dataclass
 class RunSummary:
-    out: Path
+    out: Path | str  # the folder, or the fsspec URL
     planned: int
     rendered: int = 0
     resumed: int = 0
@@ -72,6 +76,17 @@ def check_polarization(recipe: Recipe) -> str | None:
     return choose_variant(recipe.polarization.spectral, recipe.render.device, recipe.polarization.variant)
 
 
+def check_inpainter(recipe: Recipe) -> None:
+    """Fail before any render when `augmented` is asked for with a hook that does not import."""
+    if "augmented" in recipe.outputs:
+        from .inpaint import load_inpainter
+
+        try:
+            load_inpainter(recipe.augment.inpainter, recipe.augment.radius_px)
+        except ValueError as err:
+            raise RecipeError("<recipe>", [("augment.inpainter", recipe.augment.inpainter, str(err))]) from None
+
+
 def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict, polar=None) -> dict[str, bytes]:
     """The WebDataset members of one sample (adds encode_s to `timings` before meta.json is written)."""
     t0 = time.perf_counter()
@@ -94,6 +109,8 @@ def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict,
     from .compose import pose_lens_extras  # markers, distortion, per-object passes (opt-in sections)
 
     pose_lens_extras(recipe, desc, raw, members, meta)
+    if "augmented" in recipe.outputs:
+        members["augmented.png"], meta["augmented"] = augmented_member(recipe, desc, raw, lab)
     if "depth_raw" in recipe.outputs:
         members["depth_raw.png"], meta["depth_raw"] = raw_depth_member(recipe, desc, raw, lab)
     if polar is not None:
@@ -102,6 +119,17 @@ def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict,
     timings["encode_s"] = time.perf_counter() - t0
     members["meta.json"] = json.dumps(meta, indent=1).encode()
     return members
+
+
+def augmented_member(recipe: Recipe, desc, raw, lab) -> tuple[bytes, dict]:
+    """The transparent image with the marker plate inpainted away (seed 004 section 2.4)."""
+    from . import inpaint
+
+    a = recipe.augment
+    remove, keep = inpaint.plate_and_objects(desc.objects)
+    image = inpaint.augment(labels.srgb8(raw.transparent), lab["mask_obj"], remove, keep,
+                            inpaint.load_inpainter(a.inpainter, a.radius_px), a.grow_px, a.feather_px)
+    return dataset.encode_png(image), {"inpainter": a.inpainter, "removed_ids": remove, "kept_ids": keep}
 
 
 def raw_depth_member(recipe: Recipe, desc, raw, lab) -> tuple[bytes, dict]:
@@ -180,16 +208,35 @@ def sample_meta(desc, visible: dict[int, int], timings: dict, renderer_info: dic
 
 
 class Worker:
-    """Renders shards in one long-lived process: the renderer is created once."""
+    """Renders shards in one long-lived process: the renderer is created once (and again every
+    `recycle_after` renders, when set). With `publish` (an fsspec URL) each finished shard goes there."""
 
-    def __init__(self, recipe: Recipe, root: Path, renderer: str = "cycles", threads: int = 0):
+    def __init__(self, recipe: Recipe, root: Path, renderer: str = "cycles", threads: int = 0, *,
+                 publish: str | None = None, recycle_after: int = 0):
         self.recipe, self.root = recipe, Path(root)
         self.store = DatasetStore(self.root)
-        self.renderer = make_renderer(renderer, self.root, threads or recipe.render.threads, recipe.render.device)
-        self.renderer_info = {"renderer": renderer, "device_used": getattr(self.renderer, "device_used", "cpu")}
-        self.polarizer = make_polarizer(recipe, self.root) if "stokes" in recipe.outputs else None
+        self.renderer_name, self.threads = renderer, threads or recipe.render.threads
+        self.recycle_after, self._renders = recycle_after, 0
+        self.target = storage.Target(publish) if publish else None
         self.wants_behind = "depth_raw" in recipe.outputs and recipe.sensor_depth.model == "rule"
         self._build: SceneBuild | None = None
+        self._start_renderers()
+
+    def _start_renderers(self) -> None:
+        self.renderer = make_renderer(self.renderer_name, self.root, self.threads, self.recipe.render.device)
+        self.renderer_info = {"renderer": self.renderer_name,
+                              "device_used": getattr(self.renderer, "device_used", "cpu")}
+        self.polarizer = make_polarizer(self.recipe, self.root) if "stokes" in self.recipe.outputs else None
+
+    def _recycle_if_due(self) -> None:
+        """--recycle-after N: fresh renderers (Cycles resets Blender to factory settings) after N renders,
+        so what a long-lived Blender session accumulates stays bounded. A sample depends only on its
+        seeds, not on the session that rendered it: outputs are unchanged."""
+        if self.recycle_after and self._renders >= self.recycle_after:
+            self.close()
+            self._start_renderers()
+            self._renders = 0
+        self._renders += 1
 
     def scene(self, scene_index: int) -> SceneBuild:
         if self._build is None or self._build.scene_index != scene_index:
@@ -197,10 +244,11 @@ class Worker:
         return self._build
 
     def render_sample(self, scene_index: int, view_index: int) -> tuple[str, dict[str, bytes]]:
+        self._recycle_if_due()
         t0 = time.perf_counter()
         desc = describe(self.recipe, self.scene(scene_index), view_index)
         t1 = time.perf_counter()
-        raw = self.renderer.render(desc, behind=self.wants_behind)
+        raw = self.renderer.render(desc, behind=self.wants_behind, opaque="opaque" in self.recipe.outputs)
         if "depth_raw" in self.recipe.outputs and self.recipe.sensor_depth.model == "stereo":
             from .renderers.stereo_ir import render_ir_pair
 
@@ -216,6 +264,8 @@ class Worker:
 
     def run_shard(self, shard: ShardPlan, progress: Progress | None = None) -> dict:
         staging = Staging(self.root, shard)
+        if self.target is not None:
+            self.target.fetch_shard(self.root, shard)
         dataset.restage_existing(self.root, shard, staging)
         keys = dataset.plan_keys(shard)
         for index, key in zip(shard.indices, keys):
@@ -224,7 +274,10 @@ class Worker:
                 _emit(progress, {"event": "sample", "key": key, "resumed": True})
                 continue
             self._render_with_retries(staging, index, scene_index, view_index, key, progress)
-        record = dataset.write_shard(self.root, shard, staging.samples(keys), staging.failures(keys))
+        samples = staging.samples(keys)
+        record = dataset.write_shard(self.root, shard, samples, staging.failures(keys))
+        if self.target is not None:
+            self.target.publish_shard(self.root, record, samples)
         staging.remove()
         _emit(progress, {"event": "shard", "name": record["name"], "count": record["count"]})
         return record
@@ -297,39 +350,84 @@ def prepare_output(recipe: Recipe, root: Path, overwrite: bool) -> None:
                 shutil.rmtree(target)
             elif target.exists():
                 target.unlink()
-    if state.exists():
-        previous = json.loads(state.read_text())
-        if previous["fingerprint"] != dataset.recipe_fingerprint(recipe):
-            raise DatasetExistsError(
-                f"{root} holds a dataset made from a different recipe; pass --overwrite to replace it "
-                "or choose another --out")
-    elif root.exists() and any(root.iterdir()):
-        if (root / "manifest.json").exists():
-            raise DatasetExistsError(f"{root} holds a dataset without resume state; pass --overwrite")
+    _refuse_other_recipe(root, json.loads(state.read_text()) if state.exists() else None,
+                         (root / "manifest.json").exists(), recipe)
     root.mkdir(parents=True, exist_ok=True)
     dataset._write_json_atomic(state, {"fingerprint": dataset.recipe_fingerprint(recipe),
                                        "recipe": recipe.model_dump(mode="json")})
 
 
+def prepare_target(target: storage.Target, recipe: Recipe, root: Path, overwrite: bool) -> None:
+    """prepare_output for an fsspec target (its .opacify/recipe.json) and its local staging folder."""
+    if overwrite:
+        target.clear()
+    state = target.read_json(f"{dataset.STATE}/recipe.json")
+    _refuse_other_recipe(target.url, state, target.exists("manifest.json"), recipe)
+    prepare_output(recipe, root, overwrite)
+    local = Path(root) / dataset.STATE / "recipe.json"
+    if state != json.loads(local.read_text()):  # new, or the sample count changed
+        target.put(local, f"{dataset.STATE}/recipe.json")
+
+
+def _refuse_other_recipe(where, state: dict | None, has_manifest: bool, recipe: Recipe) -> None:
+    if state is not None:
+        if state["fingerprint"] != dataset.recipe_fingerprint(recipe):
+            raise DatasetExistsError(
+                f"{where} holds a dataset made from a different recipe; pass --overwrite to replace it "
+                "or choose another --out")
+    elif has_manifest:
+        raise DatasetExistsError(f"{where} holds a dataset without resume state; pass --overwrite")
+
+
+def _output(out, staging, workers: int, backend: str) -> tuple[Path, storage.Target | None]:
+    """The local folder a run writes into, and the fsspec target it publishes to (None: `out` is local)."""
+    if not storage.is_url(out):
+        if staging is not None:
+            raise ValueError("staging is only for an fsspec URL out; a local out folder is its own staging")
+        return Path(out), None
+    target = storage.Target(out)
+    if target.in_process and (workers > 1 or backend == "ray"):
+        raise ValueError(f"{out}: a memory:// filesystem exists only in this process; use workers=1")
+    return (Path(staging) if staging is not None else storage.default_staging(out)), target
+
+
 # -- process pool ---------------------------------------------------------------------------
 _WORKER: Worker | None = None
 _QUEUE = None
+_STOP = None
 
 
-def _init_worker(recipe_json: str, root: str, renderer: str, threads: int, queue) -> None:
-    global _WORKER, _QUEUE
+def _init_worker(recipe_json: str, root: str, renderer: str, threads: int, queue, stop, publish: str | None,
+                 recycle_after: int) -> None:
+    global _WORKER, _QUEUE, _STOP
+    import signal
     import sys
 
+    # Ctrl-C in a terminal signals the whole process group: only the parent handles it (stop after
+    # the current sample, cli._StopOnSigint) and tells the workers through `stop`.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     # A parent that already imported bpy has bpy's scripts/modules on sys.path (spawn copies it):
     # there `import bpy` would find the pure-Python bpy package instead of the bpy module.
     sys.path[:] = [p for p in sys.path if not ("/bpy/" in p.replace(os.sep, "/") and "/scripts" in p)]
-    _QUEUE = queue
-    _WORKER = Worker(Recipe.model_validate_json(recipe_json), Path(root), renderer, threads)
+    _QUEUE, _STOP = queue, stop
+    _WORKER = Worker(Recipe.model_validate_json(recipe_json), Path(root), renderer, threads, publish=publish,
+                     recycle_after=recycle_after)
     queue.put({"event": "worker", "pid": os.getpid()})
 
 
 def _run_shard_in_worker(shard: ShardPlan) -> dict:
-    return _WORKER.run_shard(shard, _QUEUE.put)
+    _check_stop()
+    return _WORKER.run_shard(shard, _report)
+
+
+def _report(event: dict) -> None:
+    _QUEUE.put(event)
+    _check_stop()
+
+
+def _check_stop() -> None:
+    if _STOP.is_set():  # the parent was interrupted: stop between samples, as a single process does
+        raise KeyboardInterrupt
 
 
 def run(
@@ -344,22 +442,32 @@ def run(
     progress: Progress | None = None,
     backend: str = "process",
     ray_options: dict | None = None,
+    staging: Path | None = None,
+    recycle_after: int = 0,
 ) -> RunSummary:
     """Render every planned sample not yet in `out`; returns what happened.
 
     backend "process" (default): `workers` processes on this machine (1 = in this process);
     "ray": long-lived Ray actors (generator.backends.run_ray; `ray_options` = address,
-    num_cpus_per_worker, num_gpus_per_worker). Both run the same deterministic shard plan."""
+    num_cpus_per_worker, num_gpus_per_worker). Both run the same deterministic shard plan.
+    `out` is a folder or an fsspec URL (str, e.g. "s3://bucket/prefix"): then samples are staged in
+    `staging` (default storage.default_staging(out)) and finished shards published to the URL
+    (generator.storage). `recycle_after` N > 0: every worker re-creates its renderer after N renders."""
     if backend not in ("process", "ray"):
         raise ValueError(f"unknown backend {backend!r}; allowed: process, ray")
-    out = Path(out)
+    root, target = _output(out, staging, workers, backend)
     t0 = time.perf_counter()
     check_polarization(recipe)
-    prepare_output(recipe, out, overwrite)
+    check_inpainter(recipe)
+    if target is None:
+        prepare_output(recipe, root, overwrite)
+    else:
+        prepare_target(target, recipe, root, overwrite)
     plans = dataset.shard_plans(recipe)
     mine = dataset.select_shards(plans, shard, num_shards)
-    todo = [p for p in mine if dataset.shard_record(out, p) is None]
-    summary = RunSummary(out=out, planned=sum(len(p.indices) for p in mine))
+    done = target.records(mine) if target else [dataset.shard_record(root, p) for p in mine]
+    todo = [p for p, record in zip(mine, done) if record is None]
+    summary = RunSummary(out=out if target else root, planned=sum(len(p.indices) for p in mine))
     _emit(progress, {"event": "start", "planned": summary.planned,
                      "done": summary.planned - sum(len(p.indices) for p in todo)})
 
@@ -375,21 +483,24 @@ def run(
             summary.rendered += not event.get("resumed") and not event.get("failed")
         _emit(progress, event)
 
+    options = {"publish": target.url if target else None, "recycle_after": recycle_after}
     if todo:
         if backend == "ray":
             from .backends import run_ray
 
-            run_ray(recipe, out, renderer, workers, todo, on_event, **(ray_options or {}))
+            run_ray(recipe, root, renderer, workers, todo, on_event, **options, **(ray_options or {}))
         elif workers <= 1:
-            worker = Worker(recipe, out, renderer)
+            worker = Worker(recipe, root, renderer, **options)
             try:
                 for p in todo:
                     worker.run_shard(p, on_event)
             finally:
                 worker.close()
         else:
-            _run_pool(recipe, out, renderer, workers, todo, on_event)
-    manifest = dataset.write_manifest(out, recipe, plans)
+            _run_pool(recipe, root, renderer, workers, todo, on_event, options)
+    manifest = dataset.write_manifest(root, recipe, plans, records=target.records(plans) if target else None)
+    if target is not None:
+        target.put(root / "manifest.json", "manifest.json")
     summary.shards = len(manifest["shards"])
     summary.failures = manifest["failures"]
     summary.seconds = time.perf_counter() - t0
@@ -399,15 +510,16 @@ def run(
 MAX_IDLE_RESTARTS = 3  # pool restarts in a row that render nothing before the run gives up
 
 
-def _run_pool(recipe, out, renderer, workers, todo, on_event) -> None:
+def _run_pool(recipe, out, renderer, workers, todo, on_event, options: dict) -> None:
     """Shards over a process pool. A worker that dies (SIGKILL, OOM, Blender abort) breaks the pool
     (BrokenProcessPool): the pool is restarted and the unfinished shards resubmitted; their staged
     samples are reused and the sample the dead process was rendering uses up one attempt."""
     ctx = mp.get_context("spawn")  # fork after bpy/OpenMP is unsafe; each worker imports bpy once
     manager = ctx.Manager()
-    queue = manager.Queue()
+    queue, stop = manager.Queue(), manager.Event()
     threads = recipe.render.threads or max(1, (os.cpu_count() or 1) // workers)
-    initargs = (recipe.model_dump_json(), str(out), renderer, threads, queue)
+    initargs = (recipe.model_dump_json(), str(out), renderer, threads, queue, stop, options["publish"],
+                options["recycle_after"])
     remaining = {p.name: p for p in todo}
     idle = 0
     progress = {"n": 0}
@@ -419,7 +531,7 @@ def _run_pool(recipe, out, renderer, workers, todo, on_event) -> None:
     try:
         while remaining:
             before = progress["n"]
-            exitcodes = _pool_pass(ctx, min(workers, len(remaining)), initargs, queue, remaining, counted)
+            exitcodes = _pool_pass(ctx, min(workers, len(remaining)), initargs, queue, remaining, counted, stop, out)
             if exitcodes is None:
                 return
             crashed = _account_crashes(out, remaining.values(), exitcodes)
@@ -433,7 +545,7 @@ def _run_pool(recipe, out, renderer, workers, todo, on_event) -> None:
         manager.shutdown()
 
 
-def _pool_pass(ctx, workers, initargs, queue, remaining, on_event) -> dict | None:
+def _pool_pass(ctx, workers, initargs, queue, remaining, on_event, stop, out) -> dict | None:
     """One process pool over the remaining shards; None when all finished, else the workers' exit codes."""
     from concurrent.futures.process import BrokenProcessPool
 
@@ -453,12 +565,44 @@ def _pool_pass(ctx, workers, initargs, queue, remaining, on_event) -> dict | Non
                     broken = True
                 else:
                     remaining.pop(futures[future])
+    except StopRequested:
+        _stop_workers(pool, stop, out, remaining.values())
+        raise
+    except KeyboardInterrupt:
+        _terminate_workers(pool, out, remaining.values())
+        raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
     _drain(queue, on_event)
     if not broken:
         return None
     return {pid: proc.exitcode for pid, proc in procs.items()}
+
+
+def _stop_workers(pool, stop, out, plans) -> None:
+    """The workers finish the sample they are rendering, then stop; a KeyboardInterrupt meanwhile
+    (the second Ctrl-C) stops them at once."""
+    stop.set()
+    try:
+        pool.shutdown(wait=True, cancel_futures=True)
+    except KeyboardInterrupt:
+        _terminate_workers(pool, out, plans)
+        raise
+
+
+def _terminate_workers(pool, out, plans) -> None:
+    """SIGTERM every worker now. As when the pool stops a worker itself, the samples they were
+    rendering use no attempt: their in-flight markers are dropped."""
+    procs = dict(getattr(pool, "_processes", None) or {})
+    for proc in procs.values():
+        proc.terminate()
+    for proc in procs.values():
+        proc.join(timeout=10)
+    for plan in plans:
+        staging = Staging(out, plan)
+        for marker in staging.inflight():
+            if marker["pid"] in procs:
+                staging.end(marker["key"])
 
 
 def _drain(queue, on_event) -> None:

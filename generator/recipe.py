@@ -289,6 +289,72 @@ class Markers(Strict):
         return self
 
 
+Coefficients = tuple[
+    Annotated[float, Field(ge=0, le=1000)],
+    Annotated[float, Field(ge=0, le=1000)],
+    Annotated[float, Field(ge=0, le=1000)],
+]
+
+
+class WaterType(Strict):
+    """One kind of water: a homogeneous medium with per-channel coefficients (linear RGB, 1/m)."""
+
+    weight: float = Field(1.0, ge=0, description="relative weight among the water types")
+    absorption: Coefficients = Field((0.35, 0.06, 0.03), description="absorption coefficient per channel (1/m)")
+    scattering: Coefficients = Field((0.02, 0.02, 0.02), description="scattering coefficient per channel at turbidity 1 (1/m)")
+    turbidity: Annotated[Range, _bounded(0.0, 100.0)] = Field((1.0, 1.0), description="scattering multiplier, sampled per scene")
+    anisotropy: float = Field(0.85, ge=-0.99, le=0.99, description="Henyey-Greenstein g of the scattering (forward > 0)")
+
+
+def _default_waters() -> dict[str, WaterType]:
+    return {  # clear chlorinated pool; green-brown lake (dissolved organics absorb blue, silt scatters)
+        "pool": WaterType(absorption=(0.35, 0.06, 0.03), scattering=(0.02, 0.02, 0.025), turbidity=(0.5, 2.0)),
+        "lake": WaterType(absorption=(0.45, 0.15, 0.3), scattering=(0.15, 0.18, 0.16), turbidity=(0.5, 2.0)),
+    }
+
+
+class CausticsLight(Strict):
+    """A spot light under the water surface projecting a caustic web (a Voronoi edge pattern)."""
+
+    probability: float = Field(0.5, ge=0, le=1, description="chance that a scene has the caustics light")
+    power_w: PositiveRange = Field((300.0, 1000.0), description="spot light power in watts")
+    cell_m: PositiveRange = Field((0.08, 0.3), description="size of the caustic cells on the table (metres)")
+    sharpness: PositiveRange = Field((8.0, 16.0), description="thinness of the bright caustic lines")
+
+
+class Underwater(Strict):
+    """The scene under water: a water volume around scene and camera, optional caustics, and the
+    camera in a flat-port housing (seed 004). Off by default."""
+
+    enabled: bool = Field(False, description="put scene and camera under water")
+    waters: dict[str, WaterType] = Field(default_factory=_default_waters, description="water types to sample from, by name")
+    ior: float = Field(1.333, ge=1.0, le=2.0, description="refractive index of the water")
+    depth_above_camera_m: NonNegRange = Field((0.3, 2.0), description="water surface height above the highest possible camera")
+    caustics: CausticsLight = CausticsLight()
+    housing: Literal["flat_port", "none"] = Field(
+        "flat_port", description="flat_port = camera in air behind a flat port (refraction at the port); "
+        "none = camera directly in the water (an ideal in-water pinhole)")
+
+    @field_validator("waters")
+    @classmethod
+    def _waters(cls, v):
+        if not v or sum(w.weight for w in v.values()) <= 0:
+            raise ValueError("at least one water type with weight > 0 is required")
+        return v
+
+
+class Augment(Strict):
+    """Inpainting augmentation (`outputs: [..., augmented]`, seed 004 section 2.4): the marker plate
+    is inpainted away and the objects are blended back."""
+
+    inpainter: str = Field("telea", pattern=r"^(telea|ns|[A-Za-z_][\w.]*:[A-Za-z_]\w*)$", description=
+                           "telea / ns (OpenCV) or a hook 'package.module:function' called as "
+                           "function(image_rgb_uint8, mask_bool) -> image_rgb_uint8 (e.g. a diffusion inpainter)")
+    radius_px: float = Field(5.0, gt=0, le=100, description="OpenCV inpainting radius in pixels")
+    grow_px: int = Field(2, ge=0, le=50, description="widen the inpainted hole over anti-aliased edges (pixels)")
+    feather_px: float = Field(1.0, ge=0, le=20, description="blur of the blend-back alpha (pixels)")
+
+
 class Polarization(Strict):
     """Mitsuba 3 polarized renders of the same scene (when `outputs` has `stokes`)."""
 
@@ -301,7 +367,7 @@ class Polarization(Strict):
 
 
 OUTPUTS = ("transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "stokes", "plane_distance",
-           "depth_raw", "per_object")
+           "depth_raw", "per_object", "augmented")
 DEFAULT_OUTPUTS = OUTPUTS[:6]
 
 
@@ -318,7 +384,7 @@ class Recipe(Strict):
         list(DEFAULT_OUTPUTS), description=f"modalities written per sample, from {list(OUTPUTS)} "
         "(stokes = Mitsuba polarization; plane_distance = seed 002 Eq. 7 distance map; "
         "depth_raw = simulated raw sensor depth; per_object = each object's own depth and mask, "
-        "rendered alone)")
+        "rendered alone; augmented = the transparent image with the marker plate inpainted away)")
     retries: int = Field(2, ge=0, le=100, description="re-tries of a failing sample before it is recorded as failed")
     render: RenderSettings = RenderSettings()
     camera: CameraSettings = CameraSettings()
@@ -329,6 +395,8 @@ class Recipe(Strict):
     environment: Environment = Environment()
     polarization: Polarization = Polarization()
     markers: Markers = Field(Markers(), description="ArUco pose plate (off by default)")
+    augment: Augment = Field(Augment(), description="inpainting augmentation (when `outputs` has augmented)")
+    underwater: Underwater = Field(Underwater(), description="water volume, caustics and flat-port housing (off by default)")
     sensor_depth: SensorDepth = Field(SensorDepth(), description="raw sensor depth model (when `outputs` has depth_raw)")
 
     @field_validator("outputs")
@@ -367,6 +435,18 @@ def _resolve_paths(recipe: Recipe, base_dir: Path | None) -> list[tuple[str, Any
     return problems
 
 
+def _combinations(recipe: Recipe) -> list[tuple[str, Any, str]]:
+    """Settings that are valid alone but not together."""
+    if "augmented" in recipe.outputs and not recipe.markers.enabled:
+        return [("outputs", "augmented", "augmented (plate inpainting) needs markers.enabled: true")]
+    if not recipe.underwater.enabled:
+        return []
+    dry = [o for o in ("stokes", "depth_raw") if o in recipe.outputs]
+    if dry:  # neither Mitsuba scene nor the stereo-IR sensor model has the water medium
+        return [("outputs", dry, "with underwater.enabled: outputs other than stokes and depth_raw")]
+    return []
+
+
 def _validate(data: Any, source: str, base_dir: Path | None) -> Recipe:
     if not isinstance(data, dict):
         raise RecipeError(source, [("<root>", data, "a mapping of recipe fields")])
@@ -382,7 +462,7 @@ def _validate(data: Any, source: str, base_dir: Path | None) -> Recipe:
                 allowed = f"unknown field; allowed: {sorted(parent.model_fields)}" if parent else "unknown field"
             problems.append((path, e.get("input"), allowed))
         raise RecipeError(source, problems) from None
-    problems = _resolve_paths(recipe, base_dir)
+    problems = _resolve_paths(recipe, base_dir) + _combinations(recipe)
     if problems:
         raise RecipeError(source, problems)
     return recipe

@@ -4,7 +4,7 @@ import numpy as np
 
 # Stream ids keep independent choices independent: changing the camera sampling never
 # shifts the scene sampling of the same index.
-SCENE, VIEW, RENDER = 0, 1, 2
+SCENE, VIEW, RENDER, WATER = 0, 1, 2, 3
 
 
 def rng_for(seed: int, *keys: int) -> np.random.Generator:

@@ -19,10 +19,12 @@ from . import environments, markers, placement
 from .camera import intrinsics, look_at
 from .meshes import MeshError, list_mesh_files, load_user_mesh
 from .recipe import Recipe
-from .rng import SCENE, VIEW, render_seed, rng_for
+from .rng import SCENE, VIEW, WATER, render_seed, rng_for
 from .scene import (
     Camera,
+    Caustics,
     Distortion,
+    Housing,
     EnvironmentMap,
     ImageTexture,
     Material,
@@ -30,6 +32,7 @@ from .scene import (
     SceneDescription,
     SceneObject,
     Texture,
+    Water,
     sample_key,
 )
 from .vessels import VESSEL_KINDS, make_vessel
@@ -53,6 +56,7 @@ class SceneBuild:
     bounds: np.ndarray  # (2,3) world AABB of the placed objects (table excluded)
     dropped: list[str] = field(default_factory=list)
     markers: dict | None = None  # the pose plate's meta.json entry (recipe `markers.enabled`)
+    water: Water | None = None  # recipe `underwater.enabled`
 
 
 def _u(rng, r) -> float:
@@ -246,7 +250,38 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
         object_to_world=np.eye(4).tolist(), parts=["body"], materials=[table_material]))
     bounds = np.array([[-0.05, -0.05, 0], [0.05, 0.05, 0.1]]) if not corners else np.concatenate(corners)
     bounds = np.stack([bounds.min(0), bounds.max(0)])
-    return SceneBuild(scene_index, objects, _environment(recipe, rng, store), bounds, dropped, marker_meta)
+    water = sample_water(recipe, scene_index, bounds) if recipe.underwater.enabled else None
+    return SceneBuild(scene_index, objects, _environment(recipe, rng, store), bounds, dropped, marker_meta, water)
+
+
+def sample_water(recipe: Recipe, scene_index: int, bounds: np.ndarray) -> Water:
+    """The water volume of a scene: a box up to above the highest camera the recipe allows. Its own
+    random stream, so turning water on leaves the rest of the scene unchanged."""
+    u = recipe.underwater
+    rng = rng_for(recipe.seed, scene_index, WATER)
+    names = sorted(u.waters)
+    weights = np.array([u.waters[n].weight for n in names])
+    name = names[rng.choice(len(names), p=weights / weights.sum())]
+    w = u.waters[name]
+    turbidity = _u(rng, w.turbidity)
+    centre = bounds.mean(0)
+    reach = recipe.camera.distance[1] + 3 * recipe.camera.look_at_jitter
+    top = centre[2] + reach * np.sin(np.radians(recipe.camera.elevation_deg[1])) + _u(rng, u.depth_above_camera_m)
+    # far enough that looking along or below the floor ends in the water's own colour (in-scattered
+    # light), not in the environment map behind a thin layer of water
+    half = max(10.0 * reach, 50.0)
+    caustics = None
+    if rng.uniform() < u.caustics.probability:
+        c = u.caustics
+        height = top - 0.05
+        caustics = Caustics(position=[float(centre[0]), float(centre[1]), float(height)],
+                            power_w=_u(rng, c.power_w), scale=float(height / _u(rng, c.cell_m)),
+                            sharpness=_u(rng, c.sharpness),
+                            offset=rng.uniform(0, 100, 3).tolist())
+    return Water(name=name, ior=u.ior, absorption=list(w.absorption),
+                 scattering=[s * turbidity for s in w.scattering], turbidity=turbidity, anisotropy=w.anisotropy,
+                 box_min=[float(centre[0] - half), float(centre[1] - half), float(-half)],
+                 box_max=[float(centre[0] + half), float(centre[1] + half), float(top)], caustics=caustics)
 
 
 @lru_cache(maxsize=8)
@@ -268,7 +303,13 @@ def sample_camera(recipe: Recipe, build: SceneBuild, view_index: int) -> Camera:
     K = intrinsics(r.width, r.height, focal, c.sensor_width_mm)
     return Camera(width=r.width, height=r.height, focal_mm=focal, sensor_width_mm=c.sensor_width_mm,
                   K=K.tolist(), cam_to_world=look_at(eye, target).tolist(),
-                  distortion=Distortion(model=c.distortion.model, coeffs=list(c.distortion.coeffs)))
+                  distortion=Distortion(model=c.distortion.model, coeffs=list(c.distortion.coeffs)),
+                  housing=_housing(recipe))
+
+
+def _housing(recipe: Recipe) -> Housing | None:
+    u = recipe.underwater
+    return Housing(ior=u.ior) if u.enabled and u.housing == "flat_port" else None
 
 
 def describe(recipe: Recipe, build: SceneBuild, view_index: int) -> SceneDescription:
@@ -282,7 +323,8 @@ def describe(recipe: Recipe, build: SceneBuild, view_index: int) -> SceneDescrip
                             transmission_bounces=r.transmission_bounces, caustics=r.caustics,
                             device=r.device, seed=render_seed(recipe.seed, index),
                             per_object="per_object" in recipe.outputs),
-        opaque_target=opaque_target(recipe), dropped=build.dropped, markers=build.markers)
+        opaque_target=opaque_target(recipe), dropped=build.dropped, markers=build.markers,
+        water=build.water)
 
 
 def plan(recipe: Recipe, samples: int | None = None) -> list[tuple[int, int]]:

@@ -36,6 +36,16 @@ class Distortion(Model):
     coeffs: list[float] = Field(default_factory=list)
 
 
+class Housing(Model):
+    """A flat-port housing: the lens looks from air through a thin, flat port (perpendicular to the
+    optical axis, at the centre of projection) into a medium of refractive index `ior`. A camera-frame
+    point in the water seen along a ray at angle theta_w to the axis lands where the pinhole lens (with
+    `distortion`) images the air-side angle theta_a, sin(theta_a) = ior * sin(theta_w)."""
+
+    model: Literal["flat_port"] = "flat_port"
+    ior: float = 1.333
+
+
 class ImageTexture(Model):
     """An image (dataset-relative, e.g. textures/<hash>.png) mapped on object x/y coordinates:
     the image's left/right edges at extent[0]/extent[2], bottom/top edges at extent[1]/extent[3]."""
@@ -100,10 +110,11 @@ class Camera(Model):
     clip_start: float = 0.01
     clip_end: float = 100.0
     distortion: Distortion = Field(default_factory=Distortion)
+    housing: Housing | None = None  # a flat port between lens and water (underwater scenes)
 
     @model_serializer(mode="wrap")
     def _serialize(self, handler):
-        return _drop_unset_optional(handler(self), distortion={"model": "none", "coeffs": []})
+        return _drop_unset_optional(handler(self), distortion={"model": "none", "coeffs": []}, housing=None)
 
 
 class EnvironmentMap(Model):
@@ -113,6 +124,30 @@ class EnvironmentMap(Model):
     rotation_deg: float
     strength: float
     params: dict = Field(default_factory=dict)
+
+
+class Caustics(Model):
+    """A spot light under the water surface, pointing down, with a Voronoi-edge caustic pattern."""
+
+    position: list[float]  # world, metres
+    power_w: float
+    scale: float  # pattern cells per unit of the light's direction vector (height / cell size)
+    sharpness: float
+    offset: list[float]  # pattern offset (3), so each scene's web differs
+
+
+class Water(Model):
+    """A homogeneous water volume: a box from the floor to the water surface, scene and camera inside."""
+
+    name: str  # the recipe's water type
+    ior: float
+    absorption: RGBList  # 1/m per linear-RGB channel
+    scattering: RGBList  # 1/m per channel, turbidity applied
+    turbidity: float
+    anisotropy: float
+    box_min: list[float]  # world corners of the volume (metres)
+    box_max: list[float]
+    caustics: Caustics | None = None
 
 
 class RenderParams(Model):
@@ -143,10 +178,11 @@ class SceneDescription(Model):
     opaque_target: Material  # replaces every transparent material in the opaque twin
     dropped: list[str] = Field(default_factory=list)  # objects that found no free spot, or broken meshes
     markers: dict | None = None  # the ArUco pose plate: dictionary, plate_to_world, markers [{id, corners_world}]
+    water: Water | None = None  # underwater scenes
 
     @model_serializer(mode="wrap")
     def _serialize(self, handler):
-        return _drop_unset_optional(handler(self), markers=None)
+        return _drop_unset_optional(handler(self), markers=None, water=None)
 
 
 def sample_key(scene_index: int, view_index: int) -> str:

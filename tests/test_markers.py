@@ -94,11 +94,8 @@ def distorted_plate_renders(tmp_path_factory):
 
 def _detect(sample):
     meta = sample["meta"]
-    gray = cv2.cvtColor(sample["transparent"], cv2.COLOR_RGB2GRAY)
-    params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    detector = cv2.aruco.ArucoDetector(markers.aruco_dictionary(meta["markers"]["dictionary"]), params)
-    corners, ids, _ = detector.detectMarkers(gray)
+    detected = markers.detect(sample["transparent"], meta["markers"]["dictionary"])
+    corners, ids = [c for _, c in detected], [i for i, _ in detected]
     recorded = {k["id"]: np.array(k["corners_world"]) for k in meta["markers"]["markers"]}
     w2c = np.linalg.inv(np.array(meta["cam_to_world"]))
     dist = Distortion(**meta["distortion"])

@@ -30,7 +30,7 @@ from .. import lens
 from ..camera import to_blender_camera
 from ..exr import read_exr
 from ..meshes import load_ply
-from ..scene import Material, SceneDescription, SceneObject
+from ..scene import Material, SceneDescription, SceneObject, Water
 from . import blender_compat as compat
 
 from ..labels import TRANSPARENT_PASS_INDEX
@@ -41,7 +41,7 @@ class RawRender:
     """What one sample's two renders give, before label post-processing (all HxW[xC] float32)."""
 
     transparent: np.ndarray  # linear RGB
-    opaque: np.ndarray  # linear RGB
+    opaque: np.ndarray | None  # linear RGB (None when the recipe's outputs have no opaque image)
     depth: np.ndarray  # Cycles z-depth; huge where nothing was hit
     normal_world: np.ndarray
     object_index: np.ndarray
@@ -65,6 +65,8 @@ class CyclesRenderer:
         self._tmp = Path(tempfile.mkdtemp(prefix="opacify-cycles-", dir=_fast_tmp()))
         self._built_key: str | None = None
         self._objects: list = []
+        self._extras: list = []  # water box, caustics light
+        self._extra_materials: list = []
         self._materials: dict[int, list] = {}
         self._images: dict[str, object] = {}
         self._opaque_material = None
@@ -117,27 +119,34 @@ class CyclesRenderer:
     # -- per sample -----------------------------------------------------------------------
     def build(self, desc: SceneDescription) -> None:
         """Make the Blender scene show `desc` (objects once per scene, then camera and settings)."""
-        scene_key = desc.model_dump_json(include={"objects", "environment", "scene_index"})
+        scene_key = desc.model_dump_json(include={"objects", "environment", "scene_index", "water"})
         if scene_key != self._built_key:
             self._clear_scene()
-            self._build_objects(desc.objects)
+            self._build_objects(desc.objects, outside_ior=desc.water.ior if desc.water else 1.0)
+            if desc.water is not None:
+                self._build_water(desc.water)
             self._set_environment(desc)
             self._built_key = scene_key
         self._set_camera(desc)
         self._set_render_params(desc)
 
-    def render(self, desc: SceneDescription, behind: bool = False) -> RawRender:
-        """The pair and label passes; with `behind`, also the depth seen through the glass."""
+    def render(self, desc: SceneDescription, behind: bool = False, opaque: bool = True) -> RawRender:
+        """The pair (the transparent image only, without `opaque`) and label passes; with `behind`,
+        also the depth seen through the glass."""
         t0 = time.perf_counter()
         self.build(desc)
         t1 = time.perf_counter()
         passes = self._render_once()
+        if self._extras:  # under water: label passes from the same scene without the medium
+            passes.update({k: v for k, v in self._label_passes().items() if not k.startswith("Image")})
         t2 = time.perf_counter()
-        self._swap_materials(opaque=desc.opaque_target)
-        try:
-            opaque = self._render_once()["Image"][..., :3]
-        finally:
-            self._swap_materials(opaque=None)
+        opaque_image = None
+        if opaque:
+            self._swap_materials(opaque=desc.opaque_target)
+            try:
+                opaque_image = self._render_once()["Image"][..., :3]
+            finally:
+                self._swap_materials(opaque=None)
         t3 = time.perf_counter()
         depth_behind = self._render_behind(desc) if behind else None
         t4 = time.perf_counter()
@@ -147,7 +156,7 @@ class CyclesRenderer:
             per_object_ids=None if per_object is None else [o.id for o in desc.objects],
             per_object_depth=per_object,
             transparent=passes["Image"][..., :3],
-            opaque=opaque,
+            opaque=opaque_image,
             depth=passes["Depth.V"],
             normal_world=np.stack([passes[f"Normal.{c}"] for c in "XYZ"], axis=-1),
             object_index=passes["IndexOB.V"],
@@ -163,12 +172,30 @@ class CyclesRenderer:
             passes = lens.warp_passes(passes, self._lens)
         return passes
 
+    def _label_passes(self) -> dict[str, np.ndarray]:
+        """Depth, normal and ids with the water hidden, 1 sample. Through a scattering medium a
+        camera sample can scatter before any surface, and Cycles takes depth and ids from the first
+        sample, leaving holes; the geometry (and the first sample, same seed) is the same without it."""
+        cy = self.scene.cycles
+        saved = (cy.samples, cy.use_denoising)
+        cy.samples, cy.use_denoising = 1, False
+        for obj in self._extras:
+            obj.hide_render = True
+        try:
+            return self._render_once()
+        finally:
+            cy.samples, cy.use_denoising = saved
+            for obj in self._extras:
+                obj.hide_render = False
+
     def _render_per_object(self, desc: SceneDescription) -> np.ndarray:
         """Each object alone (the others hidden), 1 sample: its unoccluded z-depth I_n, 0 where it is
         not hit (seed 004 Eq. 1-3). Transparent objects keep their material: I_n is the first surface."""
         cy = self.scene.cycles
         saved = (cy.samples, cy.use_denoising, [o.hide_render for o in self._objects])
         cy.samples, cy.use_denoising = 1, False
+        for extra in self._extras:  # the water would leave holes (see _label_passes)
+            extra.hide_render = True
         planes = []
         try:
             for obj, o in zip(self._objects, desc.objects):
@@ -181,6 +208,8 @@ class CyclesRenderer:
             cy.samples, cy.use_denoising = saved[0], saved[1]
             for other, hidden in zip(self._objects, saved[2]):
                 other.hide_render = hidden
+            for extra in self._extras:
+                extra.hide_render = False
         return np.stack(planes)
 
     def _clear_scene(self) -> None:
@@ -193,18 +222,25 @@ class CyclesRenderer:
                 bpy.data.materials.remove(mat, do_unlink=True)
         if self._opaque_material is not None:
             bpy.data.materials.remove(self._opaque_material, do_unlink=True)
+        for obj in self._extras:  # the water box and caustics light of an underwater scene
+            data = obj.data
+            bpy.data.objects.remove(obj, do_unlink=True)
+            (bpy.data.meshes if isinstance(data, bpy.types.Mesh) else bpy.data.lights).remove(data, do_unlink=True)
+        for mat in self._extra_materials:
+            bpy.data.materials.remove(mat, do_unlink=True)
+        self._extras, self._extra_materials = [], []
         self._objects, self._materials, self._opaque_material = [], {}, None
         if self._owns_session:  # never purge a user's unused data blocks
             bpy.data.orphans_purge(do_local_ids=True, do_linked_ids=True, do_recursive=True)
 
-    def _build_objects(self, objects: list[SceneObject]) -> None:
+    def _build_objects(self, objects: list[SceneObject], outside_ior: float = 1.0) -> None:
         for desc in objects:
             vertices, faces, face_part = load_ply(self.dataset_dir / desc.mesh)
             mesh = _mesh_from_arrays(desc.name, vertices, faces, face_part)
             obj = bpy.data.objects.new(desc.name, mesh)
             obj.pass_index = desc.id
             obj.matrix_world = _matrix(desc.object_to_world)
-            materials = [_make_material(f"{desc.name}_{i}", m) for i, m in enumerate(desc.materials)]
+            materials = [_make_material(f"{desc.name}_{i}", m, outside_ior) for i, m in enumerate(desc.materials)]
             for mat, m in zip(materials, desc.materials):
                 if m.image is not None:
                     _add_image(compat.node_tree(mat), m, self.dataset_dir)
@@ -213,6 +249,24 @@ class CyclesRenderer:
             self.scene.collection.objects.link(obj)
             self._objects.append(obj)
             self._materials[len(self._objects) - 1] = materials
+
+    def _build_water(self, water: Water) -> None:
+        """The water box (volume shader only: Cycles passes rays and label passes through its
+        boundary, and finds the camera inside it) and the caustics spot light."""
+        lo, hi = np.array(water.box_min), np.array(water.box_max)
+        corners = np.array([[x, y, z] for z in (lo[2], hi[2]) for y in (lo[1], hi[1]) for x in (lo[0], hi[0])])
+        quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
+        mesh = bpy.data.meshes.new("opacify_water")
+        mesh.from_pydata(corners.tolist(), [], quads)
+        mat = bpy.data.materials.new("opacify_water")
+        _water_volume(compat.node_tree(mat), water)
+        mesh.materials.append(mat)
+        obj = bpy.data.objects.new("opacify_water", mesh)
+        self.scene.collection.objects.link(obj)
+        self._extras = [obj]
+        self._extra_materials = [mat]
+        if water.caustics is not None:
+            self._extras.append(_caustics_light(self.scene, water.caustics))
 
     def _swap_materials(self, opaque: Material | None, replacement=None) -> None:
         """Transparent materials -> the one metallic target, or `replacement`, or back (both None)."""
@@ -269,8 +323,8 @@ class CyclesRenderer:
         self.camera.matrix_world = _matrix(to_blender_camera(np.array(c.cam_to_world)))
         self.scene.render.resolution_x, self.scene.render.resolution_y = c.width, c.height
         self._lens = None
-        if lens.is_distorted(c.distortion):  # render a wider pinhole, warp in _render_once
-            key = c.model_dump_json(include={"width", "height", "K", "distortion", "sensor_width_mm",
+        if lens.needs_warp(c):  # render a wider pinhole (in the water, behind a port), warp in _render_once
+            key = c.model_dump_json(include={"width", "height", "K", "distortion", "housing", "sensor_width_mm",
                                              "sensor_height_mm"})
             if key != self._lens_key:
                 self._lens_rc, self._lens_key = lens.render_camera(c), key
@@ -372,13 +426,15 @@ def _mesh_from_arrays(name: str, vertices: np.ndarray, faces: np.ndarray, face_p
     return mesh
 
 
-def _make_material(name: str, m: Material):
+def _make_material(name: str, m: Material, outside_ior: float = 1.0):
+    """A Principled material; `outside_ior` is the medium around the object (water): Cycles has no
+    nested media, so the surface gets the relative index of refraction."""
     mat = bpy.data.materials.new(name)
     mat.pass_index = TRANSPARENT_PASS_INDEX if m.transparent else 0
     tree = compat.node_tree(mat)
     bsdf = tree.nodes.get("Principled BSDF") or tree.nodes.new("ShaderNodeBsdfPrincipled")
     compat.set_principled(bsdf, base_color=m.base_color, metallic=m.metallic, roughness=m.roughness,
-                          ior=m.ior, transmission=m.transmission)
+                          ior=max(m.ior / outside_ior, 1.01), transmission=m.transmission)
     if m.texture is not None:
         _add_texture(tree, bsdf, m)
     if m.transparent and m.absorption_density > 0:
@@ -388,6 +444,65 @@ def _make_material(name: str, m: Material):
         output = next(n for n in tree.nodes if n.type == "OUTPUT_MATERIAL")
         tree.links.new(absorb.outputs["Volume"], output.inputs["Volume"])
     return mat
+
+
+def _water_volume(tree, water: Water) -> None:
+    """Homogeneous absorption + Henyey-Greenstein scattering with per-channel coefficients.
+    Cycles' coefficients are density * (1 - colour) (absorption) and density * colour (scatter)."""
+    nodes, links = tree.nodes, tree.links
+    nodes.clear()
+    out = nodes.new("ShaderNodeOutputMaterial")
+    sigma_a, sigma_s = np.array(water.absorption), np.array(water.scattering)
+    absorb = nodes.new("ShaderNodeVolumeAbsorption")
+    d_a = max(float(sigma_a.max()), 1e-6)
+    absorb.inputs["Density"].default_value = d_a
+    absorb.inputs["Color"].default_value = (*(1.0 - sigma_a / d_a), 1.0)
+    if sigma_s.max() <= 0:
+        links.new(absorb.outputs["Volume"], out.inputs["Volume"])
+        return
+    scatter = nodes.new("ShaderNodeVolumeScatter")
+    d_s = float(sigma_s.max())
+    scatter.inputs["Density"].default_value = d_s
+    scatter.inputs["Color"].default_value = (*(sigma_s / d_s), 1.0)
+    scatter.inputs["Anisotropy"].default_value = water.anisotropy
+    add = nodes.new("ShaderNodeAddShader")
+    links.new(absorb.outputs["Volume"], add.inputs[0])
+    links.new(scatter.outputs["Volume"], add.inputs[1])
+    links.new(add.outputs["Shader"], out.inputs["Volume"])
+
+
+def _caustics_light(scene, c) -> object:
+    """A downward spot light whose emission is a web of bright lines (1 + sharp falloff from the
+    Voronoi cell edges, over the light's direction vector): the look of caustics on the floor."""
+    light = bpy.data.lights.new("opacify_caustics", "SPOT")
+    light.energy, light.spot_size, light.spot_blend, light.shadow_soft_size = c.power_w, math.radians(140), 0.3, 0.0
+    tree = compat.node_tree(light)
+    nodes, links = tree.nodes, tree.links
+    emission = next(n for n in nodes if n.type == "EMISSION")
+    coords = nodes.new("ShaderNodeTexCoord")
+    shift = nodes.new("ShaderNodeVectorMath")
+    shift.inputs[1].default_value = c.offset
+    voronoi = nodes.new("ShaderNodeTexVoronoi")
+    voronoi.feature = "DISTANCE_TO_EDGE"
+    voronoi.inputs["Scale"].default_value = c.scale
+    falloff = nodes.new("ShaderNodeMath")
+    falloff.operation = "MULTIPLY"
+    falloff.inputs[1].default_value = -c.sharpness
+    lines = nodes.new("ShaderNodeMath")
+    lines.operation = "EXPONENT"
+    gain = nodes.new("ShaderNodeMath")
+    gain.operation, gain.inputs[1].default_value = "MULTIPLY_ADD", 2.0
+    gain.inputs[2].default_value = 0.35  # dim light between the lines
+    links.new(coords.outputs["Normal"], shift.inputs[0])
+    links.new(shift.outputs["Vector"], voronoi.inputs["Vector"])
+    links.new(voronoi.outputs["Distance"], falloff.inputs[0])
+    links.new(falloff.outputs[0], lines.inputs[0])
+    links.new(lines.outputs[0], gain.inputs[0])
+    links.new(gain.outputs[0], emission.inputs["Strength"])
+    obj = bpy.data.objects.new("opacify_caustics", light)
+    obj.location = c.position  # spot lights shine along their local -Z: straight down
+    scene.collection.objects.link(obj)
+    return obj
 
 
 def _add_image(tree, m: Material, dataset_dir: Path) -> None:

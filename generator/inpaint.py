@@ -1,0 +1,62 @@
+"""Inpainting augmentation (seed 004 section 2.4): remove the pose plate, keep the objects.
+
+Two steps, as in the seed: (1) inpaint every object pixel, plate included, so the background
+(table, water, environment) fills them; (2) alpha-blend the objects back from the render, with a
+mask that leaves the plate out. Step 1 never sees a partial object, so the inpainter cannot grow
+object fragments into the hole. OpenCV's Telea / Navier-Stokes inpainting is the default; a
+user's inpainter (e.g. a diffusion model) plugs in as ``"package.module:function"``, called as
+``function(image_rgb_uint8, mask_bool) -> image_rgb_uint8``. Pure numpy + OpenCV.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Callable
+
+import numpy as np
+
+Inpainter = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+def load_inpainter(name: str, radius_px: float) -> Inpainter:
+    """'telea' | 'ns' | 'module:function' -> an inpainter; import errors name the hook."""
+    import cv2
+
+    if name in ("telea", "ns"):
+        flag = cv2.INPAINT_TELEA if name == "telea" else cv2.INPAINT_NS
+        return lambda image, mask: cv2.inpaint(image, mask.astype(np.uint8) * 255, radius_px, flag)
+    module, _, attr = name.partition(":")
+    try:
+        fn = getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as err:
+        raise ValueError(f"augment.inpainter {name!r}: cannot import it ({err})") from None
+    if not callable(fn):
+        raise ValueError(f"augment.inpainter {name!r} is not callable")
+    return fn
+
+
+def augment(image: np.ndarray, mask_obj: np.ndarray, remove_ids, keep_ids, inpainter: Inpainter,
+            grow_px: int = 2, feather_px: float = 1.0) -> np.ndarray:
+    """The image (H,W,3 uint8) with the objects `remove_ids` (the plate) replaced by background and
+    the objects `keep_ids` kept. `grow_px` widens the hole over anti-aliased silhouettes."""
+    import cv2
+
+    fill = np.isin(mask_obj, list(remove_ids) + list(keep_ids))
+    if grow_px > 0:
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow_px + 1, 2 * grow_px + 1))
+        fill = cv2.dilate(fill.astype(np.uint8), kernel) > 0
+    background = np.asarray(inpainter(np.ascontiguousarray(image), fill), np.uint8)
+    if background.shape != image.shape:
+        raise ValueError(f"inpainter returned shape {background.shape}, expected {image.shape}")
+    alpha = np.isin(mask_obj, list(keep_ids)).astype(np.float32)
+    if feather_px > 0:  # a soft edge across the silhouettes' anti-aliased pixels
+        alpha = cv2.GaussianBlur(alpha, (0, 0), feather_px)
+    alpha = alpha[..., None]
+    return np.clip(alpha * image + (1 - alpha) * background + 0.5, 0, 255).astype(np.uint8)
+
+
+def plate_and_objects(objects) -> tuple[list[int], list[int]]:
+    """(ids to remove: the marker plate, ids to keep: every other object but the table)."""
+    remove = [o.id for o in objects if o.category == "marker_plate"]
+    keep = [o.id for o in objects if o.category not in ("marker_plate", "table")]
+    return remove, keep
