@@ -48,12 +48,13 @@ def test_ray_backend_equals_process_backend(tmp_path):
     assert run(recipe, proc_out, workers=2).failed == 0
 
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    try:
+    try:  # the actors publish to an fsspec URL and recycle their renderer after every sample
         events = []
-        summary = run(recipe, ray_out, workers=2, backend="ray", progress=events.append,
-                      ray_options={"num_cpus_per_worker": 1})
+        summary = run(recipe, f"file://{ray_out}", workers=2, backend="ray", progress=events.append,
+                      staging=tmp_path / "staging", recycle_after=1, ray_options={"num_cpus_per_worker": 1})
     finally:
         ray.shutdown()
+    assert not list((tmp_path / "staging").glob("shards/*.tar"))  # published, then removed locally
     assert summary.failed == 0 and summary.rendered == 4
     assert dataset.verify(ray_out) == []
     assert len({e["name"] for e in events if e["event"] == "shard"}) == 4
