@@ -88,6 +88,8 @@ class CyclesRenderer:
         s.render.resolution_percentage = 100
         s.render.film_transparent = False
         s.render.use_compositing = True
+        if self._owns_session:  # keep BVH and kernels between the renders of a worker (same pixels)
+            s.render.use_persistent_data = True
         if threads > 0:
             s.render.threads_mode = "FIXED"
             s.render.threads = threads
