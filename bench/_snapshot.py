@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,3 +35,17 @@ def snapshot(work: Path, enabled: bool = True) -> Path:
 
 def child_env(snap: Path) -> dict:
     return {**os.environ, "PYTHONPATH": str(snap) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+
+
+def add_work_args(ap) -> None:
+    """The --out / --no-snapshot flags every bench shares."""
+    ap.add_argument("--out", type=Path, default=None, help="work folder (default: a temp folder)")
+    ap.add_argument("--no-snapshot", action="store_true",
+                    help="import the live checkout instead of a frozen copy of generator/ + recipes/")
+
+
+def prepare_work(args, prefix: str) -> tuple[Path, Path]:
+    """(work folder, code folder) from the parsed add_work_args flags."""
+    work = args.out or Path(tempfile.mkdtemp(prefix=prefix))
+    work.mkdir(parents=True, exist_ok=True)
+    return work, snapshot(work, not args.no_snapshot)

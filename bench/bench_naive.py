@@ -49,12 +49,11 @@ import statistics
 import subprocess
 import sys
 import tarfile
-import tempfile
 import textwrap
 import time
 from pathlib import Path
 
-from _snapshot import child_env, snapshot
+from _snapshot import add_work_args, child_env, prepare_work
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -288,15 +287,11 @@ def main() -> None:
     ap.add_argument("--recipe", type=Path, default=ROOT / "recipes" / "quickstart.yaml")
     ap.add_argument("--spp", type=int, default=None, help="override render.samples (default: the recipe's)")
     ap.add_argument("--reps", type=int, default=3, help="repetitions of the start-up measurement")
-    ap.add_argument("--out", type=Path, default=None, help="work folder (default: a temp folder)")
-    ap.add_argument("--no-snapshot", action="store_true",
-                    help="import the live checkout instead of a frozen copy of generator/ + recipes/")
+    add_work_args(ap)
     args = ap.parse_args()
 
     global SNAP
-    work = args.out or Path(tempfile.mkdtemp(prefix="opacify-naive-"))
-    work.mkdir(parents=True, exist_ok=True)
-    SNAP = snapshot(work, not args.no_snapshot)
+    work, SNAP = prepare_work(args, "opacify-naive-")
     recipe_path = args.recipe.resolve()
     if recipe_path.is_relative_to(ROOT / "recipes"):
         recipe_path = SNAP / recipe_path.relative_to(ROOT)

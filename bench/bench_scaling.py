@@ -44,12 +44,11 @@ import statistics
 import subprocess
 import sys
 import tarfile
-import tempfile
 import textwrap
 import time
 from pathlib import Path
 
-from _snapshot import child_env, snapshot
+from _snapshot import add_work_args, child_env, prepare_work
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -199,15 +198,11 @@ def main() -> None:
     ap.add_argument("--manifest-shards", type=int, default=578,
                     help="shard records for the manifest-assembly timing (default 578 = TransCG's 57,715 "
                          "frames at 100 samples/shard; 0 = off)")
-    ap.add_argument("--out", type=Path, default=None, help="work folder (default: a temp folder)")
-    ap.add_argument("--no-snapshot", action="store_true",
-                    help="import the live checkout instead of a frozen copy of generator/ + recipes/")
+    add_work_args(ap)
     args = ap.parse_args()
 
     global SNAP
-    work = args.out or Path(tempfile.mkdtemp(prefix="opacify-scaling-"))
-    work.mkdir(parents=True, exist_ok=True)
-    SNAP = snapshot(work, not args.no_snapshot)
+    work, SNAP = prepare_work(args, "opacify-scaling-")
 
     def prepare(name: str, samples: int, per_shard: int | None = None) -> dict:
         render = {}
