@@ -215,6 +215,8 @@ def water_calibration(camera, grid: int = 64) -> dict:
     model (opencv k1, k2, p1, p2, k3 / fisheye k1..k4) fitted by least squares to the exact port
     mapping over the image. Tools without a port model (cv2.solvePnP, BOP) can use it; rms_px and
     max_px say how far it is from the exact mapping."""
+    from .scene import Distortion
+
     n = camera.housing.ior
     K = np.array(camera.K, np.float64)
     K_w = K.copy()
@@ -228,8 +230,6 @@ def water_calibration(camera, grid: int = 64) -> dict:
     x, y = xy[:, 0], xy[:, 1]
     r2 = x * x + y * y
     if camera.distortion.model == "fisheye":
-        from .scene import Distortion
-
         r = np.sqrt(r2)
         theta = np.arctan(r)
         theta_d = np.hypot(target[:, 0], target[:, 1])
@@ -238,8 +238,6 @@ def water_calibration(camera, grid: int = 64) -> dict:
         coeffs = np.linalg.lstsq(A, theta_d[keep] - theta[keep], rcond=None)[0]
         model = Distortion(model="fisheye", coeffs=coeffs.tolist())
     else:
-        from .scene import Distortion
-
         # x_d = x (1 + k1 r2 + k2 r4 + k3 r6) + 2 p1 x y + p2 (r2 + 2 x2), y_d likewise: linear in the coefficients
         ax = np.column_stack([x * r2, x * r2**2, 2 * x * y, r2 + 2 * x * x, x * r2**3])
         ay = np.column_stack([y * r2, y * r2**2, r2 + 2 * y * y, 2 * x * y, y * r2**3])

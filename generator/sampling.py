@@ -75,11 +75,16 @@ def _pick(rng, items):
     return items[int(rng.integers(len(items)))]
 
 
+def _weighted_choice(rng, weights: dict[str, float]) -> str:
+    """One key of `weights`, with probability proportional to its weight (in the dict's order)."""
+    names = list(weights)
+    w = np.array([weights[n] for n in names], float)
+    return names[rng.choice(len(names), p=w / w.sum())]
+
+
 def transparent_material(recipe: Recipe, rng) -> Material:
     classes = recipe.transparent.classes
-    names = sorted(classes)
-    weights = np.array([classes[n].weight for n in names])
-    name = names[rng.choice(len(names), p=weights / weights.sum())]
+    name = _weighted_choice(rng, {n: classes[n].weight for n in sorted(classes)})
     c = classes[name]
     tint = colorsys.hsv_to_rgb(float(rng.uniform()), _u(rng, c.tint_saturation), 1.0)
     return Material(
@@ -170,8 +175,7 @@ def _environment(recipe: Recipe, rng, store: AssetStore) -> EnvironmentMap:
     names = [n for n, (w, files) in pools.items() if w > 0 and (files is None or len(files))]
     if not names:
         raise MeshError("<environment>", "no HDR available: bpy's studio lights missing and procedural weight 0")
-    weights = np.array([pools[n][0] for n in names])
-    source = names[rng.choice(len(names), p=weights / weights.sum())]
+    source = _weighted_choice(rng, {n: pools[n][0] for n in names})
     rotation, strength = _u(rng, e.rotation_deg), _u(rng, e.strength)
     if source == "procedural":
         params = environments.sample_procedural_params(rng)
@@ -259,9 +263,7 @@ def sample_water(recipe: Recipe, scene_index: int, bounds: np.ndarray) -> Water:
     random stream, so turning water on leaves the rest of the scene unchanged."""
     u = recipe.underwater
     rng = rng_for(recipe.seed, scene_index, WATER)
-    names = sorted(u.waters)
-    weights = np.array([u.waters[n].weight for n in names])
-    name = names[rng.choice(len(names), p=weights / weights.sum())]
+    name = _weighted_choice(rng, {n: u.waters[n].weight for n in sorted(u.waters)})
     w = u.waters[name]
     turbidity = _u(rng, w.turbidity)
     centre = bounds.mean(0)

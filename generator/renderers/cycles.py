@@ -174,44 +174,45 @@ class CyclesRenderer:
             passes = lens.warp_passes(passes, self._lens)
         return passes
 
-    def _label_passes(self) -> dict[str, np.ndarray]:
-        """Depth, normal and ids with the water hidden, 1 sample. Through a scattering medium a
-        camera sample can scatter before any surface, and Cycles takes depth and ids from the first
-        sample, leaving holes; the geometry (and the first sample, same seed) is the same without it."""
+    @contextlib.contextmanager
+    def _geometry_only(self):
+        """Renders for depth and ids only: 1 sample, no denoising, the water hidden. Through a
+        scattering medium a camera sample can scatter before any surface, and Cycles takes depth and
+        ids from the first sample, leaving holes; the geometry (and the first sample, same seed) is
+        the same without it."""
         cy = self.scene.cycles
         saved = (cy.samples, cy.use_denoising)
         cy.samples, cy.use_denoising = 1, False
         for obj in self._extras:
             obj.hide_render = True
         try:
-            return self._render_once()
+            yield
         finally:
             cy.samples, cy.use_denoising = saved
             for obj in self._extras:
                 obj.hide_render = False
 
+    def _label_passes(self) -> dict[str, np.ndarray]:
+        """Depth, normal and ids of the scene without the water (see _geometry_only)."""
+        with self._geometry_only():
+            return self._render_once()
+
     def _render_per_object(self, desc: SceneDescription) -> np.ndarray:
         """Each object alone (the others hidden), 1 sample: its unoccluded z-depth I_n, 0 where it is
         not hit (seed 004 Eq. 1-3). Transparent objects keep their material: I_n is the first surface."""
-        cy = self.scene.cycles
-        saved = (cy.samples, cy.use_denoising, [o.hide_render for o in self._objects])
-        cy.samples, cy.use_denoising = 1, False
-        for extra in self._extras:  # the water would leave holes (see _label_passes)
-            extra.hide_render = True
+        hidden = [o.hide_render for o in self._objects]
         planes = []
         try:
-            for obj, o in zip(self._objects, desc.objects):
-                for other in self._objects:
-                    other.hide_render = other is not obj
-                p = self._render_once()
-                hit = (np.abs(p["IndexOB.V"] - o.id) < 0.5) & (p["Depth.V"] < 1e9) & (p["Depth.V"] > 0)
-                planes.append(np.where(hit, p["Depth.V"], 0.0).astype(np.float32))
+            with self._geometry_only():
+                for obj, o in zip(self._objects, desc.objects):
+                    for other in self._objects:
+                        other.hide_render = other is not obj
+                    p = self._render_once()
+                    hit = (np.abs(p["IndexOB.V"] - o.id) < 0.5) & (p["Depth.V"] < 1e9) & (p["Depth.V"] > 0)
+                    planes.append(np.where(hit, p["Depth.V"], 0.0).astype(np.float32))
         finally:
-            cy.samples, cy.use_denoising = saved[0], saved[1]
-            for other, hidden in zip(self._objects, saved[2]):
-                other.hide_render = hidden
-            for extra in self._extras:
-                extra.hide_render = False
+            for other, was_hidden in zip(self._objects, hidden):
+                other.hide_render = was_hidden
         return np.stack(planes)
 
     def _clear_scene(self) -> None:
@@ -288,14 +289,12 @@ class CyclesRenderer:
         tree.nodes.clear()
         out = tree.nodes.new("ShaderNodeOutputMaterial")
         tree.links.new(tree.nodes.new("ShaderNodeBsdfTransparent").outputs["BSDF"], out.inputs["Surface"])
-        samples, denoise = self.scene.cycles.samples, self.scene.cycles.use_denoising
-        self.scene.cycles.samples, self.scene.cycles.use_denoising = 1, False
         try:
             self._swap_materials(opaque=None, replacement=invisible)
-            passes = self._render_once()
+            with self._geometry_only():
+                passes = self._render_once()
         finally:
             self._swap_materials(opaque=None)
-            self.scene.cycles.samples, self.scene.cycles.use_denoising = samples, denoise
             bpy.data.materials.remove(invisible)
         depth = passes["Depth.V"]
         return np.where((passes["IndexOB.V"] > 0.5) & (depth < 1e9), depth, 0.0).astype(np.float32)
