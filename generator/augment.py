@@ -9,8 +9,6 @@ resumes: shards that already have the new members are skipped.
 from __future__ import annotations
 
 import json
-import os
-import tarfile
 from pathlib import Path
 from typing import Callable
 
@@ -46,7 +44,7 @@ def add_outputs(root: Path, outputs: list[str], progress: Callable[[dict], None]
     finally:
         if polarizer is not None:
             polarizer.close()
-    _write_state(root, recipe)
+    dataset.write_recipe_state(root, recipe)  # later `opacify run`s resume with the extended recipe
     plans = dataset.shard_plans(recipe, manifest["planned_samples"])
     return dataset.write_manifest(root, recipe, plans)
 
@@ -54,7 +52,7 @@ def add_outputs(root: Path, outputs: list[str], progress: Callable[[dict], None]
 def _add_to_shard(root, shard, recipe, outputs, polarizer, stokes_members, plane_distance_member, progress):
     path = root / shard["path"]
     wanted = set(dataset.member_names(recipe, outputs)) - {"meta.json"}
-    samples = _read_tar(path)
+    samples = dataset.read_tar_samples(path)
     if all(wanted <= set(s) for s in samples):  # done by an earlier, interrupted `add`
         for _ in samples:
             _emit(progress)
@@ -77,25 +75,6 @@ def _add_to_shard(root, shard, recipe, outputs, polarizer, stokes_members, plane
     old = json.loads((root / dataset.STATE / "shards" / f"{plan.name}.json").read_text())
     record = dataset.write_shard(root, plan, samples, old["failures"])
     assert record["keys"] == shard["keys"]
-
-
-def _read_tar(path: Path) -> list[dict]:
-    """All samples of a shard in order, members as bytes (webdataset's grouping by key)."""
-    samples: dict[str, dict] = {}
-    with tarfile.open(path) as tar:
-        for info in tar:
-            key, _, member = info.name.partition(".")
-            samples.setdefault(key, {"__key__": key})[member] = tar.extractfile(info).read()
-    return list(samples.values())
-
-
-def _write_state(root: Path, recipe: Recipe) -> None:
-    """Later `opacify run`s resume with the extended recipe."""
-    state = root / dataset.STATE / "recipe.json"
-    tmp = state.with_name(state.name + ".tmp")
-    tmp.write_text(json.dumps({"fingerprint": dataset.recipe_fingerprint(recipe),
-                               "recipe": recipe.model_dump(mode="json")}))
-    os.replace(tmp, state)
 
 
 def _emit(progress) -> None:

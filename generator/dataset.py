@@ -4,6 +4,7 @@
     DIR/shards/{split}-000000.tar WebDataset: one sample = members sharing a key
     DIR/meshes/<hash>.ply         every referenced mesh once
     DIR/environments/<hash>.exr   procedural HDRs
+    DIR/textures/<hash>.png       image textures (the marker plate's ArUco grid)
     DIR/.opacify/                 resume state: staged samples and finished-shard records
 
 A sample is staged as a folder renamed into place when complete; a shard is tarred from its
@@ -33,6 +34,8 @@ from .meshes import save_ply
 from .recipe import Recipe
 
 STATE = ".opacify"
+ASSET_DIRS = ("meshes", "environments", "textures")  # content-named files that samples name in meta.json
+DATASET_ENTRIES = ("shards", *ASSET_DIRS, STATE, "manifest.json")  # what --overwrite removes
 TAR_MTIME = 0  # reproducible tar files
 DISK_ERRNOS = {28, 122, 30, 5}  # ENOSPC, EDQUOT, EROFS, EIO: the storage, not the sample, is at fault
 
@@ -283,16 +286,23 @@ def restage_existing(root: Path, plan: ShardPlan, staging: "Staging") -> int:
     path = Path(root) / "shards" / f"{plan.name}.tar"
     if not path.exists():
         return 0
-    wanted, samples = set(plan_keys(plan)), {}
+    wanted = set(plan_keys(plan))
+    samples = [s for s in read_tar_samples(path) if s["__key__"] in wanted]
+    for sample in samples:
+        key = sample.pop("__key__")
+        if not staging.done(key):
+            staging.put(key, sample)
+    return len(samples)
+
+
+def read_tar_samples(path: Path) -> list[dict]:
+    """All samples of one shard tar in order, members as bytes plus "__key__" (webdataset's grouping)."""
+    samples: dict[str, dict] = {}
     with tarfile.open(path) as tar:
         for info in tar:
             key, _, member = info.name.partition(".")
-            if key in wanted:
-                samples.setdefault(key, {})[member] = tar.extractfile(info).read()
-    for key, members in samples.items():
-        if not staging.done(key):
-            staging.put(key, members)
-    return len(samples)
+            samples.setdefault(key, {"__key__": key})[member] = tar.extractfile(info).read()
+    return list(samples.values())
 
 
 def sha256_file(path: Path) -> str:
@@ -308,6 +318,12 @@ def _write_json_atomic(path: Path, data) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(data, indent=1))
     os.replace(tmp, path)
+
+
+def write_recipe_state(root: Path, recipe: Recipe) -> None:
+    """DIR/.opacify/recipe.json: the recipe a later run must match to resume (and rebuilds use)."""
+    _write_json_atomic(Path(root) / STATE / "recipe.json",
+                       {"fingerprint": recipe_fingerprint(recipe), "recipe": recipe.model_dump(mode="json")})
 
 
 def recipe_fingerprint(recipe: Recipe) -> str:
@@ -496,13 +512,6 @@ def _scan_tar(path: Path) -> tuple[dict[str, set[str]], dict[str, str], str | No
     except (tarfile.TarError, OSError, EOFError) as err:
         error = f"{type(err).__name__}: {err}"
     return members, {k: _combine_digests(v) for k, v in data.items()}, error
-
-
-def _tar_members(path: Path) -> dict[str, set[str]]:
-    members, _, error = _scan_tar(path)
-    if error is not None:
-        raise tarfile.ReadError(error)
-    return members
 
 
 class CorruptShardError(RuntimeError):

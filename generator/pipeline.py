@@ -342,7 +342,7 @@ def prepare_output(recipe: Recipe, root: Path, overwrite: bool) -> None:
     root = Path(root)
     state = root / dataset.STATE / "recipe.json"
     if overwrite and root.exists():
-        for name in ("shards", "meshes", "environments", dataset.STATE, "manifest.json"):
+        for name in dataset.DATASET_ENTRIES:
             target = root / name
             if target.is_dir():
                 import shutil
@@ -353,8 +353,7 @@ def prepare_output(recipe: Recipe, root: Path, overwrite: bool) -> None:
     _refuse_other_recipe(root, json.loads(state.read_text()) if state.exists() else None,
                          (root / "manifest.json").exists(), recipe)
     root.mkdir(parents=True, exist_ok=True)
-    dataset._write_json_atomic(state, {"fingerprint": dataset.recipe_fingerprint(recipe),
-                                       "recipe": recipe.model_dump(mode="json")})
+    dataset.write_recipe_state(root, recipe)
 
 
 def prepare_target(target: storage.Target, recipe: Recipe, root: Path, overwrite: bool) -> None:

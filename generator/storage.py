@@ -9,7 +9,7 @@ on filesystems with a rename it is uploaded under a temporary name and moved; ob
 (no rename) show an object only once its upload completed, so it goes straight to its final
 name. Both are checked by size after the upload.
 
-    URL/shards/*.tar, URL/manifest.json, URL/meshes/, URL/environments/   what readers need
+    URL/shards/*.tar, URL/manifest.json, URL/meshes/, URL/environments/, URL/textures/   what readers need
     URL/.opacify/recipe.json, URL/.opacify/shards/*.json                 what a resume needs
 """
 
@@ -26,11 +26,10 @@ import uuid
 from pathlib import Path
 
 from . import dataset
-from .dataset import STATE, StorageError
+from .dataset import ASSET_DIRS, DATASET_ENTRIES, STATE, StorageError
 
 URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]+://")  # two letters at least: C:\ is a path
 OBJECT_STORES = {"s3", "s3a", "gs", "gcs", "az", "abfs", "abfss", "adl", "oci", "oss"}
-DATASET_ENTRIES = ("shards", "meshes", "environments", STATE, "manifest.json")
 
 
 def is_url(out) -> bool:
@@ -160,7 +159,7 @@ class Target:
 
 
 def _asset_paths(samples: list[dict]) -> set[str]:
-    """Dataset-relative meshes/ and environments/ files named anywhere in the samples' meta.json."""
+    """Dataset-relative asset files (meshes/, environments/, textures/) named anywhere in the samples' meta.json."""
     found: set[str] = set()
 
     def walk(value) -> None:
@@ -169,7 +168,7 @@ def _asset_paths(samples: list[dict]) -> set[str]:
         if isinstance(value, list):
             for v in value:
                 walk(v)
-        elif isinstance(value, str) and value.startswith(("meshes/", "environments/")):
+        elif isinstance(value, str) and value.startswith(tuple(f"{d}/" for d in ASSET_DIRS)):
             found.add(value)
 
     for sample in samples:

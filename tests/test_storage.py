@@ -119,6 +119,21 @@ def test_memory_target_equals_local_run(rendered, tmp_path, capsys):
 
 
 @pytest.mark.render
+def test_marker_plate_texture_is_published(tmp_path):
+    """Every asset a sample names goes to the target, the pose plate's textures/ PNG included."""
+    recipe = tiny_recipe(samples=1, views_per_scene=1, markers={"enabled": True},
+                         render={"width": 32, "height": 24, "samples": 1}, outputs=["transparent"])
+    url = f"memory://opacify-test/{uuid.uuid4().hex}/plate"
+    assert run(recipe, url, staging=tmp_path / "staging").failed == 0
+    samples = url_samples(url)
+    texture = json.loads(samples[0]["meta.json"])["markers"]["texture"]
+    assert texture.startswith("textures/") and texture in storage._asset_paths(samples)
+    target = storage.Target(url)
+    assert target.fs.cat_file(target.path(texture)) == (tmp_path / "staging" / texture).read_bytes()
+    target.fs.rm(target.path(""), recursive=True)
+
+
+@pytest.mark.render
 def test_file_target_resumes_from_the_target(rendered, tmp_path):
     """file:// gives a plain dataset folder; a run whose staging is lost resumes from the target's
     tars and records: a tar without its record is reused, a missing shard is rendered again."""
