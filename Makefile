@@ -34,11 +34,11 @@ demo: setup
 
 test: setup $(VENV45)/.installed
 	$(BIN)/python -m pytest -q
-	@echo "== Blender 4.5 LTS (bpy $(BPY45)): render, add-on, polarization and resume tests =="
-	$(VENV45)/bin/python -m pytest -q tests/test_render.py tests/test_addon.py tests/test_polarization.py tests/test_resume.py
+	@echo "== Blender 4.5 LTS (bpy $(BPY45)): render, add-on, polarization, resume and soak tests =="
+	$(VENV45)/bin/python -m pytest -q tests/test_render.py tests/test_addon.py tests/test_polarization.py tests/test_resume.py tests/test_soak.py
 
 test-blender45: $(VENV45)/.installed
-	$(VENV45)/bin/python -m pytest -q tests/test_render.py tests/test_addon.py tests/test_polarization.py tests/test_resume.py
+	$(VENV45)/bin/python -m pytest -q tests/test_render.py tests/test_addon.py tests/test_polarization.py tests/test_resume.py tests/test_soak.py
 
 $(VENV45)/.installed: pyproject.toml $(VENV)/.installed
 	test -x $(VENV45)/bin/python || $(PYTHON) -m venv $(VENV45)

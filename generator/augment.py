@@ -14,8 +14,9 @@ from typing import Callable
 
 import numpy as np
 
-from . import dataset
+from . import dataset, environments
 from .exr import read_exr_bytes
+from .lock import DatasetLock
 from .recipe import OUTPUTS, Recipe, RecipeError
 from .scene import SceneDescription
 
@@ -28,6 +29,12 @@ def add_outputs(root: Path, outputs: list[str], progress: Callable[[dict], None]
     bad = [o for o in outputs if o not in ADDABLE]
     if bad:
         raise RecipeError("--outputs", [("--outputs", bad, f"modalities that can be added: {list(ADDABLE)}")])
+    dataset.read_manifest(root)  # a dataset at all, before its folder is locked
+    with DatasetLock(root, "opacify add"):  # one writer at a time: not while a run grows it (generator.lock)
+        return _add_outputs_locked(root, outputs, progress)
+
+
+def _add_outputs_locked(root: Path, outputs: list[str], progress) -> dict:
     manifest = dataset.read_manifest(root)
     recipe = Recipe.model_validate(manifest["recipe"])
     new_outputs = [o for o in OUTPUTS if o in recipe.outputs or o in outputs]
@@ -44,9 +51,14 @@ def add_outputs(root: Path, outputs: list[str], progress: Callable[[dict], None]
     finally:
         if polarizer is not None:
             polarizer.close()
-    dataset.write_recipe_state(root, recipe)  # later `opacify run`s resume with the extended recipe
     plans = dataset.shard_plans(recipe, manifest["planned_samples"])
-    return dataset.write_manifest(root, recipe, plans)
+    try:
+        dataset.write_recipe_state(root, recipe)  # later `opacify run`s resume with the extended recipe
+        return dataset.write_manifest(root, recipe, plans)
+    except dataset.StorageError:
+        raise
+    except OSError as err:  # disk full / read-only: one line naming the folder, exit 3 (cli)
+        raise dataset.StorageError(root, "could not record the added outputs", err) from err
 
 
 def _add_to_shard(root, shard, recipe, outputs, polarizer, stokes_members, plane_distance_member, progress):
@@ -61,6 +73,7 @@ def _add_to_shard(root, shard, recipe, outputs, polarizer, stokes_members, plane
         meta = json.loads(sample["meta.json"])
         desc = SceneDescription.model_validate(meta["scene"])
         if "stokes" in outputs:
+            _environment_of(root, sample["__key__"], desc)
             members, meta["polarization"] = stokes_members(recipe, polarizer.render(desc))
             sample.update(members)
         if "plane_distance" in outputs:
@@ -75,6 +88,15 @@ def _add_to_shard(root, shard, recipe, outputs, polarizer, stokes_members, plane
     old = json.loads((root / dataset.STATE / "shards" / f"{plan.name}.json").read_text())
     record = dataset.write_shard(root, plan, samples, old["failures"])
     assert record["keys"] == shard["keys"]
+
+
+def _environment_of(root: Path, key: str, desc: SceneDescription) -> Path:
+    """The stored scene's HDR on this machine (a bpy studio light or the dataset's own copy); the error
+    names the sample, before anything of its shard is rewritten."""
+    try:
+        return environments.resolve_environment(desc.environment, root)
+    except environments.EnvironmentAssetError as err:
+        raise environments.EnvironmentAssetError(f"sample {key}: {err}") from None
 
 
 def _emit(progress) -> None:

@@ -5,8 +5,9 @@ renders) and renders whole shards into the shared dataset folder (or the shared 
 of an fsspec URL it publishes to), exactly as a process-pool worker does; the driver only hands out
 shards and collects progress. An actor that dies (node lost, SIGKILL, Blender abort) fails its
 call with RayActorError: the sample it was rendering is charged one attempt (its in-flight
-marker carries the actor's pid), a fresh actor replaces it and the shard is resubmitted; staged
-samples are reused. Ray is optional: nothing else in `generator` imports this module.
+marker carries the actor's pid and the driver's run id; the driver lives, so it is a crash), a
+fresh actor replaces it and the shard is resubmitted; staged samples are reused. When the driver
+itself dies, Ray ends its actors, and the next run drops their markers (no crash). Ray is optional: nothing else in `generator` imports this module.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import os
 import time
 from pathlib import Path
 
-from . import pipeline
+from . import lock, pipeline
 from .dataset import Staging
 from .recipe import Recipe
 
@@ -26,10 +27,10 @@ class ShardActor:
     """One renderer per actor; `run_shard` renders a whole shard and returns its record."""
 
     def __init__(self, recipe_json: str, root: str, renderer: str, threads: int, queue, publish: str | None = None,
-                 recycle_after: int = 0):
+                 recycle_after: int = 0, run_id: dict | None = None):
         self.queue = queue
         self.worker = pipeline.Worker(Recipe.model_validate_json(recipe_json), Path(root), renderer, threads,
-                                      publish=publish, recycle_after=recycle_after)
+                                      publish=publish, recycle_after=recycle_after, run_id=run_id)
 
     def pid(self) -> int:
         return os.getpid()
@@ -40,10 +41,11 @@ class ShardActor:
 
 def run_ray(recipe: Recipe, out: Path, renderer: str, workers: int, todo, on_event, *,
             address: str | None = None, num_cpus_per_worker: float | None = None,
-            num_gpus_per_worker: float | None = None, publish: str | None = None, recycle_after: int = 0) -> None:
+            num_gpus_per_worker: float | None = None, publish: str | None = None, recycle_after: int = 0,
+            run_id: dict | None = None) -> None:
     """`out`: the dataset (or staging) folder, at the same path on every node; `publish`: an fsspec URL
     each actor uploads its finished shards to; `recycle_after`: renders before an actor re-creates
-    its renderer (0 = never)."""
+    its renderer (0 = never); `run_id`: the driver's identity, in the actors' in-flight markers."""
     try:
         import ray
         from ray.util.queue import Queue
@@ -56,7 +58,7 @@ def run_ray(recipe: Recipe, out: Path, renderer: str, workers: int, todo, on_eve
                  log_to_driver=True)
     try:
         _run_actors(ray, Queue, recipe, out, renderer, workers, todo, on_event, num_cpus_per_worker,
-                    num_gpus_per_worker, (publish, recycle_after))
+                    num_gpus_per_worker, (publish, recycle_after, run_id))
     finally:
         if started:
             ray.shutdown()
@@ -107,7 +109,7 @@ def _run_actors(ray, Queue, recipe, out, renderer, workers, todo, on_event, num_
                     ray.get(ref)
                 except ray.exceptions.RayActorError as err:
                     before = rendered["n"]
-                    charged = _charge_crash(out, shard, pid_ref, err)
+                    charged = _charge_crash(out, shard, pid_ref, err, worker_options[2])
                     drain()
                     idle_losses = 0 if charged or rendered["n"] > before else idle_losses + 1
                     on_event({"event": "workers_lost", "exitcodes": {"ray actor": str(err).splitlines()[0]},
@@ -131,8 +133,9 @@ def _run_actors(ray, Queue, recipe, out, renderer, workers, todo, on_event, num_
         ray.kill(queue.actor)
 
 
-def _charge_crash(out: Path, shard, pid_ref, err) -> list[str]:
-    """The in-flight sample of the dead actor used one attempt."""
+def _charge_crash(out: Path, shard, pid_ref, err, run_id: dict | None = None) -> list[str]:
+    """The in-flight sample of the dead actor used one attempt: the driver lives, so this is a crash
+    (markers of earlier runs, whose driver died too, were dropped when this run started)."""
     import ray
 
     try:
@@ -141,7 +144,9 @@ def _charge_crash(out: Path, shard, pid_ref, err) -> list[str]:
         pid = None
     staging, charged = Staging(out, shard), []
     for marker in staging.inflight():
-        if pid is None or marker["pid"] == pid:
+        if run_id and not lock.same_process(marker.get("run"), run_id):
+            staging.end(marker["key"])
+        elif pid is None or marker["pid"] == pid:
             staging.add_crash(marker["key"], f"Ray actor (pid {marker['pid']}) died while rendering "
                                              f"(attempt {marker['attempt'] + 1}): {str(err).splitlines()[0]}")
             charged.append(marker["key"])

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
@@ -26,18 +27,43 @@ from rich.progress import (
 from rich.table import Table
 from rich.text import Text
 
+from . import lock
 from .polarization import PolarizationUnavailable
 from .recipe import RecipeError, load_recipe
 
 console = Console(stderr=True)
 
 
+def work_rate(task) -> float | None:
+    """Samples per second. `opacify run` sets the task fields `worked` (samples rendered or failed in
+    this run; resumed ones cost nothing and would inflate the rate) and `work_start`; other commands
+    use rich's own estimate."""
+    if "worked" not in task.fields:
+        return task.finished_speed or task.speed
+    seconds = task.get_time() - task.fields["work_start"]
+    return task.fields["worked"] / seconds if task.fields["worked"] and seconds > 0 else None
+
+
 class RateColumn(ProgressColumn):
-    """Samples per minute."""
+    """Samples per minute (work_rate)."""
 
     def render(self, task) -> Text:
-        speed = task.finished_speed or task.speed
+        speed = work_rate(task)
         return Text(f"{speed * 60:.1f} samples/min" if speed else "-- samples/min", style="cyan")
+
+
+class RemainingColumn(TimeRemainingColumn):
+    """The ETA at work_rate: resumed samples do not make the end look closer."""
+
+    def render(self, task) -> Text:
+        if "worked" not in task.fields or task.total is None or task.finished:
+            return super().render(task)
+        rate = work_rate(task)
+        if not rate:
+            return Text("-:--:--", style="progress.remaining")
+        minutes, seconds = divmod(int((task.total - task.completed) / rate), 60)
+        hours, minutes = divmod(minutes, 60)
+        return Text(f"{hours:d}:{minutes:02d}:{seconds:02d}", style="progress.remaining")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -69,6 +95,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--shard", type=int, help="render only job SHARD of --num-shards (0-based)")
     run.add_argument("--num-shards", type=int, help="number of jobs the shard plan is split over")
     run.add_argument("--overwrite", action="store_true", help="replace an existing dataset in --out")
+    run.add_argument("--keep-failed", action="store_true",
+                     help="do not render again the samples that failed in earlier runs (default: retry them)")
     run.add_argument("--resolution", metavar="WxH", help="override render.width x render.height")
     run.add_argument("--device", choices=["cpu", "gpu"], help="override render.device: gpu renders Cycles on "
                      "OptiX/CUDA/HIP/oneAPI and Mitsuba on cuda when present, else the CPU with a warning")
@@ -155,11 +183,11 @@ def main(argv: list[str] | None = None) -> int:
                     "export": cmd_export, "view": cmd_view, "report": cmd_report,
                     "eval": cmd_eval}
         return commands[args.command](args)
-    except RecipeError as err:
-        console.print(f"[red]{err}[/red]", highlight=False)
+    except (RecipeError, PolarizationUnavailable) as err:  # user text: escaped, never read as rich markup
+        console.print(f"[red]{escape(str(err))}[/red]", highlight=False)
         return 2
-    except PolarizationUnavailable as err:
-        console.print(f"[red]{err}[/red]", highlight=False)
+    except lock.DatasetLocked as err:  # `opacify add` while another writer holds the folder (run catches its own)
+        console.print(f"[red]{escape(str(err))}[/red]", highlight=False, soft_wrap=True)
         return 2
     except KeyboardInterrupt:
         console.print("[yellow]interrupted: finished samples are kept; re-run the same command to resume[/yellow]")
@@ -167,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as err:  # dataset.StorageError: disk full, quota, read-only target
         if args.command != "run":
             raise
-        console.print(f"[red]storage error: {err}[/red]", highlight=False)
+        console.print(f"[red]storage error: {escape(str(err))}[/red]", highlight=False)
         return 3
 
 
@@ -209,15 +237,18 @@ def cmd_run(args) -> int:
         task = bar.add_task(f"rendering {recipe.name}", total=None)
 
         stop = _StopOnSigint(bar.console)
+        worked = [0]  # samples rendered or failed in this run: the rate and ETA leave resumed ones out
 
         def on_event(event: dict) -> None:
             if args.progress == "jsonl":
                 print(json.dumps(event), flush=True)
             stop.check()
             if event["event"] == "start":
-                bar.update(task, total=event["planned"], completed=event["done"])
+                bar.update(task, total=event["planned"], completed=event["done"], worked=0,
+                           work_start=bar.get_time())
             elif event["event"] == "sample":
-                bar.advance(task)
+                worked[0] += not event.get("resumed")
+                bar.update(task, advance=1, worked=worked[0])
                 if event.get("failed"):
                     bar.console.print(f"[red]sample {event['key']} failed: {event['error']}[/red]")
             elif event["event"] == "workers_lost":
@@ -231,10 +262,10 @@ def cmd_run(args) -> int:
             summary = run(recipe, args.out, workers=args.workers or (0 if args.backend == "ray" else 1),
                           shard=args.shard, num_shards=args.num_shards, overwrite=args.overwrite,
                           progress=on_event, backend=args.backend, staging=args.staging,
-                          recycle_after=args.recycle_after,
+                          recycle_after=args.recycle_after, keep_failed=args.keep_failed,
                           ray_options={k: v for k, v in ray_flags.items() if v is not None})
-        except DatasetExistsError as err:
-            console.print(f"[red]{err}[/red]")
+        except (DatasetExistsError, lock.DatasetLocked) as err:
+            console.print(f"[red]{escape(str(err))}[/red]", highlight=False, soft_wrap=True)
             return 2
         finally:
             stop.uninstall()
@@ -278,10 +309,36 @@ class _StopOnSigint:
 
 def _progress_bar(description: str):
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), RateColumn(),
-               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
+               TimeElapsedColumn(), TextColumn("ETA"), RemainingColumn())
     return Progress(*columns, console=console, transient=False)
 
 
+def _dataset_command(cmd):
+    """A command reading (or extending) a dataset: what the data or the disk did wrong is one line,
+    exit 2 for bad input (missing, malformed, damaged or hostile dataset), 3 for a storage error
+    (disk full, read-only), never a traceback."""
+    import functools
+
+    @functools.wraps(cmd)
+    def run_command(args) -> int:
+        from .dataset import CorruptShardError
+        from .integrity import DatasetError
+
+        try:
+            return cmd(args)
+        except (FileNotFoundError, FileExistsError, DatasetError, CorruptShardError) as err:
+            console.print(f"[red]{escape(str(err))}[/red]", highlight=False, soft_wrap=True)
+            return 2
+        except OSError as err:  # dataset.StorageError names the path; a bare OSError its filename
+            where = f" ({err.filename})" if getattr(err, "filename", None) and str(err.filename) not in str(err) else ""
+            console.print(f"[red]storage error: {escape(str(err))}{escape(where)}[/red]", highlight=False,
+                          soft_wrap=True)
+            return 3
+
+    return run_command
+
+
+@_dataset_command
 def cmd_add(args) -> int:
     from .augment import add_outputs
 
@@ -294,11 +351,7 @@ def cmd_add(args) -> int:
             else:
                 bar.advance(task)
 
-        try:
-            manifest = add_outputs(args.dir, args.outputs, on_event)
-        except FileNotFoundError as err:
-            console.print(f"[red]{err}[/red]")
-            return 2
+        manifest = add_outputs(args.dir, args.outputs, on_event)
     console.print(f"[green]done[/green]: {manifest['samples']} samples now have {', '.join(args.outputs)}")
     return 0
 
@@ -328,17 +381,18 @@ def cmd_validate(args) -> int:
     from .dataset import NamingStore
     from .sampling import describe, sample_scene
 
+    from .pipeline import check_inpainter, check_polarization
+
     recipe = _load(args)
+    check_inpainter(recipe)  # the same checks as `run`
     store = NamingStore()
     for scene_index in range(min(args.dry_run, recipe.samples)):
         build = sample_scene(recipe, scene_index, store)
         describe(recipe, build, 0)
-    from .pipeline import check_polarization
-
     variant = check_polarization(recipe)
     if variant:
         console.print(f"polarization: Mitsuba variant {variant}")
-    console.print(f"[green]ok[/green]: {args.recipe} is a valid recipe "
+    console.print(f"[green]ok[/green]: {escape(str(args.recipe))} is a valid recipe "
                   f"({recipe.samples} samples, {recipe.views_per_scene} views/scene, "
                   f"{recipe.render.width}x{recipe.render.height}, outputs {', '.join(recipe.outputs)})")
     return 0
@@ -363,14 +417,25 @@ def dataset_info(root) -> dict:
         "shards": len(manifest["shards"]), "members": manifest["members"], "failures": len(manifest["failures"]),
         "bytes": sizes, "resolution": [manifest["recipe"]["render"]["width"], manifest["recipe"]["render"]["height"]],
         "seed": manifest["recipe"]["seed"], "versions": manifest["versions"],
+        "writing": _writer(root, manifest, url),
     }
+
+
+def _writer(root, manifest: dict, url: bool) -> dict | None:
+    """The run or `add` writing the dataset now (its lock holder), None when none is. A URL has no lock
+    to ask (generator.lock): there the manifest's own `writing` mark is all there is."""
+    if url:
+        return (manifest.get("writer") or {}) if manifest.get("writing") else None
+    return lock.writer(root)
 
 
 def _print_info(root: Path, out: Console | None = None) -> None:
     info = dataset_info(root)
     table = Table(title=f"dataset {info['name']}  ({root})", show_header=False)
-    table.add_row("samples", f"{info['samples']} of {info['planned_samples']} planned"
-                  + ("" if info["complete"] else " (incomplete: run again to resume)"))
+    state = "" if info["complete"] else " (incomplete: run again to resume)"
+    if info["writing"] is not None:
+        state = f" (being written by {lock.describe(info['writing'])})"
+    table.add_row("samples", f"{info['samples']} of {info['planned_samples']} planned" + state)
     table.add_row("shards", f"{info['shards']}  ({info['bytes']['shards'] / 1e6:.1f} MB)")
     table.add_row("members / sample", ", ".join(info["members"]))
     table.add_row("resolution", "x".join(map(str, info["resolution"])))
@@ -379,12 +444,9 @@ def _print_info(root: Path, out: Console | None = None) -> None:
     (out or Console()).print(table)
 
 
+@_dataset_command
 def cmd_info(args) -> int:
-    try:
-        info = dataset_info(args.dir)
-    except FileNotFoundError as err:
-        console.print(f"[red]{err}[/red]")
-        return 2
+    info = dataset_info(args.dir)
     if args.json:
         print(json.dumps(info, indent=1))
     else:
@@ -392,31 +454,32 @@ def cmd_info(args) -> int:
     return 0
 
 
+@_dataset_command
 def cmd_verify(args) -> int:
     from . import storage
     from .dataset import rebuild_manifest, verify
 
     if storage.is_url(args.dir):  # the same two, reading and writing through fsspec
         rebuild_manifest, verify = storage.rebuild_manifest, storage.verify
-    try:
-        if args.rebuild_manifest:
-            manifest = rebuild_manifest(args.dir, load_recipe(args.recipe) if args.recipe else None)
-            console.print(f"rebuilt {args.dir}/manifest.json from the shards: {len(manifest['shards'])} shards, "
-                          f"{manifest['samples']} of {manifest['planned_samples']} samples"
-                          + ("" if manifest["complete"] else " (incomplete: run again to render the rest)"))
-        problems = verify(args.dir)
-    except FileNotFoundError as err:
-        console.print(f"[red]{err}[/red]")
-        return 2
+    if args.rebuild_manifest:
+        manifest = rebuild_manifest(args.dir, load_recipe(args.recipe) if args.recipe else None)
+        console.print(f"rebuilt {escape(str(args.dir))}/manifest.json from the shards: {len(manifest['shards'])} "
+                      f"shards, {manifest['samples']} of {manifest['planned_samples']} samples"
+                      + ("" if manifest["complete"] else " (incomplete: run again to render the rest)")
+                      + "".join(f"; damaged shard moved aside to {q} (a run renders its damaged samples again)"
+                              for q in manifest.get("quarantined", [])),
+                      highlight=False)
+    problems = verify(args.dir)
     for p in problems:
-        console.print(f"[red]{p}[/red]")
+        console.print(f"[red]{escape(p)}[/red]", highlight=False, soft_wrap=True)
     if problems:
-        console.print(f"[red]{len(problems)} problem(s) in {args.dir}[/red]")
+        console.print(f"[red]{len(problems)} problem(s) in {escape(str(args.dir))}[/red]")
         return 1
     console.print(f"[green]ok[/green]: every shard in {args.dir} matches its manifest")
     return 0
 
 
+@_dataset_command
 def cmd_export(args) -> int:
     from .exporters import EXPORTERS
 
@@ -435,8 +498,8 @@ def cmd_export(args) -> int:
         try:
             summary = EXPORTERS[args.format](args.dir, args.out, progress=on_event, overwrite=args.overwrite,
                                              **_exporter_options(EXPORTERS[args.format], args))
-        except (FileNotFoundError, FileExistsError, ValueError) as err:
-            console.print(f"[red]{err}[/red]")
+        except ValueError as err:  # an option out of range, a sample the format cannot take
+            console.print(f"[red]{escape(str(err))}[/red]", highlight=False, soft_wrap=True)
             return 2
     console.print(f"[green]done[/green]: {args.format} export of {args.dir} -> {args.out} "
                   f"({', '.join(f'{k} {v}' for k, v in summary.items() if k in ('samples', 'scenes', 'triplets'))})")
@@ -461,33 +524,26 @@ def _exporter_options(exporter, args) -> dict:
     return {k: v for k, v in opts.items() if v is not None and k in params}
 
 
+@_dataset_command
 def cmd_view(args) -> int:
     from .dataset import read_manifest
     from .viewer import view
 
-    try:
-        read_manifest(args.dir)
-    except FileNotFoundError as err:
-        console.print(f"[red]{err}[/red]")
-        return 2
-
+    total = read_manifest(args.dir)["samples"]
     with _progress_bar("viewing") as bar:
-        task = bar.add_task("contact sheet", total=min(args.samples, read_manifest(args.dir)["samples"]))
+        task = bar.add_task("contact sheet", total=min(args.samples, total))
         sheet = view(args.dir, args.out, samples=args.samples, tile_height=args.tile_height,
                      progress=lambda e: bar.advance(task))
     console.print(f"[green]done[/green]: {args.out} ({sheet.shape[1]}x{sheet.shape[0]})")
     return 0
 
 
+@_dataset_command
 def cmd_report(args) -> int:
     from .dataset import read_manifest
     from .report import report
 
-    try:
-        total = read_manifest(args.dir)["samples"]
-    except FileNotFoundError as err:
-        console.print(f"[red]{err}[/red]")
-        return 2
+    total = read_manifest(args.dir)["samples"]
     with _progress_bar("report") as bar:
         task = bar.add_task("statistics + contact sheets", total=total + min(args.samples, total))
         report(args.dir, args.out, max_samples=args.samples, progress=lambda e: bar.advance(task))

@@ -40,11 +40,10 @@ def _bounds(metadata) -> list[str]:
             if isinstance(m, cls):
                 out.append(f"{op} {_num(getattr(m, attr))}")
         limits = getattr(getattr(m, "func", None), "limits", None)  # recipe._bounded ranges
-        if limits is not None and getattr(m.func, "exclusive_low", False):
-            out.append(f"> {_num(limits[0])}")
-        elif limits is not None:
+        if limits is not None:
             lo, hi = limits
-            out.append(f"within [{_num(lo) if lo is not None else '-inf'}, {_num(hi) if hi is not None else 'inf'}]")
+            low = "(" if getattr(m.func, "exclusive_low", False) else "["
+            out.append(f"within {low}{_num(lo) if lo is not None else '-inf'}, {_num(hi) if hi is not None else 'inf'}]")
         pattern = getattr(m, "pattern", None)
         if isinstance(pattern, str):
             out.append(f"matches `{pattern}`")
@@ -99,9 +98,14 @@ def _messages(func) -> list[str]:
     out = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Raise) and isinstance(node.exc, ast.Call) and node.exc.args:
-            arg = node.exc.args[0]
+            args = node.exc.args
+            if getattr(node.exc.func, "id", None) == "FieldProblem" and len(args) == 3:  # (field, value, message)
+                field, arg = args[0], args[2]
+                prefix = f"`{field.value}`: " if isinstance(field, ast.Constant) else ""
+            else:
+                arg, prefix = args[0], ""
             if isinstance(arg, ast.Constant) and isinstance(arg.value, str):
-                out.append(arg.value)
+                out.append(prefix + arg.value)
     return out
 
 
@@ -207,6 +211,9 @@ unknown fields are rejected with the list of allowed ones. Check a recipe with
   min..max inclusive.
 - Folders (`transparent.mesh_folders`, `environment.folders`) are relative to the recipe file
   and must exist.
+- Every number must be finite: `.nan` and `.inf` are rejected in every field, range and list.
+- A recipe file is UTF-8 text of at most 1 MiB, with at most 100000 values once YAML aliases are
+  expanded (no alias bombs, no recursive aliases).
 - Every random choice depends only on (`seed`, sample index): sample i is the same on any machine.
 - `opacify run --samples N --seed S` override `samples` / `seed`. A dataset folder can only be
   resumed with a recipe equal to the one that started it in every field except `samples`.

@@ -1,5 +1,10 @@
-"""The HDR pool: HDRIs the bpy package ships, procedural HDRs synthesized here, user folders.
+"""The HDR pool: HDRIs the bpy package ships, procedural HDRs synthesized here, user folders,
+and the portable references a scene description stores for them (issue 19 case 18):
 
+    blender:studiolights/world/sunset.exr   a file of the bpy package's datafiles (+ its sha256)
+    environments/<hash>.exr                 a file inside the dataset (procedural HDRs, copies of user HDRIs)
+
+`resolve_environment` turns a stored reference into a file on the reading machine.
 Nothing here imports bpy: the bpy package's data folder is found from its install location.
 """
 
@@ -9,24 +14,127 @@ import colorsys
 import hashlib
 import importlib.util
 import json
+import os
+import shutil
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
 HDR_EXTENSIONS = (".hdr", ".exr")
+CATALOG = "blender:"  # prefix of references into the bpy package's datafiles folder
+_LEGACY_CATALOG = "/datafiles/"  # absolute studio-light paths stored by datasets written before the catalog
+
+
+class EnvironmentAssetError(FileNotFoundError):
+    """A stored environment reference that this machine cannot honour: the asset is missing, its
+    content differs from the stored sha256, or the reference is not a safe dataset path."""
+
+
+def blender_datafiles() -> tuple[Path, ...]:
+    """The `datafiles` folders of the installed bpy package (bpy/<version>/datafiles), found without importing bpy."""
+    spec = importlib.util.find_spec("bpy")
+    if spec is None or not spec.submodule_search_locations:
+        return ()
+    return tuple(sorted(d for root in spec.submodule_search_locations for d in Path(root).glob("*/datafiles")
+                        if d.is_dir()))
 
 
 @lru_cache(maxsize=1)
 def blender_hdris() -> tuple[Path, ...]:
-    """The equirectangular studio-light HDRIs inside the installed bpy package (sorted)."""
-    spec = importlib.util.find_spec("bpy")
-    if spec is None or not spec.submodule_search_locations:
-        return ()
-    found = []
-    for root in spec.submodule_search_locations:
-        found += Path(root).glob("*/datafiles/studiolights/world/*.exr")
+    """The equirectangular studio-light HDRIs inside the installed bpy package (sorted by name:
+    the draw order, so a seed picks the same map on every machine)."""
+    found = [p for d in blender_datafiles() for p in d.glob("studiolights/world/*.exr")]
     return tuple(sorted(found, key=lambda p: p.name))
+
+
+def file_sha256(path: Path) -> str:
+    """sha256 of a file's bytes, computed once per (path, size, mtime)."""
+    st = os.stat(path)
+    return _sha256(str(path), st.st_size, st.st_mtime_ns)
+
+
+@lru_cache(maxsize=256)
+def _sha256(path: str, size: int, mtime_ns: int) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def catalog_reference(path: Path) -> str:
+    """`blender:studiolights/world/<name>` for a studio light of `blender_hdris()` (machine-independent)."""
+    path = Path(path)
+    return CATALOG + path.relative_to(path.parents[2]).as_posix()  # parents: world, studiolights, datafiles
+
+
+def user_copy_name(path: Path) -> str:
+    """Content name of a user HDRI's copy in DIR/environments/: identical bytes give the identical name."""
+    return file_sha256(path)[:16] + Path(path).suffix.lower()
+
+
+def copy_user_hdri(path: Path, folder: Path) -> Path:
+    """Copy a user HDRI into `folder` once (content-named, atomically: concurrent workers may race), return the copy."""
+    target = Path(folder) / user_copy_name(path)
+    if not target.exists():
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+        try:
+            shutil.copyfile(path, tmp)
+            os.replace(tmp, target)
+        finally:
+            tmp.unlink(missing_ok=True)
+    return target
+
+
+def resolve_environment(env, root: Path) -> Path:
+    """The local file of a stored environment reference (`scene.EnvironmentMap`), checked against its
+    sha256: a `blender:` name in this machine's bpy datafiles, anything else under the dataset `root`.
+    Raises EnvironmentAssetError naming the reference when it cannot be honoured."""
+    ref = env.path
+    if env.source == "scene":
+        raise EnvironmentAssetError(f"environment {env.name!r}: source 'scene' is the user's own Blender world, "
+                                    "it has no file to render from")
+    if Path(ref).is_absolute() and _LEGACY_CATALOG + "studiolights/" in ref:  # a bpy path from an older dataset
+        ref = CATALOG + ref.split(_LEGACY_CATALOG, 1)[1]
+    path = _catalog_file(ref) if ref.startswith(CATALOG) else _dataset_file(root, ref)
+    if env.sha256 and file_sha256(path) != env.sha256:
+        raise EnvironmentAssetError(f"environment {ref}: {path} has different content (sha256 "
+                                    f"{file_sha256(path)[:16]}..., the dataset expects {env.sha256[:16]}...)")
+    return path
+
+
+def _catalog_file(ref: str) -> Path:
+    from .dataset import asset_path
+
+    roots = blender_datafiles()
+    if not roots:
+        raise EnvironmentAssetError(f"environment {ref}: the bpy package is not installed on this machine, "
+                                    "so its datafiles folder cannot be found (pip install bpy)")
+    rel = ref[len(CATALOG):]
+    for root in roots:
+        try:
+            path = asset_path(root, rel)
+        except ValueError as err:
+            raise EnvironmentAssetError(f"environment {ref}: {err}") from None
+        if path.is_file():
+            return path
+    raise EnvironmentAssetError(f"environment {ref}: {rel} is not in the bpy package's datafiles "
+                                f"({', '.join(map(str, roots))})")
+
+
+def _dataset_file(root: Path, ref: str) -> Path:
+    from .dataset import asset_path
+
+    try:
+        path = asset_path(root, ref)
+    except ValueError as err:
+        raise EnvironmentAssetError(f"environment {ref}: {err}") from None
+    if not path.is_file():
+        raise EnvironmentAssetError(f"environment {ref}: {path} is missing (copy the dataset with its "
+                                    "environments/ folder)")
+    return path
 
 
 def folder_hdris(folders) -> tuple[Path, ...]:

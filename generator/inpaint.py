@@ -11,6 +11,9 @@ user's inpainter (e.g. a diffusion model) plugs in as ``"package.module:function
 from __future__ import annotations
 
 import importlib
+import importlib.util
+import inspect
+import sys
 from typing import Callable
 
 import numpy as np
@@ -19,20 +22,47 @@ Inpainter = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 def load_inpainter(name: str, radius_px: float) -> Inpainter:
-    """'telea' | 'ns' | 'module:function' -> an inpainter; import errors name the hook."""
+    """'telea' | 'ns' | 'module:function' -> an inpainter. A hook is user code: it runs only after
+    its module is found without importing it (not a standard-library module), and it must be a
+    Python function callable as function(image, mask). Problems raise ValueError naming the hook."""
     import cv2
 
     if name in ("telea", "ns"):
         flag = cv2.INPAINT_TELEA if name == "telea" else cv2.INPAINT_NS
         return lambda image, mask: cv2.inpaint(image, mask.astype(np.uint8) * 255, radius_px, flag)
     module, _, attr = name.partition(":")
+    _check_hook_module(name, module)
     try:
         fn = getattr(importlib.import_module(module), attr)
-    except (ImportError, AttributeError) as err:
-        raise ValueError(f"augment.inpainter {name!r}: cannot import it ({err})") from None
-    if not callable(fn):
-        raise ValueError(f"augment.inpainter {name!r} is not callable")
+    except Exception as err:  # noqa: BLE001 - the user's module may raise anything while it loads
+        raise ValueError(f"augment.inpainter {name!r}: cannot import it ({type(err).__name__}: {err})") from None
+    _check_hook_function(name, fn)
     return fn
+
+
+def _check_hook_module(name: str, module: str) -> None:
+    """Before importing: importing a module runs it (`this` prints, `antigravity` opens a browser)."""
+    top = module.split(".")[0]
+    if top in sys.stdlib_module_names or top in sys.builtin_module_names:
+        raise ValueError(f"augment.inpainter {name!r}: {top!r} is a standard-library module, not an inpainter hook")
+    try:
+        found = importlib.util.find_spec(top) is not None  # a top-level name: finds without importing
+    except (ImportError, ValueError):
+        found = False
+    if not found:
+        raise ValueError(f"augment.inpainter {name!r}: cannot import it (no module named {top!r})")
+
+
+def _check_hook_function(name: str, fn) -> None:
+    if not callable(fn):
+        raise ValueError(f"augment.inpainter {name!r}: not callable")
+    if not (inspect.isfunction(fn) or inspect.ismethod(fn)):  # builtins (os.system), classes, ufuncs
+        raise ValueError(f"augment.inpainter {name!r}: not a Python function (got {type(fn).__name__})")
+    try:
+        inspect.signature(fn).bind(None, None)
+    except TypeError:
+        raise ValueError(f"augment.inpainter {name!r}: signature {inspect.signature(fn)} cannot be called "
+                         "as function(image, mask)") from None
 
 
 def augment(image: np.ndarray, mask_obj: np.ndarray, remove_ids, keep_ids, inpainter: Inpainter,

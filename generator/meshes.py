@@ -15,6 +15,10 @@ import numpy as np
 import trimesh
 
 MESH_EXTENSIONS = (".obj", ".ply", ".stl", ".glb", ".gltf")
+# user meshes above these are refused (left out of the scene, reason in meta), not cleaned for
+# minutes: docs/assets.md; decimate such a mesh first
+MAX_USER_MESH_FACES = 200_000
+MAX_USER_MESH_BYTES = 256 << 20
 
 _VERTEX_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
 _FACE_DTYPE = np.dtype([("n", "u1"), ("v", "<i4", (3,)), ("part", "u1")])  # packed, no padding
@@ -191,6 +195,8 @@ def list_mesh_files(folder: Path) -> list[Path]:
 def _read_any(path: Path) -> trimesh.Trimesh:
     if not path.is_file():
         raise MeshError(path, "file does not exist")
+    if path.stat().st_size > MAX_USER_MESH_BYTES:
+        raise MeshError(path, f"file of {path.stat().st_size} bytes, more than the limit of {MAX_USER_MESH_BYTES}")
     try:
         loaded = trimesh.load(path, force="mesh", process=False)  # scenes are flattened
     except Exception as exc:
@@ -205,7 +211,14 @@ def _read_any(path: Path) -> trimesh.Trimesh:
 def _clean(path: Path, mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
     """pymeshlab clean-up: merge/dedupe, drop null faces, orient coherently."""
     pymeshlab = _import_pymeshlab()
+    try:
+        return _clean_with(pymeshlab, path, mesh)
+    except pymeshlab.PyMeshLabException as exc:  # e.g. non-manifold faces cannot be oriented
+        details = " ".join(str(exc).split())
+        raise MeshError(path, f"mesh cleaning failed ({details}); repair the mesh") from None
 
+
+def _clean_with(pymeshlab, path: Path, mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(mesh.vertices, np.float64),
                                face_matrix=np.asarray(mesh.faces, np.int32)))
@@ -226,7 +239,11 @@ def _clean(path: Path, mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
 def load_user_mesh(path: Path, size: float) -> trimesh.Trimesh:
     """Load, clean, scale (largest bbox extent == size) and place (bbox centred in x, y; min z 0)."""
     path = Path(path)
-    v, f = _clean(path, _read_any(path))
+    loaded = _read_any(path)
+    if len(loaded.faces) > MAX_USER_MESH_FACES:  # before cleaning, the slow part
+        raise MeshError(path, f"{len(loaded.faces)} faces, more than the limit of {MAX_USER_MESH_FACES} "
+                              "(decimate the mesh first)")
+    v, f = _clean(path, loaded)
     mesh = trimesh.Trimesh(vertices=v, faces=f, process=False)
     if mesh.is_watertight and mesh.volume < 0:  # closed but inside-out: flip to outward
         mesh.invert()

@@ -17,7 +17,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import dataset, labels, storage
+from . import dataset, labels, lock, storage
 from .dataset import DatasetStore, ShardPlan, Staging
 from .exr import exr_bytes
 from .recipe import Recipe, RecipeError
@@ -77,14 +77,16 @@ def check_polarization(recipe: Recipe) -> str | None:
 
 
 def check_inpainter(recipe: Recipe) -> None:
-    """Fail before any render when `augmented` is asked for with a hook that does not import."""
+    """Fail before any render when `augmented` is asked for with a hook that is not a usable
+    function(image, mask) (`opacify validate` runs the same check)."""
     if "augmented" in recipe.outputs:
         from .inpaint import load_inpainter
 
         try:
             load_inpainter(recipe.augment.inpainter, recipe.augment.radius_px)
         except ValueError as err:
-            raise RecipeError("<recipe>", [("augment.inpainter", recipe.augment.inpainter, str(err))]) from None
+            reason = str(err).removeprefix(f"augment.inpainter {recipe.augment.inpainter!r}: ")
+            raise RecipeError("<recipe>", [("augment.inpainter", recipe.augment.inpainter, reason)]) from None
 
 
 def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict, polar=None) -> dict[str, bytes]:
@@ -117,7 +119,7 @@ def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict,
         polar_members, meta["polarization"] = stokes_members(recipe, polar)
         members.update(polar_members)
     timings["encode_s"] = time.perf_counter() - t0
-    members["meta.json"] = json.dumps(meta, indent=1).encode()
+    members["meta.json"] = json.dumps(meta, indent=1, allow_nan=False).encode()  # strict JSON: no NaN/Infinity
     return members
 
 
@@ -212,8 +214,11 @@ class Worker:
     `recycle_after` renders, when set). With `publish` (an fsspec URL) each finished shard goes there."""
 
     def __init__(self, recipe: Recipe, root: Path, renderer: str = "cycles", threads: int = 0, *,
-                 publish: str | None = None, recycle_after: int = 0):
+                 publish: str | None = None, recycle_after: int = 0, run_id: dict | None = None,
+                 alive: Callable[[], bool] | None = None):
         self.recipe, self.root = recipe, Path(root)
+        self.run_id = run_id  # the run this worker renders for, in its in-flight markers (Staging.begin)
+        self.alive = alive  # a pool worker's check that its parent still lives (see _die_with_parent)
         self.store = DatasetStore(self.root)
         self.renderer_name, self.threads = renderer, threads or recipe.render.threads
         self.recycle_after, self._renders = recycle_after, 0
@@ -275,6 +280,7 @@ class Worker:
                 continue
             self._render_with_retries(staging, index, scene_index, view_index, key, progress)
         samples = staging.samples(keys)
+        self._exit_if_orphaned()
         record = dataset.write_shard(self.root, shard, samples, staging.failures(keys))
         if self.target is not None:
             self.target.publish_shard(self.root, record, samples)
@@ -283,16 +289,22 @@ class Worker:
         return record
 
     def _render_with_retries(self, staging, index, scene_index, view_index, key, progress) -> None:
-        """Render one sample, `recipe.retries` re-tries; a process that died on it (its in-flight
-        marker survives) used one attempt, so a sample that keeps crashing Blender ends as failed."""
+        """Render one sample, `recipe.retries` re-tries; a worker of this run that died on it (its
+        in-flight marker survives) used one attempt, so a sample that keeps crashing Blender ends as
+        failed. Markers of earlier runs were dropped when this run started (no crash: the job died)."""
         for marker in staging.inflight():
-            if marker["key"] == key:  # left by a process that died (a killed earlier run, a lost worker)
+            if marker["key"] != key:
+                continue
+            if lock.same_process(marker.get("run"), self.run_id):  # a lost worker of this run (e.g. Ray)
                 staging.add_crash(key, f"renderer process {marker['pid']} died while rendering "
                                        f"(killed, crashed or aborted; attempt {marker['attempt'] + 1})")
+            else:
+                staging.end(key)
         errors = [c["error"] for c in staging.crashes(key)]
         last = "(no Python traceback: the renderer process died)"
         for attempt in range(len(errors), self.recipe.retries + 1):
-            staging.begin(key, attempt)
+            self._exit_if_orphaned()
+            staging.begin(key, attempt, self.run_id)
             try:
                 _fault_hook(key)
                 _, members = self.render_sample(scene_index, view_index)
@@ -307,13 +319,22 @@ class Worker:
             except BaseException:  # Ctrl-C / SystemExit: not an attempt
                 staging.end(key)
                 raise
+            self._exit_if_orphaned()
             staging.put(key, members)
             staging.end(key)
             _emit(progress, {"event": "sample", "key": key})
             return
+        self._exit_if_orphaned()
         staging.fail(key, {"key": key, "index": index, "seed": self.recipe.seed, "attempts": len(errors),
                            "errors": errors, "traceback": last})
         _emit(progress, {"event": "sample", "key": key, "failed": True, "error": errors[-1]})
+
+    def _exit_if_orphaned(self) -> None:
+        """A pool worker whose run died stops before it writes anything: the next run owns the folder.
+        (PR_SET_PDEATHSIG already kills it on Linux; this covers the moment before it was set, and
+        other systems.) os._exit: nothing of this process is worth cleaning up."""
+        if self.alive is not None and not self.alive():
+            os._exit(ORPHAN_EXIT)
 
     def close(self) -> None:
         self.renderer.close()
@@ -327,6 +348,7 @@ def _emit(progress: Progress | None, event: dict) -> None:
 
 
 FAULT_ABORT_ENV = "OPACIFY_FAULT_ABORT_KEYS"
+ORPHAN_EXIT = 75  # a pool worker that found its parent gone
 
 
 def _fault_hook(key: str) -> None:
@@ -337,45 +359,109 @@ def _fault_hook(key: str) -> None:
         os.abort()
 
 
-def prepare_output(recipe: Recipe, root: Path, overwrite: bool) -> None:
-    """Refuse to mix a different recipe into an existing dataset; resume the same one."""
+def prepare_output(recipe: Recipe, root: Path, overwrite: bool) -> Recipe:
+    """Refuse to mix a different recipe into an existing dataset; resume the same one. Returns the
+    recipe to resume with: `recipe`, plus the outputs `opacify add` gave the dataset since."""
     root = Path(root)
     state = root / dataset.STATE / "recipe.json"
     if overwrite and root.exists():
         for name in dataset.DATASET_ENTRIES:
-            target = root / name
-            if target.is_dir():
-                import shutil
-
-                shutil.rmtree(target)
-            elif target.exists():
-                target.unlink()
-    _refuse_other_recipe(root, json.loads(state.read_text()) if state.exists() else None,
-                         (root / "manifest.json").exists(), recipe)
+            _remove_entry(root / name)
+    stored = json.loads(state.read_text()) if state.exists() else None
+    recipe = with_added_outputs(recipe, stored)
+    _refuse_other_recipe(root, stored, (root / "manifest.json").exists(), recipe)
     root.mkdir(parents=True, exist_ok=True)
     dataset.write_recipe_state(root, recipe)
+    return recipe
 
 
-def prepare_target(target: storage.Target, recipe: Recipe, root: Path, overwrite: bool) -> None:
+def _remove_entry(path: Path) -> None:
+    """--overwrite removes `path`; of DIR/.opacify it keeps the lock files this run holds (generator.lock)."""
+    import shutil
+
+    if path.name == dataset.STATE and path.is_dir():
+        for child in path.iterdir():
+            if not child.name.startswith(lock.LOCK):
+                _remove_entry(child)
+    elif path.is_dir():
+        shutil.rmtree(path)
+    elif path.exists() or path.is_symlink():
+        path.unlink()
+
+
+def prepare_target(target: storage.Target, recipe: Recipe, root: Path, overwrite: bool) -> Recipe:
     """prepare_output for an fsspec target (its .opacify/recipe.json) and its local staging folder."""
     if overwrite:
         target.clear()
     state = target.read_json(f"{dataset.STATE}/recipe.json")
+    recipe = with_added_outputs(recipe, state)
     _refuse_other_recipe(target.url, state, target.exists("manifest.json"), recipe)
-    prepare_output(recipe, root, overwrite)
+    recipe = prepare_output(recipe, root, overwrite)
     local = Path(root) / dataset.STATE / "recipe.json"
     if state != json.loads(local.read_text()):  # new, or the sample count changed
         target.put(local, f"{dataset.STATE}/recipe.json")
+    return recipe
+
+
+def stored_recipe_state(root: Path, target: storage.Target | None) -> dict | None:
+    """DIR/.opacify/recipe.json of the dataset a run resumes (None: a new dataset)."""
+    if target is not None:
+        return target.read_json(f"{dataset.STATE}/recipe.json")
+    path = Path(root) / dataset.STATE / "recipe.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def with_added_outputs(recipe: Recipe, state: dict | None) -> Recipe:
+    """`recipe` with the outputs `opacify add` added to the stored dataset, when those are all it
+    lacks (the samples a resume renders then get them too); else `recipe` as it is."""
+    from .augment import ADDABLE
+    from .recipe import OUTPUTS
+
+    if state is None:
+        return recipe
+    added = [o for o in state["recipe"].get("outputs", []) if o not in recipe.outputs]
+    if not added or not set(added) <= set(ADDABLE):
+        return recipe
+    extended = recipe.model_copy(update={"outputs": [o for o in OUTPUTS if o in recipe.outputs or o in added]})
+    return extended if dataset.recipe_fingerprint(extended) == state["fingerprint"] else recipe
 
 
 def _refuse_other_recipe(where, state: dict | None, has_manifest: bool, recipe: Recipe) -> None:
     if state is not None:
         if state["fingerprint"] != dataset.recipe_fingerprint(recipe):
-            raise DatasetExistsError(
-                f"{where} holds a dataset made from a different recipe; pass --overwrite to replace it "
-                "or choose another --out")
+            raise DatasetExistsError(f"{where} holds a dataset made from a different recipe "
+                                     f"({_recipe_differences(state['recipe'], recipe)}); {_advice(where, state, recipe)}")
     elif has_manifest:
-        raise DatasetExistsError(f"{where} holds a dataset without resume state; pass --overwrite")
+        raise DatasetExistsError(f"{where} holds a dataset without resume state (.opacify/recipe.json); choose "
+                                 "another --out, or pass --overwrite to delete it and start over")
+
+
+def _advice(where, state: dict, recipe: Recipe) -> str:
+    """What to do instead: `opacify add` when the new recipe only asks for outputs it can add."""
+    from .augment import ADDABLE
+
+    stored_outputs = state["recipe"].get("outputs", [])
+    new = [o for o in recipe.outputs if o not in stored_outputs]
+    without_new = recipe.model_copy(update={"outputs": [o for o in recipe.outputs if o not in new]})
+    if new and set(new) <= set(ADDABLE) and dataset.recipe_fingerprint(without_new) == state["fingerprint"]:
+        return (f"to give its samples {', '.join(new)}, run `opacify add {where} --outputs {' '.join(new)}` "
+                "(then this run resumes it), or choose another --out")
+    return ("resume it with the recipe it was made with, choose another --out, or pass --overwrite to delete it "
+            "and start over")
+
+
+def _recipe_differences(stored: dict, recipe: Recipe, limit: int = 4) -> str:
+    """The first recipe fields that differ, as `path: stored -> new`."""
+    def flat(value, prefix=""):
+        if isinstance(value, dict):
+            return {k: v for key, item in value.items() for k, v in flat(item, f"{prefix}{key}.").items()}
+        return {prefix.rstrip("."): value}
+
+    old, new = flat({**stored, "samples": None}), flat({**recipe.model_dump(mode="json"), "samples": None})
+    diffs = [f"{k}: {old.get(k, '(unset)')!r} -> {new.get(k, '(unset)')!r}"
+             for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
+    more = f", and {len(diffs) - limit} more" if len(diffs) > limit else ""
+    return "differs in " + ", ".join(diffs[:limit]) + more if diffs else "other settings"
 
 
 def _output(out, staging, workers: int, backend: str) -> tuple[Path, storage.Target | None]:
@@ -394,14 +480,17 @@ def _output(out, staging, workers: int, backend: str) -> tuple[Path, storage.Tar
 _WORKER: Worker | None = None
 _QUEUE = None
 _STOP = None
+_PARENT_PID: int | None = None
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
 def _init_worker(recipe_json: str, root: str, renderer: str, threads: int, queue, stop, publish: str | None,
-                 recycle_after: int) -> None:
+                 recycle_after: int, run_id: dict | None = None, parent_pid: int | None = None) -> None:
     global _WORKER, _QUEUE, _STOP
     import signal
     import sys
 
+    _die_with_parent(parent_pid)
     # Ctrl-C in a terminal signals the whole process group: only the parent handles it (stop after
     # the current sample, cli._StopOnSigint) and tells the workers through `stop`.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -410,8 +499,33 @@ def _init_worker(recipe_json: str, root: str, renderer: str, threads: int, queue
     sys.path[:] = [p for p in sys.path if not ("/bpy/" in p.replace(os.sep, "/") and "/scripts" in p)]
     _QUEUE, _STOP = queue, stop
     _WORKER = Worker(Recipe.model_validate_json(recipe_json), Path(root), renderer, threads, publish=publish,
-                     recycle_after=recycle_after)
+                     recycle_after=recycle_after, run_id=run_id,
+                     alive=None if parent_pid is None else _parent_alive)
     queue.put({"event": "worker", "pid": os.getpid()})
+
+
+def _die_with_parent(parent_pid: int | None) -> None:
+    """A pool process (worker or the queue's manager) dies with the run: `kill -9` of `opacify run`
+    must not leave renderers running that publish shards into a folder the next run owns. Linux:
+    the kernel sends SIGKILL when the parent dies (prctl PR_SET_PDEATHSIG); everywhere, Worker checks
+    the parent before each write (_exit_if_orphaned). Exits now if the parent is gone already."""
+    global _PARENT_PID
+    if parent_pid is None:
+        return
+    _PARENT_PID = parent_pid
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    except (OSError, AttributeError):  # not Linux: the checks before each write remain
+        pass
+    if not _parent_alive():
+        os._exit(ORPHAN_EXIT)
+
+
+def _parent_alive() -> bool:
+    return os.getppid() == _PARENT_PID
 
 
 def _run_shard_in_worker(shard: ShardPlan) -> dict:
@@ -443,6 +557,7 @@ def run(
     ray_options: dict | None = None,
     staging: Path | None = None,
     recycle_after: int = 0,
+    keep_failed: bool = False,
 ) -> RunSummary:
     """Render every planned sample not yet in `out`; returns what happened.
 
@@ -451,22 +566,44 @@ def run(
     num_cpus_per_worker, num_gpus_per_worker). Both run the same deterministic shard plan.
     `out` is a folder or an fsspec URL (str, e.g. "s3://bucket/prefix"): then samples are staged in
     `staging` (default storage.default_staging(out)) and finished shards published to the URL
-    (generator.storage). `recycle_after` N > 0: every worker re-creates its renderer after N renders."""
+    (generator.storage). `recycle_after` N > 0: every worker re-creates its renderer after N renders.
+    Samples that failed in earlier runs are rendered again unless `keep_failed`.
+
+    The run holds the folder's lock (generator.lock.DatasetLock; DatasetLocked if another writer
+    has it) and keeps manifest.json true while it writes: at the start, after each shard, at the end."""
     if backend not in ("process", "ray"):
         raise ValueError(f"unknown backend {backend!r}; allowed: process, ray")
     root, target = _output(out, staging, workers, backend)
     t0 = time.perf_counter()
+    if not overwrite:  # (read again under the lock) the recipe `opacify add` extended, for the checks
+        recipe = with_added_outputs(recipe, stored_recipe_state(root, target))
     check_polarization(recipe)
     check_inpainter(recipe)
-    if target is None:
-        prepare_output(recipe, root, overwrite)
-    else:
-        prepare_target(target, recipe, root, overwrite)
+    with lock.DatasetLock(root, "opacify run", shard, num_shards) as held:
+        if target is None:
+            recipe = prepare_output(recipe, root, overwrite)
+        else:
+            recipe = prepare_target(target, recipe, root, overwrite)
+        summary = RunSummary(out=out if target else root, planned=0)
+        _run_locked(recipe, root, target, summary, held.me, keep_failed, progress,
+                    dict(workers=workers, shard=shard, num_shards=num_shards, renderer=renderer, backend=backend,
+                         ray_options=ray_options, recycle_after=recycle_after))
+    summary.seconds = time.perf_counter() - t0
+    return summary
+
+
+def _run_locked(recipe, root, target, summary: RunSummary, run_id: dict, keep_failed: bool, progress,
+                how: dict) -> None:
     plans = dataset.shard_plans(recipe)
-    mine = dataset.select_shards(plans, shard, num_shards)
-    done = target.records(mine) if target else [dataset.shard_record(root, p) for p in mine]
-    todo = [p for p, record in zip(mine, done) if record is None]
-    summary = RunSummary(out=out if target else root, planned=sum(len(p.indices) for p in mine))
+    mine = dataset.select_shards(plans, how["shard"], how["num_shards"])
+    for p in mine:  # no earlier run lives (we hold the lock): its markers are no crashes
+        Staging(root, p).forget_earlier_runs(keep_failed)
+    manifest = _LiveManifest(root, target, recipe, plans, run_id)
+    todo = [p for p in mine if _needs_work(manifest.records[p.name], keep_failed)]
+    for p in todo:  # not listed while it is (re)written: readers use only what the manifest lists
+        manifest.records[p.name] = None
+    manifest.publish(writing=True)
+    summary.planned = sum(len(p.indices) for p in mine)
     _emit(progress, {"event": "start", "planned": summary.planned,
                      "done": summary.planned - sum(len(p.indices) for p in todo)})
 
@@ -480,30 +617,79 @@ def run(
             summary.resumed += bool(event.get("resumed"))
             summary.failed += bool(event.get("failed"))
             summary.rendered += not event.get("resumed") and not event.get("failed")
+        elif event["event"] == "shard":
+            manifest.shard_done(event["name"])
         _emit(progress, event)
 
-    options = {"publish": target.url if target else None, "recycle_after": recycle_after}
-    if todo:
-        if backend == "ray":
-            from .backends import run_ray
+    options = {"publish": target.url if target else None, "recycle_after": how["recycle_after"], "run_id": run_id}
+    try:
+        _render(recipe, root, how, todo, on_event, options)
+    except BaseException:  # storage error, Ctrl-C: the manifest lists what is finished, not "writing"
+        manifest.publish_if_possible()
+        raise
+    final = manifest.publish(writing=False, reread=True)
+    summary.shards = len(final["shards"])
+    summary.failures = final["failures"]
 
-            run_ray(recipe, root, renderer, workers, todo, on_event, **options, **(ray_options or {}))
-        elif workers <= 1:
-            worker = Worker(recipe, root, renderer, **options)
-            try:
-                for p in todo:
-                    worker.run_shard(p, on_event)
-            finally:
-                worker.close()
-        else:
-            _run_pool(recipe, root, renderer, workers, todo, on_event, options)
-    manifest = dataset.write_manifest(root, recipe, plans, records=target.records(plans) if target else None)
-    if target is not None:
-        target.put(root / "manifest.json", "manifest.json")
-    summary.shards = len(manifest["shards"])
-    summary.failures = manifest["failures"]
-    summary.seconds = time.perf_counter() - t0
-    return summary
+
+def _render(recipe, root, how: dict, todo, on_event, options: dict) -> None:
+    if not todo:
+        return
+    if how["backend"] == "ray":
+        from .backends import run_ray
+
+        run_ray(recipe, root, how["renderer"], how["workers"], todo, on_event, **options, **(how["ray_options"] or {}))
+    elif how["workers"] <= 1:
+        worker = Worker(recipe, root, how["renderer"], **options)
+        try:
+            for p in todo:
+                worker.run_shard(p, on_event)
+        finally:
+            worker.close()
+    else:
+        _run_pool(recipe, root, how["renderer"], how["workers"], todo, on_event, options)
+
+
+def _needs_work(record: dict | None, keep_failed: bool) -> bool:
+    """A shard is rendered when it is not finished, or (unless --keep-failed) has failed samples:
+    those are rendered again, its other samples re-staged from its tar."""
+    return record is None or (bool(record["failures"]) and not keep_failed)
+
+
+class _LiveManifest:
+    """manifest.json kept true during a run: written (atomically) at the start, after every finished
+    shard and at the end. While the run goes on it says `"writing": true` and names the writer."""
+
+    def __init__(self, root: Path, target: storage.Target | None, recipe: Recipe, plans, run_id: dict):
+        self.root, self.target, self.recipe, self.plans, self.run_id = root, target, recipe, plans, run_id
+        self.records = self._read(plans)
+
+    def _read(self, plans) -> dict[str, dict | None]:
+        found = self.target.records(plans) if self.target else [dataset.shard_record(self.root, p) for p in plans]
+        return {p.name: r for p, r in zip(plans, found)}
+
+    def shard_done(self, tar_name: str) -> None:
+        plan = next((p for p in self.plans if f"{p.name}.tar" == tar_name), None)
+        if plan is not None:
+            self.records.update(self._read([plan]))
+            self.publish(writing=True)
+
+    def publish(self, writing: bool, reread: bool = False) -> dict:
+        if reread:  # the final manifest: every shard's record as it is now (other SLURM jobs' too)
+            self.records = self._read(self.plans)
+        extra = {"writing": True, "writer": self.run_id} if writing else None
+        manifest = dataset.write_manifest(self.root, self.recipe, self.plans, extra,
+                                          records=[self.records[p.name] for p in self.plans])
+        if self.target is not None:
+            self.target.put(self.root / "manifest.json", "manifest.json")
+        return manifest
+
+    def publish_if_possible(self) -> None:
+        """The manifest of a run that stops on an error: best effort (the disk may be what failed)."""
+        try:
+            self.publish(writing=False)
+        except OSError:
+            pass
 
 
 MAX_IDLE_RESTARTS = 3  # pool restarts in a row that render nothing before the run gives up
@@ -513,12 +699,15 @@ def _run_pool(recipe, out, renderer, workers, todo, on_event, options: dict) -> 
     """Shards over a process pool. A worker that dies (SIGKILL, OOM, Blender abort) breaks the pool
     (BrokenProcessPool): the pool is restarted and the unfinished shards resubmitted; their staged
     samples are reused and the sample the dead process was rendering uses up one attempt."""
+    from multiprocessing.managers import SyncManager
+
     ctx = mp.get_context("spawn")  # fork after bpy/OpenMP is unsafe; each worker imports bpy once
-    manager = ctx.Manager()
+    manager = SyncManager(ctx=ctx)
+    manager.start(_die_with_parent, (os.getpid(),))  # the queue's server process dies with the run too
     queue, stop = manager.Queue(), manager.Event()
     threads = recipe.render.threads or max(1, (os.cpu_count() or 1) // workers)
     initargs = (recipe.model_dump_json(), str(out), renderer, threads, queue, stop, options["publish"],
-                options["recycle_after"])
+                options["recycle_after"], options["run_id"], os.getpid())
     remaining = {p.name: p for p in todo}
     idle = 0
     progress = {"n": 0}
@@ -533,7 +722,7 @@ def _run_pool(recipe, out, renderer, workers, todo, on_event, options: dict) -> 
             exitcodes = _pool_pass(ctx, min(workers, len(remaining)), initargs, queue, remaining, counted, stop, out)
             if exitcodes is None:
                 return
-            crashed = _account_crashes(out, remaining.values(), exitcodes)
+            crashed = _account_crashes(out, remaining.values(), exitcodes, options["run_id"])
             on_event({"event": "workers_lost", "exitcodes": exitcodes, "crashed_samples": crashed,
                       "resubmitting": sorted(remaining)})
             idle = 0 if progress["n"] > before or crashed else idle + 1
@@ -609,9 +798,10 @@ def _drain(queue, on_event) -> None:
         on_event(queue.get())
 
 
-def _account_crashes(out, plans, exitcodes: dict) -> list[str]:
-    """After a pool broke: the sample a dead worker was rendering used one attempt; samples of
-    workers the pool itself stopped (SIGTERM) did not. Returns the keys charged with a crash."""
+def _account_crashes(out, plans, exitcodes: dict, run_id: dict | None = None) -> list[str]:
+    """After a pool broke (this run, the parent, lives on): the sample a dead worker was rendering
+    used one attempt; samples of workers the pool itself stopped (SIGTERM) did not. Returns the keys
+    charged with a crash."""
     import signal
 
     charged = []
@@ -619,7 +809,7 @@ def _account_crashes(out, plans, exitcodes: dict) -> list[str]:
         staging = Staging(out, plan)
         for marker in staging.inflight():
             code = exitcodes.get(marker["pid"])
-            if code == -signal.SIGTERM:
+            if code == -signal.SIGTERM or (run_id and not lock.same_process(marker.get("run"), run_id)):
                 staging.end(marker["key"])
                 continue
             how = (f"signal {signal.Signals(-code).name}" if code is not None and code < 0 and -code in

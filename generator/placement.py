@@ -42,22 +42,61 @@ def pose_footprint(vertices: np.ndarray, rotation: np.ndarray) -> Posed:
     return Posed(rotation, offset, radius, float(hi[2] - lo[2]))
 
 
+MAX_HULL_FACES = 2000  # stable poses cost ~0.2 ms per convex-hull face: a finer hull rests alike, slower
+MAX_HULL_POINTS = 20000  # vertices the hull is computed from
+POSE_THRESHOLD = 0.02  # stable poses less likely than this are left out
+
+
 @lru_cache(maxsize=64)
 def _stable_poses(key: int, vertices_bytes: bytes, faces_bytes: bytes):
+    """(rotations (n,3,3), probabilities) of the mesh's rest poses; n = 0 when none is likely
+    (a sphere rests on any point)."""
     mesh = trimesh.Trimesh(
         np.frombuffer(vertices_bytes, np.float64).reshape(-1, 3),
         np.frombuffer(faces_bytes, np.int64).reshape(-1, 3),
         process=False,
     )
-    transforms, probs = trimesh.poses.compute_stable_poses(mesh, n_samples=1, threshold=0.02)
+    none = np.zeros((0, 3, 3)), np.zeros(0)
+    with np.errstate(invalid="ignore", divide="ignore"):  # zero-volume meshes: NaN centre of mass
+        hull = _coarse_hull(mesh.vertices)
+        com = mesh.center_mass
+        if not _inside(com, hull):  # trimesh would retry a centre of mass outside the hull forever
+            com = hull.center_mass
+        if not _inside(com, hull):  # flat: nothing to rest on
+            return none
+        transforms, probs = trimesh.poses.compute_stable_poses(hull, center_mass=com, n_samples=1,
+                                                               threshold=POSE_THRESHOLD)
+    if len(probs) == 0:
+        return none
     return transforms[:, :3, :3], probs / probs.sum()
 
 
+def _coarse_hull(vertices: np.ndarray) -> trimesh.Trimesh:
+    """The convex hull, from evenly thinned hull vertices when it would have more than
+    MAX_HULL_FACES faces (the same rest poses, in bounded time)."""
+    from scipy.spatial import ConvexHull
+
+    # QJ (joggled input): qhull without it can run for minutes on many co-circular points (a
+    # finely tessellated glass rim); thinning bounds the time on huge meshes
+    points = vertices[::max(1, len(vertices) // MAX_HULL_POINTS)]
+    points = points[ConvexHull(points, qhull_options="QJ").vertices]
+    if len(points) > MAX_HULL_FACES // 2:  # a hull of V points has about 2V faces
+        points = points[::int(np.ceil(len(points) / (MAX_HULL_FACES // 2)))]
+    return trimesh.convex.convex_hull(points, qhull_options="QJ")
+
+
+def _inside(point: np.ndarray, hull: trimesh.Trimesh) -> bool:
+    return bool(np.all(np.einsum("ij,ij->i", point - hull.triangles_center, hull.face_normals) < 0))
+
+
 def stable_rotation(mesh: trimesh.Trimesh, rng: np.random.Generator) -> np.ndarray:
-    """A rest orientation of an arbitrary mesh, drawn by its stable-pose probability."""
+    """A rest orientation of an arbitrary mesh, drawn by its stable-pose probability; a mesh with
+    no likely rest pose (a sphere) keeps the orientation of its file."""
     v = np.ascontiguousarray(mesh.vertices, np.float64)
     f = np.ascontiguousarray(mesh.faces, np.int64)
     rotations, probs = _stable_poses(hash(v.tobytes()), v.tobytes(), f.tobytes())
+    if len(probs) == 0:
+        return np.eye(3)
     return rotations[rng.choice(len(probs), p=probs)]
 
 

@@ -32,8 +32,13 @@ class RecipeError(ValueError):
         self.source = source
         self.problems = problems
         lines = [f"invalid recipe {source}:"]
-        lines += [f"  {path}: {value!r}: {allowed}" for path, value, allowed in problems]
+        lines += [f"  {path}: {_short_repr(value)}: {allowed}" for path, value, allowed in problems]
         super().__init__("\n".join(lines))
+
+
+def _short_repr(value: Any, limit: int = 200) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def _as_range(value: Any) -> Any:
@@ -50,13 +55,15 @@ def _check_range(value: tuple[float, float]) -> tuple[float, float]:
     return value
 
 
-def _bounded(lo: float | None, hi: float | None):
+def _bounded(lo: float | None, hi: float | None, exclusive_low: bool = False):
     def check(value):
-        if (lo is not None and value[0] < lo) or (hi is not None and value[1] > hi):
-            raise ValueError(f"must lie in [{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]")
+        low_ok = lo is None or (value[0] > lo if exclusive_low else value[0] >= lo)
+        if not low_ok or (hi is not None and value[1] > hi):
+            raise ValueError(f"must lie in {'(' if exclusive_low else '['}{lo if lo is not None else '-inf'}, "
+                             f"{hi if hi is not None else 'inf'}]")
         return value
 
-    check.limits = (lo, hi)  # read by docgen
+    check.limits, check.exclusive_low = (lo, hi), exclusive_low  # read by docgen
     return AfterValidator(check)
 
 
@@ -67,14 +74,12 @@ UnitRange = Annotated[Range, _bounded(0.0, 1.0)]
 CountRange = Annotated[IntRange, _bounded(0, 32)]
 
 
-def _positive(value):
-    if value[0] <= 0:
-        raise ValueError("must be > 0")
-    return value
+def _positive_up_to(hi: float):
+    """A range in (0, hi]: every float range has an upper limit, so no product of recipe numbers
+    (K, poses, light power) can overflow to inf."""
+    return Annotated[Range, _bounded(0.0, hi, exclusive_low=True)]
 
 
-_positive.limits, _positive.exclusive_low = (0.0, None), True  # read by docgen
-PositiveRange = Annotated[Range, AfterValidator(_positive)]
 RGB = tuple[
     Annotated[float, Field(ge=0, le=1)],
     Annotated[float, Field(ge=0, le=1)],
@@ -83,7 +88,16 @@ RGB = tuple[
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # allow_inf_nan=False: every float (in tuples, lists and mappings too) must be finite
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class FieldProblem(ValueError):
+    """Raised by a model validator about one of its fields, so the error path names that field."""
+
+    def __init__(self, field: str, value: Any, message: str):
+        super().__init__(message)
+        self.field, self.value = field, value
 
 
 class RenderSettings(Strict):
@@ -107,23 +121,25 @@ class LensDistortion(Strict):
 
     model: Literal["none", "opencv", "fisheye"] = Field("none", description="none = ideal pinhole; opencv = "
                                                         "k1,k2,p1,p2[,k3[,k4,k5,k6]]; fisheye = equidistant k1..k4")
-    coeffs: list[float] = Field([], description="coefficients in OpenCV's order (cv2.projectPoints / cv2.fisheye)")
+    coeffs: list[Annotated[float, Field(ge=-1000, le=1000)]] = Field(
+        [], description="coefficients in OpenCV's order (cv2.projectPoints / cv2.fisheye)")
 
     @model_validator(mode="after")
     def _count(self):
         allowed = {"none": (0,), "opencv": (4, 5, 8), "fisheye": (4,)}[self.model]
         if len(self.coeffs) not in allowed:
-            raise ValueError(f"model {self.model!r} takes {' or '.join(map(str, allowed))} coefficients, "
-                             f"got {len(self.coeffs)}")
+            counts = " or ".join(map(str, allowed))
+            raise FieldProblem("coeffs", self.coeffs,
+                               f"model {self.model!r} takes {counts} coefficients, got {len(self.coeffs)}")
         return self
 
 
 class CameraSettings(Strict):
     """Camera on a spherical cap around the object group, looking at it with jitter."""
 
-    focal_mm: PositiveRange = Field((35.0, 35.0), description="lens focal length in mm")
-    sensor_width_mm: float = Field(36.0, gt=0, le=200, description="sensor width in mm; Blender sensor fit AUTO maps it to the larger image side")
-    distance: PositiveRange = Field((0.6, 1.0), description="distance from the look-at point in metres")
+    focal_mm: Annotated[Range, _bounded(1.0, 5000.0)] = Field((35.0, 35.0), description="lens focal length in mm")
+    sensor_width_mm: float = Field(36.0, ge=1, le=200, description="sensor width in mm; Blender sensor fit AUTO maps it to the larger image side")
+    distance: Annotated[Range, _bounded(0.05, 100.0)] = Field((0.6, 1.0), description="distance from the look-at point in metres")
     elevation_deg: Annotated[Range, _bounded(0.0, 89.9)] = Field((25.0, 60.0), description="elevation above the table plane in degrees")
     azimuth_deg: Annotated[Range, _bounded(-720.0, 720.0)] = Field((0.0, 360.0), description="azimuth around the look-at point in degrees")
     look_at_jitter: float = Field(0.02, ge=0, le=1, description="std-dev (m) of look-at point jitter")
@@ -134,7 +150,7 @@ class CameraSettings(Strict):
 class TransparentClass(Strict):
     """One family of transparent materials of the vessel itself (glass, plastic...)."""
 
-    weight: float = Field(1.0, gt=0, description="relative probability of this class")
+    weight: float = Field(1.0, gt=0, le=1e6, description="relative probability of this class")
     ior: Annotated[Range, _bounded(1.0, 3.0)] = Field((1.45, 1.55), description="index of refraction")
     transmission: UnitRange = Field((0.95, 1.0), description="Principled transmission weight")
     roughness: UnitRange = Field((0.0, 0.05), description="surface roughness")
@@ -155,8 +171,8 @@ class TransparentObjects(Strict):
     kinds: list[str] = Field(list(VESSEL_KINDS), description=f"procedural vessel kinds, from {list(VESSEL_KINDS)}")
     mesh_folders: list[Path] = Field([], description="folders of user meshes (OBJ/PLY/STL/GLB/glTF), relative to the recipe")
     user_mesh_probability: float = Field(0.0, ge=0, le=1, description="probability an object is a user mesh instead of a vessel")
-    height: PositiveRange = Field((0.08, 0.25), description="vessel height / user-mesh largest extent in metres")
-    wall_thickness: PositiveRange = Field((0.002, 0.005), description="vessel wall thickness in metres")
+    height: Annotated[Range, _bounded(0.03, 1.0)] = Field((0.08, 0.25), description="vessel height / user-mesh largest extent in metres (smaller vessels cannot be built; a 1 m thin-walled vessel takes seconds)")
+    wall_thickness: _positive_up_to(0.02) = Field((0.002, 0.005), description="vessel wall thickness in metres")
     decorations: dict[str, float] = Field(
         {"cap": 0.4, "label": 0.3, "base": 0.1, "block": 0.3},
         description=f"probability of each opaque part {list(OPAQUE_PARTS)} (mixed materials; holes in mask_tr)",
@@ -218,6 +234,12 @@ class Distractors(Strict):
     roughness: UnitRange = Field((0.2, 0.9), description="roughness of their diffuse/glossy materials")
     metallic_probability: float = Field(0.2, ge=0, le=1, description="probability a distractor is metallic")
 
+    @model_validator(mode="after")
+    def _shapes(self):
+        if not self.shapes and self.count[1] > 0:
+            raise FieldProblem("shapes", self.shapes, "at least one shape is required when count can be > 0")
+        return self
+
 
 class Table(Strict):
     size: Annotated[Range, _bounded(0.3, 20.0)] = Field((1.2, 2.0), description="side length of the square table top in metres")
@@ -237,9 +259,9 @@ class Table(Strict):
 class Environment(Strict):
     """Random HDR lighting: the bpy package's studio HDRIs, procedural skies, user folders."""
 
-    blender_weight: float = Field(1.0, ge=0, description="relative weight of the HDRIs bpy ships (studiolights/world)")
-    procedural_weight: float = Field(1.0, ge=0, description="relative weight of procedural HDRs synthesized here")
-    folder_weight: float = Field(1.0, ge=0, description="relative weight of the user folders' .hdr/.exr files")
+    blender_weight: float = Field(1.0, ge=0, le=1e6, description="relative weight of the HDRIs bpy ships (studiolights/world)")
+    procedural_weight: float = Field(1.0, ge=0, le=1e6, description="relative weight of procedural HDRs synthesized here")
+    folder_weight: float = Field(1.0, ge=0, le=1e6, description="relative weight of the user folders' .hdr/.exr files")
     folders: list[Path] = Field([], description="folders of user .hdr/.exr equirectangular maps, relative to the recipe")
     strength: Annotated[Range, _bounded(0.0, 1000.0)] = Field((0.7, 1.5), description="background strength multiplier")
     rotation_deg: Annotated[Range, _bounded(-720.0, 720.0)] = Field((0.0, 360.0), description="rotation about the world Z axis in degrees")
@@ -252,9 +274,11 @@ class Environment(Strict):
         return self
 
 
-ARUCO_DICTIONARIES = tuple(f"DICT_{b}X{b}_{n}" for b in (4, 5, 6, 7) for n in (50, 100, 250, 1000)) + (
-    "DICT_ARUCO_ORIGINAL", "DICT_APRILTAG_16h5", "DICT_APRILTAG_25h9", "DICT_APRILTAG_36h10",
-    "DICT_APRILTAG_36h11", "DICT_ARUCO_MIP_36h12")
+# cv2.aruco predefined dictionaries -> number of markers (ids 0..n-1); tests check it against cv2
+ARUCO_SIZES = {f"DICT_{b}X{b}_{n}": n for b in (4, 5, 6, 7) for n in (50, 100, 250, 1000)} | {
+    "DICT_ARUCO_ORIGINAL": 1024, "DICT_APRILTAG_16h5": 30, "DICT_APRILTAG_25h9": 35, "DICT_APRILTAG_36h10": 2320,
+    "DICT_APRILTAG_36h11": 587, "DICT_ARUCO_MIP_36h12": 250}
+ARUCO_DICTIONARIES = tuple(ARUCO_SIZES)
 
 
 class Markers(Strict):
@@ -269,7 +293,8 @@ class Markers(Strict):
     cols: int = Field(4, ge=1, le=64, description="marker grid columns")
     layout: Literal["border", "grid"] = Field(
         "border", description="border = markers on the grid's outer ring, objects inside it; grid = every cell")
-    ids: list[Annotated[int, Field(ge=0)]] = Field([], description="marker ids, row by row (default 0, 1, 2...)")
+    ids: list[Annotated[int, Field(ge=0)]] = Field([], description="marker ids, row by row (default 0, 1, 2...); each must be in the "
+                                                "dictionary (DICT_5X5_100: 0..99), as must the default ids of all used cells")
     count: int | None = Field(None, ge=1, le=4096, description="use only the first `count` marker cells")
     thickness_m: float = Field(0.006, gt=0, le=0.5, description="plate thickness in metres")
     yaw_deg: Annotated[Range, _bounded(-720.0, 720.0)] = Field((0.0, 360.0), description="plate rotation about world Z")
@@ -281,11 +306,21 @@ class Markers(Strict):
         if self.layout == "border" and self.rows > 2 and self.cols > 2:
             cells -= (self.rows - 2) * (self.cols - 2)
         if self.count is not None and self.count > cells:
-            raise ValueError(f"count {self.count} > {cells} marker cells")
+            raise FieldProblem("count", self.count, f"count {self.count} > {cells} marker cells")
         if self.ids and len(self.ids) > cells:
-            raise ValueError(f"{len(self.ids)} ids for {cells} marker cells")
+            raise FieldProblem("ids", self.ids, f"{len(self.ids)} ids for {cells} marker cells")
         if len(set(self.ids)) != len(self.ids):
-            raise ValueError("marker ids must be distinct")
+            raise FieldProblem("ids", self.ids, "marker ids must be distinct")
+        size = ARUCO_SIZES[self.dictionary]
+        if self.ids and max(self.ids) >= size:
+            raise FieldProblem("ids", self.ids,
+                               f"marker id {max(self.ids)} is not in {self.dictionary} (ids 0..{size - 1})")
+        used = min(cells, self.count or cells)
+        if not self.ids and used > size:
+            raise FieldProblem("dictionary", self.dictionary,
+                               f"{used} marker cells ({self.rows} x {self.cols} {self.layout}) need ids "
+                               f"0..{used - 1}, but {self.dictionary} has {size} markers: choose a larger "
+                               "dictionary, fewer rows/cols, or set count")
         return self
 
 
@@ -299,7 +334,7 @@ Coefficients = tuple[
 class WaterType(Strict):
     """One kind of water: a homogeneous medium with per-channel coefficients (linear RGB, 1/m)."""
 
-    weight: float = Field(1.0, ge=0, description="relative weight among the water types")
+    weight: float = Field(1.0, ge=0, le=1e6, description="relative weight among the water types")
     absorption: Coefficients = Field((0.35, 0.06, 0.03), description="absorption coefficient per channel (1/m)")
     scattering: Coefficients = Field((0.02, 0.02, 0.02), description="scattering coefficient per channel at turbidity 1 (1/m)")
     turbidity: Annotated[Range, _bounded(0.0, 100.0)] = Field((1.0, 1.0), description="scattering multiplier, sampled per scene")
@@ -317,9 +352,9 @@ class CausticsLight(Strict):
     """A spot light under the water surface projecting a caustic web (a Voronoi edge pattern)."""
 
     probability: float = Field(0.5, ge=0, le=1, description="chance that a scene has the caustics light")
-    power_w: PositiveRange = Field((300.0, 1000.0), description="spot light power in watts")
-    cell_m: PositiveRange = Field((0.08, 0.3), description="size of the caustic cells on the table (metres)")
-    sharpness: PositiveRange = Field((8.0, 16.0), description="thinness of the bright caustic lines")
+    power_w: _positive_up_to(1e6) = Field((300.0, 1000.0), description="spot light power in watts")
+    cell_m: _positive_up_to(10.0) = Field((0.08, 0.3), description="size of the caustic cells on the table (metres)")
+    sharpness: _positive_up_to(1000.0) = Field((8.0, 16.0), description="thinness of the bright caustic lines")
 
 
 class Underwater(Strict):
@@ -349,7 +384,11 @@ class Augment(Strict):
 
     inpainter: str = Field("telea", pattern=r"^(telea|ns|[A-Za-z_][\w.]*:[A-Za-z_]\w*)$", description=
                            "telea / ns (OpenCV) or a hook 'package.module:function' called as "
-                           "function(image_rgb_uint8, mask_bool) -> image_rgb_uint8 (e.g. a diffusion inpainter)")
+                           "function(image_rgb_uint8, mask_bool) -> image_rgb_uint8 (e.g. a diffusion inpainter). "
+                           "A hook executes user code: its module is imported (by `validate` and `run`) when "
+                           "`outputs` has augmented, so a recipe that names one is code-bearing - run only "
+                           "recipes you trust. It must be an installed, non-standard-library module and a Python "
+                           "function taking (image, mask)")
     radius_px: float = Field(5.0, gt=0, le=100, description="OpenCV inpainting radius in pixels")
     grow_px: int = Field(2, ge=0, le=50, description="widen the inpainted hole over anti-aliased edges (pixels)")
     feather_px: float = Field(1.0, ge=0, le=20, description="blur of the blend-back alpha (pixels)")
@@ -453,19 +492,25 @@ def _validate(data: Any, source: str, base_dir: Path | None) -> Recipe:
     try:
         recipe = Recipe.model_validate(data)
     except ValidationError as err:
-        problems = []
-        for e in err.errors():
-            path = ".".join(str(p) for p in e["loc"]) or "<root>"
-            allowed = e["msg"].removeprefix("Value error, ")
-            if e["type"] == "extra_forbidden":
-                parent = _model_at(e["loc"][:-1])
-                allowed = f"unknown field; allowed: {sorted(parent.model_fields)}" if parent else "unknown field"
-            problems.append((path, e.get("input"), allowed))
-        raise RecipeError(source, problems) from None
+        raise RecipeError(source, [_problem(e) for e in err.errors()]) from None
     problems = _resolve_paths(recipe, base_dir) + _combinations(recipe)
     if problems:
         raise RecipeError(source, problems)
     return recipe
+
+
+def _problem(e: dict) -> tuple[str, Any, str]:
+    """(field path, value, what is allowed) of one pydantic error."""
+    loc, value = list(e["loc"]), e.get("input")
+    allowed = e["msg"].removeprefix("Value error, ")
+    cause = e.get("ctx", {}).get("error")
+    if isinstance(cause, FieldProblem):  # a section's validator about one of its fields
+        loc.append(cause.field)
+        value = cause.value
+    if e["type"] == "extra_forbidden":
+        parent = _model_at(tuple(loc[:-1]))
+        allowed = f"unknown field; allowed: {sorted(parent.model_fields)}" if parent else "unknown field"
+    return ".".join(str(p) for p in loc) or "<root>", value, allowed
 
 
 def _model_at(loc: tuple) -> type[BaseModel] | None:
@@ -491,16 +536,83 @@ def _is_model(annotation) -> bool:
     return isinstance(annotation, type) and issubclass(annotation, BaseModel)
 
 
+MAX_RECIPE_BYTES = 1 << 20  # a recipe is a page of settings; more is a mistake or an attack
+MAX_YAML_NODES = 100_000  # values after alias expansion (an alias bomb expands to billions)
+
+
 def load_recipe(path: str | Path) -> Recipe:
     """Load and validate a YAML recipe (safe loader: no object construction)."""
     path = Path(path)
     if not path.is_file():
         raise RecipeError(str(path), [("<file>", str(path), "an existing recipe file")])
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
-        raise RecipeError(str(path), [("<yaml>", str(err).splitlines()[0], "valid YAML")]) from None
+    data = _parse_yaml(_read_text(path), str(path))
     return _validate({} if data is None else data, str(path), base_dir=path.parent)
+
+
+def _read_text(path: Path) -> str:
+    try:
+        size = path.stat().st_size
+        if size > MAX_RECIPE_BYTES:
+            raise RecipeError(str(path), [("<file>", f"{size} bytes", f"a recipe of at most {MAX_RECIPE_BYTES} bytes")])
+        raw = path.read_bytes()
+    except OSError as err:
+        raise RecipeError(str(path), [("<file>", str(path), f"a readable file ({err.strerror})")]) from None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        line = raw[:err.start].count(b"\n") + 1
+        raise RecipeError(str(path), [("<file>", f"byte {raw[err.start]:#04x} on line {line}", "UTF-8 text")]) from None
+
+
+def _parse_yaml(text: str, source: str) -> Any:
+    """yaml.safe_load, but the node graph is measured (aliases expanded) before any object is built."""
+    loader = yaml.SafeLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _check_expanded_size(node, source)
+        return loader.construct_document(node)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None) or getattr(err, "context_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "<yaml>"
+        what = " ".join(str(x) for x in (getattr(err, "context", None), getattr(err, "problem", None)) if x)
+        raise RecipeError(source, [("<yaml>", where, f"valid YAML ({what or str(err).splitlines()[0]})")]) from None
+    except RecursionError:
+        raise RecipeError(source, [("<yaml>", "nesting", "values nested at most a few hundred levels deep")]) from None
+    finally:
+        loader.dispose()
+
+
+def _check_expanded_size(root: yaml.Node, source: str) -> None:
+    """Reject a document whose values, aliases expanded, exceed MAX_YAML_NODES (or that refers to
+    itself). Sizes are memoized per node, so a bomb is measured without expanding it."""
+    sizes: dict[int, int] = {}
+    open_nodes: set[int] = set()
+
+    def size(node: yaml.Node) -> int:
+        if id(node) in sizes:
+            return sizes[id(node)]
+        if id(node) in open_nodes:
+            raise RecipeError(source, [("<yaml>", _where(node), "no recursive alias (a value containing itself)")])
+        open_nodes.add(id(node))
+        children = node.value if isinstance(node, yaml.SequenceNode) else (
+            [n for pair in node.value for n in pair] if isinstance(node, yaml.MappingNode) else [])
+        total = 1
+        for child in children:
+            total += size(child)
+            if total > MAX_YAML_NODES:
+                raise RecipeError(source, [("<yaml>", _where(node), f"at most {MAX_YAML_NODES} values "
+                                                                    "with aliases expanded (an alias bomb?)")])
+        open_nodes.discard(id(node))
+        sizes[id(node)] = total
+        return total
+
+    size(root)
+
+
+def _where(node: yaml.Node) -> str:
+    return f"line {node.start_mark.line + 1}, column {node.start_mark.column + 1}"
 
 
 def recipe_from_dict(data: dict, base_dir: Path | None = None) -> Recipe:

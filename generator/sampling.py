@@ -44,6 +44,7 @@ LYING_KINDS = ("bottle", "beaker", "vase", "jar", "flask")  # kinds that plausib
 class AssetStore(Protocol):
     def mesh(self, mesh: trimesh.Trimesh, face_part: np.ndarray) -> str: ...
     def environment(self, params: dict) -> str: ...
+    def environment_file(self, path: Path) -> str: ...
 
 
 @dataclass
@@ -106,9 +107,27 @@ def opaque_target(recipe: Recipe) -> Material:
                     base_color=list(t.color), metallic=1.0, roughness=t.roughness)
 
 
-@lru_cache(maxsize=256)
 def _user_mesh_unit(path: str) -> trimesh.Trimesh:
-    return load_user_mesh(Path(path), 1.0)
+    loaded = _load_user_mesh_once(path)
+    if isinstance(loaded, MeshError):
+        raise loaded
+    return loaded
+
+
+@lru_cache(maxsize=256)
+def _load_user_mesh_once(path: str) -> trimesh.Trimesh | MeshError:
+    """The unit-size mesh, or why it is unusable: a broken or refused file is read once per process."""
+    try:
+        return load_user_mesh(Path(path), 1.0)
+    except MeshError as err:
+        return err
+
+
+def _user_rest_rotation(mesh: trimesh.Trimesh, source: dict, rng) -> np.ndarray:
+    try:
+        return placement.stable_rotation(mesh, rng)
+    except Exception as exc:  # noqa: BLE001 - qhull/trimesh raise many types on odd geometry
+        raise MeshError(source["path"], f"no rest pose ({type(exc).__name__}: {exc})") from None
 
 
 def _user_files(recipe: Recipe) -> list[Path]:
@@ -183,7 +202,10 @@ def _environment(recipe: Recipe, rng, store: AssetStore) -> EnvironmentMap:
         return EnvironmentMap(source=source, name=Path(path).stem, path=path, rotation_deg=rotation,
                               strength=strength, params=params)
     path = _pick(rng, pools[source][1])
-    return EnvironmentMap(source=source, name=path.name, path=str(path), rotation_deg=rotation, strength=strength)
+    # stored portably (issue 19 case 18): bpy's maps by catalog name, a user's map as the dataset's own copy
+    ref = environments.catalog_reference(path) if source == "blender" else store.environment_file(path)
+    return EnvironmentMap(source=source, name=path.name, path=ref, rotation_deg=rotation, strength=strength,
+                          sha256=environments.file_sha256(path))
 
 
 def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBuild:
@@ -194,15 +216,13 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
     for _ in range(_i(rng, recipe.transparent.count)):
         try:
             mesh, face_part, parts, category, source = _transparent_object(recipe, rng, user_files)
-        except MeshError as err:
+            rotation = _user_rest_rotation(mesh, source, rng) if category == "user" else None
+        except MeshError as err:  # a broken user mesh: left out, its path and reason in `dropped`
             dropped.append(str(err))
             continue
-        if category == "user":
-            rotation = placement.stable_rotation(mesh, rng)
-        elif category in LYING_KINDS and rng.uniform() < recipe.transparent.lying_probability:
-            rotation = placement.lying()
-        else:
-            rotation = np.eye(3)
+        if category != "user":
+            lying = category in LYING_KINDS and rng.uniform() < recipe.transparent.lying_probability
+            rotation = placement.lying() if lying else np.eye(3)
         materials = [transparent_material(recipe, rng)] + [part_material(p, rng) for p in parts[1:]]
         candidates.append((mesh, face_part, parts, category, source, materials, rotation))
     for _ in range(_i(rng, recipe.distractors.count)):

@@ -118,12 +118,21 @@ class Camera(Model):
 
 
 class EnvironmentMap(Model):
+    """The HDR lighting the scene. `path` is portable (environments.resolve_environment finds the file):
+    "blender:studiolights/world/<name>.exr" for bpy's studio lights, dataset-relative
+    "environments/<hash>.<ext>" for procedural HDRs and the dataset's copies of user HDRIs."""
+
     source: Literal["blender", "procedural", "folder", "scene"]  # "scene": a user's own world (add-on)
-    name: str
-    path: str  # absolute for blender/folder; dataset-relative "environments/<hash>.exr" for procedural
+    name: str  # the map's file name (blender, folder) or content name (procedural)
+    path: str
     rotation_deg: float
     strength: float
     params: dict = Field(default_factory=dict)
+    sha256: str = ""  # of the file's bytes (blender, folder): a different file under the same name is refused
+
+    @model_serializer(mode="wrap")
+    def _serialize(self, handler):
+        return _drop_unset_optional(handler(self), sha256="")
 
 
 class Caustics(Model):

@@ -38,7 +38,7 @@ OPAQUE, MISSING, BEHIND, SURFACE = 0, 1, 2, 3
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)  # finite floats, as recipe.Strict
 
 
 class SensorProfile(_Strict):
@@ -135,12 +135,12 @@ class StereoSettings(_Strict):
     pattern_size: int | None = Field(None, ge=64, le=8192, description="projector pattern texture side in pixels "
                                      "(default: about one projector pixel per camera pixel)")
     ambient: float = Field(0.05, ge=0, le=1, description="environment / other lights' strength during IR renders")
-    projector_strength: float = Field(20.0, gt=0, description="projector spot-light power in W (the dot pattern needs contrast)")
+    projector_strength: float = Field(20.0, gt=0, le=1e6, description="projector spot-light power in W (the dot pattern needs contrast)")
     samples: int = Field(16, ge=1, le=4096, description="Cycles samples of each IR render (no denoising)")
     block_size: int = Field(5, ge=1, le=31, description="SGBM matching block size (odd)")
     uniqueness: int = Field(10, ge=0, le=100, description="SGBM uniqueness ratio (%)")
-    speckle_window: int = Field(100, ge=0, description="SGBM speckle filter window (0 = off)")
-    speckle_range: int = Field(2, ge=0, description="SGBM speckle filter max disparity variation")
+    speckle_window: int = Field(100, ge=0, le=10000, description="SGBM speckle filter window (0 = off)")
+    speckle_range: int = Field(2, ge=0, le=1000, description="SGBM speckle filter max disparity variation")
 
     @field_validator("block_size")
     @classmethod

@@ -27,6 +27,7 @@ from pathlib import Path
 
 from . import dataset
 from .dataset import ASSET_DIRS, DATASET_ENTRIES, STATE, StorageError
+from .integrity import DatasetError
 
 URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]+://")  # two letters at least: C:\ is a path
 OBJECT_STORES = {"s3", "s3a", "gs", "gcs", "az", "abfs", "abfss", "adl", "oci", "oss"}
@@ -114,6 +115,18 @@ class Target:
         except OSError:  # never written, or the target refuses even that: the error above says why
             pass
 
+    def quarantine(self, rel: str, record_rel: str) -> None:
+        """Move a damaged tar to .opacify/quarantine/ (kept as evidence, never blessed) and drop its record."""
+        dest = f"{dataset.QUARANTINE}/{posixpath.basename(rel)}"
+        try:
+            if not self.direct:
+                self.fs.makedirs(posixpath.dirname(self.path(dest)), exist_ok=True)
+            self.fs.mv(self.path(rel), self.path(dest))
+            if self.exists(record_rel):
+                self.fs.rm(self.path(record_rel))
+        except OSError as err:
+            raise StorageError(self.location(rel), "could not move a damaged shard to quarantine", err) from err
+
     def clear(self) -> None:
         """--overwrite: remove the dataset at the target."""
         for rel in DATASET_ENTRIES:
@@ -179,10 +192,12 @@ def _asset_paths(samples: list[dict]) -> set[str]:
 
 # -- reading back: verify, rebuild the manifest, info -------------------------------------------
 def read_manifest(url: str) -> dict:
-    manifest = Target(url).read_json("manifest.json")
-    if manifest is None:
-        raise FileNotFoundError(f"no dataset at {url}: {url.rstrip('/')}/manifest.json is missing")
-    return manifest
+    target = Target(url)
+    try:
+        data = target.fs.cat_file(target.path("manifest.json"))
+    except FileNotFoundError:
+        raise FileNotFoundError(f"no dataset at {url}: {url.rstrip('/')}/manifest.json is missing") from None
+    return dataset.parse_manifest(data, target.location("manifest.json"))
 
 
 def verify(url: str) -> list[str]:
@@ -205,33 +220,70 @@ def verify(url: str) -> list[str]:
 
 
 def rebuild_manifest(url: str, recipe=None) -> dict:
-    """dataset.rebuild_manifest for a URL: records and manifest rebuilt from the target's tars."""
+    """dataset.rebuild_manifest for a URL: records and manifest rebuilt from the target's tars (each
+    downloaded once and decoded). A damaged tar is moved to URL/.opacify/quarantine/ and its record
+    dropped: the next run renders that shard again."""
     from .recipe import Recipe
 
     target = Target(url)
+    given = recipe is not None
+    state = target.read_json(f"{STATE}/recipe.json")
     if recipe is None:
-        state = target.read_json(f"{STATE}/recipe.json")
         if state is None:
             raise FileNotFoundError(f"no recipe for {url}: {target.location(STATE + '/recipe.json')} is missing; "
                                     "pass the recipe (--recipe FILE)")
         recipe = Recipe.model_validate(state["recipe"])
-    plans, records = dataset.shard_plans(recipe), []
+    elif state is not None and state.get("fingerprint") != dataset.recipe_fingerprint(recipe):
+        raise DatasetError(f"--recipe {recipe.name!r} differs from the recipe the dataset was made with "
+                           f"({target.location(STATE + '/recipe.json')}); rebuild without --recipe")
+    plans, expected = dataset.shard_plans(recipe), set(dataset.member_names(recipe))
     with tempfile.TemporaryDirectory(prefix="opacify-rebuild-") as tmp:
-        for plan in plans:
-            local, rel = Path(tmp) / f"{plan.name}.tar", f"{STATE}/shards/{plan.name}.json"
+        scans = {}
+        for plan in plans:  # decode everything first: a disagreeing recipe changes nothing
+            local = Path(tmp) / f"{plan.name}.tar"
             try:
                 target.get(f"shards/{plan.name}.tar", local)
             except FileNotFoundError:
-                records.append(None)
                 continue
-            record = dataset.rebuild_record(recipe, plan, local, target.read_json(rel))
-            if record is not None:
+            scan = scans[plan.name] = dataset._scan_tar(local, decode=True)
+            scan.sha256, scan.size = dataset.sha256_file(local), local.stat().st_size
+            local.unlink()  # one tar on local disk at a time
+            dataset.mark_changed(scan, _old_record(target, f"{STATE}/shards/{plan.name}.json"))
+        tars = sorted(posixpath.basename(p) for p in _listing(target, "shards") if p.endswith(".tar"))
+        problems = dataset.judge_scans(recipe, plans, scans, expected, tars)
+        if given and problems:
+            raise DatasetError(dataset._disagreement(recipe, problems))
+        if given:
+            target.put_json(f"{STATE}/recipe.json", {"fingerprint": dataset.recipe_fingerprint(recipe),
+                                                     "recipe": recipe.model_dump(mode="json")})
+        records = []
+        for plan in plans:
+            scan, rel = scans.get(plan.name), f"{STATE}/shards/{plan.name}.json"
+            record = None
+            if scan is not None and (scan.damaged or scan.error or scan.unsafe):
+                target.quarantine(f"shards/{plan.name}.tar", rel)
+            elif scan is not None:
+                record = dataset.rebuild_record(recipe, plan, Path(tmp) / f"{plan.name}.tar", _old_record(target, rel),
+                                                scan)
                 target.put_json(rel, record)
-            records.append(record)
-            local.unlink()
+            records.append(dataset.record_if_planned(record, plan) if record else None)
     manifest = dataset.build_manifest(recipe, plans, records)
     target.put_json("manifest.json", manifest)
     return manifest
+
+
+def _listing(target: Target, rel: str) -> list[str]:
+    try:
+        return target.fs.ls(target.path(rel), detail=False)
+    except FileNotFoundError:
+        return []
+
+
+def _old_record(target: Target, rel: str) -> dict | None:
+    try:
+        return target.read_json(rel)
+    except ValueError:  # a damaged record is rebuilt from the tar like a missing one
+        return None
 
 
 def tree_bytes(url: str, rel: str) -> int:

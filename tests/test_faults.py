@@ -130,8 +130,12 @@ def test_blender_abort_on_one_sample(tmp_path):
     lost = [e for e in run.events if e["event"] == "workers_lost"]
     assert len(lost) == RECIPE["retries"] + 1  # one fresh pool per attempt
     assert all(e["crashed_samples"] == ["s0000002_v000"] for e in lost)
-    # a later run does not retry the failed sample and keeps reporting it
-    assert main(["run", str(recipe), "--out", str(out)]) == 1
+    # a later run with --keep-failed does not retry the failed sample and keeps reporting it; a plain
+    # rerun retries it (issue 19 case 7: a failure is not for good) and, the crash gone, renders it
+    assert main(["run", str(recipe), "--out", str(out), "--keep-failed"]) == 1
+    assert main(["run", str(recipe), "--out", str(out)]) == 0
+    assert [s["__key__"] for s in dataset.read_samples(out)] == KEYS6[:4]
+    assert dataset.read_manifest(out)["failures"] == [] and dataset.verify(out) == []
 
 
 def _fill(folder: Path) -> Path:
@@ -310,17 +314,17 @@ def test_rebuild_manifest_from_shards(tmp_path):
     assert main(["verify", str(tmp_path), "--rebuild-manifest"]) == 0
     assert _without_volatile(dataset.read_manifest(tmp_path)) == _without_volatile(original)
 
-    # manifest and records gone: the same shards, keys and sha256; the failure is known only as absent
+    # manifest and records gone: the same shards, keys and sha256 where whole; the failed key, known
+    # only as absent from its tar, is not done (issue 19 case 12: a run renders it, not a failure)
     (tmp_path / "manifest.json").unlink()
     shutil.rmtree(tmp_path / dataset.STATE / "shards")
     rebuilt = dataset.rebuild_manifest(tmp_path)
-    assert rebuilt["shards"] == original["shards"]
-    assert {k: v for k, v in rebuilt.items() if k not in ("versions", "failures")} == \
-        {k: v for k, v in original.items() if k not in ("versions", "failures")}
-    [failure] = rebuilt["failures"]
-    assert failure["key"] == "s0000004_v000" and failure["seed"] == recipe.seed and "absent" in failure["errors"][0]
+    assert rebuilt["shards"] == original["shards"][:1]
+    assert rebuilt["failures"] == [] and rebuilt["samples"] == 3 and rebuilt["complete"] is False
     new_records = {p.name: json.loads(p.read_text()) for p in (tmp_path / dataset.STATE / "shards").iterdir()}
     assert new_records["train-000000.json"] == records["train-000000.json"]
+    assert new_records["train-000001.json"]["keys"] == ["s0000003_v000", "s0000005_v000"]
+    assert new_records["train-000001.json"]["failures"] == []
     assert dataset.verify(tmp_path) == []
 
 

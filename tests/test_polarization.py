@@ -248,7 +248,7 @@ def test_fresnel_sphere(tmp_path):
         objects=[SceneObject(id=1, name="sphere", category="sphere", transparent=False, mesh=mesh,
                              object_to_world=np.eye(4).tolist(), parts=["body"], materials=[black])],
         camera=Camera(width=w, height=h, focal_mm=50, sensor_width_mm=36, K=K.tolist(), cam_to_world=c2w.tolist()),
-        environment=EnvironmentMap(source="folder", name="white", path=str(tmp_path / "white.exr"),
+        environment=EnvironmentMap(source="folder", name="white", path="white.exr",  # under the dataset dir
                                    rotation_deg=0, strength=1.0),
         render=RenderParams(samples=1, denoise=False, max_bounces=4, transmission_bounces=4, caustics=False,
                             device="cpu", seed=0),

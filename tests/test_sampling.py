@@ -347,7 +347,7 @@ def test_blender_environment_only():
     for i in range(10):
         env = sampling.sample_scene(r, i, NamingStore()).environment
         assert env.source == "blender"
-        assert env.path in {str(p) for p in hdris}
+        assert env.path in {environments.catalog_reference(p) for p in hdris}  # portable (issue 19 case 18)
         names.add(env.name)
     assert len(names) > 1
 

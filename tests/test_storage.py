@@ -212,7 +212,9 @@ def test_full_target_stops_cleanly_and_resumes(rendered, tmp_path, capsys):
     assert "run the same command again" in message
     assert names(url, "shards") == ["train-000000.tar"]
     assert names(url, f"{dataset.STATE}/shards") == ["train-000000.json"]
-    assert not storage.Target(url).exists("manifest.json")
+    stopped = storage.read_manifest(url)  # kept true while the run went (issue 19 case 10): shard 0 only
+    assert [s["name"] for s in stopped["shards"]] == ["train-000000.tar"]
+    assert not stopped["complete"] and "writing" not in stopped
 
     capsys.readouterr()  # the CLI says the same with exit code 3 while the target is still full
     assert main(["run", str(write_recipe(tmp_path, recipe)), "--out", url, "--staging", str(staging)]) == 3

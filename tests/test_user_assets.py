@@ -40,7 +40,9 @@ def test_user_meshes_are_scaled_posed_and_broken_ones_reported(tmp_path):
     for scene in range(8):
         build = sample_scene(recipe, scene, store)
         dropped += build.dropped
-        assert build.environment.source == "folder" and build.environment.path == str(sky)
+        env = build.environment  # the dataset's own copy of the user HDRI (issue 19 case 18)
+        assert env.source == "folder" and env.name == sky.name and env.path.startswith("environments/")
+        assert (tmp_path / "out" / env.path).read_bytes() == sky.read_bytes()
         for obj in build.objects[:-1]:
             assert obj.category == "user" and obj.source["path"].endswith((".stl", ".obj"))
             v, f, _ = load_ply(tmp_path / "out" / obj.mesh)

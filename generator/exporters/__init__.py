@@ -3,10 +3,14 @@
 ``EXPORTERS`` maps a format name to ``export(root, out, **options) -> dict`` (a summary). Each
 format lives in its own module here and is registered by an explicit import below; importing this
 package has no other side effects.
+
+Every file an exporter writes whose name comes from the data (sample keys, object ids) goes through
+``inside(OUT, ...)``: a downloaded dataset must not be able to write outside OUT.
 """
 
 from __future__ import annotations
 
+from ..integrity import inside  # noqa: F401 - the exporters' output-path guard
 from .bop import export_bop
 from .cleargrasp import export_cleargrasp
 from .controlnet import export_controlnet

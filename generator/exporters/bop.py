@@ -31,6 +31,7 @@ import numpy as np
 
 from .. import dataset
 from ..exr import read_exr_bytes
+from ..integrity import inside
 from ..meshes import load_ply
 
 NOT_TARGETS = ("table", "marker_plate")
@@ -106,7 +107,7 @@ def export_bop(root: Path, out: Path, progress=None, *, overwrite: bool = False,
         camera = camera or {"cx": K[0, 2], "cy": K[1, 2], "fx": K[0, 0], "fy": K[1, 1], "width": w, "height": h,
                             "depth_scale": DEPTH_SCALE}
         sid, im = int(meta["scene_index"]), int(meta["view_index"])
-        folder = out / split / f"{sid:06d}"
+        folder = inside(out, split, f"{sid:06d}")
         for sub in ("rgb", "depth", "mask", "mask_visib"):
             (folder / sub).mkdir(parents=True, exist_ok=True)
         scene = scenes.setdefault(sid, {"scene_gt": {}, "scene_camera": {}, "scene_gt_info": {}})
@@ -130,7 +131,8 @@ def export_bop(root: Path, out: Path, progress=None, *, overwrite: bool = False,
             if obj["mesh"] not in obj_ids:
                 obj_ids[obj["mesh"]] = len(obj_ids) + 1
                 oid = obj_ids[obj["mesh"]]
-                models_info[str(oid)] = _write_model(root / obj["mesh"], out / "models" / f"obj_{oid:06d}.ply")
+                models_info[str(oid)] = _write_model(dataset.asset_path(root, obj["mesh"]),
+                                                     out / "models" / f"obj_{oid:06d}.ply")
             m2c = w2c @ np.array(obj["object_to_world"], float)
             gts.append({"cam_R_m2c": m2c[:3, :3].ravel().tolist(), "cam_t_m2c": (m2c[:3, 3] * 1000).tolist(),
                         "obj_id": obj_ids[obj["mesh"]]})
@@ -138,7 +140,7 @@ def export_bop(root: Path, out: Path, progress=None, *, overwrite: bool = False,
                 amodal = per_object[obj["id"]]
                 amodal_source.add("per_object passes")
             else:
-                verts, faces, _ = load_ply(root / obj["mesh"])
+                verts, faces, _ = load_ply(dataset.asset_path(root, obj["mesh"]))
                 vc = verts @ m2c[:3, :3].T + m2c[:3, 3]
                 amodal = rasterize_silhouette(vc, faces, K, dist, w, h)
                 amodal_source.add("rasterized mesh silhouettes")

@@ -28,6 +28,7 @@ import numpy as np
 
 from ..data import iter_samples
 from ..dataset import encode_png, read_manifest
+from ..integrity import inside
 from ..maskaug import MaskAugmentation
 from ..triplets import sample_triplets
 
@@ -60,10 +61,10 @@ def export_controlnet(root: str | Path, out: str | Path, size: int = 512, margin
     for sample in iter_samples(root, modalities):
         for t in sample_triplets(sample, size=size, margin=margin, augmentation=augmentation, seed=seed,
                                  min_pixels=min_pixels):
-            name = f"{t.key}_o{t.object_id}.png"
-            (split_dir / "image" / name).write_bytes(encode_png(t.target))
-            (split_dir / "conditioning" / name).write_bytes(encode_png(t.masked_input))
-            (split_dir / "mask" / name).write_bytes(encode_png((t.mask > 0).astype(np.uint8) * 255))
+            name = f"{t.key}_o{t.object_id}.png"  # from the data: checked to stay inside OUT
+            inside(split_dir / "image", name).write_bytes(encode_png(t.target))
+            inside(split_dir / "conditioning", name).write_bytes(encode_png(t.masked_input))
+            inside(split_dir / "mask", name).write_bytes(encode_png((t.mask > 0).astype(np.uint8) * 255))
             tr = t.transform
             rows.append({
                 "file_name": f"image/{name}", "conditioning_image_file_name": f"conditioning/{name}",

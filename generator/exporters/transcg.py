@@ -31,6 +31,7 @@ import numpy as np
 
 from .. import dataset
 from ..exr import read_exr_bytes
+from ..integrity import inside
 from ..sensor_depth import SensorDepth, sensor_rng, simulate_raw_depth
 
 INTRINSICS_FILES = ("1-camIntrinsics-D435.npy", "2-camIntrinsics-L515.npy", "camIntrinsics-D435.npy",
@@ -136,7 +137,7 @@ def export_transcg(root: Path, out: Path, progress: Callable[[dict], None] | Non
         meta = s["meta"]
         number = scenes.setdefault(meta["scene_index"], len(scenes) + 1)
         view = int(meta["view_index"])
-        folder = out / f"scene{number}" / str(view)
+        folder = inside(out, f"scene{number}", str(view))
         (folder / "pose").mkdir(parents=True, exist_ok=True)
         (folder / "rgb1.png").write_bytes(sample["transparent.png"])
         raw, source = raw_depth_mm(s, sensor)
@@ -146,7 +147,7 @@ def export_transcg(root: Path, out: Path, progress: Callable[[dict], None] | Non
         m = transparent_object_mask(s["mask_obj"], s["mask_tr"], meta, mask)
         _write_png(folder / "depth1-gt-mask.png", (m * 255).astype(np.uint8))
         for o in meta["objects"]:
-            np.save(folder / "pose" / f"{o['id']}.npy", object_to_camera(meta, o))
+            np.save(inside(folder / "pose", f"{o['id']}.npy"), object_to_camera(meta, o))
         K = np.asarray(meta["K"], np.float64)
         Ks.append(K)
         np.save(folder / "camIntrinsics.npy", K)  # Opacify extra: K of this view (focal may vary per sample)

@@ -26,7 +26,7 @@ if "embreex" in sys.modules:  # both ship libembree4.so.4; bpy needs its own, ne
 import bpy
 import numpy as np
 
-from .. import lens
+from .. import dataset, environments, lens
 from ..camera import to_blender_camera
 from ..exr import read_exr
 from ..meshes import load_ply
@@ -88,8 +88,8 @@ class CyclesRenderer:
         s.render.resolution_percentage = 100
         s.render.film_transparent = False
         s.render.use_compositing = True
-        if self._owns_session:  # keep BVH and kernels between the renders of a worker (same pixels)
-            s.render.use_persistent_data = True
+        if self._owns_session:  # per scene: _set_persistence
+            s.render.use_persistent_data = False
         if threads > 0:
             s.render.threads_mode = "FIXED"
             s.render.threads = threads
@@ -128,9 +128,21 @@ class CyclesRenderer:
             if desc.water is not None:
                 self._build_water(desc.water)
             self._set_environment(desc)
+            self._set_persistence(desc)
             self._built_key = scene_key
         self._set_camera(desc)
         self._set_render_params(desc)
+
+    def _set_persistence(self, desc: SceneDescription) -> None:
+        """Keep BVH and kernels between renders (same pixels, ~12 % less Cycles time) only in scenes
+        without volumes. With persistent data, Cycles 5.0's volume octree segfaults
+        (`ccl::VolumeManager::update_root_indices`) once the set of volume objects changes between
+        renders - the metal swap of absorbing glass, the next scene (issue 19). Turning the flag off
+        also frees the data kept from the previous scene. A user's scene (the add-on) keeps its own
+        setting unless the scene has volumes."""
+        safe = not has_volumes(desc)
+        if self._owns_session or not safe:
+            self.scene.render.use_persistent_data = safe and self._owns_session
 
     def render(self, desc: SceneDescription, behind: bool = False, opaque: bool = True) -> RawRender:
         """The pair (the transparent image only, without `opaque`) and label passes; with `behind`,
@@ -179,16 +191,19 @@ class CyclesRenderer:
         """Renders for depth and ids only: 1 sample, no denoising, the water hidden. Through a
         scattering medium a camera sample can scatter before any surface, and Cycles takes depth and
         ids from the first sample, leaving holes; the geometry (and the first sample, same seed) is
-        the same without it."""
-        cy = self.scene.cycles
-        saved = (cy.samples, cy.use_denoising)
+        the same without it. Without persistent data every render rebuilds the HDR's importance map
+        (~1.5 s): the label passes skip it, since light sampling never changes the first hit."""
+        cy, world = self.scene.cycles, self.scene.world.cycles
+        saved = (cy.samples, cy.use_denoising, world.sampling_method)
         cy.samples, cy.use_denoising = 1, False
+        if not self.scene.render.use_persistent_data:  # with it, the map is kept (changing it would rebuild)
+            world.sampling_method = "NONE"
         for obj in self._extras:
             obj.hide_render = True
         try:
             yield
         finally:
-            cy.samples, cy.use_denoising = saved
+            cy.samples, cy.use_denoising, world.sampling_method = saved
             for obj in self._extras:
                 obj.hide_render = False
 
@@ -238,7 +253,7 @@ class CyclesRenderer:
 
     def _build_objects(self, objects: list[SceneObject], outside_ior: float = 1.0) -> None:
         for desc in objects:
-            vertices, faces, face_part = load_ply(self.dataset_dir / desc.mesh)
+            vertices, faces, face_part = load_ply(dataset.asset_path(self.dataset_dir, desc.mesh))
             mesh = _mesh_from_arrays(desc.name, vertices, faces, face_part)
             obj = bpy.data.objects.new(desc.name, mesh)
             obj.pass_index = desc.id
@@ -301,9 +316,7 @@ class CyclesRenderer:
 
     def _set_environment(self, desc: SceneDescription) -> None:
         env = desc.environment
-        path = Path(env.path) if Path(env.path).is_absolute() else self.dataset_dir / env.path
-        if not path.is_file():
-            raise FileNotFoundError(f"environment map not found: {path}")
+        path = environments.resolve_environment(env, self.dataset_dir)  # raises naming a missing / changed map
         image = self._images.get(str(path))
         if image is None:
             if len(self._images) >= 16:  # bounded cache: free the oldest HDR
@@ -356,6 +369,12 @@ class CyclesRenderer:
         for image in self._images.values():
             image.use_fake_user = False
         shutil.rmtree(self._tmp, ignore_errors=True)
+
+
+def has_volumes(desc: SceneDescription) -> bool:
+    """Whether the scene has a volume shader: absorbing transparent materials or the water medium."""
+    return desc.water is not None or any(
+        m.transparent and m.absorption_density > 0 for o in desc.objects for m in o.materials)
 
 
 def configure_passes(scene, directory: Path) -> Path:
@@ -516,7 +535,7 @@ def _add_image(tree, m: Material, dataset_dir: Path) -> None:
     mapping.inputs["Scale"].default_value = (1.0 / (x1 - x0), 1.0 / (y1 - y0), 1.0)
     mapping.inputs["Location"].default_value = (-x0 / (x1 - x0), -y0 / (y1 - y0), 0.0)
     tex = nodes.new("ShaderNodeTexImage")
-    tex.image = bpy.data.images.load(str(dataset_dir / m.image.path), check_existing=True)
+    tex.image = bpy.data.images.load(str(dataset.asset_path(dataset_dir, m.image.path)), check_existing=True)
     tex.interpolation, tex.extension = "Closest", "EXTEND"
     links.new(coords.outputs["Object"], mapping.inputs["Vector"])
     links.new(mapping.outputs["Vector"], tex.inputs["Vector"])

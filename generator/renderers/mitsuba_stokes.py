@@ -42,6 +42,7 @@ if _LLVM:  # must be set before drjit loads
 import drjit as dr  # noqa: E402
 import mitsuba as mi  # noqa: E402
 
+from .. import dataset, environments  # noqa: E402
 from ..meshes import part_ply  # noqa: E402
 from ..mitsuba_scene import scene_dict  # noqa: E402
 from ..polarization import PolarizationUnavailable  # noqa: E402
@@ -110,16 +111,13 @@ class MitsubaRenderer:
         self._parts = Path(tempfile.mkdtemp(prefix="opacify-mitsuba-"))
 
     def _part_mesh(self, mesh: str, part: int) -> str | None:
-        path = part_ply(self.dataset_dir / mesh, part, self._parts)
+        path = part_ply(dataset.asset_path(self.dataset_dir, mesh), part, self._parts)
         return None if path is None else str(path)
 
     def render(self, desc: SceneDescription) -> StokesRender:
         mi.set_variant(self.variant)
         t0 = time.perf_counter()
-        env = Path(desc.environment.path)
-        env = env if env.is_absolute() else self.dataset_dir / env
-        if not env.is_file():
-            raise FileNotFoundError(f"environment map not found: {env}")
+        env = environments.resolve_environment(desc.environment, self.dataset_dir)
         scene_data, notes = scene_dict(desc, self._part_mesh, str(env), spp=self.spp, max_depth=self.max_depth,
                                        transform=lambda m: mi.ScalarTransform4f(np.asarray(m, dtype=np.float64)))
         scene = mi.load_dict(scene_data)

@@ -1,0 +1,242 @@
+"""Hostile but fair recipes and meshes (issue 19 cases 1-6): rejected with the field named, or
+handled as documented -- never a traceback, never a silent garbage dataset."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+import trimesh
+
+from conftest import tiny_recipe
+from generator import meshes, placement
+from generator.cli import main
+from generator.dataset import NamingStore
+from generator.recipe import RecipeError, load_recipe, recipe_from_dict
+from generator.sampling import describe, sample_scene
+
+
+def _problems(data: dict) -> dict[str, str]:
+    with pytest.raises(RecipeError) as err:
+        recipe_from_dict(data)
+    return {path: allowed for path, _, allowed in err.value.problems}
+
+
+def _validate(tmp_path, text: str | bytes, capsys) -> tuple[int, str]:
+    path = tmp_path / "recipe.yaml"
+    path.write_bytes(text if isinstance(text, bytes) else text.encode())
+    code = main(["validate", str(path)])
+    return code, " ".join(capsys.readouterr().err.split())  # rich wraps long lines
+
+
+# -- case 1: NaN / inf -------------------------------------------------------------------------
+@pytest.mark.parametrize("data, field", [
+    ({"camera": {"distance": float("nan")}}, "camera.distance.0"),
+    ({"camera": {"focal_mm": float("inf")}}, "camera.focal_mm.0"),
+    ({"environment": {"strength": [float("nan"), 1]}}, "environment.strength.0"),
+    ({"camera": {"distortion": {"model": "opencv", "coeffs": [float("nan"), 0, 0, 0]}}}, "camera.distortion.coeffs.0"),
+    ({"transparent": {"height": float("nan")}}, "transparent.height.0"),
+    ({"opaque_target": {"color": [0.5, float("nan"), 0.5]}}, "opaque_target.color.1"),
+    ({"transparent": {"decorations": {"cap": float("inf")}}}, "transparent.decorations.cap"),
+    ({"sensor_depth": {"stereo": {"projector_strength": float("inf")}}}, "sensor_depth.stereo.projector_strength"),
+])
+def test_nan_and_inf_are_rejected_with_the_field_named(data, field):  # issue 19 case 1
+    problems = _problems(data)
+    assert field in problems, problems
+    assert "finite" in problems[field]
+
+
+def test_huge_finite_numbers_cannot_overflow_into_k_or_poses():  # issue 19 case 1
+    assert "camera.focal_mm" in _problems({"camera": {"focal_mm": 1e308}})
+    assert "camera.distance" in _problems({"camera": {"distance": 1e300}})
+    assert "camera.distance" in _problems({"camera": {"distance": 1e-300}})  # camera on the look-at point: NaN pose
+
+
+def test_transparent_height_nan_validates_without_traceback(tmp_path, capsys):  # issue 19 case 1
+    code, err = _validate(tmp_path, "transparent: {height: .nan}\n", capsys)
+    assert code == 2 and "transparent.height" in err and "finite" in err and "Traceback" not in err
+
+
+def test_meta_json_is_strict_json():  # issue 19 case 1
+    """A NaN reaching meta.json (here a timing) fails the sample instead of writing invalid JSON."""
+    from generator import pipeline
+    from generator.renderers.cycles import RawRender
+
+    recipe = tiny_recipe(outputs=["transparent"])
+    desc = describe(recipe, sample_scene(recipe, 0, NamingStore()), 0)
+    h, w = recipe.render.height, recipe.render.width
+    zeros = np.zeros((h, w), np.float32)
+    raw = RawRender(transparent=np.zeros((h, w, 3), np.float32), opaque=None, depth=zeros + 1e10,
+                    normal_world=np.zeros((h, w, 3), np.float32), object_index=zeros, material_index=zeros)
+    members = pipeline.encode_sample(recipe, desc, raw, {"render_s": 1.0}, {})
+    json.loads(members["meta.json"])
+    with pytest.raises(ValueError, match="JSON compliant"):
+        pipeline.encode_sample(recipe, desc, raw, {"render_s": float("nan")}, {})
+
+
+# -- case 2: fields that do not fit together ---------------------------------------------------
+def test_empty_distractor_shapes_with_a_count_is_rejected(tmp_path, capsys):  # issue 19 case 2
+    problems = _problems({"distractors": {"shapes": [], "count": 2}})
+    assert "distractors.shapes" in problems and "at least one shape" in problems["distractors.shapes"]
+    recipe_from_dict({"distractors": {"shapes": [], "count": 0}})  # no distractors: fine
+    code, err = _validate(tmp_path, "distractors: {shapes: [], count: 2}\n", capsys)
+    assert code == 2 and "distractors.shapes" in err
+
+
+def test_marker_grid_larger_than_the_dictionary_is_rejected():  # issue 19 case 2
+    grid = {"markers": {"enabled": True, "rows": 64, "cols": 64, "layout": "grid", "size_m": 0.01}}
+    problems = _problems(grid)
+    assert "markers.dictionary" in problems and "DICT_5X5_100 has 100 markers" in problems["markers.dictionary"]
+    problems = _problems({"markers": {"enabled": True, "ids": [0, 251]}})
+    assert "marker id 251 is not in DICT_5X5_100" in problems["markers.ids"]
+    ok = {"markers": {**grid["markers"], "dictionary": "DICT_APRILTAG_36h10"}}  # 2320 markers
+    assert "markers.dictionary" in _problems({"markers": {**ok["markers"], "rows": 64, "cols": 64}})
+    recipe_from_dict({"markers": {**grid["markers"], "count": 100}})  # the first 100 cells fit
+
+
+def test_aruco_sizes_match_cv2():  # issue 19 case 2: the validation table is cv2's
+    import cv2
+
+    from generator.recipe import ARUCO_SIZES
+
+    for name, size in ARUCO_SIZES.items():
+        assert cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name)).bytesList.shape[0] == size, name
+
+
+def test_infinite_environment_weight_is_rejected_with_the_field_named():  # issue 19 case 2
+    assert "environment.blender_weight" in _problems({"environment": {"blender_weight": float("inf")}})
+    assert "environment.blender_weight" in _problems({"environment": {"blender_weight": 1e308}})  # sums overflow
+
+
+# -- case 3: YAML alias bomb -------------------------------------------------------------------
+def test_yaml_alias_bomb_is_refused_quickly(tmp_path, capsys):  # issue 19 case 3
+    lines = ["a0: &a0 [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]"]
+    lines += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]" for i in range(1, 10)]
+    t0 = time.perf_counter()
+    code, err = _validate(tmp_path, "\n".join(lines) + "\nname: *a9\n", capsys)
+    assert code == 2 and "alias" in err and "line" in err
+    assert time.perf_counter() - t0 < 5
+
+
+def test_recursive_alias_deep_nesting_and_huge_files_are_refused(tmp_path):  # issue 19 case 3
+    for text, words in [("a: &x [1, *x]\n", "recursive"), ("name: " + "[" * 3000 + "]" * 3000 + "\n", "nested"),
+                        ("# pad\n" * 200_000, "bytes")]:
+        path = tmp_path / "r.yaml"
+        path.write_text(text)
+        with pytest.raises(RecipeError, match=words):
+            load_recipe(path)
+
+
+# -- case 4: encodings, YAML errors, markup in values ------------------------------------------
+def test_non_utf8_recipe_exits_2(tmp_path, capsys):  # issue 19 case 4
+    code, err = _validate(tmp_path, b"name: caf\xe9\n", capsys)
+    assert code == 2 and "UTF-8" in err and "line 1" in err
+
+
+def test_malformed_yaml_names_line_and_column(tmp_path, capsys):  # issue 19 case 4
+    code, err = _validate(tmp_path, "seed: 1\na: [1, 2\nb: 3\n", capsys)
+    assert code == 2 and "line 3, column 2" in err, err
+
+
+def test_rich_markup_in_values_is_printed_verbatim(tmp_path, capsys):  # issue 19 case 4
+    code, err = _validate(tmp_path, 'transparent: {kinds: [bottle, "[/red]"]}\n', capsys)
+    assert code == 2 and "[/red]" in err and "transparent.kinds" in err
+    code, err = _validate(tmp_path, "camera: {distortion: {model: opencv, coeffs: [.nan, 1]}}\n", capsys)
+    assert code == 2 and "nan" in err and "coeffs" in err, err
+
+
+# -- case 5: inpainter hooks -------------------------------------------------------------------
+HOOK_RECIPE = "markers: {{enabled: true}}\noutputs: [transparent, mask_obj, augmented]\naugment: {{inpainter: '{}'}}\n"
+
+
+@pytest.mark.parametrize("hook, words", [
+    ("this:s", "standard-library"),  # importing `this` prints the Zen of Python
+    ("os:system", "standard-library"),
+    ("numpy:add", "not a Python function"),
+    ("generator.cli:main", "cannot be called as function(image, mask)"),
+    ("not_installed.diffusion:inpaint", "no module named 'not_installed'"),
+])
+def test_validate_checks_the_hook_as_run_does(tmp_path, capsys, hook, words):  # issue 19 case 5
+    code, err = _validate(tmp_path, HOOK_RECIPE.format(hook), capsys)
+    assert code == 2 and "augment.inpainter" in err and words in err, err
+    assert "Beautiful is better than ugly" not in capsys.readouterr().out  # `this` was never imported
+
+
+def test_a_good_hook_passes_validate(tmp_path, capsys):  # issue 19 case 5
+    code, err = _validate(tmp_path, HOOK_RECIPE.format("test_inpaint:flat_grey"), capsys)
+    assert code == 0, err
+
+
+def test_hook_is_documented_as_executing_user_code():  # issue 19 case 5
+    from generator.recipe import Augment
+
+    assert "executes user code" in Augment.model_fields["inpainter"].description
+
+
+# -- case 6: meshes that break cleaning, placement or the budget -------------------------------
+NON_MANIFOLD_OBJ = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 -1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 2 5\nf 3 4 5\n"
+
+
+def _mesh_recipe(folder):
+    return recipe_from_dict({"seed": 3, "transparent": {"count": [3, 3], "mesh_folders": [str(folder)],
+                                                        "user_mesh_probability": 1.0, "kinds": []},
+                             "distractors": {"count": 0}})
+
+
+def _sample_all(recipe, scenes=3):
+    dropped, users = [], 0
+    for scene in range(scenes):
+        build = sample_scene(recipe, scene, NamingStore())
+        desc = describe(recipe, build, 0)
+        json.dumps(desc.model_dump(mode="json"), allow_nan=False)
+        dropped += build.dropped
+        users += sum(o.category == "user" for o in build.objects)
+    return users, dropped
+
+
+def test_non_manifold_mesh_is_dropped_with_its_path(tmp_path):  # issue 19 case 6
+    folder = tmp_path / "meshes"
+    folder.mkdir()
+    (folder / "fan.obj").write_text(NON_MANIFOLD_OBJ)  # three faces on one edge: not orientable
+    trimesh.creation.box(extents=[0.03, 0.04, 0.05]).export(folder / "box.stl")
+    users, dropped = _sample_all(_mesh_recipe(folder))
+    assert users > 0
+    assert any("fan.obj" in d and "2-manifold" in d for d in dropped), dropped
+
+
+def test_sphere_mesh_rests_instead_of_crashing(tmp_path):  # issue 19 case 6
+    folder = tmp_path / "meshes"
+    folder.mkdir()
+    trimesh.creation.icosphere(subdivisions=3).export(folder / "ball.obj")  # no pose above 2 %
+    users, dropped = _sample_all(_mesh_recipe(folder))
+    assert users > 0 and not [d for d in dropped if "ball.obj" in d], dropped
+    assert np.allclose(placement.stable_rotation(trimesh.creation.icosphere(), np.random.default_rng(0)), np.eye(3))
+
+
+def test_flat_and_finely_tessellated_meshes_get_a_rest_pose_quickly():  # issue 19 case 6
+    flat = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], [[0, 1, 2], [1, 3, 2]])
+    assert np.allclose(placement.stable_rotation(flat, np.random.default_rng(0)), np.eye(3))
+    fine = trimesh.creation.cylinder(0.05, 0.1, sections=20000)  # co-circular rims once stalled qhull
+    t0 = time.perf_counter()
+    rotation = placement.stable_rotation(fine, np.random.default_rng(0))
+    assert np.all(np.isfinite(rotation)) and time.perf_counter() - t0 < 20
+
+
+def test_huge_mesh_is_refused_before_cleaning(tmp_path, monkeypatch):  # issue 19 case 6
+    folder = tmp_path / "meshes"
+    folder.mkdir()
+    trimesh.creation.icosphere(subdivisions=7).export(folder / "scan.ply")  # 327680 faces > 200000
+    trimesh.creation.box(extents=[0.03, 0.04, 0.05]).export(folder / "box.stl")
+    cleaned = []
+    real_clean = meshes._clean
+    monkeypatch.setattr(meshes, "_clean", lambda path, mesh: cleaned.append(path.name) or real_clean(path, mesh))
+    t0 = time.perf_counter()
+    users, dropped = _sample_all(_mesh_recipe(folder))
+    assert time.perf_counter() - t0 < 30
+    assert any("scan.ply" in d and "327680 faces" in d and "200000" in d for d in dropped), dropped
+    assert "scan.ply" not in cleaned and users > 0
+    monkeypatch.setattr(meshes, "MAX_USER_MESH_FACES", 10)  # the limit is one constant
+    with pytest.raises(meshes.MeshError, match="12 faces, more than the limit of 10"):
+        meshes.load_user_mesh(folder / "box.stl", 0.1)
