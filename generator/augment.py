@@ -16,6 +16,7 @@ import numpy as np
 
 from . import dataset, environments
 from .exr import read_exr_bytes
+from .integrity import DatasetError, strict_json
 from .lock import DatasetLock
 from .recipe import OUTPUTS, Recipe, RecipeError
 from .scene import SceneDescription
@@ -70,8 +71,7 @@ def _add_to_shard(root, shard, recipe, outputs, polarizer, stokes_members, plane
             _emit(progress)
         return
     for sample in samples:
-        meta = json.loads(sample["meta.json"])
-        desc = SceneDescription.model_validate(meta["scene"])
+        meta, desc = _stored_scene(root, shard, sample)
         if "stokes" in outputs:
             _environment_of(root, sample["__key__"], desc)
             members, meta["polarization"] = stokes_members(recipe, polarizer.render(desc))
@@ -88,6 +88,21 @@ def _add_to_shard(root, shard, recipe, outputs, polarizer, stokes_members, plane
     old = json.loads((root / dataset.STATE / "shards" / f"{plan.name}.json").read_text())
     record = dataset.write_shard(root, plan, samples, old["failures"])
     assert record["keys"] == shard["keys"]
+
+
+def _stored_scene(root: Path, shard: dict, sample: dict) -> tuple[dict, SceneDescription]:
+    """A sample's meta.json and the scene it describes; damaged meta is a DatasetError naming the sample
+    (before anything of the shard is rewritten)."""
+    from pydantic import ValidationError
+
+    try:
+        meta = strict_json(sample["meta.json"])
+        return meta, SceneDescription.model_validate(meta["scene"])
+    except (KeyError, TypeError, ValueError, ValidationError) as err:  # UnicodeDecodeError, JSONDecodeError
+        reason = " ".join(f"{type(err).__name__}: {err}".split())[:200]
+        raise DatasetError(f"{shard['name']}/{sample['__key__']}: meta.json is damaged ({reason}); "
+                           f"`opacify verify {root} --rebuild-manifest` quarantines it, then `opacify run` "
+                           "renders it again") from None
 
 
 def _environment_of(root: Path, key: str, desc: SceneDescription) -> Path:

@@ -462,7 +462,14 @@ def cmd_verify(args) -> int:
     if storage.is_url(args.dir):  # the same two, reading and writing through fsspec
         rebuild_manifest, verify = storage.rebuild_manifest, storage.verify
     if args.rebuild_manifest:
-        manifest = rebuild_manifest(args.dir, load_recipe(args.recipe) if args.recipe else None)
+        recipe = load_recipe(args.recipe) if args.recipe else None
+        if storage.is_url(args.dir):  # object stores have no locks (docs/scaling.md)
+            manifest = rebuild_manifest(args.dir, recipe)
+        else:  # it rewrites records and the manifest: not while a run or `add` writes the folder
+            if not Path(args.dir).is_dir():
+                raise FileNotFoundError(f"no dataset at {args.dir}: not a folder")
+            with lock.DatasetLock(args.dir, "opacify verify --rebuild-manifest"):
+                manifest = rebuild_manifest(args.dir, recipe)
         console.print(f"rebuilt {escape(str(args.dir))}/manifest.json from the shards: {len(manifest['shards'])} "
                       f"shards, {manifest['samples']} of {manifest['planned_samples']} samples"
                       + ("" if manifest["complete"] else " (incomplete: run again to render the rest)")

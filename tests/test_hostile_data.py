@@ -479,3 +479,33 @@ def test_url_rebuild_quarantines_and_a_truncated_url_manifest_is_one_line(tmp_pa
     assert main(["info", url]) == 2
     err = capsys.readouterr().err
     assert "manifest.json is not valid JSON" in err and "Traceback" not in err
+
+
+def test_add_on_a_damaged_meta_json_is_one_line_exit_2(rendered, tmp_path, capsys):
+    # issue 19 case 16: `opacify add` ended in a UnicodeDecodeError traceback
+    _, root, _ = rendered
+    copy = tmp_path / "copy"
+    shutil.copytree(root, copy)
+    key = dataset.read_manifest(copy)["shards"][0]["keys"][0]
+    set_byte(shard(copy, 0), key, "meta.json", 0xFF)
+    before = shard(copy, 0).read_bytes()
+    assert main(["add", str(copy), "--outputs", "plane_distance"]) == 2
+    err = capsys.readouterr().err.replace("\n", "")
+    assert f"train-000000.tar/{key}: meta.json is damaged" in err and "--rebuild-manifest" in err
+    assert "Traceback" not in err
+    assert shard(copy, 0).read_bytes() == before  # nothing rewritten
+
+
+def test_rebuild_manifest_waits_for_no_writer(tmp_path, fake_render, capsys):
+    # issue 19 case 9: a rebuild rewrote records and the manifest under a running writer
+    from generator.lock import DatasetLock
+
+    pipeline.run(make_recipe(), tmp_path)
+    manifest = (tmp_path / "manifest.json").read_bytes()
+    with DatasetLock(tmp_path, "opacify run"):
+        assert main(["verify", str(tmp_path), "--rebuild-manifest"]) == 2
+    assert "being written by another opacify process (opacify run" in capsys.readouterr().err.replace("\n", "")
+    assert (tmp_path / "manifest.json").read_bytes() == manifest
+    assert main(["verify", str(tmp_path), "--rebuild-manifest"]) == 0
+    assert main(["verify", str(tmp_path / "nothing-here"), "--rebuild-manifest"]) == 2
+    assert not (tmp_path / "nothing-here").exists()
