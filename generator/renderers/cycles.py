@@ -137,11 +137,13 @@ class CyclesRenderer:
         """Keep BVH and kernels between renders (same pixels, ~12 % less Cycles time) only in scenes
         without volumes. With persistent data, Cycles 5.0's volume octree segfaults
         (`ccl::VolumeManager::update_root_indices`) once the set of volume objects changes between
-        renders - the metal swap of absorbing glass, the next scene (issue 19). Turning the flag off
-        also frees the data kept from the previous scene. A user's scene (the add-on) keeps its own
+        renders - the metal swap of absorbing glass, the next scene (issue 19). Each scene starts from
+        a fresh Cycles session (turning the flag off frees what the previous scene kept), so its pixels
+        never depend on what the process rendered before. A user's scene (the add-on) keeps its own
         setting unless the scene has volumes."""
         safe = not has_volumes(desc)
         if self._owns_session or not safe:
+            self.scene.render.use_persistent_data = False
             self.scene.render.use_persistent_data = safe and self._owns_session
 
     def render(self, desc: SceneDescription, behind: bool = False, opaque: bool = True) -> RawRender:
