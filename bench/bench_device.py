@@ -18,8 +18,8 @@ import time
 import warnings
 from pathlib import Path
 
-from generator import dataset
-from generator.pipeline import Worker
+from generator.dataset import store as dataset
+from generator.run.pipeline import Worker
 from generator.recipe import recipe_from_dict
 
 

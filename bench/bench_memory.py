@@ -3,7 +3,7 @@
     python bench/bench_memory.py [--samples 200] [--every 20] [--resolution 64x48] [--spp 2]
                                  [--recipe recipes/quickstart.yaml] [--recycle-after N]
 
-Default: one `generator.pipeline.Worker` in this process (as `opacify run --workers 1` runs it)
+Default: one `generator.run.pipeline.Worker` in this process (as `opacify run --workers 1` runs it)
 renders 200 samples of recipes/quickstart.yaml at a tiny 64x48, 2 spp (the per-sample scene build,
 Blender datablocks, compositor and encoding are what can leak, not the pixel count), shard by shard
 with `Worker.run_shard` (staging + tar writes included). A sample costs ~3.5 s even this small
@@ -100,7 +100,8 @@ def main() -> None:
     if recipe_path.is_relative_to(ROOT / "recipes"):
         recipe_path = snap / recipe_path.relative_to(ROOT)
 
-    from generator import dataset, pipeline
+    from generator.dataset import store as dataset
+    from generator.run import pipeline
     from generator.recipe import load_recipe
 
     w, h = (int(v) for v in args.resolution.lower().split("x"))

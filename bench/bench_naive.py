@@ -12,7 +12,7 @@ settings, render settings, compositor, camera, world, the scene) and renders one
 Here a fresh `/tmp/venv/bin/python -c ...` process that imports bpy as a module stands in for
 `blender -b -P` (the same Blender build, loaded as a Python module instead of started as a binary),
 and the per-sample script is Opacify's own code, so the work per sample is identical to Opacify's:
-it builds a `generator.pipeline.Worker` (= creates the Cycles renderer) on the shared recipe,
+it builds a `generator.run.pipeline.Worker` (= creates the Cycles renderer) on the shared recipe,
 renders exactly one sample of the shared shard plan through the worker's per-sample path (the one
 `Worker.run_shard` runs: in-flight marker, `render_sample`, staging), closes the worker and exits.
 After the last sample the driver tars the staged samples into the same shard + manifest that
@@ -167,7 +167,7 @@ def startup_costs(reps: int) -> dict:
         return statistics.median(walls)
     bare = med("pass")
     with_bpy = med("import bpy")
-    full = med("import bpy, generator.pipeline, generator.renderers.cycles")
+    full = med("import bpy, generator.run.pipeline, generator.render.cycles.session")
     return {"python": bare, "python+bpy": with_bpy, "import_bpy": with_bpy - bare, "full": full}
 
 
@@ -186,7 +186,7 @@ def fmt(values) -> str:
 
 
 def bench_config(name: str, spec: dict, n: int, work: Path) -> dict:
-    from generator import dataset
+    from generator.dataset import store as dataset
     from generator.recipe import load_recipe
 
     spec = {**spec, "top": {"samples": n, "samples_per_shard": n}}

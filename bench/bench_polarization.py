@@ -13,9 +13,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from generator.dataset import DatasetStore
+from generator.dataset.store import DatasetStore
 from generator.recipe import load_recipe
-from generator.sampling import describe, sample_scene
+from generator.scene.sampling import describe, sample_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -35,8 +35,8 @@ def main() -> None:
     store = DatasetStore(out)
     descs = [describe(recipe, sample_scene(recipe, i, store), 0) for i in range(args.samples)]
 
-    from generator.renderers.cycles import CyclesRenderer
-    from generator.renderers.mitsuba_stokes import MitsubaRenderer
+    from generator.render.cycles.session import CyclesRenderer
+    from generator.render.mitsuba.stokes import MitsubaRenderer
 
     cycles = CyclesRenderer(out)
     cycles.render(descs[0])  # warm-up: kernels, first scene

@@ -3,7 +3,7 @@
     python bench/bench_scaling.py [--runs quickstart:8:2,tabletop:6:3] [--resolution 160x120]
                                   [--render-samples 16] [--threads 1] [--no-ray] [--mitsuba 2]
 
-Every run is a fresh Python process calling `generator.pipeline.run(recipe, out, workers=W,
+Every run is a fresh Python process calling `generator.run.pipeline.run(recipe, out, workers=W,
 backend=B)` - exactly what `opacify run RECIPE --workers W [--backend ray]` calls - on a fresh
 dataset folder, for W = 1, 2 and B = process, ray. The Ray runs start a local instance with
 `ray.init(num_cpus=2)` first (on a cluster it would be `--address auto`), and reserve
@@ -157,7 +157,7 @@ def mitsuba_share(out: Path) -> tuple[float, float, float]:
 def manifest_assembly(root: Path, shards: int, per_shard: int = 100) -> None:
     """Time the end-of-run manifest assembly over `shards` fake shard records (one JSON file each, with
     the keys and per-sample digests a real record has; empty tar files) on this machine's disk."""
-    from generator import dataset
+    from generator.dataset import store as dataset
     from generator.recipe import load_recipe
 
     recipe = load_recipe(SNAP / "recipes" / "quickstart.yaml").with_overrides(

@@ -10,9 +10,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from generator.dataset import DatasetStore
+from generator.dataset.store import DatasetStore
 from generator.recipe import recipe_from_dict
-from generator.sampling import describe, sample_scene
+from generator.scene.sampling import describe, sample_scene
 
 
 def main() -> None:
@@ -31,9 +31,9 @@ def main() -> None:
     out = Path(tempfile.mkdtemp(prefix="opacify-stereobench-"))
     descs = [describe(recipe, sample_scene(recipe, i, DatasetStore(out)), 0) for i in range(args.samples)]
 
-    from generator.renderers.cycles import CyclesRenderer
-    from generator.renderers.stereo_ir import render_ir_pair
-    from generator.sensor_depth import stereo_raw_depth
+    from generator.render.cycles.session import CyclesRenderer
+    from generator.render.cycles.stereo_ir import render_ir_pair
+    from generator.labels.sensor_depth import stereo_raw_depth
 
     renderer = CyclesRenderer(out)
     renderer.render(descs[0])  # warm-up

@@ -4,7 +4,7 @@
 
 Renders the marker plate of tests/test_underwater.py (12 DICT_4X4_50 markers of 5 cm, camera
 0.5-0.6 m, mild OpenCV distortion behind a flat port) in pool and lake water at several
-turbidities, tracks the camera with generator.markers.camera_pose_from_image and prints the
+turbidities, tracks the camera with generator.scene.markers.camera_pose_from_image and prints the
 rotation and translation errors against the stored camera poses (docs/poses-and-lenses.md).
 """
 
@@ -18,8 +18,9 @@ import time
 
 import numpy as np
 
-from generator import dataset, markers
-from generator.pipeline import run
+from generator.dataset import store as dataset
+from generator.scene import markers
+from generator.run.pipeline import run
 from generator.recipe import recipe_from_dict
 
 WATERS = {"pool": {"absorption": [0.35, 0.06, 0.03], "scattering": [0.02, 0.02, 0.025]},

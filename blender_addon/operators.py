@@ -17,7 +17,7 @@ _JOBS: dict = {}  # scene name -> running DatasetJob (UI state of this Blender s
 def generator_problem() -> str | None:
     """Why `generator` cannot be imported here (None when it can)."""
     try:
-        import generator.sampling  # noqa: F401
+        import generator.scene.sampling  # noqa: F401
     except ImportError as err:
         return str(err)
     return None
@@ -60,10 +60,10 @@ class OPACIFY_OT_preview_sample(_GeneratorOperator, bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
-        from generator.dataset import DatasetStore
+        from generator.dataset.store import DatasetStore
         from generator.recipe import RecipeError
-        from generator.renderers.cycles import CyclesRenderer
-        from generator.sampling import describe, sample_scene
+        from generator.render.cycles.session import CyclesRenderer
+        from generator.scene.sampling import describe, sample_scene
 
         settings = context.scene.opacify
         try:
@@ -179,7 +179,7 @@ class OPACIFY_OT_opacify_scene(_GeneratorOperator, bpy.types.Operator):
     bl_label = "Opacify this scene"
 
     def execute(self, context):
-        from generator.renderers.user_scene import opacify_scene
+        from generator.render.cycles.user_scene import opacify_scene
 
         s = context.scene.opacify
         if not s.output:

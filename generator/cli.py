@@ -27,9 +27,9 @@ from rich.progress import (
 from rich.table import Table
 from rich.text import Text
 
-from . import lock
-from .polarization import PolarizationUnavailable
-from .recipe import RecipeError, load_recipe
+from generator.dataset import lock
+from generator.labels.polarization import PolarizationUnavailable
+from generator.recipe import RecipeError, load_recipe
 
 console = Console(stderr=True)
 
@@ -138,7 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     export = sub.add_parser("export", help="write a dataset in another tool's layout (transcg, cleargrasp, ...)")
     export.add_argument("dir", type=Path, help="Opacify dataset folder")
-    export.add_argument("--format", required=True, help="exporter name (generator.exporters.EXPORTERS)")
+    export.add_argument("--format", required=True, help="exporter name (generator.export.EXPORTERS)")
     export.add_argument("out", type=Path, help="output folder")
     export.add_argument("--overwrite", action="store_true", help="replace an earlier export in OUT")
     cn = export.add_argument_group("controlnet (training triplets, see docs/training.md)")
@@ -165,7 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _path_or_url(text: str):
     """A local folder (Path), or an fsspec URL kept as a string (Path would fold its "//")."""
-    from .storage import Target, is_url
+    from generator.dataset.target import Target, is_url
 
     if not is_url(text):
         return Path(text)
@@ -215,7 +215,7 @@ def _load(args) -> "Recipe":  # noqa: F821
 
 
 def cmd_run(args) -> int:
-    from .pipeline import DatasetExistsError, run
+    from generator.run.pipeline import DatasetExistsError, run
 
     recipe = _load(args)
     if (args.shard is None) != (args.num_shards is None) or (
@@ -302,7 +302,7 @@ class _StopOnSigint:
 
     def check(self) -> None:
         if self.requested:
-            from .pipeline import StopRequested  # workers of a pool finish their current sample too
+            from generator.run.pipeline import StopRequested  # workers of a pool finish their current sample too
 
             raise StopRequested
 
@@ -321,8 +321,8 @@ def _dataset_command(cmd):
 
     @functools.wraps(cmd)
     def run_command(args) -> int:
-        from .dataset import CorruptShardError
-        from .integrity import DatasetError
+        from generator.dataset.store import CorruptShardError
+        from generator.dataset.integrity import DatasetError
 
         try:
             return cmd(args)
@@ -340,7 +340,7 @@ def _dataset_command(cmd):
 
 @_dataset_command
 def cmd_add(args) -> int:
-    from .augment import add_outputs
+    from generator.run.add import add_outputs
 
     with _progress_bar("adding") as bar:
         task = bar.add_task(f"adding {', '.join(args.outputs)}", total=None)
@@ -357,8 +357,8 @@ def cmd_add(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from .evaluate import evaluate
-    from .metrics import format_table
+    from generator.report.evaluate import evaluate
+    from generator.report.metrics import format_table
 
     try:
         result = evaluate(args.pred_dir, args.dir, align=args.align, aggregate=args.aggregate)
@@ -378,10 +378,10 @@ def cmd_eval(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    from .dataset import NamingStore
-    from .sampling import describe, sample_scene
+    from generator.dataset.store import NamingStore
+    from generator.scene.sampling import describe, sample_scene
 
-    from .pipeline import check_inpainter, check_polarization
+    from generator.run.pipeline import check_inpainter, check_polarization
 
     recipe = _load(args)
     check_inpainter(recipe)  # the same checks as `run`
@@ -399,8 +399,8 @@ def cmd_validate(args) -> int:
 
 
 def dataset_info(root) -> dict:
-    from . import storage
-    from .dataset import read_manifest
+    from generator.dataset import target as storage
+    from generator.dataset.store import read_manifest
 
     url = storage.is_url(root)
     manifest = (storage.read_manifest if url else read_manifest)(root)
@@ -423,7 +423,7 @@ def dataset_info(root) -> dict:
 
 def _writer(root, manifest: dict, url: bool) -> dict | None:
     """The run or `add` writing the dataset now (its lock holder), None when none is. A URL has no lock
-    to ask (generator.lock): there the manifest's own `writing` mark is all there is."""
+    to ask (generator.dataset.lock): there the manifest's own `writing` mark is all there is."""
     if url:
         return (manifest.get("writer") or {}) if manifest.get("writing") else None
     return lock.writer(root)
@@ -456,8 +456,8 @@ def cmd_info(args) -> int:
 
 @_dataset_command
 def cmd_verify(args) -> int:
-    from . import storage
-    from .dataset import rebuild_manifest, verify
+    from generator.dataset import target as storage
+    from generator.dataset.store import rebuild_manifest, verify
 
     if storage.is_url(args.dir):  # the same two, reading and writing through fsspec
         rebuild_manifest, verify = storage.rebuild_manifest, storage.verify
@@ -488,7 +488,7 @@ def cmd_verify(args) -> int:
 
 @_dataset_command
 def cmd_export(args) -> int:
-    from .exporters import EXPORTERS
+    from generator.export import EXPORTERS
 
     if args.format not in EXPORTERS:
         console.print(f"[red]unknown export format {args.format!r}; allowed: {', '.join(sorted(EXPORTERS))}[/red]")
@@ -521,7 +521,7 @@ def _exporter_options(exporter, args) -> dict:
     if getattr(args, "mask_aug", None) is not None or getattr(args, "mask_aug_strength", None) is not None:
         import yaml
 
-        from .maskaug import MaskAugmentation
+        from generator.train.mask_noise import MaskAugmentation
 
         data = yaml.safe_load(args.mask_aug.read_text()) if args.mask_aug else {}
         if args.mask_aug_strength is not None:
@@ -533,8 +533,8 @@ def _exporter_options(exporter, args) -> dict:
 
 @_dataset_command
 def cmd_view(args) -> int:
-    from .dataset import read_manifest
-    from .viewer import view
+    from generator.dataset.store import read_manifest
+    from generator.report.viewer import view
 
     total = read_manifest(args.dir)["samples"]
     with _progress_bar("viewing") as bar:
@@ -547,8 +547,8 @@ def cmd_view(args) -> int:
 
 @_dataset_command
 def cmd_report(args) -> int:
-    from .dataset import read_manifest
-    from .report import report
+    from generator.dataset.store import read_manifest
+    from generator.report.html import report
 
     total = read_manifest(args.dir)["samples"]
     with _progress_bar("report") as bar:

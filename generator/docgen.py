@@ -22,8 +22,8 @@ import yaml
 from pydantic import BaseModel, BeforeValidator
 from pydantic.fields import FieldInfo
 
-from . import recipe as recipe_module
-from .recipe import Recipe
+from generator import recipe as recipe_module
+from generator.recipe import Recipe
 
 RANGE_TEXT = "[min, max] (a bare number = fixed value)"
 

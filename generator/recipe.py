@@ -21,8 +21,8 @@ from pydantic import (
     model_validator,
 )
 
-from .sensor_depth import SensorDepth
-from .vessels import OPAQUE_PARTS, VESSEL_KINDS
+from generator.labels.sensor_depth import SensorDepth
+from generator.scene.vessels import OPAQUE_PARTS, VESSEL_KINDS
 
 
 class RecipeError(ValueError):

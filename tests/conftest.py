@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from generator import dataset
-from generator.exr import read_exr_bytes
+from generator.dataset import store as dataset
+from generator.codecs import read_exr_bytes
 from generator.recipe import recipe_from_dict
 
 TINY = {
@@ -38,7 +38,7 @@ def tiny_recipe(**overrides):
 @pytest.fixture(scope="session")
 def rendered(tmp_path_factory):
     """A tiny dataset rendered with the real pipeline: (recipe, folder, decoded samples)."""
-    from generator.pipeline import run
+    from generator.run.pipeline import run
 
     recipe = tiny_recipe()
     out = tmp_path_factory.mktemp("rendered")

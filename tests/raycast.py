@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from generator.camera import pixel_rays, project
-from generator.meshes import load_ply
+from generator.scene.camera import pixel_rays, project
+from generator.scene.meshes import load_ply
 
 
 def intersect(origin: np.ndarray, dirs: np.ndarray, tri: np.ndarray, budget: int = 1 << 21):

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
-from generator import dataset
+from generator.dataset import store as dataset
 
 from conftest import decode
 from raycast import cast

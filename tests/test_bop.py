@@ -13,16 +13,16 @@ import pytest
 import trimesh
 
 from conftest import tiny_recipe
-from generator import dataset
-from generator.exporters import EXPORTERS
-from generator.exr import read_exr_bytes
+from generator.dataset import store as dataset
+from generator.export import EXPORTERS
+from generator.codecs import read_exr_bytes
 
 pytestmark = pytest.mark.render
 
 
 @pytest.fixture(scope="module")
 def per_object_dataset(tmp_path_factory):
-    from generator.pipeline import run
+    from generator.run.pipeline import run
 
     recipe = tiny_recipe(samples=1, views_per_scene=1, outputs=["transparent", "mask_obj", "depth", "per_object"])
     out = tmp_path_factory.mktemp("bop_src")

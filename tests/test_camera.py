@@ -5,16 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from generator.camera import (
-    OPENCV_TO_BLENDER,
-    from_blender_camera,
-    intrinsics,
-    look_at,
-    pixel_rays,
-    project,
-    sensor_fit_axis,
-    to_blender_camera,
-)
+from generator.scene.camera import OPENCV_TO_BLENDER, from_blender_camera, intrinsics, look_at, pixel_rays, project, sensor_fit_axis, to_blender_camera
 
 # ------------------------------------------------------------------------------------- intrinsics
 

@@ -1,4 +1,4 @@
-"""generator.data: streaming loaders over real rendered shards; the ControlNet export."""
+"""generator.train.loader: streaming loaders over real rendered shards; the ControlNet export."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from generator import data
-from generator.dataset import read_manifest
-from generator.exr import exr_bytes
+from generator.train import loader as data
+from generator.dataset.store import read_manifest
+from generator.codecs import exr_bytes
 
 EXPECTED = {  # modality -> (dtype, shape for an H x W render)
     "transparent": (np.uint8, lambda h, w: (h, w, 3)), "opaque": (np.uint8, lambda h, w: (h, w, 3)),
@@ -92,9 +92,9 @@ def test_torch_iterable_dataset(rendered):
 
 def test_controlnet_export_layout(rendered, tmp_path):
     """The files against the documented layout (runs without the `datasets` library)."""
-    from generator.dataset import decode_png
-    from generator.exporters import EXPORTERS
-    from generator.triplets import sample_triplets
+    from generator.dataset.store import decode_png
+    from generator.export import EXPORTERS
+    from generator.train.triplets import sample_triplets
 
     _, folder, decoded = rendered
     out = tmp_path / "cn"
@@ -115,8 +115,8 @@ def test_controlnet_export_layout(rendered, tmp_path):
 
 def test_controlnet_export_loads_with_datasets(rendered, tmp_path, monkeypatch):
     datasets = pytest.importorskip("datasets")  # pinned in the test extra; the layout test above runs without it
-    from generator.exporters import EXPORTERS
-    from generator.triplets import sample_triplets
+    from generator.export import EXPORTERS
+    from generator.train.triplets import sample_triplets
 
     _, folder, decoded = rendered
     monkeypatch.setenv("HF_DATASETS_OFFLINE", "1")

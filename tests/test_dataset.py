@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import webdataset as wds
 
-from generator import dataset
-from generator.exr import exr_bytes, read_exr_bytes
-from generator.pipeline import DatasetExistsError, prepare_output
+from generator.dataset import store as dataset
+from generator.codecs import exr_bytes, read_exr_bytes
+from generator.run.pipeline import DatasetExistsError, prepare_output
 from generator.recipe import recipe_from_dict
 
 OUTPUTS = ["transparent", "mask_obj", "depth"]
@@ -371,7 +371,7 @@ def test_naming_store_writes_nothing(tmp_path, monkeypatch):
 def test_dataset_store_content_named(tmp_path):
     import trimesh
 
-    from generator.meshes import load_ply
+    from generator.scene.meshes import load_ply
 
     store = dataset.DatasetStore(tmp_path)
     mesh = trimesh.creation.box(extents=[1, 2, 3])

@@ -7,10 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from generator import dataset, sensor_depth
+from generator.dataset import store as dataset
+from generator.labels import sensor_depth
 from generator.cli import main
-from generator.renderers.cycles import CyclesRenderer
-from generator.scene import SceneDescription
+from generator.render.cycles.session import CyclesRenderer
+from generator.scene.description import SceneDescription
 
 from conftest import decode, tiny_recipe
 from raycast import cast
@@ -22,7 +23,7 @@ OUTPUTS = ["transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "d
 
 @pytest.fixture(scope="module")
 def raw_dataset(tmp_path_factory):
-    from generator.pipeline import run
+    from generator.run.pipeline import run
 
     recipe = tiny_recipe(name="raw", samples=2, views_per_scene=1, outputs=OUTPUTS,
                          sensor_depth={"profile": "realsense_d435", "transparent": {"missing": 0.5, "behind": 0.5}})
@@ -98,7 +99,7 @@ def test_eval_command(raw_dataset, tmp_path):
 
 def test_stereo_model_through_the_pipeline(tmp_path):
     """`sensor_depth.model: stereo` renders the IR pair per sample and stores SGBM's depth_raw.png."""
-    from generator.pipeline import run
+    from generator.run.pipeline import run
 
     recipe = tiny_recipe(name="stereo", samples=1, views_per_scene=1, outputs=OUTPUTS,
                          sensor_depth={"model": "stereo", "stereo": {"samples": 8}})

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from conftest import decode, tiny_recipe
-from generator import dataset
+from generator.dataset import store as dataset
 
 
 def _run(tmp_path, device):
-    from generator.pipeline import run
+    from generator.run.pipeline import run
 
     recipe = tiny_recipe(samples=1, views_per_scene=1, render={"width": 48, "height": 36, "samples": 2, "device": device},
                          outputs=["transparent", "mask_obj", "depth"])
@@ -40,7 +40,7 @@ def test_gpu_device_renders_or_falls_back_with_a_warning(tmp_path):
 
 
 def test_mitsuba_variant_follows_the_device():
-    from generator.renderers.mitsuba_stokes import choose_variant, variant_candidates
+    from generator.render.mitsuba.stokes import choose_variant, variant_candidates
 
     assert variant_candidates(False, "gpu")[0].startswith("cuda")
     assert not any(v.startswith("cuda") for v in variant_candidates(False, "cpu"))

@@ -11,12 +11,12 @@ import cv2
 import numpy as np
 import pytest
 
-from generator import dataset
+from generator.dataset import store as dataset
 from generator.cli import main
-from generator.exporters import EXPORTERS
-from generator.exporters.cleargrasp import export_cleargrasp
-from generator.exporters.transcg import export_transcg
-from generator.exr import read_exr
+from generator.export import EXPORTERS
+from generator.export.cleargrasp import export_cleargrasp
+from generator.export.transcg import export_transcg
+from generator.codecs import read_exr
 
 
 def _read(path):

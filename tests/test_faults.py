@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import yaml
 
-from generator import dataset
+from generator.dataset import store as dataset
 from generator.cli import main
 from generator.recipe import recipe_from_dict
 
@@ -168,7 +168,7 @@ def test_disk_full_while_writing_a_shard(tmp_path, small_disk, monkeypatch, caps
     """The disk fills up right before shard 1 is tarred: a clear error naming the file, no shard
     (whole or partial) under any name, exit code 3; after freeing space the same command resumes
     with the staged samples (nothing re-rendered)."""
-    from generator import pipeline
+    from generator.run import pipeline
 
     out = (small_disk or tmp_path) / "out"
     recipe_path = write_recipe(tmp_path, samples=4)
@@ -224,7 +224,7 @@ def fake_recipe(**extra):
 
 
 def fake_dataset(root: Path, recipe=None, fail=()):
-    from generator.exr import exr_bytes
+    from generator.codecs import exr_bytes
 
     recipe = recipe or fake_recipe()
     plans = dataset.shard_plans(recipe)

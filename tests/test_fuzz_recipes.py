@@ -18,9 +18,9 @@ import pytest
 import yaml
 
 from generator.cli import main
-from generator.dataset import NamingStore
+from generator.dataset.store import NamingStore
 from generator.recipe import RecipeError, recipe_from_dict
-from generator.sampling import describe, sample_scene
+from generator.scene.sampling import describe, sample_scene
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 SHIPPED = {p.name: yaml.safe_load(p.read_text()) for p in sorted(RECIPES.glob("*.yaml"))}
@@ -169,8 +169,8 @@ def _renderable(recipe) -> bool:
 
 @pytest.mark.render
 def test_valid_fuzzed_recipes_render_strict_json(tmp_path):
-    from generator import dataset
-    from generator.pipeline import run
+    from generator.dataset import store as dataset
+    from generator.run.pipeline import run
 
     picked = []
     for name, data, edits in mutations(seed=77, count=60):

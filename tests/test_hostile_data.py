@@ -21,9 +21,11 @@ import numpy as np
 import pytest
 import yaml
 
-from generator import dataset, integrity, pipeline
+from generator.dataset import store as dataset
+from generator.dataset import integrity
+from generator.run import pipeline
 from generator.cli import main
-from generator.exr import exr_bytes
+from generator.codecs import exr_bytes
 from generator.recipe import recipe_from_dict
 
 from test_faults import flip_in_sample
@@ -40,7 +42,7 @@ def make_recipe(**extra):
 
 def fake_members(recipe, index: int) -> dict[str, bytes]:
     """What the pipeline stages for sample `index`: decodable members and a meta.json that agrees with the recipe."""
-    from generator.scene import sample_key
+    from generator.scene.description import sample_key
 
     scene, view = divmod(index, recipe.views_per_scene)
     rng = np.random.default_rng(index)
@@ -354,7 +356,7 @@ def test_disk_full_writing_a_mesh_or_environment_names_the_path(tmp_path, monkey
     # issue 19 case 16: the OSError of a full disk named no path
     import trimesh
 
-    from generator import meshes
+    from generator.scene import meshes
 
     def full(*a, **k):
         raise OSError(errno.ENOSPC, "No space left on device")
@@ -454,12 +456,12 @@ def test_rebuild_refuses_changed_bytes_that_still_decode(tmp_path, fake_render):
 
 
 def test_url_rebuild_quarantines_and_a_truncated_url_manifest_is_one_line(tmp_path, fake_render, capsys):
-    # issue 19 cases 11, 12 and 16 through fsspec (generator.storage)
+    # issue 19 cases 11, 12 and 16 through fsspec (generator.dataset.target)
     import uuid
 
     import fsspec
 
-    from generator import storage
+    from generator.dataset import target as storage
 
     pipeline.run(make_recipe(), tmp_path)
     flip_in_sample(shard(tmp_path, 1), "s0000004_v000", "transparent.png")
@@ -498,7 +500,7 @@ def test_add_on_a_damaged_meta_json_is_one_line_exit_2(rendered, tmp_path, capsy
 
 def test_rebuild_manifest_waits_for_no_writer(tmp_path, fake_render, capsys):
     # issue 19 case 9: a rebuild rewrote records and the manifest under a running writer
-    from generator.lock import DatasetLock
+    from generator.dataset.lock import DatasetLock
 
     pipeline.run(make_recipe(), tmp_path)
     manifest = (tmp_path / "manifest.json").read_bytes()

@@ -11,11 +11,12 @@ import pytest
 import trimesh
 
 from conftest import tiny_recipe
-from generator import meshes, placement
+from generator.scene import meshes
+from generator.scene import placement
 from generator.cli import main
-from generator.dataset import NamingStore
+from generator.dataset.store import NamingStore
 from generator.recipe import RecipeError, load_recipe, recipe_from_dict
-from generator.sampling import describe, sample_scene
+from generator.scene.sampling import describe, sample_scene
 
 
 def _problems(data: dict) -> dict[str, str]:
@@ -61,8 +62,8 @@ def test_transparent_height_nan_validates_without_traceback(tmp_path, capsys):  
 
 def test_meta_json_is_strict_json():  # issue 19 case 1
     """A NaN reaching meta.json (here a timing) fails the sample instead of writing invalid JSON."""
-    from generator import pipeline
-    from generator.renderers.cycles import RawRender
+    from generator.run import pipeline
+    from generator.render.cycles.session import RawRender
 
     recipe = tiny_recipe(outputs=["transparent"])
     desc = describe(recipe, sample_scene(recipe, 0, NamingStore()), 0)

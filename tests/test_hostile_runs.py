@@ -17,7 +17,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from generator import dataset, lock, pipeline
+from generator.dataset import store as dataset
+from generator.dataset import lock
+from generator.run import pipeline
 from generator.cli import main
 from generator.recipe import recipe_from_dict
 
@@ -65,7 +67,7 @@ def wait_until(predicate, timeout=240.0) -> bool:
 
 def hold_lock(root: Path, *extra: str) -> subprocess.Popen:
     """Another process holding the folder's lock (as a running `opacify run` does) until killed."""
-    code = ("import sys, time; from generator.lock import DatasetLock; "
+    code = ("import sys, time; from generator.dataset.lock import DatasetLock; "
             f"l = DatasetLock({str(root)!r}, 'opacify run', *[int(a) for a in sys.argv[1:]]).__enter__(); "
             "print('held', flush=True); time.sleep(600)")
     proc = subprocess.Popen([sys.executable, "-c", code, *extra], stdout=subprocess.PIPE, text=True)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import tiny_recipe
-from generator import inpaint
+from generator.labels import inpaint
 from generator.recipe import RecipeError
 
 
@@ -60,7 +60,7 @@ def test_feathered_edges_blend_and_hooks_are_checked():
 
 
 def test_a_hook_that_does_not_import_fails_before_any_render(tmp_path):
-    from generator.pipeline import run
+    from generator.run.pipeline import run
 
     recipe = tiny_recipe(markers={"enabled": True}, outputs=["transparent", "mask_obj", "augmented"],
                          augment={"inpainter": "not_installed.diffusion:inpaint"})

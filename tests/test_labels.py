@@ -7,8 +7,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from generator import labels
-from generator.camera import look_at
+from generator.labels import masks as labels
+from generator.scene.camera import look_at
 
 
 def srgb_ref(x: float) -> float:

@@ -1,4 +1,4 @@
-"""Lens models: OpenCV / fisheye distortion by rendering a wider pinhole and warping (generator.lens)."""
+"""Lens models: OpenCV / fisheye distortion by rendering a wider pinhole and warping (generator.scene.lens)."""
 
 from __future__ import annotations
 
@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from conftest import decode, tiny_recipe
-from generator import dataset, lens
-from generator.meshes import load_ply
+from generator.dataset import store as dataset
+from generator.scene import lens
+from generator.scene.meshes import load_ply
 from generator.recipe import RecipeError
-from generator.scene import Camera, Distortion
+from generator.scene.description import Camera, Distortion
 from raycast import intersect
 
 OPENCV = {"model": "opencv", "coeffs": [-0.32, 0.12, 0.002, -0.0015, -0.02]}
@@ -56,8 +57,8 @@ def test_recipe_validates_coefficient_counts():
 
 
 def test_default_camera_is_undistorted_and_not_serialized():
-    from generator.dataset import NamingStore
-    from generator.sampling import describe, sample_scene
+    from generator.dataset.store import NamingStore
+    from generator.scene.sampling import describe, sample_scene
 
     recipe = tiny_recipe()
     desc = describe(recipe, sample_scene(recipe, 0, NamingStore()), 0)
@@ -102,7 +103,7 @@ def test_warp_moves_a_point_where_opencv_projects_it():
 # -- real renders ----------------------------------------------------------------------------
 @pytest.fixture(scope="module", params=[OPENCV, FISHEYE], ids=["opencv", "fisheye"])
 def distorted(request, tmp_path_factory):
-    from generator.pipeline import run
+    from generator.run.pipeline import run
 
     recipe = tiny_recipe(samples=1, views_per_scene=1, camera={"distortion": request.param, "focal_mm": [24, 24]},
                          outputs=["transparent", "mask_obj", "mask_tr", "depth", "normal"])

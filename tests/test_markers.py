@@ -7,11 +7,13 @@ import numpy as np
 import pytest
 
 from conftest import decode, tiny_recipe
-from generator import dataset, lens, markers
-from generator.dataset import NamingStore
+from generator.dataset import store as dataset
+from generator.scene import lens
+from generator.scene import markers
+from generator.dataset.store import NamingStore
 from generator.recipe import Markers, RecipeError
-from generator.sampling import describe, sample_scene
-from generator.scene import Distortion
+from generator.scene.sampling import describe, sample_scene
+from generator.scene.description import Distortion
 
 PLATE = {"enabled": True, "dictionary": "DICT_4X4_50", "rows": 4, "cols": 4, "size_m": 0.05,
          "spacing_m": 0.012, "margin_m": 0.012, "pixels_per_bit": 10}
@@ -65,7 +67,7 @@ def test_objects_stand_on_the_plate_and_defaults_are_unchanged():
 
 
 def _render(tmp_path_factory, name, **camera):
-    from generator.pipeline import run
+    from generator.run.pipeline import run
 
     recipe = tiny_recipe(
         samples=2, views_per_scene=2, markers=PLATE,

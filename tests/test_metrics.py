@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from generator import metrics as M
-from generator import sensor_depth as sd
+from generator.report import metrics as M
+from generator.labels import sensor_depth as sd
 
 
 def test_hand_computed_values():

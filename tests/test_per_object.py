@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from conftest import decode, tiny_recipe
-from generator import compose, dataset
+from generator.labels import per_object as compose
+from generator.dataset import store as dataset
 
 
 def test_compose_pure():
@@ -22,7 +23,7 @@ def test_compose_pure():
 
 @pytest.fixture(scope="module")
 def per_object(tmp_path_factory):
-    from generator.pipeline import run
+    from generator.run.pipeline import run
 
     recipe = tiny_recipe(samples=2, views_per_scene=2,
                          outputs=["transparent", "mask_obj", "mask_tr", "depth", "per_object"])
@@ -65,7 +66,7 @@ def test_composition_equals_the_full_scene(per_object):
 
 
 def test_mask_member_matches_depth(per_object):
-    from generator.exr import read_exr_bytes
+    from generator.codecs import read_exr_bytes
 
     _, raw = per_object
     for r in raw:

@@ -9,11 +9,14 @@ import numpy as np
 import pytest
 import trimesh
 
-from generator import dataset, environments, mitsuba_scene, polarization
-from generator.camera import intrinsics, look_at, opencv_to_mitsuba
-from generator.exr import read_exr_bytes, write_exr
-from generator.meshes import save_ply
-from generator.scene import Camera, EnvironmentMap, Material, RenderParams, SceneDescription, SceneObject
+from generator.dataset import store as dataset
+from generator.scene import environments
+from generator.render.mitsuba import scene_dict as mitsuba_scene
+from generator.labels import polarization
+from generator.scene.camera import intrinsics, look_at, opencv_to_mitsuba
+from generator.codecs import read_exr_bytes, write_exr
+from generator.scene.meshes import save_ply
+from generator.scene.description import Camera, EnvironmentMap, Material, RenderParams, SceneDescription, SceneObject
 
 from conftest import decode, tiny_recipe
 
@@ -111,7 +114,7 @@ mi = pytest.importorskip("mitsuba")
 
 @pytest.fixture(scope="session")
 def polarized(tmp_path_factory):
-    from generator.pipeline import run
+    from generator.run.pipeline import run
 
     recipe = tiny_recipe(
         name="polar", samples=2, views_per_scene=1,
@@ -170,7 +173,7 @@ def test_alignment_with_cycles(polarized):
     """Mitsuba's depth of the same scene matches Cycles': same silhouettes (to 1 px), same depth."""
     import cv2
 
-    from generator.renderers.mitsuba_stokes import MitsubaRenderer
+    from generator.render.mitsuba.stokes import MitsubaRenderer
 
     recipe, root, samples = polarized
     renderer = MitsubaRenderer(root, spp=4)
@@ -232,7 +235,7 @@ def test_add_stokes_to_existing_dataset(rendered, tmp_path):
 def test_fresnel_sphere(tmp_path):
     """Smooth black dielectric sphere under uniform white light: DoLP follows Fresnel at the incidence
     angle of the rendered normal, and AoLP is perpendicular to the projected normal."""
-    from generator.renderers.mitsuba_stokes import MitsubaRenderer
+    from generator.render.mitsuba.stokes import MitsubaRenderer
 
     ior = 1.5
     sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.1)
@@ -283,7 +286,7 @@ def cv2_erode(mask):
 
 
 def test_no_variant_error_names_the_fix(monkeypatch):
-    from generator.renderers import mitsuba_stokes
+    from generator.render import mitsuba_stokes
 
     monkeypatch.setattr(mitsuba_stokes.mi, "variants", lambda: [])
     with pytest.raises(polarization.PolarizationUnavailable, match="libllvm19|pip install mitsuba"):
@@ -295,8 +298,8 @@ def test_environment_pool_has_bpy_hdris():
 
 
 def test_loader_reads_polarization_members(polarized):
-    """generator.data decodes the Mitsuba members of real renders with the documented dtype/shape."""
-    from generator.data import iter_samples
+    """generator.train.loader decodes the Mitsuba members of real renders with the documented dtype/shape."""
+    from generator.train.loader import iter_samples
 
     _, root, raw = polarized
     samples = list(iter_samples(root, modalities=["transparent", "stokes", "polarizers", "dolp", "aolp",

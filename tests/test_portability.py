@@ -12,10 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from generator import dataset, environments, sampling
-from generator.dataset import DatasetStore, NamingStore
-from generator.exr import read_exr_bytes, write_exr
-from generator.scene import EnvironmentMap, SceneDescription
+from generator.dataset import store as dataset
+from generator.scene import environments
+from generator.scene import sampling
+from generator.dataset.store import DatasetStore, NamingStore
+from generator.codecs import read_exr_bytes, write_exr
+from generator.scene.description import EnvironmentMap, SceneDescription
 
 from conftest import tiny_recipe
 
@@ -81,7 +83,7 @@ def test_user_hdri_is_copied_into_the_dataset(tmp_path):  # issue 19 case 18
 
 
 def test_meta_json_names_no_path_of_this_machine(tmp_path):  # issue 19 case 18
-    from generator.pipeline import sample_meta
+    from generator.run.pipeline import sample_meta
 
     requires_studio_lights()
     recipe = tiny_recipe(environment={"blender_weight": 1.0, "folder_weight": 1.0, "procedural_weight": 1.0,
@@ -145,7 +147,7 @@ def test_absolute_studio_light_of_an_older_dataset_maps_to_the_catalog():
 @pytest.fixture(scope="module")
 def moved(tmp_path_factory):
     """A 32x24 dataset lit by a studio light and a user HDRI, moved to another folder, the HDRI folder deleted."""
-    from generator.pipeline import run
+    from generator.run.pipeline import run
 
     requires_studio_lights()
     base = tmp_path_factory.mktemp("portable")
@@ -165,7 +167,7 @@ def moved(tmp_path_factory):
 
 
 def test_moved_dataset_re_renders_its_scenes(moved):  # issue 19 case 18
-    from generator.renderers.cycles import CyclesRenderer
+    from generator.render.cycles.session import CyclesRenderer
 
     samples = list(dataset.read_samples(moved))
     renderer = CyclesRenderer(moved)
@@ -182,7 +184,7 @@ def test_moved_dataset_re_renders_its_scenes(moved):  # issue 19 case 18
 
 def test_moved_dataset_takes_opacify_add(moved, tmp_path, monkeypatch):  # issue 19 case 18
     pytest.importorskip("mitsuba")
-    from generator.augment import add_outputs
+    from generator.run.add import add_outputs
     from generator.cli import main
 
     copy = tmp_path / "copy"

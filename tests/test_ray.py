@@ -9,9 +9,9 @@ import sys
 import numpy as np
 import pytest
 
-from generator import dataset
-from generator.exr import read_exr_bytes
-from generator.pipeline import run
+from generator.dataset import store as dataset
+from generator.codecs import read_exr_bytes
+from generator.run.pipeline import run
 from generator.recipe import recipe_from_dict
 
 RECIPE = {
@@ -27,7 +27,7 @@ VOLATILE_META = ("timings", "versions")
 
 
 def test_import_generator_does_not_import_ray():
-    code = ("import sys, generator, generator.pipeline, generator.dataset, generator.cli; "
+    code = ("import sys, generator, generator.run.pipeline, generator.dataset.store, generator.cli; "
             "assert 'ray' not in sys.modules, 'ray imported'")
     subprocess.run([sys.executable, "-c", code], check=True)
 

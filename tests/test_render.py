@@ -119,8 +119,8 @@ def test_normals_unit_and_match_faces(with_reference):
 
 def test_renderer_reuses_environments_across_scenes(rendered):
     """One long-lived renderer going back to an HDR it used before (a cached image) renders it again."""
-    from generator.renderers.cycles import CyclesRenderer
-    from generator.scene import SceneDescription
+    from generator.render.cycles.session import CyclesRenderer
+    from generator.scene.description import SceneDescription
 
     _, root, samples = rendered
     first, other = (SceneDescription.model_validate(s["meta"]["scene"]) for s in (samples[0], samples[2]))
@@ -142,7 +142,7 @@ def test_intrinsics_match_blender_projection():
     from bpy_extras.object_utils import world_to_camera_view
     from mathutils import Matrix, Vector
 
-    from generator.camera import intrinsics, look_at, project, to_blender_camera
+    from generator.scene.camera import intrinsics, look_at, project, to_blender_camera
 
     scene = bpy.context.scene
     cam = bpy.data.objects.new("k_test", bpy.data.cameras.new("k_test"))

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from generator import dataset
+from generator.dataset import store as dataset
 from generator.cli import main
 
 pytestmark = pytest.mark.render

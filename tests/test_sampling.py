@@ -8,14 +8,15 @@ import cv2
 import numpy as np
 import pytest
 
-from generator import environments, sampling
-from generator.camera import project
-from generator.dataset import DatasetStore, NamingStore
-from generator.meshes import load_ply
+from generator.scene import environments
+from generator.scene import sampling
+from generator.scene.camera import project
+from generator.dataset.store import DatasetStore, NamingStore
+from generator.scene.meshes import load_ply
 from generator.recipe import recipe_from_dict
 from generator.rng import rng_for
-from generator.scene import sample_key
-from generator.vessels import VESSEL_KINDS
+from generator.scene.description import sample_key
+from generator.scene.vessels import VESSEL_KINDS
 
 BUSY = {"transparent": {"count": [3, 6]}, "distractors": {"count": [3, 6]}}
 

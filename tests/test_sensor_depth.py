@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from generator import sensor_depth as sd
-from generator.camera import project
+from generator.labels import sensor_depth as sd
+from generator.scene.camera import project
 from tests.raycast import cast
 
 
@@ -207,7 +207,7 @@ def test_dot_pattern_seeded():
 
 
 def test_right_camera_gives_disparity_f_b_over_z():
-    from generator.camera import look_at
+    from generator.scene.camera import look_at
 
     K = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
     left = look_at((0.3, -0.5, 0.4), (0, 0, 0))

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from generator import dataset
+from generator.dataset import store as dataset
 
 RECIPES = sorted((Path(__file__).parent.parent / "recipes").glob("*.yaml"))
 VIEWS = 50

@@ -1,4 +1,4 @@
-"""Active-stereo IR pair rendered in real Cycles (generator.renderers.stereo_ir), at 96x72."""
+"""Active-stereo IR pair rendered in real Cycles (generator.render.cycles.stereo_ir), at 96x72."""
 
 from __future__ import annotations
 
@@ -30,12 +30,12 @@ def _scene_state(renderer):
 
 @pytest.fixture(scope="module")
 def stereo(tmp_path_factory):
-    from generator import sensor_depth as sd
-    from generator.dataset import DatasetStore
-    from generator.labels import make_labels
-    from generator.renderers.cycles import CyclesRenderer
-    from generator.renderers.stereo_ir import render_ir_pair
-    from generator.sampling import describe, sample_scene
+    from generator.labels import sensor_depth as sd
+    from generator.dataset.store import DatasetStore
+    from generator.labels.masks import make_labels
+    from generator.render.cycles.session import CyclesRenderer
+    from generator.render.cycles.stereo_ir import render_ir_pair
+    from generator.scene.sampling import describe, sample_scene
 
     root = tmp_path_factory.mktemp("stereo")
     recipe = tiny_recipe()
@@ -150,7 +150,7 @@ def test_scene_restored(stereo):
 
 
 def test_scene_restored_on_error(stereo, monkeypatch):
-    from generator.renderers import stereo_ir
+    from generator.render import stereo_ir
 
     renderer = stereo["renderer"]
     state = _scene_state(renderer)
@@ -168,7 +168,7 @@ def test_scene_restored_on_error(stereo, monkeypatch):
 
 
 def test_matched_pattern_size(stereo):
-    from generator.renderers.stereo_ir import matched_pattern_size
+    from generator.render.cycles.stereo_ir import matched_pattern_size
 
     size = matched_pattern_size(stereo["desc"].camera, stereo["settings"])
     assert 96 <= size <= 256 and size % 8 == 0  # ~1 projector pixel per camera pixel at 96x72 (SETTINGS uses 128)

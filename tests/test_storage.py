@@ -1,4 +1,4 @@
-"""fsspec output URLs (generator.storage), worker recycling, and Ctrl-C with a process pool."""
+"""fsspec output URLs (generator.dataset.target), worker recycling, and Ctrl-C with a process pool."""
 
 from __future__ import annotations
 
@@ -20,9 +20,11 @@ import pytest
 import yaml
 from fsspec.implementations.memory import MemoryFileSystem
 
-from generator import dataset, pipeline, storage
+from generator.dataset import store as dataset
+from generator.run import pipeline
+from generator.dataset import target as storage
 from generator.cli import main
-from generator.pipeline import run
+from generator.run.pipeline import run
 
 from conftest import tiny_recipe
 
@@ -300,7 +302,7 @@ def test_recycle_after_keeps_outputs(rendered, tmp_path, monkeypatch):
     for sa, sb in zip(a, b):
         assert comparable(sa) == comparable(sb), sa["__key__"]  # bit-identical pixels, same scenes
 
-    from generator.backends import ShardActor  # a Ray actor's Worker gets the same setting (Ray not needed)
+    from generator.run.ray_backend import ShardActor  # a Ray actor's Worker gets the same setting (Ray not needed)
 
     actor = ShardActor(recipe.model_dump_json(), str(tmp_path / "actor"), "cycles", 1, None, None, 5)
     assert (actor.worker.recycle_after, actor.worker.target) == (5, None)

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from generator import maskaug, triplets
-from generator.maskaug import MaskAugmentation, augment_mask
+from generator.train import mask_noise as maskaug
+from generator.train import triplets
+from generator.train.mask_noise import MaskAugmentation, augment_mask
 
 
 def _box_mask(h, w, x0, y0, x1, y1):

@@ -7,11 +7,14 @@ import numpy as np
 import pytest
 
 from conftest import decode, tiny_recipe
-from generator import compose, dataset, lens, markers
-from generator.dataset import NamingStore
+from generator.labels import per_object as compose
+from generator.dataset import store as dataset
+from generator.scene import lens
+from generator.scene import markers
+from generator.dataset.store import NamingStore
 from generator.recipe import RecipeError
-from generator.sampling import describe, sample_scene
-from generator.scene import Camera, Distortion, Housing
+from generator.scene.sampling import describe, sample_scene
+from generator.scene.description import Camera, Distortion, Housing
 from test_lens import _cast_rays
 
 N_WATER = 1.333
@@ -22,7 +25,7 @@ CLEAR = {"pool": {"absorption": [0.35, 0.06, 0.03], "scattering": [0.02, 0.02, 0
 
 def snell_rays(air_xy: np.ndarray, n: float) -> np.ndarray:
     """Normalized air-side ray coordinates -> water side, by the vector form of Snell's law at a
-    plane with normal -z facing the incoming ray (independent of generator.lens)."""
+    plane with normal -z facing the incoming ray (independent of generator.scene.lens)."""
     i = np.column_stack([air_xy, np.ones(len(air_xy))])
     i /= np.linalg.norm(i, axis=1, keepdims=True)
     eta, cos_i = 1.0 / n, i[:, 2]
@@ -111,9 +114,9 @@ def test_water_volume_absorbs_each_channel():
     exp(-sigma_a * L) of each channel (Beer-Lambert, computed here)."""
     import bpy
 
-    from generator.renderers import blender_compat as compat
-    from generator.renderers.cycles import _water_volume
-    from generator.scene import Water
+    from generator.render import blender_compat as compat
+    from generator.render.cycles.session import _water_volume
+    from generator.scene.description import Water
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
     s = bpy.context.scene
@@ -169,7 +172,7 @@ def _recipe(**over):
 @pytest.fixture(scope="module")
 def underwater(tmp_path_factory):
     """The same scene in air, under water with caustics, and under water without them."""
-    from generator.pipeline import run
+    from generator.run.pipeline import run
 
     variants = {
         "air": _recipe(),
@@ -298,7 +301,7 @@ def pnp_recipe(turbidity: float = 1.0, samples: int = 2, spp: int = 8):
 def test_pnp_recovers_the_camera_pose_under_clear_water(tmp_path):
     """Seed 004's marker tracking on a 640x480 render under clear water, through the flat port and
     a distorting lens: rotation error < 0.5 deg, translation error < 0.5 % of the camera distance."""
-    from generator.pipeline import run
+    from generator.run.pipeline import run
 
     summary = run(pnp_recipe(), tmp_path)
     assert summary.failed == 0, summary.failures

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from generator import environments
-from generator.dataset import DatasetStore
-from generator.exr import write_exr
-from generator.meshes import load_ply
+from generator.scene import environments
+from generator.dataset.store import DatasetStore
+from generator.codecs import write_exr
+from generator.scene.meshes import load_ply
 from generator.recipe import recipe_from_dict
-from generator.sampling import describe, sample_scene
+from generator.scene.sampling import describe, sample_scene
 
 
 def user_recipe(tmp_path, extra=None):
@@ -86,7 +86,7 @@ def test_bpy_loads_after_user_mesh_cleaning(tmp_path):
     import sys
 
     trimesh.creation.box().export(tmp_path / "box.stl")
-    code = ("from pathlib import Path; from generator.meshes import load_user_mesh; "
+    code = ("from pathlib import Path; from generator.scene.meshes import load_user_mesh; "
             f"load_user_mesh(Path({str(tmp_path / 'box.stl')!r}), 0.1); import bpy; print(bpy.app.version_string)")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr

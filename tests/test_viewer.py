@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from generator import report, viewer
-from generator.dataset import decode_png
+from generator.report import html as report
+from generator.report import viewer
+from generator.dataset.store import decode_png
 
 
 def test_view_cli_writes_sheet(rendered, tmp_path):

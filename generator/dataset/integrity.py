@@ -1,0 +1,105 @@
+"""Checks that keep damaged or hostile data out of a dataset (issue 19): sample keys, member
+decoding and output paths named by data (dataset.asset_path guards the paths meta.json names).
+
+A dataset may come from anywhere (a download, a shared drive): nothing read from it may name a
+file outside its folder, or outside an export's folder, and bytes that do not decode must never
+be blessed with a fresh checksum. Pure: no bpy, no dataset state.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+
+KEY_PATTERN = re.compile(r"s[0-9]{7,}_v[0-9]{3,}")  # scene.sample_key: s{scene:07d}_v{view:03d}
+KEY_RULE = "s<scene:07d>_v<view:03d>, e.g. s0000012_v003"
+
+
+class DatasetError(ValueError):
+    """A dataset's own files are malformed or hostile (bad JSON, unsafe key or path, recipe mismatch)."""
+
+
+def is_key(key) -> bool:
+    return isinstance(key, str) and KEY_PATTERN.fullmatch(key) is not None
+
+
+def check_key(key, where: str) -> str:
+    """`key` if it is a sample key (a safe file name), else DatasetError naming `where`."""
+    if not is_key(key):
+        raise DatasetError(f"{where}: sample key {str(key)[:120]!r} is not a dataset key (allowed: {KEY_RULE})")
+    return key
+
+
+def strict_json(data: bytes):
+    """Parse UTF-8 JSON, refusing NaN / Infinity (meta.json is strict JSON)."""
+    def reject(constant):
+        raise ValueError(f"non-standard JSON constant {constant}")
+
+    return json.loads(data.decode("utf-8"), parse_constant=reject)
+
+
+def member_problem(name: str, data: bytes, size: tuple[int, int] | None = None) -> str | None:
+    """Why one member's bytes do not decode (None: they do). `size` = (width, height) of the
+    sample: its images must have it. PNG via OpenCV, EXR via generator.codecs, JSON strictly."""
+    ext = name.rsplit(".", 1)[-1].lower()
+    try:
+        if ext == "png":
+            import cv2
+
+            array = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+            if array is None:
+                return f"{name} does not decode as PNG ({len(data)} bytes)"
+        elif ext == "exr":
+            from generator.codecs import read_exr_bytes
+
+            channels = read_exr_bytes(data)
+            if not channels:  # OpenEXR warns and returns no channel when pixel data is corrupt
+                return f"{name} does not decode as EXR (no readable channel, {len(data)} bytes)"
+            array = next(iter(channels.values()))
+        elif ext == "json":
+            strict_json(data)
+            return None
+        else:
+            return None
+    except Exception as err:  # noqa: BLE001 - any decoder error means the member is damaged
+        return f"{name} does not decode as {ext.upper()} ({type(err).__name__}: {str(err)[:160]})"
+    if size is not None and tuple(array.shape[:2]) != (size[1], size[0]):
+        return f"{name} is {array.shape[1]}x{array.shape[0]}, meta.json says {size[0]}x{size[1]}"
+    return None
+
+
+def sample_problems(members: dict[str, bytes], expected: set[str] | None = None) -> list[str]:
+    """Why one sample (member name -> bytes) is damaged: missing members, members that do not
+    decode, images of another size than meta.json's. Empty list: whole."""
+    problems = []
+    if expected is not None and not expected <= set(members):
+        problems.append(f"missing members {sorted(expected - set(members))}")
+    size = None
+    if "meta.json" in members:
+        try:
+            meta = strict_json(members["meta.json"])
+        except ValueError as err:
+            return [*problems, f"meta.json does not decode as strict JSON ({type(err).__name__}: {str(err)[:160]})"]
+        if not isinstance(meta, dict):
+            return [*problems, "meta.json is not a JSON object"]
+        w, h = meta.get("width"), meta.get("height")
+        size = (w, h) if isinstance(w, int) and isinstance(h, int) else None
+    for name in sorted(members):
+        if name != "meta.json":
+            problem = member_problem(name, members[name], size)
+            if problem:
+                problems.append(problem)
+    return problems
+
+
+def inside(out, *parts) -> Path:
+    """OUT/parts... for an output file whose name comes from data; DatasetError when it would
+    land outside OUT (an absolute or '..' part, a key like /abs/path/EVIL)."""
+    path = Path(out).joinpath(*map(str, parts))
+    if not path.resolve().is_relative_to(Path(out).resolve()):
+        raise DatasetError(f"refusing to write {path}: it is outside the output folder {out} "
+                           "(a sample key or id in the dataset is not a safe file name)")
+    return path

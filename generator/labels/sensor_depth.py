@@ -1,0 +1,430 @@
+"""Simulated raw RGB-D sensor depth (`depth_raw.png`): pure numpy/OpenCV, no bpy.
+
+Two models (recipe `SensorDepth.model`):
+
+``"rule"`` — fast, rule-based, in the style of ClearGrasp / TransCG: where the first surface is
+transparent (M_tr), an active depth sensor returns either **nothing** (0) or the depth of **what
+lies behind the glass**; the choice is drawn per transparent object and per region of it (random
+Voronoi cells of about ``region_px``² pixels) with recipe-set probabilities. Every returned depth
+then goes through a named **sensor profile**: depth-dependent Gaussian noise σ(z) = a·z² + b,
+disparity quantization (stereo sensors: z -> d = f·B/z rounded to the subpixel step -> f·B/d),
+min/max range, dropout near depth discontinuities, random speckle holes, and 16-bit millimetres.
+Entry point: :func:`simulate_raw_depth`.
+
+``"stereo"`` — physically based active stereo (in the spirit of DREDS): the renderer renders a
+left and a right infrared image of a projected dot pattern (:func:`dot_pattern`, the right camera
+from :func:`right_camera`), and :func:`stereo_depth` runs OpenCV semi-global block matching on the
+pair and converts disparity to depth. :func:`stereo_raw_depth` applies the profile's range and
+millimetre encoding. Entry points: :func:`dot_pattern`, :func:`right_camera`, :func:`stereo_raw_depth`.
+
+Output convention of both: uint16 millimetres, 0 = invalid (no return), like RealSense / Kinect
+depth PNGs. ``depth.exr`` (ground truth) stays the first-surface depth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Iterable, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from generator.rng import rng_for
+
+SENSOR_STREAM = 3  # rng stream id of the sensor model (generator.rng: SCENE 0, VIEW 1, RENDER 2)
+
+# outcome codes of simulate(): what the sensor did at each pixel
+OPAQUE, MISSING, BEHIND, SURFACE = 0, 1, 2, 3
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)  # finite floats, as recipe.Strict
+
+
+class SensorProfile(_Strict):
+    """A depth camera's error model (distances in metres)."""
+
+    name: str = Field(description="profile name")
+    description: str = Field("", description="what the profile imitates")
+    depth_unit_m: float = Field(0.001, gt=0, description="size of one count of the 16-bit output (0.001 = millimetres)")
+    min_depth_m: float = Field(0.28, ge=0, description="nearest returned depth; closer returns 0")
+    max_depth_m: float = Field(10.0, gt=0, description="farthest returned depth; farther returns 0")
+    noise_a: float = Field(0.0, ge=0, description="σ(z) = a·z² + b: quadratic term (1/m), stereo error grows with z²")
+    noise_b: float = Field(0.0, ge=0, description="σ(z) = a·z² + b: constant term (m)")
+    baseline_m: float = Field(0.0, ge=0, description="stereo baseline; 0 = not a stereo sensor (no disparity quantization)")
+    native_width: int = Field(1280, ge=1, description="sensor's native depth width in pixels: the render's focal length is "
+                              "rescaled to it for disparity quantization, f_native = fx · native_width / width")
+    subpixel: float = Field(0.0, ge=0, description="disparity quantization step in native pixels (0 = none)")
+    edge_dropout: float = Field(0.0, ge=0, le=1, description="probability a pixel near a depth discontinuity returns 0")
+    edge_width_px: int = Field(1, ge=0, le=64, description="half-width of the band around discontinuities")
+    edge_threshold: float = Field(0.05, gt=0, description="relative depth jump |Δz|/z between neighbours that is a discontinuity")
+    hole_density: float = Field(0.0, ge=0, le=1, description="per-pixel probability of a speckle-hole seed")
+    hole_radius_px: int = Field(1, ge=0, le=64, description="radius of a speckle hole")
+
+    @model_validator(mode="after")
+    def _range(self):
+        if self.min_depth_m >= self.max_depth_m:
+            raise ValueError("min_depth_m must be < max_depth_m")
+        return self
+
+    def sigma(self, z: np.ndarray) -> np.ndarray:
+        """Std-dev (m) of the depth noise at depth z (m)."""
+        return self.noise_a * np.square(z) + self.noise_b
+
+    def quantization_error(self, z: np.ndarray, fx: float, width: int) -> np.ndarray:
+        """Largest depth change (m) disparity quantization makes at depth z: z²/(f·B) · step/2."""
+        if self.baseline_m <= 0 or self.subpixel <= 0:
+            return np.zeros_like(np.asarray(z, float))
+        f = fx * self.native_width / width
+        return np.square(z) / (f * self.baseline_m) * self.subpixel / 2 * 1.01 + 1e-12
+
+
+PROFILES: dict[str, SensorProfile] = {
+    p.name: p for p in (
+        SensorProfile(
+            name="realsense_d435",
+            description="Intel RealSense D435 active IR stereo at 1280x720 (TransCG camera 1): 50 mm baseline, "
+                        "RMS subpixel ~0.08 px -> σ ≈ 2.5 mm at 1 m, 1/32 px disparity steps, min-Z 0.28 m",
+            min_depth_m=0.28, max_depth_m=10.0, noise_a=0.0025, noise_b=0.0, baseline_m=0.050, native_width=1280,
+            subpixel=1 / 32, edge_dropout=0.5, edge_width_px=1, edge_threshold=0.05,
+            hole_density=0.0008, hole_radius_px=2),
+        SensorProfile(
+            name="realsense_d415",
+            description="Intel RealSense D415 active IR stereo at 1280x720: 55 mm baseline, narrower FOV, min-Z 0.16 m",
+            min_depth_m=0.16, max_depth_m=10.0, noise_a=0.0016, noise_b=0.0, baseline_m=0.055, native_width=1280,
+            subpixel=1 / 32, edge_dropout=0.4, edge_width_px=1, edge_threshold=0.05,
+            hole_density=0.0005, hole_radius_px=2),
+        SensorProfile(
+            name="realsense_l515",
+            description="Intel RealSense L515 LiDAR (TransCG camera 2): ToF-like, σ ≈ 2-3 mm nearly independent of z, "
+                        "no disparity quantization, flying pixels at edges",
+            min_depth_m=0.25, max_depth_m=9.0, noise_a=0.0005, noise_b=0.0015, baseline_m=0.0, native_width=1024,
+            subpixel=0.0, edge_dropout=0.7, edge_width_px=1, edge_threshold=0.05,
+            hole_density=0.0003, hole_radius_px=1),
+        SensorProfile(
+            name="ideal",
+            description="no noise, no dropout: only the transparent-surface rule, the range and millimetre rounding",
+            min_depth_m=0.0, max_depth_m=65.0),
+    )
+}
+
+
+class TransparentResponse(_Strict):
+    """What the sensor returns on transparent surfaces (rule model); probabilities sum to 1."""
+
+    missing: float = Field(0.6, ge=0, le=1, description="probability a region returns nothing (0)")
+    behind: float = Field(0.4, ge=0, le=1, description="probability a region returns the depth of what lies behind the glass")
+    surface: float = Field(0.0, ge=0, le=1, description="probability a region returns the glass surface itself (frosted / dirty glass)")
+    region_px: int = Field(24, ge=1, le=4096, description="typical side (px) of a region: an object's transparent pixels are "
+                           "split into random Voronoi cells of about region_px² pixels")
+    object_uniform: float = Field(0.3, ge=0, le=1, description="probability that all regions of an object share one outcome")
+
+    @model_validator(mode="after")
+    def _sum(self):
+        if abs(self.missing + self.behind + self.surface - 1.0) > 1e-6:
+            raise ValueError("missing + behind + surface must sum to 1")
+        return self
+
+
+class StereoSettings(_Strict):
+    """Active-stereo model: IR pair rendered with a projected dot pattern, then OpenCV SGBM."""
+
+    baseline_m: float | None = Field(None, gt=0, le=1, description="left-right IR baseline; default: the profile's (D435 50 mm)")
+    pattern_density: float = Field(0.12, gt=0, le=1, description="fraction of projector pixels that are dots")
+    pattern_dot_px: float = Field(1.0, gt=0, le=16, description="dot radius in projector pixels")
+    pattern_size: int | None = Field(None, ge=64, le=8192, description="projector pattern texture side in pixels "
+                                     "(default: about one projector pixel per camera pixel)")
+    ambient: float = Field(0.05, ge=0, le=1, description="environment / other lights' strength during IR renders")
+    projector_strength: float = Field(20.0, gt=0, le=1e6, description="projector spot-light power in W (the dot pattern needs contrast)")
+    samples: int = Field(16, ge=1, le=4096, description="Cycles samples of each IR render (no denoising)")
+    block_size: int = Field(5, ge=1, le=31, description="SGBM matching block size (odd)")
+    uniqueness: int = Field(10, ge=0, le=100, description="SGBM uniqueness ratio (%)")
+    speckle_window: int = Field(100, ge=0, le=10000, description="SGBM speckle filter window (0 = off)")
+    speckle_range: int = Field(2, ge=0, le=1000, description="SGBM speckle filter max disparity variation")
+
+    @field_validator("block_size")
+    @classmethod
+    def _odd(cls, v):
+        if v % 2 == 0:
+            raise ValueError("block_size must be odd")
+        return v
+
+
+class SensorDepth(_Strict):
+    """Simulated raw sensor depth (`depth_raw.png`, uint16 mm, 0 = invalid)."""
+
+    model: Literal["rule", "stereo"] = Field("rule", description="rule = fast rule-based (ClearGrasp/TransCG style); "
+                                             "stereo = rendered IR pair + OpenCV semi-global matching")
+    profile: str = Field("realsense_d435", description=f"sensor profile, from {sorted(PROFILES)}")
+    transparent: TransparentResponse = TransparentResponse()
+    stereo: StereoSettings = StereoSettings()
+
+    @field_validator("profile")
+    @classmethod
+    def _profile(cls, v):
+        if v not in PROFILES:
+            raise ValueError(f"unknown sensor profile; allowed: {sorted(PROFILES)}")
+        return v
+
+    @property
+    def sensor(self) -> SensorProfile:
+        return PROFILES[self.profile]
+
+
+def sensor_rng(seed: int, index: int) -> np.random.Generator:
+    """The sensor model's random stream of sample `index` (independent of scene/view/render streams)."""
+    return rng_for(seed, index, SENSOR_STREAM)
+
+
+# -- rule model ----------------------------------------------------------------------------------
+@dataclass
+class SensorResult:
+    raw_mm: np.ndarray  # uint16 HxW, millimetres (profile depth_unit_m), 0 = invalid
+    outcome: np.ndarray  # uint8 HxW: OPAQUE / MISSING / BEHIND / SURFACE (before noise and dropout)
+    composite_m: np.ndarray  # float32 HxW: what the sensor aimed at, before noise (0 = nothing)
+
+    def stats(self, mask_tr: np.ndarray) -> dict:
+        tr = np.asarray(mask_tr) > 0
+        n = max(int(tr.sum()), 1)
+        return {"transparent_px": int(tr.sum()),
+                "transparent_missing": float((self.outcome[tr] == MISSING).sum() / n),
+                "transparent_behind": float((self.outcome[tr] == BEHIND).sum() / n),
+                "transparent_surface": float((self.outcome[tr] == SURFACE).sum() / n),
+                "valid_fraction": float((self.raw_mm > 0).mean())}
+
+
+def _obj_fields(o: Any) -> tuple[int, bool]:
+    if isinstance(o, dict):
+        return int(o["id"]), bool(o["transparent"])
+    return int(o.id), bool(o.transparent)
+
+
+def _regions(pixels: np.ndarray, region_px: int, rng: np.random.Generator) -> np.ndarray:
+    """Label (0..k-1) of each of the (N, 2) pixel coordinates: Voronoi cells of random seeds."""
+    n = len(pixels)
+    k = max(1, int(round(n / float(region_px) ** 2)))
+    if k == 1:
+        return np.zeros(n, int)
+    from scipy.spatial import cKDTree
+
+    seeds = pixels[rng.choice(n, size=k, replace=False)]
+    return cKDTree(seeds).query(pixels)[1]
+
+
+def transparent_outcomes(mask_obj: np.ndarray, mask_tr: np.ndarray, objects: Iterable, rule: TransparentResponse,
+                         rng: np.random.Generator) -> np.ndarray:
+    """uint8 outcome per pixel: MISSING / BEHIND / SURFACE on M_tr, OPAQUE elsewhere.
+
+    Drawn per transparent object (sorted by id; M_tr pixels of other ids form one extra group) and
+    per Voronoi region of it, with probabilities ``rule.missing / behind / surface``.
+    """
+    mask_obj, tr = np.asarray(mask_obj), np.asarray(mask_tr) > 0
+    out = np.zeros(mask_obj.shape, np.uint8)
+    p = np.array([rule.missing, rule.behind, rule.surface], float)
+    p = p / p.sum()
+    codes = np.array([MISSING, BEHIND, SURFACE], np.uint8)
+    ids = sorted(i for i, transparent in map(_obj_fields, objects) if transparent)
+    groups = [tr & (mask_obj == i) for i in ids] + [tr & ~np.isin(mask_obj, ids)]
+    for group in groups:
+        v, u = np.nonzero(group)
+        uniform = rng.random() < rule.object_uniform  # drawn for every group: the stream does not depend on areas
+        first = rng.choice(3, p=p)
+        if not len(v):
+            continue
+        if uniform:
+            out[v, u] = codes[first]
+            continue
+        labels = _regions(np.stack([u, v], 1).astype(float), rule.region_px, rng)
+        draws = rng.choice(3, size=labels.max() + 1, p=p)
+        out[v, u] = codes[draws[labels]]
+    return out
+
+
+def discontinuities(depth: np.ndarray, threshold: float) -> np.ndarray:
+    """Pixels whose 4-neighbour has a relative depth jump > threshold (both depths > 0)."""
+    z = np.asarray(depth, float)
+    edge = np.zeros(z.shape, bool)
+    for a, b in (((slice(None), slice(1, None)), (slice(None), slice(None, -1))),
+                 ((slice(1, None), slice(None)), (slice(None, -1), slice(None)))):
+        za, zb = z[a], z[b]
+        jump = (za > 0) & (zb > 0) & (np.abs(za - zb) > threshold * np.minimum(za, zb))
+        edge[a] |= jump
+        edge[b] |= jump
+    return edge
+
+
+def _dilate(mask: np.ndarray, radius: int) -> np.ndarray:
+    if radius <= 0 or not mask.any():
+        return mask
+    import cv2
+
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    return cv2.dilate(mask.astype(np.uint8), kernel) > 0
+
+
+def apply_profile(depth_m: np.ndarray, profile: SensorProfile, fx: float, rng: np.random.Generator) -> np.ndarray:
+    """Noise, disparity quantization, range, edge dropout and speckle holes -> uint16 counts.
+
+    ``depth_m``: float HxW metres of what the sensor aims at, 0 = no return. Random draws are
+    always made for the full image, so the stream does not depend on the content.
+    """
+    z = np.asarray(depth_m, np.float64)
+    valid = np.isfinite(z) & (z > 0)
+    z = np.where(valid, z, 0.0)
+    h, w = z.shape
+    gauss = rng.standard_normal(z.shape)
+    drop_u = rng.random(z.shape)
+    hole_u = rng.random(z.shape)
+    noisy = z + gauss * profile.sigma(z)
+    if profile.baseline_m > 0 and profile.subpixel > 0:
+        fb = fx * profile.native_width / w * profile.baseline_m
+        with np.errstate(divide="ignore"):
+            d = np.where(noisy > 0, fb / np.where(noisy > 0, noisy, 1.0), 0.0)
+        dq = np.round(d / profile.subpixel) * profile.subpixel
+        noisy = np.where(dq > 0, fb / np.where(dq > 0, dq, 1.0), 0.0)
+    ok = valid & (noisy >= profile.min_depth_m) & (noisy <= profile.max_depth_m)
+    if profile.edge_dropout > 0:
+        band = _dilate(discontinuities(z, profile.edge_threshold), profile.edge_width_px)
+        ok &= ~(band & (drop_u < profile.edge_dropout))
+    if profile.hole_density > 0:
+        ok &= ~_dilate(hole_u < profile.hole_density, profile.hole_radius_px)
+    counts = np.rint(np.where(ok, noisy, 0.0) / profile.depth_unit_m)
+    return np.clip(counts, 0, 65535).astype(np.uint16)
+
+
+def simulate(depth: np.ndarray, depth_behind: np.ndarray | None, mask_obj: np.ndarray, mask_tr: np.ndarray,
+             objects: Iterable, K: np.ndarray, rng: np.random.Generator,
+             settings: SensorDepth | None = None) -> SensorResult:
+    """Rule-model raw depth of one sample, with the per-pixel outcome (see :func:`simulate_raw_depth`)."""
+    settings = settings or SensorDepth()
+    depth = np.asarray(depth, np.float64)
+    if depth_behind is not None and np.shape(depth_behind) != depth.shape:
+        raise ValueError(f"depth_behind {np.shape(depth_behind)} and depth {depth.shape} differ in shape")
+    outcome = transparent_outcomes(mask_obj, mask_tr, objects, settings.transparent, rng)
+    behind = np.zeros_like(depth) if depth_behind is None else np.nan_to_num(np.asarray(depth_behind, np.float64))
+    composite = np.where(outcome == MISSING, 0.0, np.where(outcome == BEHIND, behind, depth))
+    composite = np.where(np.isfinite(composite) & (composite > 0), composite, 0.0)
+    raw = apply_profile(composite, settings.sensor, float(np.asarray(K)[0][0]), rng)
+    return SensorResult(raw_mm=raw, outcome=outcome, composite_m=composite.astype(np.float32))
+
+
+def simulate_raw_depth(depth: np.ndarray, depth_behind: np.ndarray | None, mask_obj: np.ndarray,
+                       mask_tr: np.ndarray, objects: Iterable, K: np.ndarray, rng: np.random.Generator,
+                       settings: SensorDepth | None = None) -> np.ndarray:
+    """Raw sensor depth, uint16 (profile units, millimetres for every shipped profile), 0 = invalid.
+
+    depth         float32 HxW metres, GT first-surface z-depth (``labels.clean_depth``), 0 = no surface
+    depth_behind  float32 HxW metres, z-depth of the first *non-transparent* surface (the scene
+                  rendered with transparent materials/objects hidden), 0 = nothing; None = unknown:
+                  every transparent region then returns 0 (its BEHIND outcome has nothing to return)
+    mask_obj      uint16 HxW instance ids; mask_tr uint8 HxW 0/1 transparent first surface
+    objects       meta.json ``objects`` (dicts) or SceneObjects: ``id`` and ``transparent``
+    K             3x3 intrinsics of the render (fx rescales disparity quantization)
+    rng           a seeded numpy Generator, e.g. ``sensor_rng(recipe.seed, sample_index)``
+    """
+    return simulate(depth, depth_behind, mask_obj, mask_tr, objects, K, rng, settings).raw_mm
+
+
+def raw_to_metres(raw: np.ndarray, profile: SensorProfile | str = "realsense_d435") -> np.ndarray:
+    """uint16 counts -> float32 metres (0 stays 0)."""
+    profile = PROFILES[profile] if isinstance(profile, str) else profile
+    return (np.asarray(raw, np.float64) * profile.depth_unit_m).astype(np.float32)
+
+
+def sensor_meta(settings: SensorDepth, result: SensorResult | None = None, mask_tr=None) -> dict:
+    """The meta.json entry ``depth_raw`` for a sample."""
+    entry = {"model": settings.model, "profile": settings.profile, "unit_m": settings.sensor.depth_unit_m,
+             "invalid": 0, "settings": settings.model_dump(mode="json"),
+             "profile_params": settings.sensor.model_dump(mode="json")}
+    if result is not None and mask_tr is not None:
+        entry["stats"] = result.stats(mask_tr)
+    return entry
+
+
+# -- active stereo helpers -------------------------------------------------------------------------
+def dot_pattern(width: int, height: int, rng: np.random.Generator, density: float = 0.12,
+                dot_px: float = 1.0) -> np.ndarray:
+    """float32 HxW in [0, 1]: a pseudo-random dot pattern for the IR projector's texture.
+
+    Dots sit on a jittered random set of pixel centres (``density`` of the pixels), drawn as
+    Gaussian spots of radius ``dot_px``; same rng state -> same pattern.
+    """
+    n = int(round(density * width * height))
+    xs = rng.uniform(0, width, n)
+    ys = rng.uniform(0, height, n)
+    amp = rng.uniform(0.6, 1.0, n)
+    img = np.zeros((height, width), np.float64)
+    np.add.at(img, (np.clip(ys.astype(int), 0, height - 1), np.clip(xs.astype(int), 0, width - 1)), amp)
+    import cv2
+
+    sigma = max(dot_px / 2.0, 0.3)
+    img = cv2.GaussianBlur(img, (0, 0), sigmaX=sigma, sigmaY=sigma)
+    peak = img.max()
+    return (img / peak if peak > 0 else img).astype(np.float32)
+
+
+def right_camera(cam_to_world: np.ndarray, baseline_m: float) -> np.ndarray:
+    """OpenCV camera-to-world of the right IR camera: the left one moved +baseline along its x axis.
+
+    The left IR camera is the RGB camera itself (so raw depth is pixel-aligned with the RGB image),
+    both share K and orientation (a rectified pair), disparity = x_left - x_right = fx·B/z.
+    """
+    T = np.eye(4)
+    T[0, 3] = baseline_m
+    return np.asarray(cam_to_world, float) @ T
+
+
+def ir_to_uint8(ir: np.ndarray, percentile: float = 99.5) -> np.ndarray:
+    """Linear IR radiance (HxW or HxWx3) -> uint8 for block matching (scaled to its percentile)."""
+    x = np.asarray(ir, np.float64)
+    if x.ndim == 3:
+        x = x[..., :3].mean(axis=-1)
+    x = np.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0)
+    if x.dtype == np.uint8:
+        return x
+    top = np.percentile(x, percentile) if x.size else 1.0
+    return np.clip(x / (top if top > 0 else 1.0) * 255.0, 0, 255).astype(np.uint8)
+
+
+def stereo_depth(left_ir: np.ndarray, right_ir: np.ndarray, fx: float, baseline_m: float, *,
+                 min_depth_m: float = 0.2, max_depth_m: float = 10.0, block_size: int = 5,
+                 uniqueness: int = 10, speckle_window: int = 100, speckle_range: int = 2) -> np.ndarray:
+    """Depth (float32 metres, 0 = invalid) of the left view of a rectified IR pair via StereoSGBM.
+
+    left_ir / right_ir: HxW (or HxWx3) images, uint8 or linear float (scaled with ``ir_to_uint8``).
+    fx: focal length in pixels of the pair; baseline_m: right camera at +baseline along x.
+    The disparity search covers [fx·B/max_depth, fx·B/min_depth]; z = fx·B/d.
+    """
+    import cv2
+
+    left = left_ir if np.asarray(left_ir).dtype == np.uint8 and np.ndim(left_ir) == 2 else ir_to_uint8(left_ir)
+    right = right_ir if np.asarray(right_ir).dtype == np.uint8 and np.ndim(right_ir) == 2 else ir_to_uint8(right_ir)
+    fb = fx * baseline_m
+    d_min = int(np.floor(fb / max_depth_m))
+    d_max = int(np.ceil(fb / max(min_depth_m, 1e-6)))
+    num = max(16, int(np.ceil((d_max - d_min + 1) / 16.0)) * 16)
+    num = min(num, max(16, (left.shape[1] // 16) * 16))
+    channels = 1
+    sgbm = cv2.StereoSGBM_create(minDisparity=d_min, numDisparities=num, blockSize=block_size,
+                                 P1=8 * channels * block_size ** 2, P2=32 * channels * block_size ** 2,
+                                 disp12MaxDiff=1, uniquenessRatio=uniqueness, speckleWindowSize=speckle_window,
+                                 speckleRange=speckle_range, mode=cv2.STEREO_SGBM_MODE_SGBM)
+    disp = sgbm.compute(np.ascontiguousarray(left), np.ascontiguousarray(right)).astype(np.float32) / 16.0
+    ok = disp > max(d_min, 0) - 1e-6
+    ok &= disp > 0
+    with np.errstate(divide="ignore"):
+        depth = np.where(ok, fb / np.where(ok, disp, 1.0), 0.0)
+    depth = np.where((depth >= min_depth_m) & (depth <= max_depth_m), depth, 0.0)
+    return depth.astype(np.float32)
+
+
+def stereo_raw_depth(left_ir: np.ndarray, right_ir: np.ndarray, K: np.ndarray,
+                     settings: SensorDepth | None = None) -> np.ndarray:
+    """Stereo-model raw depth: SGBM on the rendered IR pair -> uint16 profile units (mm), 0 = invalid."""
+    settings = settings or SensorDepth(model="stereo")
+    p, s = settings.sensor, settings.stereo
+    baseline = s.baseline_m or p.baseline_m or 0.050
+    z = stereo_depth(left_ir, right_ir, float(np.asarray(K)[0][0]), baseline, min_depth_m=max(p.min_depth_m, 1e-3),
+                     max_depth_m=p.max_depth_m, block_size=s.block_size, uniqueness=s.uniqueness,
+                     speckle_window=s.speckle_window, speckle_range=s.speckle_range)
+    return np.clip(np.rint(z / p.depth_unit_m), 0, 65535).astype(np.uint16)

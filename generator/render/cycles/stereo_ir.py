@@ -1,0 +1,254 @@
+"""Active-stereo IR pair in Cycles (physically based raw depth, in the spirit of DREDS).
+
+:func:`render_ir_pair` renders, inside an already built :class:`CyclesRenderer` scene, the left and
+the right infrared image of a rectified stereo pair lit by a dot-pattern projector. The images go
+through the same transparent and specular materials as the RGB pair, so on glass the pattern is
+refracted, reflected or missing and semi-global matching (:func:`generator.labels.sensor_depth.stereo_raw_depth`)
+fails there the way real active-stereo sensors fail.
+
+Design
+------
+* **Cameras.** Left IR camera = the RGB camera (raw depth is pixel-aligned with the RGB image);
+  right IR camera = :func:`sensor_depth.right_camera` (``+baseline`` along the camera x axis, same
+  orientation and K: a rectified pair, disparity ``fx·B/z``). The right camera is a temporary
+  object sharing the RGB camera's data block, so its K is identical by construction.
+* **Projector.** A Cycles spot light (point source: radius 0, no blend) placed like on a RealSense
+  D4xx: on the baseline, between the two IR cameras (``projector_offset`` = 0.5 of the baseline
+  from the left camera by default), looking along the optical axis. Its emission is modulated by
+  :func:`sensor_depth.dot_pattern` through the light's node tree: Texture Coordinate *Normal*
+  (the emission direction in light space, the spot shines along its local -Z) → perspective divide
+  ``(x/-z, y/-z)`` → Mapping (``tan`` of the half cone → ``[0, 1]``) → Image Texture (clip
+  extension, non-colour data) → Emission *Strength*. The cone covers the whole camera frustum
+  seen from the projector (image corners plus the parallax of the projector offset at the
+  profile's minimum depth, plus a margin). The pattern is a fixed property of the simulated device:
+  drawn from ``rng_for(desc.seed, PATTERN_STREAM)`` (the same for every sample of a dataset).
+* **Ambient.** The IR cameras see mostly the projector: the world background (and any other
+  light of the scene) is scaled by ``AMBIENT_FRACTION`` (``StereoSettings`` has no such field;
+  pass ``ambient=`` to override).
+* **Sampling.** ``settings.stereo.samples`` Cycles samples, no denoising, the sample's render seed
+  for both views (their noise is correlated like a real sensor pair's is not — but it is fair to
+  the matcher). Bounces, caustics and materials stay the sample's.
+* **Output.** Grayscale = mean of the linear RGB of the ``Image`` pass, float32 HxW.
+
+Everything added (light, pattern image, right camera) is removed and every changed setting
+restored in a ``finally``, so a normal :meth:`CyclesRenderer.render` afterwards is unaffected.
+Blender 4.5 / 5.0 differences: only :func:`_light_node_tree` (light ``use_nodes``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from functools import lru_cache
+
+import bpy
+import numpy as np
+
+from generator.labels import sensor_depth
+from generator.scene.camera import to_blender_camera
+from generator.rng import rng_for
+from generator.render.cycles import compat
+from generator.render.cycles.session import _matrix, render_passes
+
+AMBIENT_FRACTION = 0.05  # world / other lights relative strength during IR renders
+PATTERN_STREAM = 31  # rng stream of the projector pattern (sensor_depth.SENSOR_STREAM is 3)
+CONE_MARGIN = 1.05  # extra tangent of the projector's half cone beyond the camera frustum
+_PREFIX = "opacify_ir_"
+
+
+def _stereo_settings(settings):
+    """Accept a SensorDepth (with .stereo) or a bare StereoSettings."""
+    return settings.stereo if hasattr(settings, "stereo") else settings
+
+
+def baseline_of(settings) -> float:
+    """The stereo baseline of SensorDepth settings: stereo.baseline_m, else the profile's, else 50 mm."""
+    s = _stereo_settings(settings)
+    profile = getattr(settings, "sensor", None)
+    return float(s.baseline_m or (profile.baseline_m if profile is not None else 0.0) or 0.050)
+
+
+@lru_cache(maxsize=4)
+def _pattern(size: int, density: float, dot_px: float, seed: int) -> np.ndarray:
+    rng = rng_for(seed, PATTERN_STREAM)
+    return sensor_depth.dot_pattern(size, size, rng, density=density, dot_px=dot_px)
+
+
+def projector_pattern(desc, settings) -> np.ndarray:
+    """float32 NxN dot pattern of the projector (fixed per dataset seed); N = pattern_size, or
+    matched to the camera's resolution when that is unset."""
+    s = _stereo_settings(settings)
+    size = s.pattern_size or matched_pattern_size(desc.camera, settings)
+    return _pattern(int(size), float(s.pattern_density), float(s.pattern_dot_px), int(desc.seed))
+
+
+def projector_half_tangent(K, width: int, height: int, offset_m: float, min_depth_m: float) -> float:
+    """tan of the half angle of a cone (apex offset_m along camera x) covering the camera frustum
+    for every depth >= min_depth_m."""
+    K = np.asarray(K, float)
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    tx = max(abs(-0.5 - cx), abs(width - 0.5 - cx)) / fx + abs(offset_m) / max(min_depth_m, 1e-3)
+    ty = max(abs(-0.5 - cy), abs(height - 0.5 - cy)) / fy
+    return float(math.hypot(tx, ty) * CONE_MARGIN)
+
+
+def matched_pattern_size(camera, settings=None, projector_offset: float = 0.5) -> int:
+    """Pattern side giving about one projector pixel per camera pixel for `camera` (a scene Camera).
+
+    The default ``pattern_size`` (1024) suits ~640x480; at tiny test sizes the dots of a 1024 pattern
+    are ~8x smaller than a pixel and average out (SGBM then finds almost nothing).
+    """
+    baseline = baseline_of(settings) if settings is not None else 0.050
+    profile = getattr(settings, "sensor", None)
+    min_depth = profile.min_depth_m if profile is not None and profile.min_depth_m > 0 else 0.2
+    t = projector_half_tangent(camera.K, camera.width, camera.height, projector_offset * baseline, min_depth)
+    return int(min(max(math.ceil(2 * t * camera.K[0][0] / 8) * 8, 64), 8192))
+
+
+def _light_node_tree(light):
+    """A light's shader node tree (4.5 needs use_nodes; 5.0 deprecates it but still honours it)."""
+    if getattr(light, "node_tree", None) is None or not compat.IS_5:
+        light.use_nodes = True
+    return light.node_tree
+
+
+def _pattern_image(pattern: np.ndarray):
+    n = pattern.shape[0]
+    image = bpy.data.images.new(_PREFIX + "pattern", n, pattern.shape[1], alpha=False, float_buffer=True)
+    image.colorspace_settings.name = "Non-Color"
+    rgba = np.empty(pattern.shape + (4,), np.float32)
+    rgba[..., :3] = pattern[::-1, :, None]  # Blender rows are bottom-up: image row 0 = pattern's last row
+    rgba[..., 3] = 1.0
+    image.pixels.foreach_set(rgba.ravel())
+    image.update()  # a generated image: Cycles reads its pixels from memory, nothing is written to disk
+    return image
+
+
+def _make_projector(scene, image, half_tangent: float, power_w: float):
+    light = bpy.data.lights.new(_PREFIX + "projector", "SPOT")
+    light.energy = power_w
+    light.spot_size = min(2.0 * math.atan(half_tangent), math.radians(179.0))
+    light.spot_blend = 0.0
+    light.shadow_soft_size = 0.0  # a point source: sharp dots and shadows
+    if hasattr(light, "use_soft_falloff"):  # 4.0+: else the spot fades towards grazing angles
+        light.use_soft_falloff = False
+    tree = _light_node_tree(light)
+    nodes, links = tree.nodes, tree.links
+    nodes.clear()
+    coords = nodes.new("ShaderNodeTexCoord")
+    sep = nodes.new("ShaderNodeSeparateXYZ")
+    neg_z = nodes.new("ShaderNodeMath")
+    neg_z.operation = "MULTIPLY"
+    neg_z.inputs[1].default_value = -1.0
+    div_x, div_y = nodes.new("ShaderNodeMath"), nodes.new("ShaderNodeMath")
+    comb = nodes.new("ShaderNodeCombineXYZ")
+    mapping = nodes.new("ShaderNodeMapping")
+    tex = nodes.new("ShaderNodeTexImage")
+    emission = nodes.new("ShaderNodeEmission")
+    out = nodes.new("ShaderNodeOutputLight")
+    links.new(coords.outputs["Normal"], sep.inputs["Vector"])
+    links.new(sep.outputs["Z"], neg_z.inputs[0])
+    for div, axis in ((div_x, "X"), (div_y, "Y")):
+        div.operation = "DIVIDE"
+        links.new(sep.outputs[axis], div.inputs[0])
+        links.new(neg_z.outputs["Value"], div.inputs[1])
+        links.new(div.outputs["Value"], comb.inputs[axis])
+    # (x/-z, y/-z) in [-t, t] -> [0, 1]: v * 1/(2t) + 0.5
+    scale = 1.0 / (2.0 * half_tangent)
+    mapping.inputs["Scale"].default_value = (scale, scale, 1.0)
+    mapping.inputs["Location"].default_value = (0.5, 0.5, 0.0)
+    links.new(comb.outputs["Vector"], mapping.inputs["Vector"])
+    tex.image = image
+    tex.extension = "CLIP"
+    tex.interpolation = "Linear"
+    links.new(mapping.outputs["Vector"], tex.inputs["Vector"])
+    emission.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    links.new(tex.outputs["Color"], emission.inputs["Strength"])
+    links.new(emission.outputs["Emission"], out.inputs["Surface"])
+    obj = bpy.data.objects.new(_PREFIX + "projector", light)
+    scene.collection.objects.link(obj)
+    return obj
+
+
+def _dim_ambient(scene, ambient: float, undo: list) -> None:
+    """Scale the world's Background strengths and every other light, appending undo records."""
+    world = scene.world
+    tree = getattr(world, "node_tree", None) if world is not None else None
+    if tree is not None:
+        for node in tree.nodes:
+            if node.type == "BACKGROUND" and not node.inputs["Strength"].is_linked:
+                socket = node.inputs["Strength"]
+                undo.append((socket, "default_value", socket.default_value))
+                socket.default_value = socket.default_value * ambient
+    elif world is not None:
+        undo.append((world, "color", tuple(world.color)))
+        world.color = tuple(c * ambient for c in world.color)
+    for obj in scene.objects:
+        if obj.type == "LIGHT":
+            undo.append((obj.data, "energy", obj.data.energy))
+            obj.data.energy = obj.data.energy * ambient
+
+
+def render_ir_pair(renderer, desc, settings, *, ambient: float | None = None,
+                   projector_offset: float = 0.5, timings: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Left and right linear IR images (float32 HxW) of `desc`'s active-stereo pair.
+
+    renderer          a CyclesRenderer (``desc`` is built first; the build is cached per scene)
+    desc              the sample's SceneDescription; the left IR camera is ``desc.camera``
+    settings          ``sensor_depth.SensorDepth`` (its ``stereo`` and profile) or a StereoSettings
+    ambient           world / other-light strength factor during the IR renders (default: the
+                      settings' ``stereo.ambient``)
+    projector_offset  projector position on the baseline, as a fraction of it from the left camera
+                      (0 = at the left camera, 0.5 = between the cameras like a RealSense D4xx)
+    timings           optional dict receiving ``ir_left_s`` / ``ir_right_s``
+    """
+    renderer.build(desc)
+    scene, s = renderer.scene, _stereo_settings(settings)
+    ambient = getattr(s, "ambient", AMBIENT_FRACTION) if ambient is None else ambient
+    profile = getattr(settings, "sensor", None)
+    cam = desc.camera
+    c2w = np.asarray(cam.cam_to_world, float)
+    baseline = baseline_of(settings)
+    offset = projector_offset * baseline
+    min_depth = profile.min_depth_m if profile is not None and profile.min_depth_m > 0 else 0.2
+    half_t = projector_half_tangent(cam.K, cam.width, cam.height, offset, min_depth)
+    cy, left_camera = scene.cycles, scene.camera
+    saved = [(cy, name, getattr(cy, name)) for name in ("samples", "seed", "use_denoising")]
+    saved += [(scene, "camera", scene.camera)]
+    added_objects, image, light_data, right = [], None, None, None
+    try:
+        _dim_ambient(scene, ambient, saved)
+        image = _pattern_image(projector_pattern(desc, settings))
+        projector = _make_projector(scene, image, half_t, float(s.projector_strength))
+        light_data = projector.data
+        added_objects.append(projector)
+        projector.matrix_world = _matrix(to_blender_camera(sensor_depth.right_camera(c2w, offset)))
+        right = bpy.data.objects.new(_PREFIX + "right_camera", scene.camera.data)
+        scene.collection.objects.link(right)
+        added_objects.append(right)
+        right.matrix_world = _matrix(to_blender_camera(sensor_depth.right_camera(c2w, baseline)))
+        cy.samples, cy.seed, cy.use_denoising = int(s.samples), int(desc.render.seed), False
+        images = []
+        for name, camera in (("ir_left_s", left_camera), ("ir_right_s", right)):
+            t0 = time.perf_counter()
+            scene.camera = camera
+            images.append(render_passes(scene, renderer._passes_path)["Image"][..., :3].mean(axis=-1))
+            if timings is not None:
+                timings[name] = time.perf_counter() - t0
+        left_ir, right_ir = (np.ascontiguousarray(np.nan_to_num(x), dtype=np.float32) for x in images)
+        return left_ir, right_ir
+    finally:
+        for obj in added_objects:
+            bpy.data.objects.remove(obj, do_unlink=True)
+        if light_data is not None:
+            bpy.data.lights.remove(light_data, do_unlink=True)
+        if image is not None:
+            bpy.data.images.remove(image, do_unlink=True)
+        for target, name, value in reversed(saved):
+            setattr(target, name, value)
+
+
+def render_raw_depth(renderer, desc, settings, timings: dict | None = None) -> np.ndarray:
+    """Stereo-model ``depth_raw`` of `desc`: the IR pair -> SGBM -> uint16 profile units, 0 = invalid."""
+    left, right = render_ir_pair(renderer, desc, settings, timings=timings)
+    return sensor_depth.stereo_raw_depth(left, right, np.asarray(desc.camera.K), settings)

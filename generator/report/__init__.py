@@ -1,0 +1,1 @@
+"""Looking at a finished dataset: depth metrics, `opacify eval`, contact sheets, the HTML report."""

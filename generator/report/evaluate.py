@@ -1,0 +1,61 @@
+"""`opacify eval PRED_DIR DATASET_DIR`: score depth predictions against a dataset's ground truth.
+
+Predictions are one file per sample key in PRED_DIR: `<key>.npy` (float metres), `<key>.exr`
+(channel Z or the first channel, metres) or `<key>.png` (uint16 millimetres, TransCG style).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from generator.dataset import store as dataset
+from generator.report import metrics
+from generator.codecs import read_exr, read_exr_bytes
+
+REGIONS = ("tr", "obj", "all", "non_tr")
+
+
+def load_prediction(pred_dir: Path, key: str) -> np.ndarray | None:
+    for ext in (".npy", ".exr", ".png"):
+        path = Path(pred_dir) / f"{key}{ext}"
+        if not path.exists():
+            continue
+        if ext == ".npy":
+            return np.load(path).astype(np.float32)
+        if ext == ".exr":
+            channels = read_exr(path)
+            return channels.get("Z", next(iter(channels.values()))).astype(np.float32)
+        import cv2
+
+        return cv2.imread(str(path), cv2.IMREAD_UNCHANGED).astype(np.float32) / 1000.0
+    return None
+
+
+def evaluate(pred_dir: Path, root: Path, *, align: str | None = None, aggregate: str = "image",
+             progress=None) -> dict:
+    """Metrics per region over every sample that has a prediction; lists the samples without one."""
+    evaluator = metrics.Evaluator(align_method=align)
+    missing, used = [], 0
+    for sample in dataset.read_samples(root):
+        key = sample["__key__"]
+        pred = load_prediction(pred_dir, key)
+        if pred is None:
+            missing.append(key)
+            continue
+        meta = json.loads(sample["meta.json"])
+        gt = read_exr_bytes(sample["depth.exr"])["Z"]
+        if pred.shape != gt.shape:
+            raise ValueError(f"prediction for {key} has shape {pred.shape}, ground truth {gt.shape}")
+        evaluator.add(pred, gt, mask_tr=dataset.decode_png(sample["mask_tr.png"]),
+                      mask_obj=dataset.decode_png(sample["mask_obj.png"]),
+                      object_ids=metrics.object_ids_without_table(meta))
+        used += 1
+        if progress:
+            progress({"event": "sample", "key": key})
+    if not used:
+        raise FileNotFoundError(f"no predictions for any sample of {root} in {pred_dir}")
+    return {"samples": used, "missing": missing, "align": align, "aggregate": aggregate,
+            "regions": evaluator.result(aggregate)}

@@ -1,0 +1,120 @@
+"""`opacify add DIR --outputs ...`: add modalities to an existing dataset from its stored scenes.
+
+Each sample's meta.json holds its complete scene description, so a new modality is rendered
+without touching the Cycles images. A shard is rewritten under a temporary name and renamed when
+complete, its record and the manifest keep sha256 and members true, and an interrupted `add`
+resumes: shards that already have the new members are skipped.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from generator.dataset import store as dataset
+from generator.scene import environments
+from generator.codecs import read_exr_bytes
+from generator.dataset.integrity import DatasetError, strict_json
+from generator.dataset.lock import DatasetLock
+from generator.recipe import OUTPUTS, Recipe, RecipeError
+from generator.scene.description import SceneDescription
+
+ADDABLE = ("stokes", "plane_distance")
+
+
+def add_outputs(root: Path, outputs: list[str], progress: Callable[[dict], None] | None = None) -> dict:
+    """Render `outputs` for every sample of the dataset at `root`; returns the new manifest."""
+    root = Path(root)
+    bad = [o for o in outputs if o not in ADDABLE]
+    if bad:
+        raise RecipeError("--outputs", [("--outputs", bad, f"modalities that can be added: {list(ADDABLE)}")])
+    dataset.read_manifest(root)  # a dataset at all, before its folder is locked
+    with DatasetLock(root, "opacify add"):  # one writer at a time: not while a run grows it (generator.dataset.lock)
+        return _add_outputs_locked(root, outputs, progress)
+
+
+def _add_outputs_locked(root: Path, outputs: list[str], progress) -> dict:
+    manifest = dataset.read_manifest(root)
+    recipe = Recipe.model_validate(manifest["recipe"])
+    new_outputs = [o for o in OUTPUTS if o in recipe.outputs or o in outputs]
+    recipe = recipe.model_copy(update={"outputs": new_outputs})
+    from generator.run.pipeline import check_polarization, make_polarizer, plane_distance_member, stokes_members
+
+    check_polarization(recipe)
+    polarizer = make_polarizer(recipe, root) if "stokes" in outputs else None
+    if progress:
+        progress({"event": "start", "planned": manifest["samples"], "done": 0})
+    try:
+        for shard in manifest["shards"]:
+            _add_to_shard(root, shard, recipe, outputs, polarizer, stokes_members, plane_distance_member, progress)
+    finally:
+        if polarizer is not None:
+            polarizer.close()
+    plans = dataset.shard_plans(recipe, manifest["planned_samples"])
+    try:
+        dataset.write_recipe_state(root, recipe)  # later `opacify run`s resume with the extended recipe
+        return dataset.write_manifest(root, recipe, plans)
+    except dataset.StorageError:
+        raise
+    except OSError as err:  # disk full / read-only: one line naming the folder, exit 3 (cli)
+        raise dataset.StorageError(root, "could not record the added outputs", err) from err
+
+
+def _add_to_shard(root, shard, recipe, outputs, polarizer, stokes_members, plane_distance_member, progress):
+    path = root / shard["path"]
+    wanted = set(dataset.member_names(recipe, outputs)) - {"meta.json"}
+    samples = dataset.read_tar_samples(path)
+    if all(wanted <= set(s) for s in samples):  # done by an earlier, interrupted `add`
+        for _ in samples:
+            _emit(progress)
+        return
+    for sample in samples:
+        meta, desc = _stored_scene(root, shard, sample)
+        if "stokes" in outputs:
+            _environment_of(root, sample["__key__"], desc)
+            members, meta["polarization"] = stokes_members(recipe, polarizer.render(desc))
+            sample.update(members)
+        if "plane_distance" in outputs:
+            depth = read_exr_bytes(sample["depth.exr"])["Z"]
+            n = read_exr_bytes(sample["normal.exr"])
+            normal = np.stack([n[c] for c in "XYZ"], axis=-1)
+            sample["plane_distance.exr"] = plane_distance_member(desc, depth, normal)
+        sample["meta.json"] = json.dumps(meta, indent=1).encode()
+        _emit(progress)
+    split, number = shard["name"].removesuffix(".tar").rsplit("-", 1)
+    plan = dataset.ShardPlan(split, int(number), (), recipe.views_per_scene)
+    old = json.loads((root / dataset.STATE / "shards" / f"{plan.name}.json").read_text())
+    record = dataset.write_shard(root, plan, samples, old["failures"])
+    assert record["keys"] == shard["keys"]
+
+
+def _stored_scene(root: Path, shard: dict, sample: dict) -> tuple[dict, SceneDescription]:
+    """A sample's meta.json and the scene it describes; damaged meta is a DatasetError naming the sample
+    (before anything of the shard is rewritten)."""
+    from pydantic import ValidationError
+
+    try:
+        meta = strict_json(sample["meta.json"])
+        return meta, SceneDescription.model_validate(meta["scene"])
+    except (KeyError, TypeError, ValueError, ValidationError) as err:  # UnicodeDecodeError, JSONDecodeError
+        reason = " ".join(f"{type(err).__name__}: {err}".split())[:200]
+        raise DatasetError(f"{shard['name']}/{sample['__key__']}: meta.json is damaged ({reason}); "
+                           f"`opacify verify {root} --rebuild-manifest` quarantines it, then `opacify run` "
+                           "renders it again") from None
+
+
+def _environment_of(root: Path, key: str, desc: SceneDescription) -> Path:
+    """The stored scene's HDR on this machine (a bpy studio light or the dataset's own copy); the error
+    names the sample, before anything of its shard is rewritten."""
+    try:
+        return environments.resolve_environment(desc.environment, root)
+    except environments.EnvironmentAssetError as err:
+        raise environments.EnvironmentAssetError(f"sample {key}: {err}") from None
+
+
+def _emit(progress) -> None:
+    if progress:
+        progress({"event": "sample"})

@@ -1,0 +1,249 @@
+"""Lens distortion: render an undistorted pinhole image at a margin, then warp it to the distorted one.
+
+Models and coefficient order are OpenCV's (the meta.json `distortion` entry):
+
+- ``opencv``: k1, k2, p1, p2[, k3[, k4, k5, k6]] as in ``cv2.projectPoints``;
+- ``fisheye``: k1, k2, k3, k4 of OpenCV's equidistant model (``cv2.fisheye.projectPoints``).
+
+K in meta.json stays the pinhole matrix of the model: a camera-frame point X lands on the pixel
+``cv2.projectPoints(X, 0, 0, K, coeffs)`` (or the fisheye variant). The renderer renders with a
+wider pinhole ``K_render`` whose image covers every distorted pixel's ray, and each distorted
+pixel (u, v) reads the render at K_render · undistort(u, v): bilinear for RGB, nearest for ids,
+depth (z-depth is unchanged by the warp: the ray is the same) and normals. Pure numpy + OpenCV.
+
+A flat-port ``housing`` (underwater) adds Snell's law between lens and scene: the lens maps pixels
+to air rays as above, the port bends each into its water ray (``port_to_water``), and the render is
+a pinhole in the water at the same centre of projection. A thin port at the centre of projection
+makes this exact (its glass only shifts rays by a fraction of its thickness, which is neglected).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+MAX_RENDER_SCALE = 2.5  # the undistorted render is at most this many times the image side
+PAD = 2  # render pixels beyond the outermost ray on each side (bilinear needs a neighbour)
+_CRITERIA = None
+
+
+def coeff_counts(model: str) -> tuple[int, ...]:
+    return {"none": (0,), "opencv": (4, 5, 8), "fisheye": (4,)}[model]
+
+
+def is_distorted(distortion) -> bool:
+    """Whether the lens is not an ideal pinhole (a fisheye is not one even with k1..k4 = 0)."""
+    if distortion is None or distortion.model == "none":
+        return False
+    return distortion.model == "fisheye" or any(c != 0 for c in distortion.coeffs)
+
+
+def _criteria():
+    import cv2
+
+    return (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+
+
+def needs_warp(camera) -> bool:
+    """Whether a camera's image differs from its pinhole render (lens distortion or a port)."""
+    return is_distorted(camera.distortion) or getattr(camera, "housing", None) is not None
+
+
+def port_to_water(xy: np.ndarray, ior: float) -> np.ndarray:
+    """Normalized ray coordinates on the air side of a flat port -> in the water (Snell's law at a
+    plane perpendicular to the axis: the ray stays in its plane, sin(theta_w) = sin(theta_a) / n)."""
+    xy = np.asarray(xy, np.float64)
+    r_a = np.hypot(xy[:, 0], xy[:, 1])
+    sin_w = r_a / np.sqrt(1 + r_a * r_a) / ior
+    r_w = sin_w / np.sqrt(1 - sin_w * sin_w)
+    return xy * np.where(r_a > 0, r_w / np.maximum(r_a, 1e-300), 1 / ior)[:, None]
+
+
+def water_to_port(xy: np.ndarray, ior: float) -> np.ndarray:
+    """The inverse of port_to_water; NaN beyond the port's critical angle (no air ray reaches it)."""
+    xy = np.asarray(xy, np.float64)
+    r_w = np.hypot(xy[:, 0], xy[:, 1])
+    sin_a = ior * r_w / np.sqrt(1 + r_w * r_w)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r_a = np.where(sin_a < 1, sin_a / np.sqrt(1 - sin_a * sin_a), np.nan)
+    return xy * np.where(r_w > 0, r_a / np.maximum(r_w, 1e-300), ior)[:, None]
+
+
+def project(points_cam: np.ndarray, K, distortion, housing=None) -> np.ndarray:
+    """Camera-frame points (N,3), z > 0 -> distorted pixels (N,2) (OpenCV's own projection; behind a
+    flat-port `housing`, the point's water ray is first refracted to its air ray)."""
+    import cv2
+
+    pts = np.asarray(points_cam, np.float64).reshape(-1, 3)
+    if housing is not None:
+        air = water_to_port(pts[:, :2] / pts[:, 2:3], housing.ior)
+        pts = np.column_stack([air, np.ones(len(air))])
+    pts = pts.reshape(-1, 1, 3)
+    K = np.asarray(K, np.float64)
+    zero = np.zeros(3)
+    if distortion is None or distortion.model == "none":
+        uv, _ = cv2.projectPoints(pts, zero, zero, K, None)
+    elif distortion.model == "opencv":
+        uv, _ = cv2.projectPoints(pts, zero, zero, K, np.asarray(distortion.coeffs, np.float64))
+    else:
+        uv, _ = cv2.fisheye.projectPoints(pts, zero, zero, K, np.asarray(distortion.coeffs, np.float64))
+    return uv.reshape(-1, 2)
+
+
+def pixel_rays(uv: np.ndarray, camera) -> tuple[np.ndarray, np.ndarray]:
+    """Image pixels (N,2) -> normalized coordinates (N,2) of their rays in the scene (in the water
+    behind a housing) and a validity flag."""
+    uv = np.asarray(uv, np.float64).reshape(-1, 2)
+    K = np.asarray(camera.K, np.float64)
+    if is_distorted(camera.distortion):
+        xy, ok = undistort_pixels(uv, K, camera.distortion)
+    else:
+        xy, ok = (uv - K[:2, 2]) / np.diag(K)[:2], np.ones(len(uv), bool)
+    if getattr(camera, "housing", None) is not None:
+        xy = port_to_water(xy, camera.housing.ior)
+    return xy, ok
+
+
+def undistort_pixels(uv: np.ndarray, K, distortion) -> tuple[np.ndarray, np.ndarray]:
+    """Distorted pixels (N,2) -> normalized pinhole coordinates (N,2) and a validity flag: pixels
+    whose ray does not project back onto them (outside the invertible part of the model) are invalid."""
+    import cv2
+
+    pts = np.asarray(uv, np.float64).reshape(-1, 1, 2)
+    K = np.asarray(K, np.float64)
+    D = np.asarray(distortion.coeffs, np.float64)
+    if distortion.model == "opencv":
+        xy = cv2.undistortPointsIter(pts, K, D, None, None, _criteria()).reshape(-1, 2)
+    else:
+        xy = cv2.fisheye.undistortPoints(pts, K, D, criteria=_criteria()).reshape(-1, 2)
+    ok = np.all(np.isfinite(xy), axis=1)
+    xy = np.where(ok[:, None], xy, 0.0)
+    back = project(np.column_stack([xy, np.ones(len(xy))]), K, distortion)
+    ok &= np.linalg.norm(back - uv.reshape(-1, 2), axis=1) < 0.05
+    if distortion.model == "fisheye":
+        ok &= np.hypot(xy[:, 0], xy[:, 1]) < np.tan(np.radians(85.0))
+    return xy, ok
+
+
+@dataclass
+class RenderCamera:
+    """The wider pinhole camera rendered before the warp, and the warp itself."""
+
+    width: int
+    height: int
+    focal_mm: float
+    sensor_width_mm: float
+    shift_x: float
+    shift_y: float
+    K: np.ndarray  # K_render (OpenCV pixel-centre convention)
+    map_x: np.ndarray  # (H, W) float32: render x of each distorted pixel (-1e4 = no ray)
+    map_y: np.ndarray
+
+
+def render_camera(camera, max_scale: float = MAX_RENDER_SCALE) -> RenderCamera:
+    """K_render and the remap tables for a distorted (or port-housed) `camera` (scene.Camera)."""
+    from generator.scene.camera import intrinsics
+
+    w, h, K = camera.width, camera.height, np.asarray(camera.K, np.float64)
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    xy, ok = pixel_rays(np.column_stack([u.ravel(), v.ravel()]), camera)
+    if not ok.any():
+        raise ValueError("distortion model maps no pixel to a valid ray")
+    lo, hi = xy[ok].min(0), xy[ok].max(0)
+    f = float(max(K[0, 0], K[1, 1]))
+    if getattr(camera, "housing", None) is not None:  # the port magnifies by ~n: keep the pitch
+        f *= camera.housing.ior
+    span = np.maximum(hi - lo, 1e-6)
+    # same pixel pitch as the distorted image's centre, unless that makes the render too large
+    f_r = min(f, max_scale * w / span[0], max_scale * h / span[1])
+    width = int(np.ceil(f_r * span[0])) + 1 + 2 * PAD
+    height = int(np.ceil(f_r * span[1])) + 1 + 2 * PAD
+    cx, cy = PAD - f_r * lo[0], PAD - f_r * lo[1]
+    fitted = max(width, height)  # Blender sensor fit AUTO: the sensor width spans the larger side
+    sensor = float(camera.sensor_width_mm)
+    focal_mm = f_r * sensor / fitted
+    shift_x = (width / 2.0 - 0.5 - cx) / fitted
+    shift_y = (cy - height / 2.0 + 0.5) / fitted
+    K_r = intrinsics(width, height, focal_mm, sensor, camera.sensor_height_mm, "AUTO", shift_x, shift_y)
+    assert np.allclose(K_r, [[f_r, 0, cx], [0, f_r, cy], [0, 0, 1]], atol=1e-6), K_r
+    map_x = np.where(ok, f_r * xy[:, 0] + cx, -1e4).reshape(h, w).astype(np.float32)
+    map_y = np.where(ok, f_r * xy[:, 1] + cy, -1e4).reshape(h, w).astype(np.float32)
+    return RenderCamera(width, height, focal_mm, sensor, shift_x, shift_y, K_r, map_x, map_y)
+
+
+def warp(image: np.ndarray, rc: RenderCamera, nearest: bool) -> np.ndarray:
+    """An undistorted render (Hr, Wr[, C]) -> the distorted image (H, W[, C]); 0 where no ray."""
+    import cv2
+
+    interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+    a = np.ascontiguousarray(image, np.float32)
+    kw = dict(interpolation=interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    if a.ndim == 2 or a.shape[2] <= 4:
+        out = cv2.remap(a, rc.map_x, rc.map_y, **kw)
+        return out.reshape(rc.map_x.shape + a.shape[2:])
+    return np.stack([cv2.remap(np.ascontiguousarray(a[..., i]), rc.map_x, rc.map_y, **kw)
+                     for i in range(a.shape[2])], axis=-1)
+
+
+def warp_passes(passes: dict[str, np.ndarray], rc: RenderCamera, index: str = "IndexOB.V") -> dict[str, np.ndarray]:
+    """Every pass of one render: colour bilinear; ids nearest; depth and normals bilinear where the
+    four render pixels around the ray belong to one object (inside a surface: sub-pixel exact on
+    slanted planes), nearest elsewhere (silhouettes never mix two surfaces)."""
+    out = {name: warp(a, rc, nearest=not name.startswith("Image")) for name, a in passes.items()}
+    if index not in passes:
+        return out
+    ids = np.asarray(passes[index], np.float32)
+    mean, mean_sq = warp(ids, rc, nearest=False), warp(ids * ids, rc, nearest=False)
+    one_object = (np.abs(mean - out[index]) < 1e-3) & (np.abs(mean_sq - mean * mean) < 1e-3) & (out[index] > 0.5)
+    for name, a in passes.items():
+        if name.startswith(("Depth", "Normal")):
+            smooth = warp(a, rc, nearest=False)
+            out[name] = np.where(one_object, smooth, out[name])
+    return out
+
+
+def meta_entry(distortion) -> dict:
+    if distortion is None:
+        return {"model": "none", "coeffs": []}
+    return {"model": distortion.model, "coeffs": [float(c) for c in distortion.coeffs]}
+
+
+def water_calibration(camera, grid: int = 64) -> dict:
+    """What an in-water calibration of a port-housed camera gives (seed 004: "the distortion model
+    calibrated for the right medium"): the pinhole K with the focal length times n and the lens's own
+    model (opencv k1, k2, p1, p2, k3 / fisheye k1..k4) fitted by least squares to the exact port
+    mapping over the image. Tools without a port model (cv2.solvePnP, BOP) can use it; rms_px and
+    max_px say how far it is from the exact mapping."""
+    from generator.scene.description import Distortion
+
+    n = camera.housing.ior
+    K = np.array(camera.K, np.float64)
+    K_w = K.copy()
+    K_w[0, 0] *= n
+    K_w[1, 1] *= n
+    u, v = np.meshgrid(np.linspace(0, camera.width - 1, grid), np.linspace(0, camera.height - 1, grid))
+    uv = np.column_stack([u.ravel(), v.ravel()])
+    xy, ok = pixel_rays(uv, camera)
+    xy, uv = xy[ok], uv[ok]
+    target = (uv - K_w[:2, 2]) / np.diag(K_w)[:2]  # distorted normalized coordinates under K_w
+    x, y = xy[:, 0], xy[:, 1]
+    r2 = x * x + y * y
+    if camera.distortion.model == "fisheye":
+        r = np.sqrt(r2)
+        theta = np.arctan(r)
+        theta_d = np.hypot(target[:, 0], target[:, 1])
+        keep = r > 1e-9
+        A = np.column_stack([theta[keep] ** (2 * i + 3) for i in range(4)])
+        coeffs = np.linalg.lstsq(A, theta_d[keep] - theta[keep], rcond=None)[0]
+        model = Distortion(model="fisheye", coeffs=coeffs.tolist())
+    else:
+        # x_d = x (1 + k1 r2 + k2 r4 + k3 r6) + 2 p1 x y + p2 (r2 + 2 x2), y_d likewise: linear in the coefficients
+        ax = np.column_stack([x * r2, x * r2**2, 2 * x * y, r2 + 2 * x * x, x * r2**3])
+        ay = np.column_stack([y * r2, y * r2**2, r2 + 2 * y * y, 2 * x * y, y * r2**3])
+        b = np.concatenate([target[:, 0] - x, target[:, 1] - y])
+        coeffs = np.linalg.lstsq(np.vstack([ax, ay]), b, rcond=None)[0]
+        model = Distortion(model="opencv", coeffs=coeffs.tolist())  # k1, k2, p1, p2, k3
+    residual = np.linalg.norm(project(np.column_stack([xy, np.ones(len(xy))]), K_w, model) - uv, axis=1)
+    return {"K": K_w.tolist(), "distortion": model.model_dump(), "rms_px": float(np.sqrt(np.mean(residual**2))),
+            "max_px": float(residual.max())}

@@ -1,0 +1,344 @@
+"""Recipe + (scene, view) index -> SceneDescription. Pure numpy/trimesh, no bpy.
+
+Meshes and procedural HDRs are content-named files; the caller passes the `store` that
+writes them (into a dataset folder) or only names them (for dry runs and tests).
+"""
+
+from __future__ import annotations
+
+import colorsys
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import trimesh
+
+from generator.scene import environments
+from generator.scene import markers
+from generator.scene import placement
+from generator.scene.camera import intrinsics, look_at
+from generator.scene.meshes import MeshError, list_mesh_files, load_user_mesh
+from generator.recipe import Recipe
+from generator.rng import SCENE, VIEW, WATER, render_seed, rng_for
+from generator.scene.description import Camera, Caustics, Distortion, Housing, EnvironmentMap, ImageTexture, Material, RenderParams, SceneDescription, SceneObject, Texture, Water, sample_key
+from generator.scene.vessels import VESSEL_KINDS, make_vessel
+
+
+LYING_KINDS = ("bottle", "beaker", "vase", "jar", "flask")  # kinds that plausibly rest on their side
+
+
+class AssetStore(Protocol):
+    def mesh(self, mesh: trimesh.Trimesh, face_part: np.ndarray) -> str: ...
+    def environment(self, params: dict) -> str: ...
+    def environment_file(self, path: Path) -> str: ...
+
+
+@dataclass
+class SceneBuild:
+    """The view-independent part of a scene: objects, environment, and what was dropped."""
+
+    scene_index: int
+    objects: list[SceneObject]
+    environment: EnvironmentMap
+    bounds: np.ndarray  # (2,3) world AABB of the placed objects (table excluded)
+    dropped: list[str] = field(default_factory=list)
+    markers: dict | None = None  # the pose plate's meta.json entry (recipe `markers.enabled`)
+    water: Water | None = None  # recipe `underwater.enabled`
+
+
+def _u(rng, r) -> float:
+    return float(rng.uniform(r[0], r[1])) if r[0] < r[1] else float(r[0])
+
+
+def _i(rng, r) -> int:
+    return int(rng.integers(r[0], r[1] + 1))
+
+
+def _colour(rng, sat=(0.2, 0.9), val=(0.2, 0.9)) -> list[float]:
+    return list(colorsys.hsv_to_rgb(float(rng.uniform()), _u(rng, sat), _u(rng, val)))
+
+
+def _pick(rng, items):
+    return items[int(rng.integers(len(items)))]
+
+
+def _weighted_choice(rng, weights: dict[str, float]) -> str:
+    """One key of `weights`, with probability proportional to its weight (in the dict's order)."""
+    names = list(weights)
+    w = np.array([weights[n] for n in names], float)
+    return names[rng.choice(len(names), p=w / w.sum())]
+
+
+def transparent_material(recipe: Recipe, rng) -> Material:
+    classes = recipe.transparent.classes
+    name = _weighted_choice(rng, {n: classes[n].weight for n in sorted(classes)})
+    c = classes[name]
+    tint = colorsys.hsv_to_rgb(float(rng.uniform()), _u(rng, c.tint_saturation), 1.0)
+    return Material(
+        name=f"{name}", transparent=True, material_class=name, base_color=list(tint),
+        ior=_u(rng, c.ior), transmission=_u(rng, c.transmission), roughness=_u(rng, c.roughness),
+        absorption_density=_u(rng, c.absorption_density),
+    )
+
+
+def part_material(part: str, rng) -> Material:
+    """Opaque parts of a mixed-material object: caps, labels, bases, blocks."""
+    return Material(name=part, transparent=False, material_class="painted", base_color=_colour(rng),
+                    roughness=float(rng.uniform(0.2, 0.8)), metallic=0.0)
+
+
+def opaque_target(recipe: Recipe) -> Material:
+    t = recipe.opaque_target
+    return Material(name="opaque_target", transparent=False, material_class="metal",
+                    base_color=list(t.color), metallic=1.0, roughness=t.roughness)
+
+
+def _user_mesh_unit(path: str) -> trimesh.Trimesh:
+    loaded = _load_user_mesh_once(path)
+    if isinstance(loaded, MeshError):
+        raise loaded
+    return loaded
+
+
+@lru_cache(maxsize=256)
+def _load_user_mesh_once(path: str) -> trimesh.Trimesh | MeshError:
+    """The unit-size mesh, or why it is unusable: a broken or refused file is read once per process."""
+    try:
+        return load_user_mesh(Path(path), 1.0)
+    except MeshError as err:
+        return err
+
+
+def _user_rest_rotation(mesh: trimesh.Trimesh, source: dict, rng) -> np.ndarray:
+    try:
+        return placement.stable_rotation(mesh, rng)
+    except Exception as exc:  # noqa: BLE001 - qhull/trimesh raise many types on odd geometry
+        raise MeshError(source["path"], f"no rest pose ({type(exc).__name__}: {exc})") from None
+
+
+def _user_files(recipe: Recipe) -> list[Path]:
+    return [p for folder in recipe.transparent.mesh_folders for p in list_mesh_files(folder)]
+
+
+def _transparent_object(recipe: Recipe, rng, user_files: list[Path]):
+    """(mesh, face_part, parts, category, source) of one transparent object."""
+    t = recipe.transparent
+    size = _u(rng, t.height)
+    if user_files and (not t.kinds or rng.uniform() < t.user_mesh_probability):
+        path = _pick(rng, user_files)
+        mesh = _user_mesh_unit(str(path)).copy()
+        mesh.apply_scale(size)
+        return mesh, np.zeros(len(mesh.faces), np.uint8), ["body"], "user", {"path": str(path), "size": size}
+    kind = _pick(rng, t.kinds)
+    vessel = make_vessel(kind, rng, height=size, wall_thickness=_u(rng, t.wall_thickness),
+                         decorations=dict(t.decorations))
+    return vessel.mesh, vessel.face_part, vessel.parts, kind, vessel.params
+
+
+def _distractor(recipe: Recipe, rng):
+    d = recipe.distractors
+    shape, size = _pick(rng, d.shapes), _u(rng, d.size)
+    if shape in VESSEL_KINDS:  # an opaque vessel, e.g. the seed's opaque plastic bottles
+        mesh = make_vessel(shape, rng, height=size, wall_thickness=0.003).mesh
+    elif shape == "box":
+        mesh = trimesh.creation.box(extents=size * rng.uniform(0.4, 1.0, 3))
+    elif shape == "cylinder":
+        mesh = trimesh.creation.cylinder(radius=size * rng.uniform(0.2, 0.5), height=size, sections=48)
+    elif shape == "sphere":
+        mesh = trimesh.creation.icosphere(subdivisions=3, radius=size / 2)
+    elif shape == "cone":
+        mesh = trimesh.creation.cone(radius=size * rng.uniform(0.25, 0.5), height=size, sections=48)
+    else:
+        mesh = trimesh.creation.torus(major_radius=size * 0.35, minor_radius=size * 0.12,
+                                      major_sections=48, minor_sections=24)
+    mesh.apply_translation([0, 0, -mesh.bounds[0, 2]])
+    metallic = bool(rng.uniform() < d.metallic_probability)
+    material = Material(name=f"distractor_{shape}", transparent=False,
+                        material_class="metal" if metallic else "diffuse_glossy",
+                        base_color=_colour(rng), metallic=float(metallic), roughness=_u(rng, d.roughness))
+    return mesh, shape, material
+
+
+def _table(recipe: Recipe, rng) -> tuple[trimesh.Trimesh, Material]:
+    side = _u(rng, recipe.table.size)
+    mesh = trimesh.creation.box(extents=[side, side, 0.03])
+    mesh.apply_translation([0, 0, -0.015])  # top face at z = 0
+    texture = Texture(pattern=_pick(rng, recipe.table.textures), color_a=_colour(rng, (0, 0.6)),
+                      color_b=_colour(rng, (0, 0.6)), scale=float(rng.uniform(2, 30)),
+                      distortion=float(rng.uniform(0, 5)))
+    return mesh, Material(name="table", transparent=False, material_class="table",
+                          base_color=texture.color_a, roughness=_u(rng, recipe.table.roughness), texture=texture)
+
+
+def _environment(recipe: Recipe, rng, store: AssetStore) -> EnvironmentMap:
+    e = recipe.environment
+    pools = {
+        "blender": (e.blender_weight, environments.blender_hdris()),
+        "procedural": (e.procedural_weight, None),
+        "folder": (e.folder_weight, environments.folder_hdris(e.folders) if e.folders else ()),
+    }
+    names = [n for n, (w, files) in pools.items() if w > 0 and (files is None or len(files))]
+    if not names:
+        raise MeshError("<environment>", "no HDR available: bpy's studio lights missing and procedural weight 0")
+    source = _weighted_choice(rng, {n: pools[n][0] for n in names})
+    rotation, strength = _u(rng, e.rotation_deg), _u(rng, e.strength)
+    if source == "procedural":
+        params = environments.sample_procedural_params(rng)
+        path = store.environment(params)
+        return EnvironmentMap(source=source, name=Path(path).stem, path=path, rotation_deg=rotation,
+                              strength=strength, params=params)
+    path = _pick(rng, pools[source][1])
+    # stored portably (issue 19 case 18): bpy's maps by catalog name, a user's map as the dataset's own copy
+    ref = environments.catalog_reference(path) if source == "blender" else store.environment_file(path)
+    return EnvironmentMap(source=source, name=path.name, path=ref, rotation_deg=rotation, strength=strength,
+                          sha256=environments.file_sha256(path))
+
+
+def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBuild:
+    """Objects, poses, materials and environment of scene `scene_index` (deterministic)."""
+    rng = rng_for(recipe.seed, scene_index, SCENE)
+    user_files = _user_files(recipe) if recipe.transparent.user_mesh_probability > 0 else []
+    candidates, dropped = [], []
+    for _ in range(_i(rng, recipe.transparent.count)):
+        try:
+            mesh, face_part, parts, category, source = _transparent_object(recipe, rng, user_files)
+            rotation = _user_rest_rotation(mesh, source, rng) if category == "user" else None
+        except MeshError as err:  # a broken user mesh: left out, its path and reason in `dropped`
+            dropped.append(str(err))
+            continue
+        if category != "user":
+            lying = category in LYING_KINDS and rng.uniform() < recipe.transparent.lying_probability
+            rotation = placement.lying() if lying else np.eye(3)
+        materials = [transparent_material(recipe, rng)] + [part_material(p, rng) for p in parts[1:]]
+        candidates.append((mesh, face_part, parts, category, source, materials, rotation))
+    for _ in range(_i(rng, recipe.distractors.count)):
+        mesh, shape, material = _distractor(recipe, rng)
+        rotation = placement.lying() if shape == "cylinder" and rng.uniform() < 0.3 else np.eye(3)
+        candidates.append((mesh, np.zeros(len(mesh.faces), np.uint8), ["body"], shape, {}, [material], rotation))
+
+    posed = [placement.pose_footprint(np.asarray(c[0].vertices), placement.yaw(rng.uniform(0, 2 * np.pi)) @ c[6])
+             for c in candidates]
+    table_mesh, table_material = _table(recipe, rng)
+    table_half = float(table_mesh.extents[0]) / 2
+    plate = None
+    if recipe.markers.enabled:  # objects stand on the plate (inside its marker ring), plate on the table
+        plate = _plate(recipe.markers.model_dump_json())
+        plate_to_world = np.eye(4)
+        plate_to_world[:3, :3] = placement.yaw(np.radians(_u(rng, recipe.markers.yaw_deg)))
+        on_plate = plate_to_world @ trimesh.transformations.translation_matrix([0, 0, plate.thickness])
+        table_half = plate.free_half
+    spots = placement.place_footprints([p.radius for p in posed], rng, table_half)
+    objects, corners = [], []
+    for (mesh, face_part, parts, category, source, materials, _), pose, xy in zip(candidates, posed, spots):
+        if xy is None:
+            dropped.append(f"scene {scene_index}: {category}: no free spot on the table")
+            continue
+        m = placement.object_to_world(pose, xy)
+        if plate is not None:
+            m = on_plate @ m
+        objects.append(SceneObject(
+            id=len(objects) + 1, name=f"{category}_{len(objects) + 1}", category=category,
+            transparent=any(mat.transparent for mat in materials), mesh=store.mesh(mesh, face_part),
+            object_to_world=m.tolist(), parts=parts, materials=materials, source=source))
+        corners.append(trimesh.transform_points(mesh.vertices, m))
+    marker_meta = None
+    if plate is not None:
+        texture = markers.store_texture(store, plate.png)
+        mesh = markers.plate_mesh(plate)
+        sx, sy = plate.size
+        material = Material(name="marker_plate", transparent=False, material_class="marker_plate",
+                            base_color=[1.0, 1.0, 1.0], roughness=0.6,
+                            image=ImageTexture(path=texture, extent=[-sx / 2, -sy / 2, sx / 2, sy / 2]))
+        objects.append(SceneObject(
+            id=len(objects) + 1, name="marker_plate", category="marker_plate", transparent=False,
+            mesh=store.mesh(mesh, np.zeros(len(mesh.faces), np.uint8)), object_to_world=plate_to_world.tolist(),
+            parts=["body"], materials=[material]))
+        marker_meta = markers.plate_meta(recipe.markers.dictionary, plate, plate_to_world, len(objects), texture)
+    objects.append(SceneObject(
+        id=len(objects) + 1, name="table", category="table", transparent=False,
+        mesh=store.mesh(table_mesh, np.zeros(len(table_mesh.faces), np.uint8)),
+        object_to_world=np.eye(4).tolist(), parts=["body"], materials=[table_material]))
+    bounds = np.array([[-0.05, -0.05, 0], [0.05, 0.05, 0.1]]) if not corners else np.concatenate(corners)
+    bounds = np.stack([bounds.min(0), bounds.max(0)])
+    water = sample_water(recipe, scene_index, bounds) if recipe.underwater.enabled else None
+    return SceneBuild(scene_index, objects, _environment(recipe, rng, store), bounds, dropped, marker_meta, water)
+
+
+def sample_water(recipe: Recipe, scene_index: int, bounds: np.ndarray) -> Water:
+    """The water volume of a scene: a box up to above the highest camera the recipe allows. Its own
+    random stream, so turning water on leaves the rest of the scene unchanged."""
+    u = recipe.underwater
+    rng = rng_for(recipe.seed, scene_index, WATER)
+    name = _weighted_choice(rng, {n: u.waters[n].weight for n in sorted(u.waters)})
+    w = u.waters[name]
+    turbidity = _u(rng, w.turbidity)
+    centre = bounds.mean(0)
+    reach = recipe.camera.distance[1] + 3 * recipe.camera.look_at_jitter
+    top = centre[2] + reach * np.sin(np.radians(recipe.camera.elevation_deg[1])) + _u(rng, u.depth_above_camera_m)
+    # far enough that looking along or below the floor ends in the water's own colour (in-scattered
+    # light), not in the environment map behind a thin layer of water
+    half = max(10.0 * reach, 50.0)
+    caustics = None
+    if rng.uniform() < u.caustics.probability:
+        c = u.caustics
+        height = top - 0.05
+        caustics = Caustics(position=[float(centre[0]), float(centre[1]), float(height)],
+                            power_w=_u(rng, c.power_w), scale=float(height / _u(rng, c.cell_m)),
+                            sharpness=_u(rng, c.sharpness),
+                            offset=rng.uniform(0, 100, 3).tolist())
+    return Water(name=name, ior=u.ior, absorption=list(w.absorption),
+                 scattering=[s * turbidity for s in w.scattering], turbidity=turbidity, anisotropy=w.anisotropy,
+                 box_min=[float(centre[0] - half), float(centre[1] - half), float(-half)],
+                 box_max=[float(centre[0] + half), float(centre[1] + half), float(top)], caustics=caustics)
+
+
+@lru_cache(maxsize=8)
+def _plate(settings_json: str) -> markers.Plate:
+    from generator.recipe import Markers
+
+    return markers.make_plate(Markers.model_validate_json(settings_json))
+
+
+def sample_camera(recipe: Recipe, build: SceneBuild, view_index: int) -> Camera:
+    rng = rng_for(recipe.seed, build.scene_index, view_index, VIEW)
+    c, r = recipe.camera, recipe.render
+    centre = build.bounds.mean(0)
+    target = centre + rng.normal(0, c.look_at_jitter, 3) if c.look_at_jitter > 0 else centre
+    distance = _u(rng, c.distance)
+    el, az = np.radians(_u(rng, c.elevation_deg)), np.radians(_u(rng, c.azimuth_deg))
+    eye = target + distance * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    focal = _u(rng, c.focal_mm)
+    K = intrinsics(r.width, r.height, focal, c.sensor_width_mm)
+    return Camera(width=r.width, height=r.height, focal_mm=focal, sensor_width_mm=c.sensor_width_mm,
+                  K=K.tolist(), cam_to_world=look_at(eye, target).tolist(),
+                  distortion=Distortion(model=c.distortion.model, coeffs=list(c.distortion.coeffs)),
+                  housing=_housing(recipe))
+
+
+def _housing(recipe: Recipe) -> Housing | None:
+    u = recipe.underwater
+    return Housing(ior=u.ior) if u.enabled and u.housing == "flat_port" else None
+
+
+def describe(recipe: Recipe, build: SceneBuild, view_index: int) -> SceneDescription:
+    index = build.scene_index * recipe.views_per_scene + view_index
+    r = recipe.render
+    return SceneDescription(
+        key=sample_key(build.scene_index, view_index), index=index, scene_index=build.scene_index,
+        view_index=view_index, seed=recipe.seed, objects=build.objects,
+        camera=sample_camera(recipe, build, view_index), environment=build.environment,
+        render=RenderParams(samples=r.samples, denoise=r.denoise, max_bounces=r.max_bounces,
+                            transmission_bounces=r.transmission_bounces, caustics=r.caustics,
+                            device=r.device, seed=render_seed(recipe.seed, index),
+                            per_object="per_object" in recipe.outputs),
+        opaque_target=opaque_target(recipe), dropped=build.dropped, markers=build.markers,
+        water=build.water)
+
+
+def plan(recipe: Recipe, samples: int | None = None) -> list[tuple[int, int]]:
+    """The deterministic (scene, view) list: sample i is view i % V of scene i // V."""
+    n = recipe.samples if samples is None else samples
+    v = recipe.views_per_scene
+    return [(i // v, i % v) for i in range(n)]

@@ -1,0 +1,237 @@
+"""Streaming loaders over an Opacify dataset's WebDataset shards.
+
+``iter_samples(root)`` is a plain numpy iterator (no torch needed); ``OpacifyIterableDataset`` is a
+``torch.utils.data.IterableDataset`` over the same pipeline, available when torch is installed
+(``pip install "opacify[train]"``). Both read the shards with the webdataset library, decode only
+the members of the modalities asked for, and yield dicts keyed by modality name:
+
+| modality | member | array |
+| --- | --- | --- |
+| ``transparent``, ``opaque`` | ``*.png`` | uint8 (H, W, 3) RGB |
+| ``mask_obj`` | ``mask_obj.png`` | uint16 (H, W) instance ids |
+| ``mask_tr`` | ``mask_tr.png`` | uint8 (H, W) 0/1 |
+| ``depth`` | ``depth.exr`` (``Z``) | float32 (H, W) metres |
+| ``normal`` | ``normal.exr`` (``X, Y, Z``) | float32 (H, W, 3) |
+| ``transparent_linear``, ``opaque_linear`` | ``transparent.exr`` / ``opaque.exr`` | float32 (H, W, 3) |
+| ``stokes`` | ``stokes.exr`` (``S0..S3``) | float32 (H, W, 4), colour: (H, W, 4, 3) |
+| ``polarizers`` | ``polarizers.exr`` (``I0, I45, I90, I135``) | float32 (H, W, 4), colour: (H, W, 4, 3) |
+| ``dolp``, ``aolp``, ``pol_raw``, ``plane_distance`` | ``*.exr`` | float32 (H, W), colour: (H, W, 3) |
+| ``depth_raw`` | ``depth_raw.png`` | uint16 (H, W) simulated sensor depth, millimetres, 0 = invalid |
+| ``meta`` | ``meta.json`` | dict |
+
+plus ``__key__`` (the sample key) and ``__url__`` (the shard). Shard order is the manifest's, or a
+permutation drawn from ``(seed, epoch)`` with ``shuffle_shards=True``; ``shuffle_buffer > 0`` adds
+webdataset's seeded sample-level buffer shuffle.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import numpy as np
+import webdataset as wds
+
+from generator.dataset.store import read_manifest
+from generator.codecs import read_exr_bytes
+
+# modality -> (tar member, EXR channel order or None for non-EXR)
+MODALITIES: dict[str, tuple[str, tuple[str, ...] | None]] = {
+    "transparent": ("transparent.png", None),
+    "opaque": ("opaque.png", None),
+    "mask_obj": ("mask_obj.png", None),
+    "mask_tr": ("mask_tr.png", None),
+    "depth": ("depth.exr", ("Z",)),
+    "normal": ("normal.exr", ("X", "Y", "Z")),
+    "transparent_linear": ("transparent.exr", ("RGB",)),
+    "opaque_linear": ("opaque.exr", ("RGB",)),
+    "stokes": ("stokes.exr", ("S0", "S1", "S2", "S3")),
+    "polarizers": ("polarizers.exr", ("I0", "I45", "I90", "I135")),
+    "dolp": ("dolp.exr", ("DoLP",)),
+    "aolp": ("aolp.exr", ("AoLP",)),
+    "pol_raw": ("pol_raw.exr", ("raw",)),
+    "plane_distance": ("plane_distance.exr", ("D",)),
+    "depth_raw": ("depth_raw.png", None),
+    "meta": ("meta.json", None),
+}
+MEMBER_TO_MODALITY = {member: name for name, (member, _) in MODALITIES.items()}
+DEFAULT_MODALITIES = ("transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "meta")
+
+
+def decode_png(data: bytes) -> np.ndarray:
+    """PNG bytes -> uint8 / uint16 array as stored (colour as RGB)."""
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ValueError("not a decodable PNG")
+    if img.ndim == 3:
+        img = img[..., 2::-1] if img.shape[2] in (3, 4) else img
+    return np.ascontiguousarray(img)
+
+
+def decode_exr(data: bytes, channels: tuple[str, ...] | None = None) -> np.ndarray | dict:
+    """EXR bytes -> float32 array with ``channels`` stacked on the last axis (a lone channel stays
+    (H, W)); colour channels ``NAME.R/.G/.B`` give an extra trailing axis of 3. Without
+    ``channels``: the dict of all channels."""
+    ch = read_exr_bytes(data)
+    if channels is None:
+        return ch
+    planes = []
+    for name in channels:
+        if name in ch:
+            planes.append(ch[name])
+        elif all(f"{name}.{c}" in ch for c in "RGB"):
+            planes.append(np.stack([ch[f"{name}.{c}"] for c in "RGB"], axis=-1))
+        else:
+            raise KeyError(f"EXR has no channel {name!r} (has {sorted(ch)})")
+    out = planes[0] if len(planes) == 1 else np.stack(planes, axis=2)
+    return np.ascontiguousarray(out, dtype=np.float32)
+
+
+def decode_member(member: str, data: bytes):
+    """Decode one tar member by name (``depth.exr``, ``mask_obj.png``, ``meta.json``, ...)."""
+    ext = member.rsplit(".", 1)[-1]
+    if ext == "json":
+        return json.loads(data)
+    if ext == "png":
+        return decode_png(data)
+    if ext == "exr":
+        modality = MEMBER_TO_MODALITY.get(member)
+        return decode_exr(data, MODALITIES[modality][1] if modality else None)
+    return data
+
+
+def opacify_decoder(key: str, data: bytes):
+    """A webdataset decoder handler for Opacify members (``wds.WebDataset(...).decode(opacify_decoder)``)."""
+    member = key.lstrip(".")  # webdataset passes ".<member>"
+    if member.rsplit(".", 1)[-1] in ("json", "png", "exr"):
+        return decode_member(member, data)
+    return None  # not ours: let other handlers (or raw bytes) take it
+
+
+def shard_urls(root: str | Path) -> list[str]:
+    return [str(Path(root) / s["path"]) for s in read_manifest(root)["shards"]]
+
+
+def order_shards(urls: list[str], shuffle: bool, seed: int, epoch: int = 0) -> list[str]:
+    """Manifest order, or a permutation that depends only on ``(seed, epoch)``."""
+    if not shuffle:
+        return list(urls)
+    perm = np.random.default_rng([seed, epoch]).permutation(len(urls))
+    return [urls[i] for i in perm]
+
+
+def _check_modalities(modalities: Iterable[str]) -> tuple[str, ...]:
+    modalities = tuple(modalities)
+    unknown = [m for m in modalities if m not in MODALITIES]
+    if unknown:
+        raise ValueError(f"unknown modalities {unknown}; known: {', '.join(MODALITIES)}")
+    return modalities
+
+
+def _rename(modalities: tuple[str, ...]):
+    def rename(sample: dict) -> dict:
+        out = {"__key__": sample["__key__"], "__url__": sample.get("__url__")}
+        for m in modalities:
+            member = MODALITIES[m][0]
+            if member not in sample:
+                raise KeyError(f"sample {sample['__key__']} in {sample.get('__url__')} has no {member} "
+                               f"(modality {m!r}); members: {sorted(k for k in sample if not k.startswith('__'))}")
+            out[m] = sample[member]
+        return out
+    return rename
+
+
+def pipeline(root: str | Path, modalities: Iterable[str] = DEFAULT_MODALITIES, shuffle_shards: bool = False,
+             seed: int = 0, epoch: int = 0, shuffle_buffer: int = 0, urls: list[str] | None = None) -> wds.WebDataset:
+    """The webdataset pipeline both loaders iterate (splits shards over torch workers when used in one)."""
+    modalities = _check_modalities(modalities)
+    if urls is None:
+        manifest = read_manifest(root)
+        missing = [m for m in modalities if MODALITIES[m][0] not in manifest["members"]]
+        if missing:
+            raise KeyError(f"{root} has no {', '.join(missing)} (members: {', '.join(manifest['members'])}); "
+                           "`opacify add` can add stokes / plane_distance")
+        urls = [str(Path(root) / s["path"]) for s in manifest["shards"]]
+    urls = order_shards(urls, shuffle_shards, seed, epoch)
+    wanted = {MODALITIES[m][0] for m in modalities}
+    ds = wds.WebDataset(urls, shardshuffle=False, empty_check=False,
+                        select_files=lambda name: name.partition(".")[2] in wanted)
+    if shuffle_buffer > 0:
+        ds = ds.shuffle(shuffle_buffer, rng=random.Random(seed * 1_000_003 + epoch))
+    return ds.decode(opacify_decoder).map(_rename(modalities))
+
+
+def iter_samples(root: str | Path, modalities: Iterable[str] = DEFAULT_MODALITIES, **kwargs) -> Iterator[dict]:
+    """Numpy iterator over the samples of a dataset folder (see the module docstring)."""
+    return iter(pipeline(root, modalities, **kwargs))
+
+
+def to_torch(sample: dict, channels_first: bool = False) -> dict:
+    """numpy arrays -> torch tensors (uint16 ids become int32; ``channels_first`` makes images C x H x W)."""
+    import torch
+
+    out = {}
+    for k, v in sample.items():
+        if isinstance(v, np.ndarray):
+            if v.dtype == np.uint16:
+                v = v.astype(np.int32)
+            if channels_first and v.ndim == 3:
+                v = np.moveaxis(v, -1, 0)
+            v = torch.from_numpy(np.ascontiguousarray(v))
+        out[k] = v
+    return out
+
+
+def have_torch() -> bool:
+    from importlib.util import find_spec
+
+    return find_spec("torch") is not None
+
+
+def _make_torch_dataset():
+    try:  # torch is optional (pip install "opacify[train]")
+        from torch.utils.data import IterableDataset
+    except ImportError as err:
+        raise ImportError('OpacifyIterableDataset needs torch: pip install "opacify[train]"') from err
+
+    class OpacifyIterableDataset(IterableDataset):
+        """``torch.utils.data.IterableDataset`` over a dataset folder; works with
+        ``DataLoader(num_workers=N)`` (webdataset splits the shards over the workers). Call
+        ``set_epoch(e)`` to draw a new shard order each epoch (with ``shuffle_shards``)."""
+
+        def __init__(self, root, modalities=DEFAULT_MODALITIES, shuffle_shards: bool = False, seed: int = 0,
+                     shuffle_buffer: int = 0, channels_first: bool = False, transform=None):
+            super().__init__()
+            self.root, self.modalities = Path(root), _check_modalities(modalities)
+            self.shuffle_shards, self.seed, self.shuffle_buffer = shuffle_shards, seed, shuffle_buffer
+            self.channels_first, self.transform, self.epoch = channels_first, transform, 0
+            self.urls = shard_urls(root)
+
+        def set_epoch(self, epoch: int) -> None:
+            self.epoch = epoch
+
+        def __iter__(self):
+            for sample in pipeline(self.root, self.modalities, self.shuffle_shards, self.seed, self.epoch,
+                                   self.shuffle_buffer, urls=self.urls):
+                if self.transform is not None:
+                    sample = self.transform(sample)
+                yield to_torch(sample, self.channels_first)
+
+    OpacifyIterableDataset.__module__ = __name__
+    return OpacifyIterableDataset
+
+
+_LAZY: dict = {}
+
+
+def __getattr__(name: str):
+    """``OpacifyIterableDataset`` is built on first use, so this module imports fine without torch."""
+    if name == "OpacifyIterableDataset":
+        if name not in _LAZY:
+            _LAZY[name] = _make_torch_dataset()
+        return _LAZY[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
