@@ -19,7 +19,7 @@ import warnings
 from pathlib import Path
 
 from generator.dataset import store as dataset
-from generator.run.pipeline import Worker
+from generator.run.worker import Worker
 from generator.recipe import recipe_from_dict
 
 

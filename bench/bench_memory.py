@@ -102,6 +102,7 @@ def main() -> None:
 
     from generator.dataset import store as dataset
     from generator.run import pipeline
+    from generator.run import worker as worker_mod
     from generator.recipe import load_recipe
 
     w, h = (int(v) for v in args.resolution.lower().split("x"))
@@ -142,7 +143,7 @@ def main() -> None:
         summary = pipeline.run(recipe, out, workers=1, recycle_after=args.recycle_after, progress=progress)
         assert summary.rendered == args.samples and not summary.failures, summary
     else:
-        worker = pipeline.Worker(recipe, out)
+        worker = worker_mod.Worker(recipe, out)
         plans = dataset.shard_plans(recipe)
         try:
             for plan in plans:

@@ -68,7 +68,9 @@ _COMMON = """
     import bpy
     t1 = time.perf_counter()
     from pathlib import Path
-    from generator import dataset, pipeline
+    from generator.dataset import store as dataset
+    from generator.run.output import prepare_output
+    from generator.run.worker import Worker
     from generator.recipe import load_recipe
     spec, out = json.loads(sys.argv[1]), Path(sys.argv[2])
     recipe = load_recipe(spec["path"]).with_overrides(render=spec["render"], **spec["top"])
@@ -91,7 +93,7 @@ _COMMON = """
 # `blender -b -P render_one.py -- INDEX` of the naive loop).
 NAIVE_CHILD = textwrap.dedent(_COMMON + """
     index = int(sys.argv[3])
-    worker = pipeline.Worker(recipe, out)
+    worker = Worker(recipe, out)
     staging = dataset.Staging(out, plan)
     t3 = time.perf_counter()
     timings = one(worker, staging, index)
@@ -104,8 +106,8 @@ NAIVE_CHILD = textwrap.dedent(_COMMON + """
 
 # Opacify: one process, one Worker, all samples; the next index comes on stdin (interleaving).
 OPACIFY_CHILD = textwrap.dedent(_COMMON + """
-    pipeline.prepare_output(recipe, out, overwrite=False)
-    worker = pipeline.Worker(recipe, out)
+    prepare_output(recipe, out, overwrite=False)
+    worker = Worker(recipe, out)
     staging = dataset.Staging(out, plan)
     t3 = time.perf_counter()
     print("READY " + json.dumps({"import_bpy": t1 - t0, "import_generator": t2 - t1, "renderer": t3 - t2,

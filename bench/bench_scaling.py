@@ -78,7 +78,7 @@ RUN_CHILD = textwrap.dedent("""
             poll()
     threading.Thread(target=poller, daemon=True).start()
     from pathlib import Path
-    from generator import pipeline
+    from generator.run import pipeline
     from generator.recipe import load_recipe
     cfg = json.loads(sys.argv[1])
     spec = cfg["recipe"]

@@ -215,7 +215,8 @@ def _load(args) -> "Recipe":  # noqa: F821
 
 
 def cmd_run(args) -> int:
-    from generator.run.pipeline import DatasetExistsError, run
+    from generator.run.output import DatasetExistsError
+    from generator.run.pipeline import run
 
     recipe = _load(args)
     if (args.shard is None) != (args.num_shards is None) or (
@@ -381,7 +382,7 @@ def cmd_validate(args) -> int:
     from generator.dataset.store import NamingStore
     from generator.scene.sampling import describe, sample_scene
 
-    from generator.run.pipeline import check_inpainter, check_polarization
+    from generator.run.worker import check_inpainter, check_polarization
 
     recipe = _load(args)
     check_inpainter(recipe)  # the same checks as `run`

@@ -11,7 +11,7 @@ import webdataset as wds
 
 from generator.dataset import store as dataset
 from generator.codecs import exr_bytes, read_exr_bytes
-from generator.run.pipeline import DatasetExistsError, prepare_output
+from generator.run.output import DatasetExistsError, prepare_output
 from generator.recipe import recipe_from_dict
 
 OUTPUTS = ["transparent", "mask_obj", "depth"]

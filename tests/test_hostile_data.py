@@ -24,6 +24,7 @@ import yaml
 from generator.dataset import store as dataset
 from generator.dataset import integrity
 from generator.run import pipeline
+from generator.run import worker as worker_mod
 from generator.cli import main
 from generator.codecs import exr_bytes
 from generator.recipe import recipe_from_dict
@@ -70,8 +71,8 @@ def fake_render(monkeypatch):
         rendered.append(json.loads(members["meta.json"])["key"])
         return rendered[-1], members
 
-    monkeypatch.setattr(pipeline, "make_renderer", lambda *a, **k: FakeRenderer())
-    monkeypatch.setattr(pipeline.Worker, "render_sample", render_sample)
+    monkeypatch.setattr(worker_mod, "make_renderer", lambda *a, **k: FakeRenderer())
+    monkeypatch.setattr(worker_mod.Worker, "render_sample", render_sample)
     return rendered
 
 

@@ -14,6 +14,7 @@ from conftest import tiny_recipe
 from generator.scene import meshes
 from generator.scene import placement
 from generator.cli import main
+from generator.dataset.encode import encode_sample
 from generator.dataset.store import NamingStore
 from generator.recipe import RecipeError, load_recipe, recipe_from_dict
 from generator.scene.sampling import describe, sample_scene
@@ -62,7 +63,6 @@ def test_transparent_height_nan_validates_without_traceback(tmp_path, capsys):  
 
 def test_meta_json_is_strict_json():  # issue 19 case 1
     """A NaN reaching meta.json (here a timing) fails the sample instead of writing invalid JSON."""
-    from generator.run import pipeline
     from generator.render.cycles.session import RawRender
 
     recipe = tiny_recipe(outputs=["transparent"])
@@ -71,10 +71,10 @@ def test_meta_json_is_strict_json():  # issue 19 case 1
     zeros = np.zeros((h, w), np.float32)
     raw = RawRender(transparent=np.zeros((h, w, 3), np.float32), opaque=None, depth=zeros + 1e10,
                     normal_world=np.zeros((h, w, 3), np.float32), object_index=zeros, material_index=zeros)
-    members = pipeline.encode_sample(recipe, desc, raw, {"render_s": 1.0}, {})
+    members = encode_sample(recipe, desc, raw, {"render_s": 1.0}, {})
     json.loads(members["meta.json"])
     with pytest.raises(ValueError, match="JSON compliant"):
-        pipeline.encode_sample(recipe, desc, raw, {"render_s": float("nan")}, {})
+        encode_sample(recipe, desc, raw, {"render_s": float("nan")}, {})
 
 
 # -- case 2: fields that do not fit together ---------------------------------------------------

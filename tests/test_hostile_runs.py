@@ -20,6 +20,7 @@ import yaml
 from generator.dataset import store as dataset
 from generator.dataset import lock
 from generator.run import pipeline
+from generator.run import output
 from generator.cli import main
 from generator.recipe import recipe_from_dict
 
@@ -295,10 +296,10 @@ def test_manifest_tells_the_truth_while_a_run_grows_the_dataset(tmp_path):
 def test_run_accepts_the_outputs_opacify_add_added(tmp_path):
     # issue 19 case 17: `opacify add` extends .opacify/recipe.json; the original recipe resumes it
     recipe = recipe_from_dict({**TINY})
-    pipeline.prepare_output(recipe, tmp_path, overwrite=False)
+    output.prepare_output(recipe, tmp_path, overwrite=False)
     added = recipe.model_copy(update={"outputs": [*recipe.outputs, "plane_distance"]})
     dataset.write_recipe_state(tmp_path, added)  # what augment.add_outputs writes
-    resumed = pipeline.prepare_output(recipe, tmp_path, overwrite=False)
+    resumed = output.prepare_output(recipe, tmp_path, overwrite=False)
     assert "plane_distance" in resumed.outputs
     assert dataset.recipe_fingerprint(resumed) == dataset.recipe_fingerprint(added)
 
@@ -306,13 +307,13 @@ def test_run_accepts_the_outputs_opacify_add_added(tmp_path):
 def test_refusal_names_the_difference_and_the_way_out(tmp_path):
     # issue 19 case 17: the advice is not always --overwrite (which would delete added modalities)
     recipe = recipe_from_dict({**TINY})
-    pipeline.prepare_output(recipe, tmp_path, overwrite=False)
+    output.prepare_output(recipe, tmp_path, overwrite=False)
     wider = recipe.with_overrides(render={"width": 64})
-    with pytest.raises(pipeline.DatasetExistsError, match=r"render\.width: 32 -> 64.*--overwrite"):
-        pipeline.prepare_output(wider, tmp_path, overwrite=False)
+    with pytest.raises(output.DatasetExistsError, match=r"render\.width: 32 -> 64.*--overwrite"):
+        output.prepare_output(wider, tmp_path, overwrite=False)
     more = recipe.model_copy(update={"outputs": [*recipe.outputs, "plane_distance"]})
-    with pytest.raises(pipeline.DatasetExistsError, match="opacify add .* --outputs plane_distance") as info:
-        pipeline.prepare_output(more, tmp_path, overwrite=False)
+    with pytest.raises(output.DatasetExistsError, match="opacify add .* --outputs plane_distance") as info:
+        output.prepare_output(more, tmp_path, overwrite=False)
     assert "--overwrite" not in str(info.value)
 
 

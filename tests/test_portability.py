@@ -83,7 +83,7 @@ def test_user_hdri_is_copied_into_the_dataset(tmp_path):  # issue 19 case 18
 
 
 def test_meta_json_names_no_path_of_this_machine(tmp_path):  # issue 19 case 18
-    from generator.run.pipeline import sample_meta
+    from generator.dataset.encode import sample_meta
 
     requires_studio_lights()
     recipe = tiny_recipe(environment={"blender_weight": 1.0, "folder_weight": 1.0, "procedural_weight": 1.0,

@@ -21,7 +21,8 @@ import yaml
 from fsspec.implementations.memory import MemoryFileSystem
 
 from generator.dataset import store as dataset
-from generator.run import pipeline
+from generator.run import output
+from generator.run import worker as worker_mod
 from generator.dataset import target as storage
 from generator.cli import main
 from generator.run.pipeline import run
@@ -169,7 +170,7 @@ def test_file_target_resumes_from_the_target(rendered, tmp_path):
     assert keys == ["s0000000_v000", "s0000000_v001", "s0000001_v000", "s0000001_v001"]
     assert (remote / "shards" / "train-000000.tar").read_bytes() == before and dataset.verify(remote) == []
 
-    with pytest.raises(pipeline.DatasetExistsError):  # another recipe is refused at the target
+    with pytest.raises(output.DatasetExistsError):  # another recipe is refused at the target
         run(tiny_recipe(seed=8), url, staging=tmp_path / "s5")
 
 
@@ -293,8 +294,8 @@ def test_recycle_after_keeps_outputs(rendered, tmp_path, monkeypatch):
     """A fresh renderer after every render (N=1) gives the same samples as one long-lived renderer."""
     recipe, local, _ = rendered
     made = []
-    real = pipeline.make_renderer
-    monkeypatch.setattr(pipeline, "make_renderer", lambda *a, **k: made.append(a) or real(*a, **k))
+    real = worker_mod.make_renderer
+    monkeypatch.setattr(worker_mod, "make_renderer", lambda *a, **k: made.append(a) or real(*a, **k))
     summary = run(recipe, tmp_path / "out", recycle_after=1)
     assert summary.rendered == 3 and len(made) == 3  # the first renderer, then one per later sample
     a, b = list(dataset.read_samples(local)), list(dataset.read_samples(tmp_path / "out"))

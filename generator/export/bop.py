@@ -82,7 +82,6 @@ def export_bop(root: Path, out: Path, progress=None, *, overwrite: bool = False,
     import cv2
 
     from generator.scene.description import Distortion
-    from generator.export.transcg import metres_to_mm
 
     root, out = Path(root), Path(out)
     manifest = dataset.read_manifest(root)

@@ -41,7 +41,8 @@ def _add_outputs_locked(root: Path, outputs: list[str], progress) -> dict:
     recipe = Recipe.model_validate(manifest["recipe"])
     new_outputs = [o for o in OUTPUTS if o in recipe.outputs or o in outputs]
     recipe = recipe.model_copy(update={"outputs": new_outputs})
-    from generator.run.pipeline import check_polarization, make_polarizer, plane_distance_member, stokes_members
+    from generator.run.worker import check_polarization, make_polarizer
+    from generator.dataset.encode import plane_distance_member, stokes_members
 
     check_polarization(recipe)
     polarizer = make_polarizer(recipe, root) if "stokes" in outputs else None

@@ -1,6 +1,6 @@
 """The Ray backend: the deterministic shard plan executed by long-lived Ray actors.
 
-Each actor holds one `pipeline.Worker` (one renderer, created once, or every `recycle_after`
+Each actor holds one `worker_mod.Worker` (one renderer, created once, or every `recycle_after`
 renders) and renders whole shards into the shared dataset folder (or the shared staging folder
 of an fsspec URL it publishes to), exactly as a process-pool worker does; the driver only hands out
 shards and collects progress. An actor that dies (node lost, SIGKILL, Blender abort) fails its
@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from generator.dataset import lock
-from generator.run import pipeline
+from generator.run import worker as worker_mod
 from generator.dataset.store import Staging
 from generator.recipe import Recipe
 
@@ -30,7 +30,7 @@ class ShardActor:
     def __init__(self, recipe_json: str, root: str, renderer: str, threads: int, queue, publish: str | None = None,
                  recycle_after: int = 0, run_id: dict | None = None):
         self.queue = queue
-        self.worker = pipeline.Worker(Recipe.model_validate_json(recipe_json), Path(root), renderer, threads,
+        self.worker = worker_mod.Worker(Recipe.model_validate_json(recipe_json), Path(root), renderer, threads,
                                       publish=publish, recycle_after=recycle_after, run_id=run_id)
 
     def pid(self) -> int:
@@ -73,7 +73,7 @@ def _run_actors(ray, Queue, recipe, out, renderer, workers, todo, on_event, num_
         workers = max(1, int(ray.cluster_resources().get("CPU", 1) // cpus))
     workers = min(workers, len(todo))
     threads = recipe.render.threads or max(1, int(cpus))
-    env = {k: v for k, v in os.environ.items() if k == pipeline.FAULT_ABORT_ENV}
+    env = {k: v for k, v in os.environ.items() if k == worker_mod.FAULT_ABORT_ENV}
     queue = Queue(actor_options={"num_cpus": 0})
     remote = ray.remote(ShardActor).options(num_cpus=cpus, num_gpus=gpus, max_restarts=0, max_task_retries=0,
                                             runtime_env={"env_vars": env} if env else None)

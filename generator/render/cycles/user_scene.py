@@ -216,7 +216,7 @@ def _next_index(root: Path) -> int:
 
 def _write_sample(root: Path, recipe: Recipe, desc: SceneDescription, raw: RawRender) -> None:
     """One sample = one shard `shards/user-{index}.tar`, so each click appends atomically."""
-    from generator.run.pipeline import encode_sample
+    from generator.dataset.encode import encode_sample
 
     members = encode_sample(recipe, desc, raw, dict(raw.timings), {"renderer": "cycles", "origin": "user_scene"})
     plan = dataset.ShardPlan("user", desc.index, (desc.index,), 1)

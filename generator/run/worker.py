@@ -1,0 +1,214 @@
+"""One long-lived renderer process: renders the samples of shards, with retries, into staging.
+
+The renderers are created by name from the registry (generator.render.base), so this module stays
+bpy-free until a worker starts.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import traceback
+from pathlib import Path
+from typing import Callable
+
+
+from generator.dataset import store as dataset
+from generator.dataset import lock
+from generator.dataset import target as storage
+from generator.dataset.store import DatasetStore, ShardPlan, Staging
+from generator.recipe import Recipe, RecipeError
+from generator.scene.sampling import SceneBuild, describe, sample_scene
+from generator.dataset.encode import encode_sample
+
+Progress = Callable[[dict], None]
+
+def make_renderer(name: str, root: Path, threads: int, device: str):
+    if name == "cycles":
+        from generator.render.cycles.session import CyclesRenderer
+
+        return CyclesRenderer(root, threads=threads, device=device)
+    raise ValueError(f"unknown renderer {name!r}; allowed: cycles")
+
+
+def make_polarizer(recipe: Recipe, root: Path):
+    """The Mitsuba adapter for `stokes` (imported only when asked for)."""
+    from generator.render.mitsuba.stokes import MitsubaRenderer
+
+    p = recipe.polarization
+    return MitsubaRenderer(root, spectral=p.spectral, spp=p.samples, max_depth=p.max_depth,
+                           device=recipe.render.device, preference=p.variant)
+
+
+def check_polarization(recipe: Recipe) -> str | None:
+    """Fail before any render when `stokes` is asked for and no polarized variant loads."""
+    if "stokes" not in recipe.outputs:
+        return None
+    from generator.render.mitsuba.stokes import choose_variant
+
+    return choose_variant(recipe.polarization.spectral, recipe.render.device, recipe.polarization.variant)
+
+
+def check_inpainter(recipe: Recipe) -> None:
+    """Fail before any render when `augmented` is asked for with a hook that is not a usable
+    function(image, mask) (`opacify validate` runs the same check)."""
+    if "augmented" in recipe.outputs:
+        from generator.labels.inpaint import load_inpainter
+
+        try:
+            load_inpainter(recipe.augment.inpainter, recipe.augment.radius_px)
+        except ValueError as err:
+            reason = str(err).removeprefix(f"augment.inpainter {recipe.augment.inpainter!r}: ")
+            raise RecipeError("<recipe>", [("augment.inpainter", recipe.augment.inpainter, reason)]) from None
+
+
+class Worker:
+    """Renders shards in one long-lived process: the renderer is created once (and again every
+    `recycle_after` renders, when set). With `publish` (an fsspec URL) each finished shard goes there."""
+
+    def __init__(self, recipe: Recipe, root: Path, renderer: str = "cycles", threads: int = 0, *,
+                 publish: str | None = None, recycle_after: int = 0, run_id: dict | None = None,
+                 alive: Callable[[], bool] | None = None):
+        self.recipe, self.root = recipe, Path(root)
+        self.run_id = run_id  # the run this worker renders for, in its in-flight markers (Staging.begin)
+        self.alive = alive  # a pool worker's check that its parent still lives (see _die_with_parent)
+        self.store = DatasetStore(self.root)
+        self.renderer_name, self.threads = renderer, threads or recipe.render.threads
+        self.recycle_after, self._renders = recycle_after, 0
+        self.target = storage.Target(publish) if publish else None
+        self.wants_behind = "depth_raw" in recipe.outputs and recipe.sensor_depth.model == "rule"
+        self._build: SceneBuild | None = None
+        self._start_renderers()
+
+    def _start_renderers(self) -> None:
+        self.renderer = make_renderer(self.renderer_name, self.root, self.threads, self.recipe.render.device)
+        self.renderer_info = {"renderer": self.renderer_name,
+                              "device_used": getattr(self.renderer, "device_used", "cpu")}
+        self.polarizer = make_polarizer(self.recipe, self.root) if "stokes" in self.recipe.outputs else None
+
+    def _recycle_if_due(self) -> None:
+        """--recycle-after N: fresh renderers (Cycles resets Blender to factory settings) after N renders,
+        so what a long-lived Blender session accumulates stays bounded. A sample depends only on its
+        seeds, not on the session that rendered it: outputs are unchanged."""
+        if self.recycle_after and self._renders >= self.recycle_after:
+            self.close()
+            self._start_renderers()
+            self._renders = 0
+        self._renders += 1
+
+    def scene(self, scene_index: int) -> SceneBuild:
+        if self._build is None or self._build.scene_index != scene_index:
+            self._build = sample_scene(self.recipe, scene_index, self.store)
+        return self._build
+
+    def render_sample(self, scene_index: int, view_index: int) -> tuple[str, dict[str, bytes]]:
+        self._recycle_if_due()
+        t0 = time.perf_counter()
+        desc = describe(self.recipe, self.scene(scene_index), view_index)
+        t1 = time.perf_counter()
+        raw = self.renderer.render(desc, behind=self.wants_behind, opaque="opaque" in self.recipe.outputs)
+        if "depth_raw" in self.recipe.outputs and self.recipe.sensor_depth.model == "stereo":
+            from generator.render.cycles.stereo_ir import render_ir_pair
+
+            t_ir = time.perf_counter()
+            raw.ir_pair = render_ir_pair(self.renderer, desc, self.recipe.sensor_depth)
+            raw.timings["render_ir_pair_s"] = time.perf_counter() - t_ir
+        t2 = time.perf_counter()
+        polar = self.polarizer.render(desc) if self.polarizer is not None else None
+        t3 = time.perf_counter()
+        timings = {"sample_s": t1 - t0, **raw.timings, "render_s": t2 - t1, "mitsuba_s": t3 - t2}
+        members = encode_sample(self.recipe, desc, raw, timings, self.renderer_info, polar)
+        return desc.key, members
+
+    def run_shard(self, shard: ShardPlan, progress: Progress | None = None) -> dict:
+        staging = Staging(self.root, shard)
+        if self.target is not None:
+            self.target.fetch_shard(self.root, shard)
+        dataset.restage_existing(self.root, shard, staging)
+        keys = dataset.plan_keys(shard)
+        for index, key in zip(shard.indices, keys):
+            scene_index, view_index = divmod(index, self.recipe.views_per_scene)
+            if staging.done(key):
+                _emit(progress, {"event": "sample", "key": key, "resumed": True})
+                continue
+            self._render_with_retries(staging, index, scene_index, view_index, key, progress)
+        samples = staging.samples(keys)
+        self._exit_if_orphaned()
+        record = dataset.write_shard(self.root, shard, samples, staging.failures(keys))
+        if self.target is not None:
+            self.target.publish_shard(self.root, record, samples)
+        staging.remove()
+        _emit(progress, {"event": "shard", "name": record["name"], "count": record["count"]})
+        return record
+
+    def _render_with_retries(self, staging, index, scene_index, view_index, key, progress) -> None:
+        """Render one sample, `recipe.retries` re-tries; a worker of this run that died on it (its
+        in-flight marker survives) used one attempt, so a sample that keeps crashing Blender ends as
+        failed. Markers of earlier runs were dropped when this run started (no crash: the job died)."""
+        for marker in staging.inflight():
+            if marker["key"] != key:
+                continue
+            if lock.same_process(marker.get("run"), self.run_id):  # a lost worker of this run (e.g. Ray)
+                staging.add_crash(key, f"renderer process {marker['pid']} died while rendering "
+                                       f"(killed, crashed or aborted; attempt {marker['attempt'] + 1})")
+            else:
+                staging.end(key)
+        errors = [c["error"] for c in staging.crashes(key)]
+        last = "(no Python traceback: the renderer process died)"
+        for attempt in range(len(errors), self.recipe.retries + 1):
+            self._exit_if_orphaned()
+            staging.begin(key, attempt, self.run_id)
+            try:
+                _fault_hook(key)
+                _, members = self.render_sample(scene_index, view_index)
+            except Exception as err:  # noqa: BLE001 - recorded per sample, the run goes on
+                staging.end(key)
+                if isinstance(err, OSError) and err.errno in dataset.DISK_ERRNOS:
+                    raise  # the storage is at fault, not the sample: stop, keep everything, resume later
+                errors.append(f"{type(err).__name__}: {err}")
+                self._build = None
+                last = traceback.format_exc()
+                continue
+            except BaseException:  # Ctrl-C / SystemExit: not an attempt
+                staging.end(key)
+                raise
+            self._exit_if_orphaned()
+            staging.put(key, members)
+            staging.end(key)
+            _emit(progress, {"event": "sample", "key": key})
+            return
+        self._exit_if_orphaned()
+        staging.fail(key, {"key": key, "index": index, "seed": self.recipe.seed, "attempts": len(errors),
+                           "errors": errors, "traceback": last})
+        _emit(progress, {"event": "sample", "key": key, "failed": True, "error": errors[-1]})
+
+    def _exit_if_orphaned(self) -> None:
+        """A pool worker whose run died stops before it writes anything: the next run owns the folder.
+        (PR_SET_PDEATHSIG already kills it on Linux; this covers the moment before it was set, and
+        other systems.) os._exit: nothing of this process is worth cleaning up."""
+        if self.alive is not None and not self.alive():
+            os._exit(ORPHAN_EXIT)
+
+    def close(self) -> None:
+        self.renderer.close()
+        if self.polarizer is not None:
+            self.polarizer.close()
+
+
+def _emit(progress: Progress | None, event: dict) -> None:
+    if progress is not None:
+        progress(event)
+
+
+FAULT_ABORT_ENV = "OPACIFY_FAULT_ABORT_KEYS"
+ORPHAN_EXIT = 75  # a pool worker that found its parent gone
+
+
+def _fault_hook(key: str) -> None:
+    """Test hook: OPACIFY_FAULT_ABORT_KEYS="s0000002_v000,..." makes the worker call os.abort() right
+    before rendering those samples - the way a Blender crash (segfault, abort) looks to the pipeline."""
+    keys = os.environ.get(FAULT_ABORT_ENV)
+    if keys and key in keys.split(","):
+        os.abort()
+
+
