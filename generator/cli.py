@@ -379,7 +379,7 @@ def cmd_eval(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    from generator.dataset.store import NamingStore
+    from generator.scene.assets import NamingStore
     from generator.scene.sampling import describe, sample_scene
 
     from generator.run.worker import check_inpainter, check_polarization

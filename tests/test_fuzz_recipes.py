@@ -18,7 +18,7 @@ import pytest
 import yaml
 
 from generator.cli import main
-from generator.dataset.store import NamingStore
+from generator.scene.assets import NamingStore
 from generator.recipe import RecipeError, recipe_from_dict
 from generator.scene.sampling import describe, sample_scene
 

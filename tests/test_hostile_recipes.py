@@ -15,7 +15,7 @@ from generator.scene import meshes
 from generator.scene import placement
 from generator.cli import main
 from generator.dataset.encode import encode_sample
-from generator.dataset.store import NamingStore
+from generator.scene.assets import NamingStore
 from generator.recipe import RecipeError, load_recipe, recipe_from_dict
 from generator.scene.sampling import describe, sample_scene
 

@@ -56,7 +56,7 @@ def test_recipe_validates_coefficient_counts():
 
 
 def test_default_camera_is_undistorted_and_not_serialized():
-    from generator.dataset.store import NamingStore
+    from generator.scene.assets import NamingStore
     from generator.scene.sampling import describe, sample_scene
 
     recipe = tiny_recipe()

@@ -10,7 +10,7 @@ from conftest import decode, tiny_recipe
 from generator.dataset import store as dataset
 from generator.scene import lens
 from generator.scene import markers
-from generator.dataset.store import NamingStore
+from generator.scene.assets import NamingStore
 from generator.recipe import Markers, RecipeError
 from generator.scene.sampling import describe, sample_scene
 from generator.scene.description import Distortion

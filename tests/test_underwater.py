@@ -11,7 +11,7 @@ from generator.labels import per_object as compose
 from generator.dataset import store as dataset
 from generator.scene import lens
 from generator.scene import markers
-from generator.dataset.store import NamingStore
+from generator.scene.assets import NamingStore
 from generator.recipe import RecipeError
 from generator.scene.sampling import describe, sample_scene
 from generator.scene.description import Camera, Distortion, Housing

@@ -18,8 +18,7 @@ KEY_PATTERN = re.compile(r"s[0-9]{7,}_v[0-9]{3,}")  # scene.sample_key: s{scene:
 KEY_RULE = "s<scene:07d>_v<view:03d>, e.g. s0000012_v003"
 
 
-class DatasetError(ValueError):
-    """A dataset's own files are malformed or hostile (bad JSON, unsafe key or path, recipe mismatch)."""
+from generator.scene.assets import DatasetError  # noqa: E402,F401 - defined with asset_path, raised here too
 
 
 def is_key(key) -> bool:

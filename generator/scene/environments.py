@@ -106,7 +106,7 @@ def resolve_environment(env, root: Path) -> Path:
 
 
 def _catalog_file(ref: str) -> Path:
-    from generator.dataset.store import asset_path
+    from generator.scene.assets import asset_path
 
     roots = blender_datafiles()
     if not roots:
@@ -125,7 +125,7 @@ def _catalog_file(ref: str) -> Path:
 
 
 def _dataset_file(root: Path, ref: str) -> Path:
-    from generator.dataset.store import asset_path
+    from generator.scene.assets import asset_path
 
     try:
         path = asset_path(root, ref)

@@ -91,7 +91,7 @@ def plate_mesh(plate: Plate) -> trimesh.Trimesh:
 
 def store_texture(store, png: bytes) -> str:
     """Content-named `textures/<hash>.png` under the dataset (written unless the store only names)."""
-    from generator.dataset.store import NamingStore
+    from generator.scene.assets import NamingStore
 
     name = "textures/" + hashlib.sha256(png).hexdigest()[:16] + ".png"
     root = getattr(store, "root", None)

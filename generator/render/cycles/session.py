@@ -26,7 +26,7 @@ if "embreex" in sys.modules:  # both ship libembree4.so.4; bpy needs its own, ne
 import bpy
 import numpy as np
 
-from generator.dataset import store as dataset
+from generator.scene import assets
 from generator.scene import environments
 from generator.scene import lens
 from generator.scene.camera import to_blender_camera
@@ -257,7 +257,7 @@ class CyclesRenderer:
 
     def _build_objects(self, objects: list[SceneObject], outside_ior: float = 1.0) -> None:
         for desc in objects:
-            vertices, faces, face_part = load_ply(dataset.asset_path(self.dataset_dir, desc.mesh))
+            vertices, faces, face_part = load_ply(assets.asset_path(self.dataset_dir, desc.mesh))
             mesh = _mesh_from_arrays(desc.name, vertices, faces, face_part)
             obj = bpy.data.objects.new(desc.name, mesh)
             obj.pass_index = desc.id
@@ -539,7 +539,7 @@ def _add_image(tree, m: Material, dataset_dir: Path) -> None:
     mapping.inputs["Scale"].default_value = (1.0 / (x1 - x0), 1.0 / (y1 - y0), 1.0)
     mapping.inputs["Location"].default_value = (-x0 / (x1 - x0), -y0 / (y1 - y0), 0.0)
     tex = nodes.new("ShaderNodeTexImage")
-    tex.image = bpy.data.images.load(str(dataset.asset_path(dataset_dir, m.image.path)), check_existing=True)
+    tex.image = bpy.data.images.load(str(assets.asset_path(dataset_dir, m.image.path)), check_existing=True)
     tex.interpolation, tex.extension = "Closest", "EXTEND"
     links.new(coords.outputs["Object"], mapping.inputs["Vector"])
     links.new(mapping.outputs["Vector"], tex.inputs["Vector"])

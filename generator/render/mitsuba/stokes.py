@@ -42,7 +42,7 @@ if _LLVM:  # must be set before drjit loads
 import drjit as dr  # noqa: E402
 import mitsuba as mi  # noqa: E402
 
-from generator.dataset import store as dataset
+from generator.scene import assets
 from generator.scene import environments  # noqa: E402
 from generator.scene.meshes import part_ply  # noqa: E402
 from generator.render.mitsuba.scene_dict import scene_dict  # noqa: E402
@@ -112,7 +112,7 @@ class MitsubaRenderer:
         self._parts = Path(tempfile.mkdtemp(prefix="opacify-mitsuba-"))
 
     def _part_mesh(self, mesh: str, part: int) -> str | None:
-        path = part_ply(dataset.asset_path(self.dataset_dir, mesh), part, self._parts)
+        path = part_ply(assets.asset_path(self.dataset_dir, mesh), part, self._parts)
         return None if path is None else str(path)
 
     def render(self, desc: SceneDescription) -> StokesRender:
