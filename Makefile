@@ -1,4 +1,4 @@
-# Opacify: `make demo` renders the quickstart dataset, `make test` runs the whole suite.
+# Opacify: `make demo` renders the quickstart dataset, `make test` runs `make lint` and the whole suite.
 # Both create the virtual environment first (Python 3.11, pinned dependencies from pyproject.toml).
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   ?= .venv
@@ -10,7 +10,7 @@ VENV45 ?= .venv-bpy45
 
 DIST   ?= dist
 
-.PHONY: setup demo test bench clean docs addon
+.PHONY: setup demo lint test test-fast bench clean docs addon
 
 setup: $(VENV)/.installed
 
@@ -32,10 +32,22 @@ $(VENV)/.installed: pyproject.toml
 demo: setup
 	$(BIN)/opacify run recipes/quickstart.yaml --out $(OUT)
 
-test: setup $(VENV45)/.installed
+# ruff (lint + format check) and the import-linter layers contract of pyproject.toml
+LINTED := generator tests bench blender_addon
+lint: setup
+	$(BIN)/ruff check $(LINTED)
+	$(BIN)/ruff format --check $(LINTED)
+	$(BIN)/lint-imports
+
+test: lint $(VENV45)/.installed
 	$(BIN)/python -m pytest -q
 	@echo "== Blender 4.5 LTS (bpy $(BPY45)): render, add-on, polarization, resume and soak tests =="
 	$(VENV45)/bin/python -m pytest -q tests/test_render.py tests/test_addon.py tests/test_polarization.py tests/test_resume.py tests/test_soak.py
+
+# The fast tier: every test that renders with neither Cycles nor Mitsuba (marker `render`, see
+# tests/conftest.py); under a minute on 2 cores. `make test` (CI) still runs the whole suite.
+test-fast: setup
+	$(BIN)/python -m pytest -q -m "not render"
 
 test-blender45: $(VENV45)/.installed
 	$(VENV45)/bin/python -m pytest -q tests/test_render.py tests/test_addon.py tests/test_polarization.py tests/test_resume.py tests/test_soak.py

@@ -18,7 +18,7 @@ import time
 import warnings
 from pathlib import Path
 
-from generator.dataset import store as dataset
+from generator.dataset.plan import shard_plans
 from generator.run.worker import Worker
 from generator.recipe import recipe_from_dict
 
@@ -36,7 +36,7 @@ def run(device: str, args) -> dict:
         t0 = time.perf_counter()
         worker = Worker(recipe, out)
         startup = time.perf_counter() - t0
-    (plan,) = dataset.shard_plans(recipe)
+    (plan,) = shard_plans(recipe)
     walls, cycles, mitsuba, meta = [], [], [], {}
     for index in plan.indices:
         t = time.perf_counter()

@@ -100,7 +100,8 @@ def main() -> None:
     if recipe_path.is_relative_to(ROOT / "recipes"):
         recipe_path = snap / recipe_path.relative_to(ROOT)
 
-    from generator.dataset import store as dataset
+    from generator.dataset.manifest import write_manifest
+    from generator.dataset.plan import shard_plans
     from generator.run import pipeline
     from generator.run import worker as worker_mod
     from generator.recipe import load_recipe
@@ -144,13 +145,13 @@ def main() -> None:
         assert summary.rendered == args.samples and not summary.failures, summary
     else:
         worker = worker_mod.Worker(recipe, out)
-        plans = dataset.shard_plans(recipe)
+        plans = shard_plans(recipe)
         try:
             for plan in plans:
                 worker.run_shard(plan, progress)
         finally:
             worker.close()
-        dataset.write_manifest(out, recipe, plans)
+        write_manifest(out, recipe, plans)
     total_s = time.perf_counter() - t0
 
     print(f"\nmode     {mode}: {count['n']} samples in {total_s:.1f} s ({count['n'] / total_s * 3600:.0f} samples/h)")

@@ -68,19 +68,22 @@ _COMMON = """
     import bpy
     t1 = time.perf_counter()
     from pathlib import Path
-    from generator.dataset import store as dataset
+    from generator.dataset.manifest import write_manifest
+    from generator.dataset.plan import plan_keys, shard_plans
+    from generator.dataset.shards import write_shard
+    from generator.dataset.staging import Staging
     from generator.run.output import prepare_output
     from generator.run.worker import Worker
     from generator.recipe import load_recipe
     spec, out = json.loads(sys.argv[1]), Path(sys.argv[2])
     recipe = load_recipe(spec["path"]).with_overrides(render=spec["render"], **spec["top"])
-    (plan,) = dataset.shard_plans(recipe)
+    (plan,) = shard_plans(recipe)
     t2 = time.perf_counter()
 
     def one(worker, staging, index):
         # the per-sample path of Worker.run_shard: in-flight marker, render_sample, stage
         scene_index, view_index = divmod(index, recipe.views_per_scene)
-        key = dataset.plan_keys(plan)[plan.indices.index(index)]
+        key = plan_keys(plan)[plan.indices.index(index)]
         worker._render_with_retries(staging, index, scene_index, view_index, key, None)
         assert staging.done(key) and not staging.failures([key]), key
         return json.loads((staging.dir / key / "meta.json").read_bytes())["timings"]
@@ -94,7 +97,7 @@ _COMMON = """
 NAIVE_CHILD = textwrap.dedent(_COMMON + """
     index = int(sys.argv[3])
     worker = Worker(recipe, out)
-    staging = dataset.Staging(out, plan)
+    staging = Staging(out, plan)
     t3 = time.perf_counter()
     timings = one(worker, staging, index)
     t4 = time.perf_counter()
@@ -108,7 +111,7 @@ NAIVE_CHILD = textwrap.dedent(_COMMON + """
 OPACIFY_CHILD = textwrap.dedent(_COMMON + """
     prepare_output(recipe, out, overwrite=False)
     worker = Worker(recipe, out)
-    staging = dataset.Staging(out, plan)
+    staging = Staging(out, plan)
     t3 = time.perf_counter()
     print("READY " + json.dumps({"import_bpy": t1 - t0, "import_generator": t2 - t1, "renderer": t3 - t2,
                                  "cpu": cpu()}), flush=True)
@@ -119,10 +122,10 @@ OPACIFY_CHILD = textwrap.dedent(_COMMON + """
         timings = one(worker, staging, int(line))
         print("DONE " + json.dumps({"wall": time.perf_counter() - t, "cpu": cpu() - c,
                                     "cycles": cycles(timings)}), flush=True)
-    keys = dataset.plan_keys(plan)
-    dataset.write_shard(out, plan, staging.samples(keys), staging.failures(keys))
+    keys = plan_keys(plan)
+    write_shard(out, plan, staging.samples(keys), staging.failures(keys))
     staging.remove()
-    dataset.write_manifest(out, recipe, [plan])
+    write_manifest(out, recipe, [plan])
     worker.close()
     print("END " + json.dumps({}), flush=True)
 """)
@@ -188,7 +191,10 @@ def fmt(values) -> str:
 
 
 def bench_config(name: str, spec: dict, n: int, work: Path) -> dict:
-    from generator.dataset import store as dataset
+    from generator.dataset.manifest import write_manifest
+    from generator.dataset.plan import plan_keys, shard_plans
+    from generator.dataset.shards import write_shard
+    from generator.dataset.staging import Staging
     from generator.recipe import load_recipe
 
     spec = {**spec, "top": {"samples": n, "samples_per_shard": n}}
@@ -198,7 +204,7 @@ def bench_config(name: str, spec: dict, n: int, work: Path) -> dict:
     print(f"\n== {name}: {r.width}x{r.height}, {r.samples} spp, denoise {r.denoise}, {n} samples "
           f"(recipe seed {recipe.seed}), loops interleaved ==", flush=True)
     out_o, out_n = work / f"{name}-opacify", work / f"{name}-naive"
-    (plan,) = dataset.shard_plans(recipe)
+    (plan,) = shard_plans(recipe)
 
     with open(work / f"{name}-opacify.log", "w") as log_o, open(work / f"{name}-naive.log", "w") as log_n:
         t_o0 = time.perf_counter()
@@ -235,11 +241,11 @@ def bench_config(name: str, spec: dict, n: int, work: Path) -> dict:
         end_o = time.perf_counter() - t
 
         t = time.perf_counter()
-        keys = dataset.plan_keys(plan)
-        staging = dataset.Staging(out_n, plan)
-        dataset.write_shard(out_n, plan, staging.samples(keys), staging.failures(keys))
+        keys = plan_keys(plan)
+        staging = Staging(out_n, plan)
+        write_shard(out_n, plan, staging.samples(keys), staging.failures(keys))
         staging.remove()
-        dataset.write_manifest(out_n, recipe, [plan])
+        write_manifest(out_n, recipe, [plan])
         end_n = time.perf_counter() - t
 
     total_o = startup_o + sum(walls_o) + end_o

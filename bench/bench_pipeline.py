@@ -16,7 +16,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from generator.dataset import store as dataset
+from generator.dataset.plan import plan_keys, shard_plans
+from generator.dataset.shards import write_shard
+from generator.dataset.staging import Staging
 from generator.run.worker import Worker
 from generator.recipe import recipe_from_dict
 
@@ -43,11 +45,11 @@ def main() -> None:
     })
     out = args.out or Path(tempfile.mkdtemp(prefix="opacify-bench-"))
     worker = Worker(recipe, out)
-    (plan,) = dataset.shard_plans(recipe)
-    per_sample, rss, staged = [], [], dataset.Staging(out, plan)
+    (plan,) = shard_plans(recipe)
+    per_sample, rss, staged = [], [], Staging(out, plan)
     t_start = time.perf_counter()
     last = t_start
-    for index, key in zip(plan.indices, dataset.plan_keys(plan)):
+    for index, key in zip(plan.indices, plan_keys(plan)):
         _, members = worker.render_sample(*divmod(index, recipe.views_per_scene))
         staged.put(key, members)
         now = time.perf_counter()
@@ -55,7 +57,7 @@ def main() -> None:
         per_sample.append((now - last, timings["render_transparent_s"] + timings["render_opaque_s"]))
         rss.append(rss_mb())
         last = now
-    dataset.write_shard(out, plan, staged.samples(dataset.plan_keys(plan)), [])
+    write_shard(out, plan, staged.samples(plan_keys(plan)), [])
     staged.remove()
     total = time.perf_counter() - t_start
     worker.close()

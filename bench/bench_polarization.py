@@ -13,7 +13,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from generator.dataset.store import DatasetStore
+from generator.scene.assets import DatasetStore
 from generator.recipe import load_recipe
 from generator.scene.sampling import describe, sample_scene
 

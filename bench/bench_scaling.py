@@ -157,31 +157,34 @@ def mitsuba_share(out: Path) -> tuple[float, float, float]:
 def manifest_assembly(root: Path, shards: int, per_shard: int = 100) -> None:
     """Time the end-of-run manifest assembly over `shards` fake shard records (one JSON file each, with
     the keys and per-sample digests a real record has; empty tar files) on this machine's disk."""
-    from generator.dataset import store as dataset
+    from generator.dataset import layout
+    from generator.dataset.manifest import write_manifest
+    from generator.dataset.plan import plan_keys, shard_plans
+    from generator.dataset.target import Target
     from generator.recipe import load_recipe
 
     recipe = load_recipe(SNAP / "recipes" / "quickstart.yaml").with_overrides(
         samples=shards * per_shard, samples_per_shard=per_shard)
-    plans = dataset.shard_plans(recipe)
+    plans = shard_plans(recipe)
     (root / "shards").mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     for plan in plans:
-        keys = dataset.plan_keys(plan)
+        keys = plan_keys(plan)
         (root / "shards" / f"{plan.name}.tar").touch()
-        dataset._write_json_atomic(root / dataset.STATE / "shards" / f"{plan.name}.json", {
+        layout.write_json_atomic(root / layout.record_rel(plan.name), {
             "name": f"{plan.name}.tar", "path": f"shards/{plan.name}.tar", "count": len(keys),
             "sha256": "0" * 64, "bytes": 0, "keys": keys, "failures": [], "dropped": [],
             "sample_sha256": {k: "0" * 16 for k in keys}})
     t1 = time.perf_counter()
-    manifest = dataset.write_manifest(root, recipe, plans)
+    manifest = write_manifest(root, recipe, plans)
     t2 = time.perf_counter()
-    todo = [p for p in plans if dataset.shard_record(root, p) is None]  # what every run() does first
+    todo = [p for p, r in zip(plans, Target(root).records(plans)) if r is None]  # what every run() does first
     t3 = time.perf_counter()
-    record_kb = (root / dataset.STATE / "shards" / f"{plans[0].name}.json").stat().st_size / 1024
+    record_kb = (root / layout.record_rel(plans[0].name)).stat().st_size / 1024
     print(f"\n== manifest assembly: {shards} shard records x {per_shard} samples ({recipe.samples} samples) ==")
     print(f"write records {t1 - t0:.2f} s ({record_kb:.1f} KB each) | write_manifest {t2 - t1:.2f} s "
           f"-> manifest.json {(root / 'manifest.json').stat().st_size / 1e6:.2f} MB, {manifest['samples']} samples | "
-          f"resume scan (shard_record for every plan) {t3 - t2:.2f} s, {len(todo)} left", flush=True)
+          f"resume scan (Target.records of every plan) {t3 - t2:.2f} s, {len(todo)} left", flush=True)
 
 
 def main() -> None:

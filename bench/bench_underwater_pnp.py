@@ -1,4 +1,5 @@
-"""Marker pose tracking under water: PnP error against turbidity (seed 004 section 2.2).
+"""Marker pose tracking under water: PnP error against turbidity
+(Klein et al., "Monocular Underwater Vision Pipeline for 6DoF Annotations", §2.2 Data Pruning).
 
     python bench/bench_underwater_pnp.py [--views 3] [--size 640x480] [--spp 16]
 
@@ -18,7 +19,8 @@ import time
 
 import numpy as np
 
-from generator.dataset import store as dataset
+from generator.codecs import decode_png
+from generator.dataset.reader import read_samples
 from generator.scene import markers
 from generator.run.pipeline import run
 from generator.recipe import recipe_from_dict
@@ -61,9 +63,9 @@ def main() -> None:
                 summary = run(recipe(water, turbidity, args.views, width, height, args.spp), out)
                 assert summary.failed == 0, summary.failures
                 rows = []
-                for s in dataset.read_samples(out):
+                for s in read_samples(out):
                     meta = json.loads(s["meta.json"])
-                    pose, found = markers.camera_pose_from_image(dataset.decode_png(s["transparent.png"]), meta)
+                    pose, found = markers.camera_pose_from_image(decode_png(s["transparent.png"]), meta)
                     plate = np.array(meta["markers"]["plate_to_world"])[:3, 3]
                     err = markers.pose_error(pose, np.array(meta["cam_to_world"]), plate) if pose is not None \
                         else (float("nan"), float("nan"))

@@ -60,9 +60,9 @@ class OPACIFY_OT_preview_sample(_GeneratorOperator, bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
-        from generator.dataset.store import DatasetStore
         from generator.recipe import RecipeError
         from generator.render.cycles.session import CyclesRenderer
+        from generator.scene.assets import DatasetStore
         from generator.scene.sampling import describe, sample_scene
 
         settings = context.scene.opacify
@@ -179,7 +179,7 @@ class OPACIFY_OT_opacify_scene(_GeneratorOperator, bpy.types.Operator):
     bl_label = "Opacify this scene"
 
     def execute(self, context):
-        from generator.render.cycles.user_scene import opacify_scene
+        from generator.run.user_scene import opacify_scene
 
         s = context.scene.opacify
         if not s.output:

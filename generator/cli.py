@@ -322,8 +322,8 @@ def _dataset_command(cmd):
 
     @functools.wraps(cmd)
     def run_command(args) -> int:
-        from generator.dataset.store import CorruptShardError
-        from generator.dataset.integrity import DatasetError
+        from generator.dataset.shards import CorruptShardError
+        from generator.scene.assets import DatasetError
 
         try:
             return cmd(args)
@@ -400,34 +400,20 @@ def cmd_validate(args) -> int:
 
 
 def dataset_info(root) -> dict:
-    from generator.dataset import target as storage
-    from generator.dataset.store import read_manifest
+    from generator.dataset.manifest import read_manifest
+    from generator.dataset.target import Target
 
-    url = storage.is_url(root)
-    manifest = (storage.read_manifest if url else read_manifest)(root)
-    sizes = {}
-    for sub in ("shards", "meshes", "environments"):
-        if url:
-            sizes[sub] = storage.tree_bytes(root, sub)
-            continue
-        folder = Path(root) / sub
-        sizes[sub] = sum(p.stat().st_size for p in folder.rglob("*") if p.is_file()) if folder.exists() else 0
+    target = Target(root)
+    manifest = read_manifest(target)
+    sizes = {sub: target.tree_bytes(sub) for sub in ("shards", "meshes", "environments")}
     return {
         "dir": str(root), "name": manifest["recipe"]["name"], "samples": manifest["samples"],
         "planned_samples": manifest["planned_samples"], "complete": manifest["complete"],
         "shards": len(manifest["shards"]), "members": manifest["members"], "failures": len(manifest["failures"]),
         "bytes": sizes, "resolution": [manifest["recipe"]["render"]["width"], manifest["recipe"]["render"]["height"]],
         "seed": manifest["recipe"]["seed"], "versions": manifest["versions"],
-        "writing": _writer(root, manifest, url),
+        "writing": target.writer(manifest),
     }
-
-
-def _writer(root, manifest: dict, url: bool) -> dict | None:
-    """The run or `add` writing the dataset now (its lock holder), None when none is. A URL has no lock
-    to ask (generator.dataset.lock): there the manifest's own `writing` mark is all there is."""
-    if url:
-        return (manifest.get("writer") or {}) if manifest.get("writing") else None
-    return lock.writer(root)
 
 
 def _print_info(root: Path, out: Console | None = None) -> None:
@@ -457,27 +443,23 @@ def cmd_info(args) -> int:
 
 @_dataset_command
 def cmd_verify(args) -> int:
-    from generator.dataset import target as storage
-    from generator.dataset.store import rebuild_manifest, verify
+    from generator.dataset.rebuild import rebuild_manifest
+    from generator.dataset.target import Target
+    from generator.dataset.verify import verify
 
-    if storage.is_url(args.dir):  # the same two, reading and writing through fsspec
-        rebuild_manifest, verify = storage.rebuild_manifest, storage.verify
+    target = Target(args.dir)
     if args.rebuild_manifest:
         recipe = load_recipe(args.recipe) if args.recipe else None
-        if storage.is_url(args.dir):  # object stores have no locks (docs/scaling.md)
-            manifest = rebuild_manifest(args.dir, recipe)
-        else:  # it rewrites records and the manifest: not while a run or `add` writes the folder
-            if not Path(args.dir).is_dir():
-                raise FileNotFoundError(f"no dataset at {args.dir}: not a folder")
-            with lock.DatasetLock(args.dir, "opacify verify --rebuild-manifest"):
-                manifest = rebuild_manifest(args.dir, recipe)
+        # it rewrites records and the manifest: not while a run or `add` writes the folder
+        with target.writer_lock("opacify verify --rebuild-manifest"):
+            manifest = rebuild_manifest(target, recipe)
         console.print(f"rebuilt {escape(str(args.dir))}/manifest.json from the shards: {len(manifest['shards'])} "
                       f"shards, {manifest['samples']} of {manifest['planned_samples']} samples"
                       + ("" if manifest["complete"] else " (incomplete: run again to render the rest)")
                       + "".join(f"; damaged shard moved aside to {q} (a run renders its damaged samples again)"
                               for q in manifest.get("quarantined", [])),
                       highlight=False)
-    problems = verify(args.dir)
+    problems = verify(target)
     for p in problems:
         console.print(f"[red]{escape(p)}[/red]", highlight=False, soft_wrap=True)
     if problems:
@@ -534,7 +516,7 @@ def _exporter_options(exporter, args) -> dict:
 
 @_dataset_command
 def cmd_view(args) -> int:
-    from generator.dataset.store import read_manifest
+    from generator.dataset.manifest import read_manifest
     from generator.report.viewer import view
 
     total = read_manifest(args.dir)["samples"]
@@ -548,7 +530,7 @@ def cmd_view(args) -> int:
 
 @_dataset_command
 def cmd_report(args) -> int:
-    from generator.dataset.store import read_manifest
+    from generator.dataset.manifest import read_manifest
     from generator.report.html import report
 
     total = read_manifest(args.dir)["samples"]

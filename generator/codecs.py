@@ -1,4 +1,5 @@
-"""OpenEXR read/write of float32 arrays (the only place that touches the OpenEXR API)."""
+"""Image codecs: OpenEXR read/write of float32 arrays (the only place that touches the OpenEXR API)
+and PNG encode/decode of uint8/uint16 arrays (colour as RGB; OpenCV underneath)."""
 
 from __future__ import annotations
 
@@ -46,3 +47,26 @@ def read_exr_bytes(data: bytes) -> dict[str, np.ndarray]:
         p = Path(d) / "x.exr"
         p.write_bytes(data)
         return read_exr(p)
+
+
+def encode_png(array: np.ndarray) -> bytes:
+    """uint8 / uint16 array (colour as RGB) -> PNG bytes."""
+    import cv2
+
+    img = array[..., ::-1] if array.ndim == 3 else array
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(img))
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def decode_png(data: bytes) -> np.ndarray:
+    """PNG bytes -> uint8 / uint16 array as stored (colour as RGB). ValueError when they do not decode."""
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ValueError("not a decodable PNG")
+    if img.ndim == 3:
+        img = img[..., 2::-1] if img.shape[2] in (3, 4) else img
+    return np.ascontiguousarray(img)

@@ -1,6 +1,9 @@
 """Dataset recipes: a validated YAML file of parameters and distributions (no code, no graph).
 
-Every field is declared once here; docs/recipe-reference.md is generated from these models.
+Every field is declared once here; docs/recipe-reference.md is generated from these models. This is
+the bottom layer: it imports nothing from `generator`, so the names the later stages build on (the
+vessel kinds, the sensor profiles) are declared here too. One module of ~760 lines on purpose: it is
+declarations, one section model after another, which the generated reference mirrors field by field.
 """
 
 from __future__ import annotations
@@ -9,6 +12,7 @@ import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import numpy as np
 import yaml
 from pydantic import (
     AfterValidator,
@@ -21,8 +25,11 @@ from pydantic import (
     model_validator,
 )
 
-from generator.labels.sensor_depth import SensorDepth
-from generator.scene.vessels import OPAQUE_PARTS, VESSEL_KINDS
+# procedural vessel kinds and their opaque decorations (built by generator.scene.vessels)
+VESSEL_KINDS: tuple[str, ...] = (
+    "bottle", "cup", "wine_glass", "beaker", "flask", "bowl", "vase", "jar",
+)
+OPAQUE_PARTS = ("cap", "label", "base", "block")
 
 
 class RecipeError(ValueError):
@@ -171,7 +178,9 @@ class TransparentObjects(Strict):
     kinds: list[str] = Field(list(VESSEL_KINDS), description=f"procedural vessel kinds, from {list(VESSEL_KINDS)}")
     mesh_folders: list[Path] = Field([], description="folders of user meshes (OBJ/PLY/STL/GLB/glTF), relative to the recipe")
     user_mesh_probability: float = Field(0.0, ge=0, le=1, description="probability an object is a user mesh instead of a vessel")
-    height: Annotated[Range, _bounded(0.03, 1.0)] = Field((0.08, 0.25), description="vessel height / user-mesh largest extent in metres (smaller vessels cannot be built; a 1 m thin-walled vessel takes seconds)")
+    height: Annotated[Range, _bounded(0.03, 1.0)] = Field(
+        (0.08, 0.25), description="vessel height / user-mesh largest extent in metres (smaller vessels cannot be "
+        "built; a 1 m thin-walled vessel takes seconds)")
     wall_thickness: _positive_up_to(0.02) = Field((0.002, 0.005), description="vessel wall thickness in metres")
     decorations: dict[str, float] = Field(
         {"cap": 0.4, "label": 0.3, "base": 0.1, "block": 0.3},
@@ -216,7 +225,7 @@ class TransparentObjects(Strict):
 
 
 class OpaqueTarget(Strict):
-    """The uniform metallic BSDF of the opaque twin (the seed's stable target domain)."""
+    """The uniform metallic BSDF of the opaque twin (OpacifyDepth §3.2: "a stable target domain")."""
 
     color: RGB = Field((0.8, 0.8, 0.8), description="metal base colour (linear RGB)")
     roughness: float = Field(0.25, ge=0, le=1, description="metal roughness")
@@ -282,7 +291,8 @@ ARUCO_DICTIONARIES = tuple(ARUCO_SIZES)
 
 
 class Markers(Strict):
-    """An ArUco pose plate on the table; the objects stand on it (seed 004 section 2.1)."""
+    """An ArUco pose plate on the table; the objects stand on it
+    (Klein et al., "Monocular Underwater Vision Pipeline for 6DoF Annotations", §2.1 Data Acquisition Pipeline)."""
 
     enabled: bool = Field(False, description="put the marker plate in every scene")
     dictionary: Literal[ARUCO_DICTIONARIES] = Field("DICT_5X5_100", description="cv2.aruco predefined dictionary")
@@ -359,7 +369,8 @@ class CausticsLight(Strict):
 
 class Underwater(Strict):
     """The scene under water: a water volume around scene and camera, optional caustics, and the
-    camera in a flat-port housing (seed 004). Off by default."""
+    camera in a flat-port housing (Klein et al., "Monocular Underwater Vision Pipeline for 6DoF Annotations").
+    Off by default."""
 
     enabled: bool = Field(False, description="put scene and camera under water")
     waters: dict[str, WaterType] = Field(default_factory=_default_waters, description="water types to sample from, by name")
@@ -378,9 +389,11 @@ class Underwater(Strict):
         return v
 
 
-class Augment(Strict):
-    """Inpainting augmentation (`outputs: [..., augmented]`, seed 004 section 2.4): the marker plate
-    is inpainted away and the objects are blended back."""
+# the recipe key stays `augment:` (shipped recipes use it); the class says which augmentation it is
+class Inpainting(Strict):
+    """Inpainting augmentation (`outputs: [..., augmented]`): the marker plate is inpainted away and
+    the objects are blended back (Klein et al., "Monocular Underwater Vision Pipeline for 6DoF
+    Annotations", §2.4 Inpainting)."""
 
     inpainter: str = Field("telea", pattern=r"^(telea|ns|[A-Za-z_][\w.]*:[A-Za-z_]\w*)$", description=
                            "telea / ns (OpenCV) or a hook 'package.module:function' called as "
@@ -405,6 +418,137 @@ class Polarization(Strict):
     mosaic: bool = Field(False, description="also store `pol_raw.exr`, the 2x2 polarizer-array sensor frame")
 
 
+# -- raw sensor depth (`outputs: [..., depth_raw]`; the models themselves are generator.labels.sensor_depth) --
+class SensorProfile(Strict):
+    """A depth camera's error model (distances in metres)."""
+
+    name: str = Field(description="profile name")
+    description: str = Field("", description="what the profile imitates")
+    depth_unit_m: float = Field(0.001, gt=0, description="size of one count of the 16-bit output (0.001 = millimetres)")
+    min_depth_m: float = Field(0.28, ge=0, description="nearest returned depth; closer returns 0")
+    max_depth_m: float = Field(10.0, gt=0, description="farthest returned depth; farther returns 0")
+    noise_a: float = Field(0.0, ge=0, description="σ(z) = a·z² + b: quadratic term (1/m), stereo error grows with z²")
+    noise_b: float = Field(0.0, ge=0, description="σ(z) = a·z² + b: constant term (m)")
+    baseline_m: float = Field(0.0, ge=0, description="stereo baseline; 0 = not a stereo sensor (no disparity quantization)")
+    native_width: int = Field(1280, ge=1, description="sensor's native depth width in pixels: the render's focal length is "
+                              "rescaled to it for disparity quantization, f_native = fx · native_width / width")
+    subpixel: float = Field(0.0, ge=0, description="disparity quantization step in native pixels (0 = none)")
+    edge_dropout: float = Field(0.0, ge=0, le=1, description="probability a pixel near a depth discontinuity returns 0")
+    edge_width_px: int = Field(1, ge=0, le=64, description="half-width of the band around discontinuities")
+    edge_threshold: float = Field(0.05, gt=0, description="relative depth jump |Δz|/z between neighbours that is a discontinuity")
+    hole_density: float = Field(0.0, ge=0, le=1, description="per-pixel probability of a speckle-hole seed")
+    hole_radius_px: int = Field(1, ge=0, le=64, description="radius of a speckle hole")
+
+    @model_validator(mode="after")
+    def _range(self):
+        if self.min_depth_m >= self.max_depth_m:
+            raise ValueError("min_depth_m must be < max_depth_m")
+        return self
+
+    def sigma(self, z: np.ndarray) -> np.ndarray:
+        """Std-dev (m) of the depth noise at depth z (m)."""
+        return self.noise_a * np.square(z) + self.noise_b
+
+    def quantization_error(self, z: np.ndarray, fx: float, width: int) -> np.ndarray:
+        """Largest depth change (m) disparity quantization makes at depth z: z²/(f·B) · step/2."""
+        if self.baseline_m <= 0 or self.subpixel <= 0:
+            return np.zeros_like(np.asarray(z, float))
+        f = fx * self.native_width / width
+        return np.square(z) / (f * self.baseline_m) * self.subpixel / 2 * 1.01 + 1e-12
+
+
+SENSOR_PROFILES: dict[str, SensorProfile] = {
+    p.name: p for p in (
+        SensorProfile(
+            name="realsense_d435",
+            description="Intel RealSense D435 active IR stereo at 1280x720 (TransCG camera 1): 50 mm baseline, "
+                        "RMS subpixel ~0.08 px -> σ ≈ 2.5 mm at 1 m, 1/32 px disparity steps, min-Z 0.28 m",
+            min_depth_m=0.28, max_depth_m=10.0, noise_a=0.0025, noise_b=0.0, baseline_m=0.050, native_width=1280,
+            subpixel=1 / 32, edge_dropout=0.5, edge_width_px=1, edge_threshold=0.05,
+            hole_density=0.0008, hole_radius_px=2),
+        SensorProfile(
+            name="realsense_d415",
+            description="Intel RealSense D415 active IR stereo at 1280x720: 55 mm baseline, narrower FOV, min-Z 0.16 m",
+            min_depth_m=0.16, max_depth_m=10.0, noise_a=0.0016, noise_b=0.0, baseline_m=0.055, native_width=1280,
+            subpixel=1 / 32, edge_dropout=0.4, edge_width_px=1, edge_threshold=0.05,
+            hole_density=0.0005, hole_radius_px=2),
+        SensorProfile(
+            name="realsense_l515",
+            description="Intel RealSense L515 LiDAR (TransCG camera 2): ToF-like, σ ≈ 2-3 mm nearly independent of z, "
+                        "no disparity quantization, flying pixels at edges",
+            min_depth_m=0.25, max_depth_m=9.0, noise_a=0.0005, noise_b=0.0015, baseline_m=0.0, native_width=1024,
+            subpixel=0.0, edge_dropout=0.7, edge_width_px=1, edge_threshold=0.05,
+            hole_density=0.0003, hole_radius_px=1),
+        SensorProfile(
+            name="ideal",
+            description="no noise, no dropout: only the transparent-surface rule, the range and millimetre rounding",
+            min_depth_m=0.0, max_depth_m=65.0),
+    )
+}
+
+
+class TransparentResponse(Strict):
+    """What the sensor returns on transparent surfaces (rule model); probabilities sum to 1."""
+
+    missing: float = Field(0.6, ge=0, le=1, description="probability a region returns nothing (0)")
+    behind: float = Field(0.4, ge=0, le=1, description="probability a region returns the depth of what lies behind the glass")
+    surface: float = Field(0.0, ge=0, le=1, description="probability a region returns the glass surface itself (frosted / dirty glass)")
+    region_px: int = Field(24, ge=1, le=4096, description="typical side (px) of a region: an object's transparent pixels are "
+                           "split into random Voronoi cells of about region_px² pixels")
+    object_uniform: float = Field(0.3, ge=0, le=1, description="probability that all regions of an object share one outcome")
+
+    @model_validator(mode="after")
+    def _sum(self):
+        if abs(self.missing + self.behind + self.surface - 1.0) > 1e-6:
+            raise ValueError("missing + behind + surface must sum to 1")
+        return self
+
+
+class StereoSettings(Strict):
+    """Active-stereo model: IR pair rendered with a projected dot pattern, then OpenCV SGBM."""
+
+    baseline_m: float | None = Field(None, gt=0, le=1, description="left-right IR baseline; default: the profile's (D435 50 mm)")
+    pattern_density: float = Field(0.12, gt=0, le=1, description="fraction of projector pixels that are dots")
+    pattern_dot_px: float = Field(1.0, gt=0, le=16, description="dot radius in projector pixels")
+    pattern_size: int | None = Field(None, ge=64, le=8192, description="projector pattern texture side in pixels "
+                                     "(default: about one projector pixel per camera pixel)")
+    ambient: float = Field(0.05, ge=0, le=1, description="environment / other lights' strength during IR renders")
+    projector_strength: float = Field(20.0, gt=0, le=1e6, description="projector spot-light power in W (the dot pattern needs contrast)")
+    samples: int = Field(16, ge=1, le=4096, description="Cycles samples of each IR render (no denoising)")
+    block_size: int = Field(5, ge=1, le=31, description="SGBM matching block size (odd)")
+    uniqueness: int = Field(10, ge=0, le=100, description="SGBM uniqueness ratio (%)")
+    speckle_window: int = Field(100, ge=0, le=10000, description="SGBM speckle filter window (0 = off)")
+    speckle_range: int = Field(2, ge=0, le=1000, description="SGBM speckle filter max disparity variation")
+
+    @field_validator("block_size")
+    @classmethod
+    def _odd(cls, v):
+        if v % 2 == 0:
+            raise ValueError("block_size must be odd")
+        return v
+
+
+class SensorDepth(Strict):
+    """Simulated raw sensor depth (`depth_raw.png`, uint16 mm, 0 = invalid)."""
+
+    model: Literal["rule", "stereo"] = Field("rule", description="rule = fast rule-based (ClearGrasp/TransCG style); "
+                                             "stereo = rendered IR pair + OpenCV semi-global matching")
+    profile: str = Field("realsense_d435", description=f"sensor profile, from {sorted(SENSOR_PROFILES)}")
+    transparent: TransparentResponse = TransparentResponse()
+    stereo: StereoSettings = StereoSettings()
+
+    @field_validator("profile")
+    @classmethod
+    def _profile(cls, v):
+        if v not in SENSOR_PROFILES:
+            raise ValueError(f"unknown sensor profile; allowed: {sorted(SENSOR_PROFILES)}")
+        return v
+
+    @property
+    def sensor(self) -> SensorProfile:
+        return SENSOR_PROFILES[self.profile]
+
+
 OUTPUTS = ("transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "stokes", "plane_distance",
            "depth_raw", "per_object", "augmented")
 DEFAULT_OUTPUTS = OUTPUTS[:6]
@@ -421,7 +565,8 @@ class Recipe(Strict):
     split: str = Field("train", pattern=r"^[A-Za-z0-9_]+$", description="split name used in shard names")
     outputs: list[Literal[OUTPUTS]] = Field(
         list(DEFAULT_OUTPUTS), description=f"modalities written per sample, from {list(OUTPUTS)} "
-        "(stokes = Mitsuba polarization; plane_distance = seed 002 Eq. 7 distance map; "
+        "(stokes = Mitsuba polarization; plane_distance = the distance map of Eq. 7 of 'Depth Estimation "
+        "for Picking Transparent Objects Using a Polarization Camera'; "
         "depth_raw = simulated raw sensor depth; per_object = each object's own depth and mask, "
         "rendered alone; augmented = the transparent image with the marker plate inpainted away)")
     retries: int = Field(2, ge=0, le=100, description="re-tries of a failing sample before it is recorded as failed")
@@ -434,7 +579,7 @@ class Recipe(Strict):
     environment: Environment = Environment()
     polarization: Polarization = Polarization()
     markers: Markers = Field(Markers(), description="ArUco pose plate (off by default)")
-    augment: Augment = Field(Augment(), description="inpainting augmentation (when `outputs` has augmented)")
+    augment: Inpainting = Field(Inpainting(), description="inpainting augmentation (when `outputs` has augmented)")
     underwater: Underwater = Field(Underwater(), description="water volume, caustics and flat-port housing (off by default)")
     sensor_depth: SensorDepth = Field(SensorDepth(), description="raw sensor depth model (when `outputs` has depth_raw)")
 

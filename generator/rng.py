@@ -1,10 +1,23 @@
-"""Seeded random streams: every random choice flows from (recipe seed, indices, stream)."""
+"""Seeded random streams: every random choice flows from (recipe seed, indices, stream).
+
+`Stream` is the one place where stream ids are named; tests/test_rng.py checks they are distinct.
+"""
+
+from enum import IntEnum
 
 import numpy as np
 
-# Stream ids keep independent choices independent: changing the camera sampling never
-# shifts the scene sampling of the same index.
-SCENE, VIEW, RENDER, WATER = 0, 1, 2, 3
+
+class Stream(IntEnum):
+    """The last key of `rng_for`: independent choices get independent streams, so changing the camera
+    sampling never shifts the scene sampling of the same index. Changing an id changes datasets."""
+
+    SCENE = 0  # rng_for(seed, scene_index, SCENE): objects, materials, table, lighting
+    VIEW = 1  # rng_for(seed, scene_index, view_index, VIEW): the camera of one view
+    RENDER = 2  # rng_for(seed, index, RENDER): the Cycles noise seed
+    SENSOR = 3  # rng_for(seed, index, SENSOR): simulated raw sensor depth
+    WATER = 4  # rng_for(seed, scene_index, WATER): water type, surface height, caustics (3 before issue 16)
+    PATTERN = 31  # rng_for(seed, PATTERN): the stereo projector's dot pattern (one per dataset)
 
 
 def rng_for(seed: int, *keys: int) -> np.random.Generator:
@@ -14,4 +27,4 @@ def rng_for(seed: int, *keys: int) -> np.random.Generator:
 
 def render_seed(seed: int, index: int) -> int:
     """The Cycles noise seed of one sample (same for both images of the pair)."""
-    return int(rng_for(seed, index, RENDER).integers(0, 2**31 - 1))
+    return int(rng_for(seed, index, Stream.RENDER).integers(0, 2**31 - 1))

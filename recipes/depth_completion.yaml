@@ -1,4 +1,4 @@
-# TransCG-like tabletop for depth-completion training (seed 001): transparent and opaque objects,
+# TransCG-like tabletop for depth-completion training (TCG-Depth, Symmetry 2026): transparent and opaque objects,
 # RGB + simulated raw sensor depth (RealSense D435-like: holes and behind-glass depth on glass,
 # depth-dependent noise, edge dropout) + ground-truth depth.
 # opacify run recipes/depth_completion.yaml --out data/depth_completion

@@ -1,4 +1,4 @@
-# Seed 002 (depth from a single polarization image): 3-5 randomly placed transparent and opaque
+# "Depth Estimation for Picking Transparent Objects Using a Polarization Camera": 3-5 randomly placed transparent and opaque
 # plastic bottles on a table under a random HDR, rendered by Cycles (the pair, labels) and by
 # Mitsuba 3 (Stokes S0..S3, I0/I45/I90/I135, DoLP, AoLP) from the same scene description.
 # opacify run recipes/polarization_bottles.yaml --out data/polarization

@@ -1,4 +1,5 @@
-# Underwater marker plate (seed 004, sections 2.1-2.4): five objects on an ArUco pose plate at the
+# Underwater marker plate (Klein et al., "Monocular Underwater Vision Pipeline for 6DoF Annotations",
+# sections 2.1-2.4): five objects on an ArUco pose plate at the
 # bottom of a pool or a lake, seen by a fisheye camera in a flat-port housing from 0.5-5.5 m on the
 # upper hemisphere. Per-object depth passes (seed Eq. 1-3) and the inpainting augmentation
 # (augmented.png: the plate removed, the objects kept) come with every sample; `opacify export
@@ -48,7 +49,7 @@ transparent:                   # three transparent targets ...
   count: [3, 3]
   height: [0.12, 0.3]
   wall_thickness: [0.003, 0.008]
-distractors:                   # ... and two opaque, featureless ones (the seed's barrels, pyramids)
+distractors:                   # ... and two opaque, featureless ones (the paper's barrels, pyramids)
   count: [2, 2]
   size: [0.08, 0.25]
   shapes: [box, cylinder, cone, sphere, torus]

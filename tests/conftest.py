@@ -1,4 +1,12 @@
-"""Shared fixtures. Render fixtures use the real bpy / Cycles at tiny sizes, rendered once per session."""
+"""Shared fixtures and the `render` tier.
+
+Render fixtures use the real bpy / Cycles (or Mitsuba) at tiny sizes, once per session or module. A
+fixture defined with `render_fixture` marks every test that uses it, directly or through other
+fixtures, as `render`; tests that render themselves carry `@pytest.mark.render`. `make test-fast`
+(`-m "not render"`) runs the rest, on `synthetic` datasets (tests/synthetic.py) where they need one.
+A test outside the render tier that starts Cycles or Mitsuba in this process fails and says so;
+renders in subprocesses (`opacify run`, worker pools) are not seen: mark those tests by hand.
+"""
 
 from __future__ import annotations
 
@@ -7,8 +15,8 @@ import json
 import numpy as np
 import pytest
 
-from generator.dataset import store as dataset
-from generator.codecs import read_exr_bytes
+from generator.codecs import decode_png, read_exr_bytes
+from generator.dataset.reader import read_samples
 from generator.recipe import recipe_from_dict
 
 TINY = {
@@ -24,6 +32,43 @@ TINY = {
 }
 
 
+RENDER_FIXTURES: set[str] = set()  # names of the fixtures that render (render_fixture)
+
+
+def render_fixture(*args, **kwargs):
+    """`pytest.fixture` for a fixture that renders with Cycles or Mitsuba: its tests are marked `render`."""
+
+    def define(func):
+        RENDER_FIXTURES.add(func.__name__)
+        return pytest.fixture(*args, **kwargs)(func)
+
+    return define
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        if RENDER_FIXTURES.intersection(getattr(item, "fixturenames", ())):  # the fixture closure
+            item.add_marker(pytest.mark.render)
+
+
+@pytest.fixture(autouse=True)
+def _engines_only_in_the_render_tier(request, monkeypatch):
+    """Outside the render tier, creating a Cycles or Mitsuba renderer (generator.render.base.create,
+    what every run uses) fails the test: the fast tier stays fast when a new test forgets its marker."""
+    if request.node.get_closest_marker("render") is not None:
+        return
+    from generator.render import base
+
+    create = base.create
+
+    def refuse_engines(name, *args, **kwargs):
+        if name in ("cycles", "mitsuba"):
+            pytest.fail(f"{request.node.nodeid} renders with {name}: mark it `render` (or use a render_fixture)")
+        return create(name, *args, **kwargs)
+
+    monkeypatch.setattr(base, "create", refuse_engines)
+
+
 def tiny_recipe(**overrides):
     data = json.loads(json.dumps(TINY))
     for key, value in overrides.items():
@@ -34,7 +79,7 @@ def tiny_recipe(**overrides):
     return recipe_from_dict(data)
 
 
-@pytest.fixture(scope="session")
+@render_fixture(scope="session")
 def rendered(tmp_path_factory):
     """A tiny dataset rendered with the real pipeline: (recipe, folder, decoded samples)."""
     from generator.run.pipeline import run
@@ -43,7 +88,25 @@ def rendered(tmp_path_factory):
     out = tmp_path_factory.mktemp("rendered")
     summary = run(recipe, out)
     assert summary.failed == 0, summary.failures
-    return recipe, out, [decode(s) for s in dataset.read_samples(out)]
+    return recipe, out, [decode(s) for s in read_samples(out)]
+
+
+@pytest.fixture(scope="session")
+def synthetic(tmp_path_factory):
+    """The same tiny recipe's dataset with z-buffer pixels instead of Cycles' (tests/synthetic.py),
+    shaped like `rendered`; for the tests that need a dataset, not a renderer."""
+    from synthetic import write_dataset
+
+    recipe = tiny_recipe()
+    out = write_dataset(recipe, tmp_path_factory.mktemp("synthetic"))
+    return recipe, out, [decode(s) for s in read_samples(out)]
+
+
+@pytest.fixture(scope="session", params=["synthetic", pytest.param("rendered", marks=pytest.mark.render)])
+def tiny_dataset(request):
+    """`synthetic`, and (in the render tier) `rendered`: a reader or exporter tested on both checks its
+    logic on known content without Blender and still meets what the real renderer writes."""
+    return request.getfixturevalue(request.param)
 
 
 def decode(sample: dict) -> dict:
@@ -51,7 +114,7 @@ def decode(sample: dict) -> dict:
     out = {"__key__": sample["__key__"], "meta": json.loads(sample["meta.json"])}
     for name in ("transparent", "opaque", "mask_obj", "mask_tr"):
         if f"{name}.png" in sample:
-            out[name] = dataset.decode_png(sample[f"{name}.png"])
+            out[name] = decode_png(sample[f"{name}.png"])
     if "depth.exr" in sample:
         out["depth"] = read_exr_bytes(sample["depth.exr"])["Z"]
     if "normal.exr" in sample:

@@ -1,7 +1,8 @@
 """An independent ray caster for checking renders: float64 Moller-Trumbore in numpy.
 
 It shares nothing with the renderers: it reads the stored PLY meshes, poses them with
-object_to_world and shoots one ray per pixel centre from K and cam_to_world.
+object_to_world and shoots one ray per pixel centre from K and cam_to_world (its own pinhole maths,
+`world_to_pixels` and `pinhole_rays`, also serve the tests that check poses against K).
 """
 
 from __future__ import annotations
@@ -10,8 +11,26 @@ from pathlib import Path
 
 import numpy as np
 
-from generator.scene.camera import pixel_rays, project
 from generator.scene.meshes import load_ply
+
+
+def world_to_pixels(K: np.ndarray, cam_to_world: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pinhole projection of world points (N,3) -> pixel coordinates (N,2) and camera z-depth (N,)."""
+    world_to_cam = np.linalg.inv(cam_to_world)
+    pc = points @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
+    uv = pc @ np.asarray(K).T
+    return uv[:, :2] / uv[:, 2:3], pc[:, 2]
+
+
+def pinhole_rays(K: np.ndarray, cam_to_world: np.ndarray, width: int, height: int):
+    """Per-pixel ray origins and world directions through pixel centres (row-major), scaled so that
+    camera z = 1 (the ray parameter t is z-depth), and the camera-frame directions."""
+    u, v = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
+    pix = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1)
+    d_cam = pix @ np.linalg.inv(K).T
+    d_world = d_cam @ np.asarray(cam_to_world)[:3, :3].T
+    origins = np.broadcast_to(np.asarray(cam_to_world)[:3, 3], d_world.shape)
+    return origins, d_world, d_cam
 
 
 def intersect(origin: np.ndarray, dirs: np.ndarray, tri: np.ndarray, budget: int = 1 << 21):
@@ -45,7 +64,7 @@ def cast(root: Path, meta: dict, skip_transparent: bool = False):
     with `skip_transparent`, transparent faces are ignored (what a depth sensor sees behind glass)."""
     K, c2w = np.array(meta["K"]), np.array(meta["cam_to_world"])
     w, h = meta["width"], meta["height"]
-    origins, dirs, _ = pixel_rays(K, c2w, w, h)  # dirs scaled so that camera z = 1: t is z-depth
+    origins, dirs, _ = pinhole_rays(K, c2w, w, h)  # dirs scaled so that camera z = 1: t is z-depth
     eye = c2w[:3, 3]
     depth, ids = np.full(w * h, np.inf), np.zeros(w * h, int)
     transparent, normal = np.zeros(w * h, bool), np.zeros((w * h, 3))
@@ -83,7 +102,7 @@ def _rays_near(K, c2w, world, u, v, pad=2):
     """Pixels inside the projected bounding box of an object (all pixels if it straddles the camera)."""
     lo, hi = world.min(0), world.max(0)
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    uv, z = project(K, c2w, corners)
+    uv, z = world_to_pixels(K, c2w, corners)
     if np.any(z <= 1e-6):
         return np.arange(len(u))
     (u0, v0), (u1, v1) = uv.min(0) - pad, uv.max(0) + pad

@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 import yaml
 
-from generator.dataset import store as dataset
+from generator.dataset.manifest import read_manifest
+from generator.dataset.reader import read_samples
+from generator.dataset.verify import verify
 
 from conftest import decode
 from raycast import cast
@@ -194,8 +196,8 @@ def test_opacify_this_scene(tmp_path):
         blender_addon.unregister()
 
     root = tmp_path / "ds"
-    assert dataset.verify(root) == []
-    samples = [decode(x) for x in dataset.read_samples(root)]
+    assert verify(root) == []
+    samples = [decode(x) for x in read_samples(root)]
     assert [x["__key__"] for x in samples] == ["s0000000_v000", "s0000001_v000"]
     x = samples[0]
     ids = {o["name"]: o["id"] for o in x["meta"]["objects"]}
@@ -229,10 +231,10 @@ def test_entry_runs_shards_without_overlap(recipe_file, tmp_path):
         assert result.returncode == 0, result.stderr
         mine = sorted(p.name for p in (out / "shards").glob("*.tar"))
         assert all(int(n.split("-")[1][:6]) % 2 in ({1} if shard == 1 else {0, 1}) for n in mine)
-    keys = [s["__key__"] for s in dataset.read_samples(out)]
+    keys = [s["__key__"] for s in read_samples(out)]
     assert sorted(keys) == [f"s{i:07d}_v000" for i in range(4)] and len(set(keys)) == 4
-    assert dataset.read_manifest(out)["complete"]
-    assert dataset.verify(out) == []
+    assert read_manifest(out)["complete"]
+    assert verify(out) == []
 
 
 def test_entry_without_generator_exits_2_with_help(tmp_path):
@@ -262,7 +264,7 @@ def test_background_job_progress_and_cancel(recipe_file, tmp_path):
         time.sleep(0.1)
     assert job.process.returncode == 0, job.error()
     assert job.poll() == pytest.approx(1.0)
-    assert json.loads(next(iter(dataset.read_samples(out)))["meta.json"])["width"] == 40
+    assert json.loads(next(iter(read_samples(out)))["meta.json"])["width"] == 40
 
     out2 = tmp_path / "out2"
     job = jobs.DatasetJob(jobs.command(recipe_file, out2, samples=4, seed=11))
@@ -273,4 +275,4 @@ def test_background_job_progress_and_cancel(recipe_file, tmp_path):
     rerun = jobs.DatasetJob(jobs.command(recipe_file, out2, samples=4, seed=11))
     rerun.process.wait(timeout=300)
     assert rerun.process.returncode == 0, rerun.error()
-    assert len(list(dataset.read_samples(out2))) == 4
+    assert len(list(read_samples(out2))) == 4

@@ -1,7 +1,8 @@
 """BOP export checked against the BOP format spec (bop_toolkit docs/bop_datasets_format.md).
 
 bop_toolkit_lib is not on PyPI (it installs from git only), so the files are checked here against
-the spec: keys, units (mm), dtypes, and that R, t reproject the model vertices onto the masks."""
+the spec: keys, units (mm), dtypes, and that R, t reproject the model vertices onto the masks. Each
+export runs on a synthetic dataset and (render tier) on a Cycles one."""
 
 from __future__ import annotations
 
@@ -13,20 +14,37 @@ import pytest
 import trimesh
 
 from conftest import tiny_recipe
-from generator.dataset import store as dataset
+from generator.dataset.reader import read_samples
 from generator.export import EXPORTERS
 from generator.codecs import read_exr_bytes
 
-pytestmark = pytest.mark.render
+ONE_SAMPLE = {"samples": 1, "views_per_scene": 1}
+# the export writes every model as ASCII PLY (about 0.5 s each): the synthetic scenes hold 2 vessels and the table
+FEW_OBJECTS = {**ONE_SAMPLE, "transparent": {"count": [2, 2]}, "distractors": {"count": [0, 0]}}
 
 
-@pytest.fixture(scope="module")
-def per_object_dataset(tmp_path_factory):
-    from generator.run.pipeline import run
+@pytest.fixture(scope="module", params=["synthetic", pytest.param("rendered", marks=pytest.mark.render)])
+def plain_dataset(request, tmp_path_factory):
+    """A dataset without per-object passes: one synthetic sample, or the session's rendered dataset."""
+    from synthetic import write_dataset
 
-    recipe = tiny_recipe(samples=1, views_per_scene=1, outputs=["transparent", "mask_obj", "depth", "per_object"])
-    out = tmp_path_factory.mktemp("bop_src")
-    assert run(recipe, out).failed == 0
+    if request.param == "rendered":
+        return request.getfixturevalue("rendered")[1]
+    return write_dataset(tiny_recipe(**FEW_OBJECTS), tmp_path_factory.mktemp("bop_plain"))
+
+
+@pytest.fixture(scope="module", params=["synthetic", pytest.param("cycles", marks=pytest.mark.render)])
+def per_object_dataset(request, tmp_path_factory):
+    from synthetic import write_dataset
+
+    outputs = ["transparent", "mask_obj", "depth", "per_object"]
+    out = tmp_path_factory.mktemp(f"bop_src_{request.param}")
+    if request.param == "synthetic":
+        write_dataset(tiny_recipe(**FEW_OBJECTS, outputs=outputs), out)
+    else:
+        from generator.run.pipeline import run
+
+        assert run(tiny_recipe(**ONE_SAMPLE, outputs=outputs), out).failed == 0
     return out
 
 
@@ -43,7 +61,7 @@ def _check_bop(src, out, summary):
         assert 5 < mi["diameter"] < 1000  # mm: objects are centimetres to decimetres
         models[int(oid)] = v
     samples = {(json.loads(s["meta.json"])["scene_index"], json.loads(s["meta.json"])["view_index"]): s
-               for s in dataset.read_samples(src)}
+               for s in read_samples(src)}
     checked = 0
     for (sid, im), s in samples.items():
         folder = out / summary["split"] / f"{sid:06d}"
@@ -85,12 +103,11 @@ def _check_bop(src, out, summary):
     assert checked > 0
 
 
-def test_bop_export_rasterized_masks(rendered, tmp_path):
-    _, root, _ = rendered
+def test_bop_export_rasterized_masks(plain_dataset, tmp_path):
     out = tmp_path / "bop"
-    summary = EXPORTERS["bop"](root, out)
+    summary = EXPORTERS["bop"](plain_dataset, out)
     assert summary["amodal_masks"] == ["rasterized mesh silhouettes"]
-    _check_bop(root, out, summary)
+    _check_bop(plain_dataset, out, summary)
 
 
 def test_bop_export_per_object_masks(per_object_dataset, tmp_path):

@@ -1,4 +1,5 @@
-"""Pinhole camera maths: Blender-derived intrinsics, look_at frames, projection, rays, Blender conversion."""
+"""Camera maths: Blender-derived intrinsics, look_at frames, pinhole projection and rays, Blender conversion.
+(Lens distortion and the flat port through the same `project` / `pixel_rays`: test_lens, test_underwater.)"""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import numpy as np
 import pytest
 
 from generator.scene.camera import OPENCV_TO_BLENDER, from_blender_camera, intrinsics, look_at, pixel_rays, project, sensor_fit_axis, to_blender_camera
+from generator.scene.description import Camera
 
 # ------------------------------------------------------------------------------------- intrinsics
 
@@ -118,25 +120,34 @@ def test_look_at_known_frame():
 
 # ----------------------------------------------------------------------------------------- project
 
+def _to_camera(cam_to_world: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """World points -> camera frame (the inverse of a rigid cam_to_world)."""
+    return (np.asarray(points, float) - cam_to_world[:3, 3]) @ cam_to_world[:3, :3]
+
+
+def _pinhole(K: np.ndarray, w: int, h: int) -> Camera:
+    return Camera(width=w, height=h, focal_mm=35.0, sensor_width_mm=36.0, K=K.tolist(), cam_to_world=np.eye(4).tolist())
+
+
 @pytest.mark.parametrize("eye, target", EYES)
 def test_points_on_optical_axis_project_to_principal_point(eye, target):
     K = intrinsics(320, 240, 35.0, 36.0, shift_x=0.05, shift_y=0.02)
     m = look_at(eye, target)
     t = np.array([0.1, 0.5, 1.0, 3.0])
-    pts = m[:3, 3] + t[:, None] * m[:3, 2]
-    uv, z = project(K, m, pts)
-    assert np.allclose(uv, [[K[0, 2], K[1, 2]]] * 4, atol=1e-9)
-    assert np.allclose(z, t)
+    pc = _to_camera(m, m[:3, 3] + t[:, None] * m[:3, 2])
+    assert np.allclose(project(pc, K, None), [[K[0, 2], K[1, 2]]] * 4, atol=1e-9)
+    assert np.allclose(pc[:, 2], t)
 
 
 def test_project_known_offsets():
     K = intrinsics(640, 480, 35.0, 36.0)
     m = look_at((0, -2, 0), (0, 0, 0))
-    uv, z = project(K, m, np.array([[0.2, 0, 0], [0, 0, 0.2], [0, 2, 0.0]]))
+    pc = _to_camera(m, np.array([[0.2, 0, 0], [0, 0, 0.2], [0, 2, 0.0]]))
+    uv = project(pc, K, None)
     f = K[0, 0]
     assert np.allclose(uv[0], [K[0, 2] + f * 0.2 / 2, K[1, 2]])  # +X is image right
     assert np.allclose(uv[1], [K[0, 2], K[1, 2] - f * 0.2 / 2])  # +Z is image up
-    assert np.allclose(z, [2, 2, 4])
+    assert np.allclose(pc[:, 2], [2, 2, 4])
 
 
 # -------------------------------------------------------------------------------------- pixel rays
@@ -144,27 +155,19 @@ def test_project_known_offsets():
 def test_pixel_rays_project_back_to_pixel_centres():
     w, h = 9, 7
     K = intrinsics(w, h, 30.0, 36.0, shift_x=0.03, shift_y=-0.02)
-    m = look_at((0.4, -0.5, 0.6), (0.0, 0.0, 0.05))
-    origins, d_world, d_cam = pixel_rays(K, m, w, h)
-    assert origins.shape == d_world.shape == d_cam.shape == (w * h, 3)
-    assert np.allclose(origins, m[:3, 3])
-    assert np.allclose(d_cam[:, 2], 1.0)  # scaling by t gives z-depth t
     u, v = np.meshgrid(np.arange(w), np.arange(h))
-    expected = np.stack([u.ravel(), v.ravel()], axis=1)  # row-major
-    for t in (0.5, 2.0):
-        uv, z = project(K, m, origins + t * d_world)
-        assert np.allclose(uv, expected, atol=1e-9)
-        assert np.allclose(z, t)
-    assert np.allclose(d_world, d_cam @ m[:3, :3].T)
+    uv = np.stack([u.ravel(), v.ravel()], axis=1).astype(float)
+    xy, ok = pixel_rays(uv, _pinhole(K, w, h))
+    assert xy.shape == (w * h, 2) and ok.all()
+    for t in (0.5, 2.0):  # every point along a pixel's ray lands back on the pixel centre
+        assert np.allclose(project(t * np.column_stack([xy, np.ones(len(xy))]), K, None), uv, atol=1e-9)
 
 
 def test_centre_pixel_ray_is_optical_axis():
     w, h = 11, 9  # odd sizes: a pixel centre lies exactly on the axis
     K = intrinsics(w, h, 35.0, 36.0)
-    m = look_at((1, 1, 1), (0, 0, 0))
-    _, d_world, _ = pixel_rays(K, m, w, h)
-    centre = d_world[(h // 2) * w + w // 2]
-    assert np.allclose(centre / np.linalg.norm(centre), m[:3, 2])
+    xy, _ = pixel_rays(np.array([[w // 2, h // 2]], float), _pinhole(K, w, h))
+    assert np.allclose(xy, 0.0)
 
 
 # --------------------------------------------------------------------------------------- blender

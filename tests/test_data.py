@@ -1,4 +1,5 @@
-"""generator.train.loader: streaming loaders over real rendered shards; the ControlNet export."""
+"""generator.train.loader: streaming loaders over shards (synthetic, and rendered in the render tier); the
+ControlNet export."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 
 from generator.train import loader as data
-from generator.dataset.store import read_manifest
+from generator.dataset.manifest import read_manifest
 from generator.codecs import exr_bytes
 
 EXPECTED = {  # modality -> (dtype, shape for an H x W render)
@@ -18,8 +19,8 @@ EXPECTED = {  # modality -> (dtype, shape for an H x W render)
 }
 
 
-def test_every_modality_reads_back(rendered):
-    recipe, folder, decoded = rendered
+def test_every_modality_reads_back(tiny_dataset):
+    recipe, folder, decoded = tiny_dataset
     members = read_manifest(folder)["members"]
     present = [m for m, (member, _) in data.MODALITIES.items() if member in members]
     assert set(EXPECTED) | {"meta"} <= set(present)
@@ -37,8 +38,8 @@ def test_every_modality_reads_back(rendered):
         assert (s["depth"] > 0).any() and np.isfinite(s["depth"]).all()
 
 
-def test_modality_choice_and_errors(rendered):
-    _, folder, _ = rendered
+def test_modality_choice_and_errors(synthetic):
+    _, folder, _ = synthetic
     s = next(data.iter_samples(folder, ["depth"]))
     assert set(s) == {"__key__", "__url__", "depth"}
     with pytest.raises(ValueError, match="unknown modalities"):
@@ -47,8 +48,8 @@ def test_modality_choice_and_errors(rendered):
         data.iter_samples(folder, ["stokes"])
 
 
-def test_shard_shuffle_is_seeded(rendered):
-    _, folder, _ = rendered
+def test_shard_shuffle_is_seeded(synthetic):
+    _, folder, _ = synthetic
     urls = [f"u{i}" for i in range(20)]
     assert data.order_shards(urls, False, 0) == urls
     a, b = data.order_shards(urls, True, 3), data.order_shards(urls, True, 3)
@@ -63,7 +64,7 @@ def test_shard_shuffle_is_seeded(rendered):
 
 
 def test_exr_decoding_of_polarization_members():
-    """Channel stacking of the Stokes-family members (the `rendered` fixture has none; real Stokes renders
+    """Channel stacking of the Stokes-family members (the tiny datasets have none; real Stokes renders
     are read back by the same code in test_polarization's datasets)."""
     h, w = 4, 5
     s = {f"S{i}": np.full((h, w), i, np.float32) for i in range(4)}
@@ -75,9 +76,9 @@ def test_exr_decoding_of_polarization_members():
     assert data.decode_member("dolp.exr", exr_bytes({"DoLP": np.zeros((h, w), np.float32)})).shape == (h, w)
 
 
-def test_torch_iterable_dataset(rendered):
+def test_torch_iterable_dataset(tiny_dataset):
     torch = pytest.importorskip("torch")
-    recipe, folder, decoded = rendered
+    recipe, folder, decoded = tiny_dataset
     ds = data.OpacifyIterableDataset(folder, ["transparent", "mask_obj", "depth"], channels_first=True)
     assert isinstance(ds, torch.utils.data.IterableDataset)
     items = list(torch.utils.data.DataLoader(ds, batch_size=None, num_workers=2))
@@ -90,13 +91,13 @@ def test_torch_iterable_dataset(rendered):
 
 # --------------------------------------------------------------------------- ControlNet export
 
-def test_controlnet_export_layout(rendered, tmp_path):
+def test_controlnet_export_layout(tiny_dataset, tmp_path):
     """The files against the documented layout (runs without the `datasets` library)."""
-    from generator.dataset.store import decode_png
+    from generator.codecs import decode_png
     from generator.export import EXPORTERS
     from generator.train.triplets import sample_triplets
 
-    _, folder, decoded = rendered
+    _, folder, decoded = tiny_dataset
     out = tmp_path / "cn"
     summary = EXPORTERS["controlnet"](folder, out, size=48)
     rows = [json.loads(line) for line in (out / "train" / "metadata.jsonl").read_text().splitlines()]
@@ -113,12 +114,12 @@ def test_controlnet_export_layout(rendered, tmp_path):
         assert set(np.unique(decode_png((out / "train" / r["mask_file_name"]).read_bytes()))) <= {0, 255}
 
 
-def test_controlnet_export_loads_with_datasets(rendered, tmp_path, monkeypatch):
+def test_controlnet_export_loads_with_datasets(synthetic, tmp_path, monkeypatch):
     datasets = pytest.importorskip("datasets")  # pinned in the test extra; the layout test above runs without it
     from generator.export import EXPORTERS
     from generator.train.triplets import sample_triplets
 
-    _, folder, decoded = rendered
+    _, folder, decoded = synthetic
     monkeypatch.setenv("HF_DATASETS_OFFLINE", "1")
     monkeypatch.setenv("HF_HOME", str(tmp_path / "hf"))
     out = tmp_path / "cn"
@@ -143,10 +144,10 @@ def test_controlnet_export_loads_with_datasets(rendered, tmp_path, monkeypatch):
     assert all((out / "train" / r["file_name"]).is_file() for r in meta)
 
 
-def test_export_cli(rendered, tmp_path):
+def test_export_cli(synthetic, tmp_path):
     from generator.cli import main
 
-    _, folder, _ = rendered
+    _, folder, _ = synthetic
     out = tmp_path / "cn"
     assert main(["export", str(folder), "--format", "controlnet", str(out), "--size", "32",
                  "--mask-aug-strength", "1", "--seed", "2"]) == 0

@@ -9,7 +9,16 @@ import numpy as np
 import pytest
 import webdataset as wds
 
-from generator.dataset import store as dataset
+from generator.codecs import decode_png, encode_png
+from generator.dataset.layout import STATE, sha256_file
+from generator.dataset.manifest import read_manifest, recipe_fingerprint, write_manifest
+from generator.dataset.members import member_names
+from generator.dataset.plan import select_shards, shard_plans
+from generator.dataset.reader import read_samples
+from generator.dataset.shards import tar_bytes, write_shard
+from generator.dataset.staging import Staging
+from generator.dataset.verify import verify
+from generator.scene.assets import DatasetStore, NamingStore
 from generator.codecs import exr_bytes, read_exr_bytes
 from generator.run.output import DatasetExistsError, prepare_output
 from generator.recipe import recipe_from_dict
@@ -34,8 +43,8 @@ def fake_sample(i: int) -> dict:
     depth[mask < 1000] = 0
     return {
         "__key__": f"s{i:07d}_v000",
-        "transparent.png": dataset.encode_png(rgb),
-        "mask_obj.png": dataset.encode_png(mask),
+        "transparent.png": encode_png(rgb),
+        "mask_obj.png": encode_png(mask),
         "depth.exr": exr_bytes({"Z": depth}),
         "meta.json": json.dumps({"index": i}).encode(),
         "_arrays": (rgb, mask, depth),
@@ -50,10 +59,10 @@ def members(sample):
 def build_dataset(root, recipe=None, samples=None):
     """Stage and write every shard of the plan from fake samples, then the manifest."""
     recipe = recipe or small_recipe()
-    plans = dataset.shard_plans(recipe)
+    plans = shard_plans(recipe)
     made = {}
     for plan in plans:
-        staging = dataset.Staging(root, plan)
+        staging = Staging(root, plan)
         keys = []
         for i in plan.indices:
             s = (samples or fake_sample)(i)
@@ -63,9 +72,9 @@ def build_dataset(root, recipe=None, samples=None):
             keys.append(key)
             staging.put(key, m)
             assert staging.done(key)
-        dataset.write_shard(root, plan, staging.samples(keys), staging.failures(keys))
+        write_shard(root, plan, staging.samples(keys), staging.failures(keys))
         staging.remove()
-    manifest = dataset.write_manifest(root, recipe, plans)
+    manifest = write_manifest(root, recipe, plans)
     return recipe, plans, manifest, made
 
 
@@ -89,10 +98,10 @@ def test_manifest_contents(ds):
         assert path.is_file()
         assert s["sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()
         assert s["bytes"] == path.stat().st_size
-    assert dataset.read_manifest(root) == json.loads((root / "manifest.json").read_text())
+    assert read_manifest(root) == json.loads((root / "manifest.json").read_text())
     # no temporary files or staging left behind
     assert not list((root / "shards").glob(".*"))
-    assert not (root / dataset.STATE / "staging").exists() or not any((root / dataset.STATE / "staging").rglob("*"))
+    assert not (root / STATE / "staging").exists() or not any((root / STATE / "staging").rglob("*"))
 
 
 def _check_samples(got, made):
@@ -103,8 +112,8 @@ def _check_samples(got, made):
             assert s[name] == ref[name], name
         assert set(k for k in s if not k.startswith("__")) == set(MEMBERS)
         rgb, mask, depth = ref["_arrays"]
-        assert np.array_equal(dataset.decode_png(s["transparent.png"]), rgb)
-        decoded_mask = dataset.decode_png(s["mask_obj.png"])
+        assert np.array_equal(decode_png(s["transparent.png"]), rgb)
+        decoded_mask = decode_png(s["mask_obj.png"])
         assert decoded_mask.dtype == np.uint16
         assert np.array_equal(decoded_mask, mask)
         exr = read_exr_bytes(s["depth.exr"])
@@ -122,13 +131,13 @@ def test_round_trip_with_webdataset(ds):
 
 def test_round_trip_with_read_samples(ds):
     root, _, _, _, made = ds
-    _check_samples(list(dataset.read_samples(root)), made)
+    _check_samples(list(read_samples(root)), made)
 
 
 def test_tar_bytes_matches_written_shard(ds):
     root, _, plans, manifest, made = ds
     first = [members(made[k]) for k in manifest["shards"][0]["keys"]]
-    assert dataset.tar_bytes(first) == (root / manifest["shards"][0]["path"]).read_bytes()
+    assert tar_bytes(first) == (root / manifest["shards"][0]["path"]).read_bytes()
 
 
 def test_png_uint16_and_uint8_roundtrip():
@@ -136,9 +145,9 @@ def test_png_uint16_and_uint8_roundtrip():
     a8 = np.eye(5, dtype=np.uint8)
     rgb = np.zeros((2, 2, 3), np.uint8)
     rgb[..., 0] = 255  # red stays red (RGB order, not BGR)
-    assert np.array_equal(dataset.decode_png(dataset.encode_png(a16)), a16)
-    assert np.array_equal(dataset.decode_png(dataset.encode_png(a8)), a8)
-    assert np.array_equal(dataset.decode_png(dataset.encode_png(rgb)), rgb)
+    assert np.array_equal(decode_png(encode_png(a16)), a16)
+    assert np.array_equal(decode_png(encode_png(a8)), a8)
+    assert np.array_equal(decode_png(encode_png(rgb)), rgb)
 
 
 def test_tar_is_reproducible(tmp_path):
@@ -147,7 +156,7 @@ def test_tar_is_reproducible(tmp_path):
         root = tmp_path / run
         _, _, manifest, _ = build_dataset(root)
         digests.append([s["sha256"] for s in manifest["shards"]])
-        assert [dataset.sha256_file(root / s["path"]) for s in manifest["shards"]] == digests[-1]
+        assert [sha256_file(root / s["path"]) for s in manifest["shards"]] == digests[-1]
     assert digests[0] == digests[1]
 
 
@@ -158,8 +167,8 @@ def test_different_content_different_digest(tmp_path):
 
 
 def test_staging_survives_interruption(tmp_path):
-    plan = dataset.shard_plans(small_recipe())[0]
-    staging = dataset.Staging(tmp_path, plan)
+    plan = shard_plans(small_recipe())[0]
+    staging = Staging(tmp_path, plan)
     (staging.dir / "s0000000_v000.tmp").mkdir(parents=True)  # a crashed put
     assert not staging.done("s0000000_v000")
     staging.put("s0000000_v000", {"meta.json": b"{}"})
@@ -173,33 +182,33 @@ def test_staging_survives_interruption(tmp_path):
 
 def test_failures_recorded_in_manifest(tmp_path):
     recipe = small_recipe(samples=3)
-    plan = dataset.shard_plans(recipe)[0]
-    staging = dataset.Staging(tmp_path, plan)
+    plan = shard_plans(recipe)[0]
+    staging = Staging(tmp_path, plan)
     keys = [f"s{i:07d}_v000" for i in plan.indices]
     for i, key in enumerate(keys[:2]):
         m = members(fake_sample(i))
         m.pop("__key__")
         staging.put(key, m)
     staging.fail(keys[2], {"key": keys[2], "errors": ["x"]})
-    record = dataset.write_shard(tmp_path, plan, staging.samples(keys), staging.failures(keys))
+    record = write_shard(tmp_path, plan, staging.samples(keys), staging.failures(keys))
     assert record["count"] == 2 and record["keys"] == keys[:2]
-    manifest = dataset.write_manifest(tmp_path, recipe, [plan])
+    manifest = write_manifest(tmp_path, recipe, [plan])
     assert manifest["samples"] == 2 and manifest["planned_samples"] == 3
     assert manifest["failures"] == [{"key": keys[2], "errors": ["x"]}]
-    assert dataset.verify(tmp_path) == []
+    assert verify(tmp_path) == []
 
 
 def test_incomplete_manifest(tmp_path):
     recipe = small_recipe()
-    plans = dataset.shard_plans(recipe)
-    manifest = dataset.write_manifest(tmp_path, recipe, plans)
+    plans = shard_plans(recipe)
+    manifest = write_manifest(tmp_path, recipe, plans)
     assert manifest["complete"] is False and manifest["samples"] == 0 and manifest["shards"] == []
 
 
 # ------------------------------------------------------------------------------------------ verify
 
 def test_verify_good_dataset(ds):
-    assert dataset.verify(ds[0]) == []
+    assert verify(ds[0]) == []
 
 
 def test_verify_bit_flip(ds):
@@ -208,7 +217,7 @@ def test_verify_bit_flip(ds):
     data = bytearray(path.read_bytes())
     data[len(data) // 3] ^= 0x01
     path.write_bytes(bytes(data))
-    problems = dataset.verify(root)
+    problems = verify(root)
     assert problems
     assert any("train-000001" in p and "sha256" in p for p in problems)
     assert not any("train-000000" in p for p in problems)
@@ -219,7 +228,7 @@ def test_verify_truncated(ds):
     path = root / manifest["shards"][0]["path"]
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2 + 7])
-    problems = dataset.verify(root)
+    problems = verify(root)
     assert any("train-000000" in p and "sha256" in p for p in problems)
     assert any("train-000000" in p and ("unreadable" in p or "keys differ" in p) for p in problems), problems
 
@@ -227,7 +236,7 @@ def test_verify_truncated(ds):
 def test_verify_missing_shard(ds):
     root, _, _, manifest, _ = ds
     (root / manifest["shards"][0]["path"]).unlink()
-    problems = dataset.verify(root)
+    problems = verify(root)
     assert any("train-000000" in p and "missing" in p for p in problems)
     assert not any("train-000001" in p for p in problems)
 
@@ -240,7 +249,7 @@ def test_verify_missing_member(tmp_path):
         return s
 
     build_dataset(tmp_path, samples=missing_depth)
-    problems = dataset.verify(tmp_path)
+    problems = verify(tmp_path)
     assert len(problems) == 1
     assert "train-000001" in problems[0] and "s0000004_v000" in problems[0]
     assert "depth.exr" in problems[0]
@@ -248,7 +257,7 @@ def test_verify_missing_member(tmp_path):
 
 def test_verify_no_dataset(tmp_path):
     with pytest.raises(FileNotFoundError):
-        dataset.verify(tmp_path)
+        verify(tmp_path)
 
 
 # -------------------------------------------------------------------------------------- shard plan
@@ -257,16 +266,16 @@ def test_verify_no_dataset(tmp_path):
 @pytest.mark.parametrize("num_shards", [None, 1, 2, 3, 7])
 def test_shard_plans_partition(samples, per_shard, num_shards):
     recipe = small_recipe(samples=samples, samples_per_shard=per_shard)
-    plans = dataset.shard_plans(recipe)
+    plans = shard_plans(recipe)
     flat = [i for p in plans for i in p.indices]
     assert flat == list(range(samples))
     assert all(0 < len(p.indices) <= per_shard for p in plans)
     assert [p.shard for p in plans] == list(range(len(plans)))
     assert len({p.name for p in plans}) == len(plans)
     if num_shards is None:
-        assert dataset.select_shards(plans, None, None) == plans
+        assert select_shards(plans, None, None) == plans
         return
-    jobs = [dataset.select_shards(plans, j, num_shards) for j in range(num_shards)]
+    jobs = [select_shards(plans, j, num_shards) for j in range(num_shards)]
     owned = [p.shard for job in jobs for p in job]
     assert sorted(owned) == list(range(len(plans)))  # each shard exactly once
     covered = sorted(i for job in jobs for p in job for i in p.indices)
@@ -275,14 +284,14 @@ def test_shard_plans_partition(samples, per_shard, num_shards):
 
 def test_shard_plan_override_count_and_names():
     recipe = small_recipe(split="val", samples_per_shard=4)
-    plans = dataset.shard_plans(recipe, samples=9)
+    plans = shard_plans(recipe, samples=9)
     assert [p.name for p in plans] == ["val-000000", "val-000001", "val-000002"]
     assert plans[-1].indices == (8,)
 
 
 def test_growing_samples_keeps_existing_shards():
-    small = dataset.shard_plans(small_recipe(samples=6, samples_per_shard=3))
-    large = dataset.shard_plans(small_recipe(samples=10, samples_per_shard=3))
+    small = shard_plans(small_recipe(samples=6, samples_per_shard=3))
+    large = shard_plans(small_recipe(samples=10, samples_per_shard=3))
     assert large[: len(small)] == small
 
 
@@ -300,7 +309,7 @@ def test_growing_samples_keeps_existing_shards():
 ])
 def test_member_names(outputs, linear, expected):
     recipe = recipe_from_dict({"outputs": outputs, "render": {"linear_exr": linear}})
-    assert dataset.member_names(recipe) == expected
+    assert member_names(recipe) == expected
 
 
 # ----------------------------------------------------------------------------------- prepare_output
@@ -308,8 +317,8 @@ def test_member_names(outputs, linear, expected):
 def test_prepare_output_new_folder(tmp_path):
     out = tmp_path / "new" / "nested"
     prepare_output(small_recipe(), out, overwrite=False)
-    state = json.loads((out / dataset.STATE / "recipe.json").read_text())
-    assert state["fingerprint"] == dataset.recipe_fingerprint(small_recipe())
+    state = json.loads((out / STATE / "recipe.json").read_text())
+    assert state["fingerprint"] == recipe_fingerprint(small_recipe())
 
 
 def test_prepare_output_refuses_different_recipe(tmp_path):
@@ -336,24 +345,24 @@ def test_prepare_output_overwrite_replaces(tmp_path):
     prepare_output(small_recipe(seed=2), tmp_path, overwrite=True)
     assert not (tmp_path / "shards").exists()
     assert not (tmp_path / "manifest.json").exists()
-    state = json.loads((tmp_path / dataset.STATE / "recipe.json").read_text())
-    assert state["fingerprint"] == dataset.recipe_fingerprint(small_recipe(seed=2))
+    state = json.loads((tmp_path / STATE / "recipe.json").read_text())
+    assert state["fingerprint"] == recipe_fingerprint(small_recipe(seed=2))
 
 
 def test_prepare_output_refuses_dataset_without_state(tmp_path):
     build_dataset(tmp_path)
     import shutil
 
-    shutil.rmtree(tmp_path / dataset.STATE)
+    shutil.rmtree(tmp_path / STATE)
     with pytest.raises(DatasetExistsError):
         prepare_output(small_recipe(), tmp_path, overwrite=False)
 
 
 def test_fingerprint_ignores_only_sample_count():
-    base = dataset.recipe_fingerprint(small_recipe())
-    assert dataset.recipe_fingerprint(small_recipe(samples=1000)) == base
-    assert dataset.recipe_fingerprint(small_recipe(seed=9)) != base
-    assert dataset.recipe_fingerprint(small_recipe(samples_per_shard=4)) != base
+    base = recipe_fingerprint(small_recipe())
+    assert recipe_fingerprint(small_recipe(samples=1000)) == base
+    assert recipe_fingerprint(small_recipe(seed=9)) != base
+    assert recipe_fingerprint(small_recipe(samples_per_shard=4)) != base
 
 
 # ------------------------------------------------------------------------------------------ stores
@@ -363,7 +372,7 @@ def test_naming_store_writes_nothing(tmp_path, monkeypatch):
 
     monkeypatch.chdir(tmp_path)
     mesh = trimesh.creation.box()
-    name = dataset.NamingStore().mesh(mesh, np.zeros(len(mesh.faces), np.uint8))
+    name = NamingStore().mesh(mesh, np.zeros(len(mesh.faces), np.uint8))
     assert name.startswith("meshes/") and name.endswith(".ply")
     assert not any(tmp_path.iterdir())
 
@@ -373,7 +382,7 @@ def test_dataset_store_content_named(tmp_path):
 
     from generator.scene.meshes import load_ply
 
-    store = dataset.DatasetStore(tmp_path)
+    store = DatasetStore(tmp_path)
     mesh = trimesh.creation.box(extents=[1, 2, 3])
     part = np.arange(len(mesh.faces)) % 2
     a = store.mesh(mesh, part)

@@ -7,9 +7,12 @@ import json
 import numpy as np
 import pytest
 
-from generator.dataset import store as dataset
-from generator.labels import sensor_depth
+from generator.codecs import decode_png
+from generator.dataset.reader import read_samples
+from generator.dataset.verify import verify
+from generator.recipe import SENSOR_PROFILES
 from generator.cli import main
+from generator.render.base import DEPTH_BEHIND, LABELS
 from generator.render.cycles.session import CyclesRenderer
 from generator.scene.description import SceneDescription
 
@@ -30,7 +33,7 @@ def raw_dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("raw")
     summary = run(recipe, out)
     assert summary.failed == 0, summary.failures
-    return recipe, out, list(dataset.read_samples(out))
+    return recipe, out, list(read_samples(out))
 
 
 def test_behind_glass_pass_matches_ray_cast_without_glass(raw_dataset):
@@ -39,14 +42,14 @@ def test_behind_glass_pass_matches_ray_cast_without_glass(raw_dataset):
     try:
         for s in samples:
             meta = json.loads(s["meta.json"])
-            raw = renderer.render(SceneDescription.model_validate(meta["scene"]), behind=True)
+            raw = renderer.render(SceneDescription.model_validate(meta["scene"]), {LABELS, DEPTH_BEHIND})
             ref, ids, _, _ = cast(root, meta, skip_transparent=True)
-            mask_tr = dataset.decode_png(s["mask_tr.png"]) == 1
+            mask_tr = decode_png(s["mask_tr.png"]) == 1
             both = mask_tr & (ref > 0) & (raw.depth_behind > 0)
             assert both.sum() > 30
             rel = np.abs(raw.depth_behind[both] - ref[both]) / ref[both]
             assert np.median(rel) < 1e-3, "behind-glass depth must be the surface behind the glass"
-            gt = dataset.decode_png(s["mask_obj.png"])
+            gt = decode_png(s["mask_obj.png"])
             assert np.all(raw.depth_behind[mask_tr] >= 0)
             assert np.mean(raw.depth_behind[mask_tr & (ref > 0)] > raw.depth[mask_tr & (ref > 0)]) > 0.95
             assert gt.shape == raw.depth_behind.shape
@@ -56,17 +59,17 @@ def test_behind_glass_pass_matches_ray_cast_without_glass(raw_dataset):
 
 def test_raw_depth_member(raw_dataset):
     recipe, root, samples = raw_dataset
-    assert dataset.verify(root) == []
+    assert verify(root) == []
     outcomes = set()
     for s in samples:
         d = decode(s)
-        raw = dataset.decode_png(s["depth_raw.png"])
+        raw = decode_png(s["depth_raw.png"])
         assert raw.dtype == np.uint16 and raw.shape == d["depth"].shape
         entry = d["meta"]["depth_raw"]
         assert entry["model"] == "rule" and entry["unit_m"] == 0.001 and entry["invalid"] == 0
         z = raw.astype(float) / 1000
         tr, opaque = d["mask_tr"] == 1, (d["mask_tr"] == 0) & (d["depth"] > 0) & (raw > 0)
-        profile = sensor_depth.PROFILES["realsense_d435"]
+        profile = SENSOR_PROFILES["realsense_d435"]
         err = np.abs(z[opaque] - d["depth"][opaque])
         assert np.mean(err < 3 * profile.sigma(d["depth"][opaque]) + 0.002) > 0.99
         # on glass the sensor returns nothing or something clearly behind the glass surface
@@ -105,9 +108,9 @@ def test_stereo_model_through_the_pipeline(tmp_path):
                          sensor_depth={"model": "stereo", "stereo": {"samples": 8}})
     summary = run(recipe, tmp_path / "out")
     assert summary.failed == 0, summary.failures
-    (s,) = list(dataset.read_samples(tmp_path / "out"))
+    (s,) = list(read_samples(tmp_path / "out"))
     d = decode(s)
-    raw = dataset.decode_png(s["depth_raw.png"])
+    raw = decode_png(s["depth_raw.png"])
     assert raw.dtype == np.uint16 and raw.shape == d["depth"].shape
     meta = d["meta"]
     assert meta["depth_raw"]["model"] == "stereo" and meta["timings"]["render_ir_pair_s"] > 0

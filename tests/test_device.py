@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import decode, tiny_recipe
-from generator.dataset import store as dataset
+from generator.dataset.reader import read_samples
 
 
 def _run(tmp_path, device):
@@ -22,9 +22,10 @@ def _run(tmp_path, device):
         warnings.simplefilter("always")
         summary = run(recipe, tmp_path / device)
     assert summary.failed == 0, summary.failures
-    return decode(next(iter(dataset.read_samples(tmp_path / device)))), [str(w.message) for w in caught]
+    return decode(next(iter(read_samples(tmp_path / device)))), [str(w.message) for w in caught]
 
 
+@pytest.mark.render
 def test_gpu_device_renders_or_falls_back_with_a_warning(tmp_path):
     gpu, messages = _run(tmp_path, "gpu")
     used = gpu["meta"]["render"]["device_used"]
@@ -49,6 +50,7 @@ def test_mitsuba_variant_follows_the_device():
     assert chosen == choose_variant(False, "cpu") or chosen.startswith("cuda")
 
 
+@pytest.mark.render
 def test_cli_device_flag_overrides_the_recipe(tmp_path):
     import yaml
 
@@ -58,7 +60,7 @@ def test_cli_device_flag_overrides_the_recipe(tmp_path):
     recipe.write_text(yaml.safe_dump({"name": "dev", "samples": 1, "render": {"width": 32, "height": 24, "samples": 1},
                                       "outputs": ["transparent"]}))
     assert main(["run", str(recipe), "--out", str(tmp_path / "o"), "--device", "gpu"]) == 0
-    meta = json.loads(next(iter(dataset.read_samples(tmp_path / "o")))["meta.json"])
+    meta = json.loads(next(iter(read_samples(tmp_path / "o")))["meta.json"])
     assert meta["render"]["device"] == "gpu" and meta["render"]["device_used"] in ("cpu", "optix", "cuda", "hip", "oneapi")
     with pytest.raises(SystemExit) as err:  # argparse: invalid choice, exit 2, nothing rendered
         main(["run", str(recipe), "--out", str(tmp_path / "o2"), "--device", "tpu"])

@@ -1,4 +1,5 @@
-"""TransCG and ClearGrasp exports of a real rendered dataset, checked against the layouts' specs."""
+"""TransCG and ClearGrasp exports, checked against the layouts' specs on the synthetic dataset and (in the
+render tier) on a real rendered one."""
 
 from __future__ import annotations
 
@@ -11,7 +12,10 @@ import cv2
 import numpy as np
 import pytest
 
-from generator.dataset import store as dataset
+from generator.codecs import encode_png
+from generator.dataset.manifest import read_manifest
+from generator.dataset.reader import read_samples
+from generator.dataset.shards import tar_bytes
 from generator.cli import main
 from generator.export import EXPORTERS
 from generator.export.cleargrasp import export_cleargrasp
@@ -26,8 +30,8 @@ def _read(path):
 
 
 @pytest.fixture(scope="module")
-def transcg(rendered, tmp_path_factory):
-    _, root, samples = rendered
+def transcg(tiny_dataset, tmp_path_factory):
+    _, root, samples = tiny_dataset
     out = tmp_path_factory.mktemp("transcg") / "out"
     events = []
     summary = export_transcg(root, out, progress=events.append)
@@ -38,8 +42,25 @@ def _by_key(samples):
     return {s["__key__"]: s for s in samples}
 
 
-def test_registry_has_depth_formats():
-    assert EXPORTERS["transcg"] is export_transcg and EXPORTERS["cleargrasp"] is export_cleargrasp
+@pytest.mark.parametrize("name", ["transcg", "cleargrasp"])
+def test_registry_exports_each_depth_format(synthetic, tmp_path, name):
+    """What `opacify export --format NAME` calls writes that format from the dataset's values: the first
+    sample's colour image and ground-truth depth (and ClearGrasp's normals), read back from the files."""
+    _, root, samples = synthetic
+    out = tmp_path / name
+    EXPORTERS[name](root, out)
+    first = samples[0]
+    if name == "transcg":
+        keys = json.loads((out / "scene1" / "metadata.json").read_text())["opacify"]["keys"]
+        folder = out / "scene1" / next(view for view, key in keys.items() if key == first["__key__"])
+        np.testing.assert_array_equal(_read(folder / "rgb1.png")[..., ::-1], first["transparent"])
+        mm = np.rint(first["depth"].astype(np.float64) * 1000).astype(np.uint16)
+        np.testing.assert_array_equal(_read(folder / "depth1-gt.png"), mm)
+    else:
+        depth = read_exr(out / "depth-imgs-rectified" / "000000000-depth-rectified.exr")["RGB"]
+        np.testing.assert_array_equal(depth[..., 1], first["depth"])
+        normals = read_exr(out / "camera-normals" / "000000000-cameraNormals.exr")["RGB"]
+        np.testing.assert_array_equal(normals, first["normal"] * np.array([1, -1, -1], np.float32))
 
 
 def test_transcg_metadata_is_what_the_loader_reads(transcg):
@@ -109,25 +130,25 @@ def test_transcg_files_match_the_spec(transcg):
     assert top["opacify"]["intrinsics_uniform"] == all(np.allclose(s["meta"]["K"], first["meta"]["K"]) for s in samples)
 
 
-def test_transcg_uses_depth_raw_member_when_present(rendered, tmp_path):
+def test_transcg_uses_depth_raw_member_when_present(synthetic, tmp_path):
     """A dataset whose samples carry depth_raw.png: the export copies it into depth1.png."""
-    _, root, samples = rendered
+    _, root, samples = synthetic
     src = tmp_path / "with_raw"
     shutil.copytree(root / "meshes", src / "meshes")
-    manifest = dataset.read_manifest(root)
+    manifest = read_manifest(root)
     raws, tars = {}, []
     for shard in manifest["shards"]:
         members = []
-        for sample in dataset.read_samples(root):
+        for sample in read_samples(root):
             if sample["__key__"] not in shard["keys"]:
                 continue
             sample = {k: v for k, v in sample.items() if k == "__key__" or not k.startswith("__")}
             raw = np.random.default_rng(len(raws)).integers(1, 3000, (72, 96)).astype(np.uint16)
             raws[sample["__key__"]] = raw
-            sample["depth_raw.png"] = dataset.encode_png(raw)
+            sample["depth_raw.png"] = encode_png(raw)
             members.append(sample)
         (src / shard["path"]).parent.mkdir(parents=True, exist_ok=True)
-        (src / shard["path"]).write_bytes(dataset.tar_bytes(members))
+        (src / shard["path"]).write_bytes(tar_bytes(members))
         tars.append(shard["path"])
     (src / "manifest.json").write_text(json.dumps(manifest))
     out = tmp_path / "out"
@@ -139,8 +160,8 @@ def test_transcg_uses_depth_raw_member_when_present(rendered, tmp_path):
     assert len(raws) == len(samples) and tars
 
 
-def test_cleargrasp_files_match_the_spec(rendered, tmp_path):
-    _, root, samples = rendered
+def test_cleargrasp_files_match_the_spec(tiny_dataset, tmp_path):
+    _, root, samples = tiny_dataset
     out = tmp_path / "cg"
     summary = export_cleargrasp(root, out)
     assert summary["samples"] == len(samples)
@@ -188,8 +209,8 @@ def test_cleargrasp_files_match_the_spec(rendered, tmp_path):
         np.testing.assert_allclose(R, cam[:3, :3], atol=1e-6)
 
 
-def test_cli_export(rendered, tmp_path):
-    _, root, samples = rendered
+def test_cli_export(synthetic, tmp_path):
+    _, root, samples = synthetic
     out = tmp_path / "tcg"
     assert main(["export", str(root), "--format", "transcg", str(out)]) == 0
     assert (out / "metadata.json").is_file()

@@ -19,7 +19,17 @@ import numpy as np
 import pytest
 import yaml
 
-from generator.dataset import store as dataset
+from generator.dataset import layout, shards
+from generator.codecs import encode_png
+from generator.dataset.layout import STATE
+from generator.dataset.manifest import read_manifest, recipe_fingerprint, write_manifest
+from generator.dataset.plan import plan_keys, shard_plans
+from generator.dataset.reader import read_samples
+from generator.dataset.rebuild import rebuild_manifest
+from generator.dataset.shards import CorruptShardError
+from generator.dataset.staging import Staging
+from generator.dataset.verify import verify
+from generator.scene.assets import StorageError
 from generator.cli import main
 from generator.recipe import recipe_from_dict
 
@@ -99,15 +109,15 @@ def test_sigkill_worker_mid_shard(tmp_path):
     lost = [e for e in run.events if e["event"] == "workers_lost"]
     assert lost and str(victim) in lost[0]["exitcodes"] and lost[0]["exitcodes"][str(victim)] == -signal.SIGKILL
     assert "lost renderer worker" in err
-    keys = [s["__key__"] for s in dataset.read_samples(out)]
+    keys = [s["__key__"] for s in read_samples(out)]
     assert keys == KEYS6  # exactly the plan: none missing, none twice
-    assert dataset.verify(out) == []
-    manifest = dataset.read_manifest(out)
+    assert verify(out) == []
+    manifest = read_manifest(out)
     assert manifest["complete"] and manifest["samples"] == 6 and manifest["failures"] == []
     # each sample reported once; staged samples of resubmitted shards were reused, not re-rendered
     reported = [e["key"] for e in run.events if e["event"] == "sample"]
     assert sorted(reported) == KEYS6
-    assert not (out / dataset.STATE / "staging").exists()
+    assert not (out / STATE / "staging").exists()
 
 
 @pytest.mark.render
@@ -120,9 +130,9 @@ def test_blender_abort_on_one_sample(tmp_path):
     code, err = run.finish()
     assert code == 1, err
     assert "1 failed" in err and "s0000002_v000" in err
-    manifest = dataset.read_manifest(out)
-    assert [s["__key__"] for s in dataset.read_samples(out)] == [k for k in KEYS6[:4] if k != "s0000002_v000"]
-    assert manifest["complete"] and dataset.verify(out) == []
+    manifest = read_manifest(out)
+    assert [s["__key__"] for s in read_samples(out)] == [k for k in KEYS6[:4] if k != "s0000002_v000"]
+    assert manifest["complete"] and verify(out) == []
     [failure] = manifest["failures"]
     assert failure["key"] == "s0000002_v000" and failure["index"] == 2 and failure["seed"] == RECIPE["seed"]
     assert failure["attempts"] == RECIPE["retries"] + 1
@@ -134,8 +144,8 @@ def test_blender_abort_on_one_sample(tmp_path):
     # rerun retries it (issue 19 case 7: a failure is not for good) and, the crash gone, renders it
     assert main(["run", str(recipe), "--out", str(out), "--keep-failed"]) == 1
     assert main(["run", str(recipe), "--out", str(out)]) == 0
-    assert [s["__key__"] for s in dataset.read_samples(out)] == KEYS6[:4]
-    assert dataset.read_manifest(out)["failures"] == [] and dataset.verify(out) == []
+    assert [s["__key__"] for s in read_samples(out)] == KEYS6[:4]
+    assert read_manifest(out)["failures"] == [] and verify(out) == []
 
 
 def _fill(folder: Path) -> Path:
@@ -172,7 +182,7 @@ def test_disk_full_while_writing_a_shard(tmp_path, small_disk, monkeypatch, caps
 
     out = (small_disk or tmp_path) / "out"
     recipe_path = write_recipe(tmp_path, samples=4)
-    real_write_shard, state = dataset.write_shard, {}
+    real_write_shard, state = shards.write_shard, {}
 
     def write_shard(root, plan, samples, failures):
         if plan.shard == 1 and "filler" not in state:
@@ -184,18 +194,18 @@ def test_disk_full_while_writing_a_shard(tmp_path, small_disk, monkeypatch, caps
                 def fsync(fd):
                     raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-                monkeypatch.setattr(dataset.os, "fsync", fsync)
+                monkeypatch.setattr(os, "fsync", fsync)
         return real_write_shard(root, plan, samples, failures)
 
-    monkeypatch.setattr(dataset, "write_shard", write_shard)
+    monkeypatch.setattr(shards, "write_shard", write_shard)
     recipe = recipe_from_dict({**RECIPE, "samples": 4})
-    with pytest.raises(dataset.StorageError) as info:
+    with pytest.raises(StorageError) as info:
         pipeline.run(recipe, out)
     message = str(info.value)
     assert ".train-000001.tar.tmp" in message and "No space left on device" in message
     assert "run the same command again" in message
     assert sorted(p.name for p in (out / "shards").iterdir()) == ["train-000000.tar"]  # no partial tar
-    staged = out / dataset.STATE / "staging" / "train-000001"
+    staged = out / STATE / "staging" / "train-000001"
     assert sorted(p.name for p in staged.iterdir() if p.is_dir()) == ["s0000002_v000", "s0000003_v000"]
 
     # the CLI says the same with exit code 3 while the disk is still full
@@ -208,11 +218,11 @@ def test_disk_full_while_writing_a_shard(tmp_path, small_disk, monkeypatch, caps
         state["filler"].unlink()
     else:
         monkeypatch.undo()
-        monkeypatch.setattr(dataset, "write_shard", real_write_shard)
+        monkeypatch.setattr(shards, "write_shard", real_write_shard)
     summary = pipeline.run(recipe, out)
     assert summary.rendered == 0 and summary.resumed == 2 and summary.failed == 0
-    assert [s["__key__"] for s in dataset.read_samples(out)] == KEYS6[:4]
-    assert dataset.verify(out) == []
+    assert [s["__key__"] for s in read_samples(out)] == KEYS6[:4]
+    assert verify(out) == []
     print("disk full via", "tmpfs" if small_disk is not None else "monkeypatched fsync")
 
 
@@ -227,24 +237,24 @@ def fake_dataset(root: Path, recipe=None, fail=()):
     from generator.codecs import exr_bytes
 
     recipe = recipe or fake_recipe()
-    plans = dataset.shard_plans(recipe)
+    plans = shard_plans(recipe)
     for plan in plans:
-        staging = dataset.Staging(root, plan)
-        keys = dataset.plan_keys(plan)
+        staging = Staging(root, plan)
+        keys = plan_keys(plan)
         for i, key in zip(plan.indices, keys):
             if i in fail:
                 staging.fail(key, {"key": key, "index": i, "seed": recipe.seed, "attempts": 3, "errors": ["boom"]})
                 continue
             rng = np.random.default_rng(i)
-            staging.put(key, {"transparent.png": dataset.encode_png(rng.integers(0, 256, (12, 16, 3), dtype=np.uint8)),
+            staging.put(key, {"transparent.png": encode_png(rng.integers(0, 256, (12, 16, 3), dtype=np.uint8)),
                               "depth.exr": exr_bytes({"Z": rng.uniform(0, 1, (12, 16)).astype(np.float32)}),
                               "meta.json": json.dumps({"index": i, "scene": {"dropped": []}}).encode()})
-        dataset.write_shard(root, plan, staging.samples(keys), staging.failures(keys))
+        shards.write_shard(root, plan, staging.samples(keys), staging.failures(keys))
         staging.remove()
-    dataset._write_json_atomic(root / dataset.STATE / "recipe.json",
-                               {"fingerprint": dataset.recipe_fingerprint(recipe),
+    layout.write_json_atomic(root / STATE / "recipe.json",
+                               {"fingerprint": recipe_fingerprint(recipe),
                                 "recipe": recipe.model_dump(mode="json")})
-    return recipe, dataset.write_manifest(root, recipe, plans)
+    return recipe, write_manifest(root, recipe, plans)
 
 
 def flip_in_sample(path: Path, key: str, member: str = "transparent.png") -> None:
@@ -263,39 +273,39 @@ def test_truncated_shard_verify_and_reader(tmp_path):
     path = tmp_path / "shards" / "train-000000.tar"
     data = path.read_bytes()
     path.write_bytes(data[: int(len(data) * 0.55)])  # cuts into the second sample
-    problems = dataset.verify(tmp_path)
+    problems = verify(tmp_path)
     assert any("train-000000" in p and "sha256" in p for p in problems)
     assert any("train-000000" in p and "truncated" in p for p in problems), problems
     assert any("train-000000" in p and "s0000002_v000" in p and "members" in p for p in problems), problems
     assert not any("train-000001" in p for p in problems)
 
-    with pytest.raises(dataset.CorruptShardError):
-        list(dataset.read_samples(tmp_path))  # default: fail loudly
+    with pytest.raises(CorruptShardError):
+        list(read_samples(tmp_path))  # default: fail loudly
     with warnings.catch_warnings(record=True):
         warnings.simplefilter("always")
-        keys = [s["__key__"] for s in dataset.read_samples(tmp_path, on_error="skip")]
+        keys = [s["__key__"] for s in read_samples(tmp_path, on_error="skip")]
     assert "s0000002_v000" not in keys and keys[-3:] == ["s0000003_v000", "s0000004_v000", "s0000005_v000"]
     assert set(keys) <= set(KEYS6) and len(keys) == len(set(keys))
     with pytest.raises(ValueError):
-        dataset.read_samples(tmp_path, on_error="ignore")
+        read_samples(tmp_path, on_error="ignore")
 
 
 def test_bit_flipped_shard_verify_and_reader(tmp_path):
     fake_dataset(tmp_path)
     path = tmp_path / "shards" / "train-000001.tar"
     flip_in_sample(path, "s0000004_v000")
-    problems = dataset.verify(tmp_path)
+    problems = verify(tmp_path)
     assert any("train-000001" in p and "sha256" in p for p in problems)
     assert any(p.startswith("train-000001.tar/s0000004_v000") and "changed" in p for p in problems), problems
     assert not any("s0000003_v000" in p or "s0000005_v000" in p for p in problems)
     assert main(["verify", str(tmp_path)]) == 1
 
     # the tar itself still reads: only the sha256 check catches a payload flip
-    assert len(list(dataset.read_samples(tmp_path))) == 6
-    with pytest.raises(dataset.CorruptShardError, match="train-000001"):
-        list(dataset.read_samples(tmp_path, check_sha256=True))
+    assert len(list(read_samples(tmp_path))) == 6
+    with pytest.raises(CorruptShardError, match="train-000001"):
+        list(read_samples(tmp_path, check_sha256=True))
     with pytest.warns(UserWarning, match="train-000001"):
-        keys = [s["__key__"] for s in dataset.read_samples(tmp_path, on_error="skip", check_sha256=True)]
+        keys = [s["__key__"] for s in read_samples(tmp_path, on_error="skip", check_sha256=True)]
     assert keys == KEYS6[:3]
 
 
@@ -307,36 +317,36 @@ def _without_volatile(manifest: dict) -> dict:
 
 def test_rebuild_manifest_from_shards(tmp_path):
     recipe, original = fake_dataset(tmp_path, fail={4})
-    records = {p.name: json.loads(p.read_text()) for p in (tmp_path / dataset.STATE / "shards").iterdir()}
+    records = {p.name: json.loads(p.read_text()) for p in (tmp_path / STATE / "shards").iterdir()}
 
     # manifest gone, records kept: identical, failures with their original errors
     (tmp_path / "manifest.json").unlink()
     assert main(["verify", str(tmp_path), "--rebuild-manifest"]) == 0
-    assert _without_volatile(dataset.read_manifest(tmp_path)) == _without_volatile(original)
+    assert _without_volatile(read_manifest(tmp_path)) == _without_volatile(original)
 
     # manifest and records gone: the same shards, keys and sha256 where whole; the failed key, known
     # only as absent from its tar, is not done (issue 19 case 12: a run renders it, not a failure)
     (tmp_path / "manifest.json").unlink()
-    shutil.rmtree(tmp_path / dataset.STATE / "shards")
-    rebuilt = dataset.rebuild_manifest(tmp_path)
+    shutil.rmtree(tmp_path / STATE / "shards")
+    rebuilt = rebuild_manifest(tmp_path)
     assert rebuilt["shards"] == original["shards"][:1]
     assert rebuilt["failures"] == [] and rebuilt["samples"] == 3 and rebuilt["complete"] is False
-    new_records = {p.name: json.loads(p.read_text()) for p in (tmp_path / dataset.STATE / "shards").iterdir()}
+    new_records = {p.name: json.loads(p.read_text()) for p in (tmp_path / STATE / "shards").iterdir()}
     assert new_records["train-000000.json"] == records["train-000000.json"]
     assert new_records["train-000001.json"]["keys"] == ["s0000003_v000", "s0000005_v000"]
     assert new_records["train-000001.json"]["failures"] == []
-    assert dataset.verify(tmp_path) == []
+    assert verify(tmp_path) == []
 
 
 def test_rebuild_manifest_needs_a_recipe(tmp_path, capsys):
     recipe, original = fake_dataset(tmp_path)
-    shutil.rmtree(tmp_path / dataset.STATE)
+    shutil.rmtree(tmp_path / STATE)
     (tmp_path / "manifest.json").unlink()
     assert main(["verify", str(tmp_path), "--rebuild-manifest"]) == 2
     recipe_path = tmp_path / "r.yaml"
     recipe_path.write_text(yaml.safe_dump(recipe.model_dump(mode="json")))
     assert main(["verify", str(tmp_path), "--rebuild-manifest", "--recipe", str(recipe_path)]) == 0
-    assert _without_volatile(dataset.read_manifest(tmp_path)) == _without_volatile(original)
+    assert _without_volatile(read_manifest(tmp_path)) == _without_volatile(original)
 
 
 @pytest.mark.render
@@ -344,8 +354,8 @@ def test_rebuild_manifest_of_a_rendered_dataset(rendered, tmp_path):
     _, root, _ = rendered
     copy = tmp_path / "copy"
     shutil.copytree(root, copy)
-    original = dataset.read_manifest(copy)
+    original = read_manifest(copy)
     (copy / "manifest.json").unlink()
-    shutil.rmtree(copy / dataset.STATE / "shards")
+    shutil.rmtree(copy / STATE / "shards")
     assert main(["verify", str(copy), "--rebuild-manifest"]) == 0
-    assert dataset.read_manifest(copy) == original  # no timestamps in the manifest: equal as a whole
+    assert read_manifest(copy) == original  # no timestamps in the manifest: equal as a whole

@@ -169,7 +169,7 @@ def _renderable(recipe) -> bool:
 
 @pytest.mark.render
 def test_valid_fuzzed_recipes_render_strict_json(tmp_path):
-    from generator.dataset import store as dataset
+    from generator.dataset.reader import read_samples
     from generator.run.pipeline import run
 
     picked = []
@@ -188,7 +188,7 @@ def test_valid_fuzzed_recipes_render_strict_json(tmp_path):
         out = tmp_path / f"r{i}"
         summary = run(recipe, out)
         assert summary.failed == 0, (name, summary.failures)
-        samples = list(dataset.read_samples(out))
+        samples = list(read_samples(out))
         assert len(samples) == 1
         meta = _strict_json(samples[0]["meta.json"])
         assert np.all(np.isfinite(meta["K"])) and np.all(np.isfinite(meta["cam_to_world"])), name

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import errno
 import io
+import os
 import json
 import shutil
 import tarfile
@@ -21,8 +22,18 @@ import numpy as np
 import pytest
 import yaml
 
-from generator.dataset import store as dataset
-from generator.dataset import integrity
+from generator.codecs import encode_png
+from generator.dataset import integrity, layout
+from generator.dataset.layout import QUARANTINE, STATE, sha256_file
+from generator.dataset.manifest import read_manifest
+from generator.dataset.plan import shard_plans
+from generator.dataset.reader import read_samples
+from generator.dataset.rebuild import rebuild_manifest
+from generator.dataset.shards import CorruptShardError, read_tar_samples, tar_bytes
+from generator.dataset.staging import STAGED_SHA256, Staging, restage_existing
+from generator.dataset.verify import verify
+from generator.scene import assets
+from generator.scene.assets import DatasetError, DatasetStore, StorageError, asset_path
 from generator.run import pipeline
 from generator.run import worker as worker_mod
 from generator.cli import main
@@ -50,12 +61,14 @@ def fake_members(recipe, index: int) -> dict[str, bytes]:
     w, h = recipe.render.width, recipe.render.height
     meta = {"key": sample_key(scene, view), "index": index, "scene_index": scene, "view_index": view,
             "seed": recipe.seed, "width": w, "height": h, "scene": {"dropped": []}}
-    return {"transparent.png": dataset.encode_png(rng.integers(0, 256, (h, w, 3), dtype=np.uint8)),
+    return {"transparent.png": encode_png(rng.integers(0, 256, (h, w, 3), dtype=np.uint8)),
             "depth.exr": exr_bytes({"Z": rng.uniform(0.1, 1, (h, w)).astype(np.float32)}),
             "meta.json": json.dumps(meta).encode()}
 
 
 class FakeRenderer:
+    device_used = "cpu"
+
     def close(self):
         pass
 
@@ -85,7 +98,7 @@ def shard(root: Path, n: int) -> Path:
 
 
 def quarantined(root: Path) -> list[str]:
-    folder = root / dataset.QUARANTINE
+    folder = root / QUARANTINE
     return sorted(p.name for p in folder.iterdir()) if folder.is_dir() else []
 
 
@@ -106,21 +119,21 @@ def test_rebuild_quarantines_a_bit_flipped_png_instead_of_blessing_it(tmp_path, 
     pipeline.run(recipe, tmp_path)
     flip_in_sample(shard(tmp_path, 1), "s0000004_v000", "transparent.png")
     assert integrity.member_problem("transparent.png",
-                                    dataset.read_tar_samples(shard(tmp_path, 1))[1]["transparent.png"]) is not None
+                                    read_tar_samples(shard(tmp_path, 1))[1]["transparent.png"]) is not None
 
-    manifest = dataset.rebuild_manifest(tmp_path)
+    manifest = rebuild_manifest(tmp_path)
     assert [s["name"] for s in manifest["shards"]] == ["train-000000.tar"]  # shard 1 not blessed
-    assert manifest["quarantined"] == [f"{dataset.QUARANTINE}/train-000001.tar"]
+    assert manifest["quarantined"] == [f"{QUARANTINE}/train-000001.tar"]
     assert quarantined(tmp_path) == ["train-000001.tar"] and not shard(tmp_path, 1).exists()
-    assert not (tmp_path / dataset.STATE / "shards" / "train-000001.json").exists()
-    staging = dataset.Staging(tmp_path, dataset.shard_plans(recipe)[1])
+    assert not (tmp_path / STATE / "shards" / "train-000001.json").exists()
+    staging = Staging(tmp_path, shard_plans(recipe)[1])
     assert [staging.intact(k) for k in keys(6)[3:]] == [True, False, True]  # whole samples kept for the run
-    assert dataset.verify(tmp_path) == []
+    assert verify(tmp_path) == []
 
     fake_render.clear()
     summary = pipeline.run(recipe, tmp_path)
     assert fake_render == ["s0000004_v000"] and (summary.rendered, summary.resumed) == (1, 2)
-    assert dataset.read_manifest(tmp_path)["complete"] and dataset.verify(tmp_path) == []
+    assert read_manifest(tmp_path)["complete"] and verify(tmp_path) == []
 
 
 def test_rebuild_survives_a_non_utf8_byte_in_meta_json(tmp_path, fake_render, capsys):
@@ -131,7 +144,7 @@ def test_rebuild_survives_a_non_utf8_byte_in_meta_json(tmp_path, fake_render, ca
     err = capsys.readouterr().err
     assert "quarantine" in err and "Traceback" not in err
     assert quarantined(tmp_path) == ["train-000000.tar"]
-    assert [s["name"] for s in dataset.read_manifest(tmp_path)["shards"]] == ["train-000001.tar"]
+    assert [s["name"] for s in read_manifest(tmp_path)["shards"]] == ["train-000001.tar"]
 
 
 def test_verify_names_an_undecodable_member_even_when_the_sha256_was_blessed(tmp_path, fake_render):
@@ -141,9 +154,9 @@ def test_verify_names_an_undecodable_member_even_when_the_sha256_was_blessed(tmp
     path = shard(tmp_path, 1)
     flip_in_sample(path, "s0000005_v000", "transparent.png")
     manifest = json.loads(manifest_path.read_text())
-    manifest["shards"][1]["sha256"] = dataset.sha256_file(path)  # what the old rebuild wrote
+    manifest["shards"][1]["sha256"] = sha256_file(path)  # what the old rebuild wrote
     manifest_path.write_text(json.dumps(manifest))
-    problems = dataset.verify(tmp_path)
+    problems = verify(tmp_path)
     assert len(problems) == 1 and problems[0].startswith("train-000001.tar/s0000005_v000: damaged sample")
     assert "transparent.png does not decode as PNG" in problems[0]
 
@@ -157,15 +170,15 @@ def test_half_a_shard_rebuilt_then_run_renders_what_was_lost(tmp_path, fake_rend
     path = shard(tmp_path, 0)
     path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     assert main(["verify", str(tmp_path), "--rebuild-manifest"]) == 0
-    manifest = dataset.read_manifest(tmp_path)
+    manifest = read_manifest(tmp_path)
     assert manifest["samples"] == 3 and not manifest["complete"] and manifest["failures"] == []
 
     fake_render.clear()
     summary = pipeline.run(recipe, tmp_path)
     assert summary.rendered >= 1 and summary.rendered + summary.resumed == 3 and summary.failed == 0
     assert set(fake_render) <= set(keys(3))  # only what the cut lost
-    final = dataset.read_manifest(tmp_path)
-    assert final["complete"] and final["samples"] == 6 and dataset.verify(tmp_path) == []
+    final = read_manifest(tmp_path)
+    assert final["complete"] and final["samples"] == 6 and verify(tmp_path) == []
 
 
 def test_keys_absent_from_a_whole_tar_are_not_recorded_as_failures(tmp_path, fake_render):
@@ -173,15 +186,15 @@ def test_keys_absent_from_a_whole_tar_are_not_recorded_as_failures(tmp_path, fak
     recipe = make_recipe()
     pipeline.run(recipe, tmp_path)
     path = shard(tmp_path, 1)
-    samples = [s for s in dataset.read_tar_samples(path) if s["__key__"] != "s0000004_v000"]
-    path.write_bytes(dataset.tar_bytes(samples))
-    shutil.rmtree(tmp_path / dataset.STATE / "shards")
-    manifest = dataset.rebuild_manifest(tmp_path)
+    samples = [s for s in read_tar_samples(path) if s["__key__"] != "s0000004_v000"]
+    path.write_bytes(tar_bytes(samples))
+    shutil.rmtree(tmp_path / STATE / "shards")
+    manifest = rebuild_manifest(tmp_path)
     assert manifest["failures"] == [] and manifest["samples"] == 3
     fake_render.clear()
     summary = pipeline.run(recipe, tmp_path)
     assert fake_render == ["s0000004_v000"] and summary.failed == 0
-    assert dataset.read_manifest(tmp_path)["complete"]
+    assert read_manifest(tmp_path)["complete"]
 
 
 def test_restaging_a_truncated_tar_keeps_its_whole_samples(tmp_path, fake_render):
@@ -190,9 +203,9 @@ def test_restaging_a_truncated_tar_keeps_its_whole_samples(tmp_path, fake_render
     pipeline.run(recipe, tmp_path)
     path = shard(tmp_path, 1)
     path.write_bytes(path.read_bytes()[: int(path.stat().st_size * 0.7)])
-    plan = dataset.shard_plans(recipe)[1]
-    staging = dataset.Staging(tmp_path, plan)
-    restaged = dataset.restage_existing(tmp_path, plan, staging)
+    plan = shard_plans(recipe)[1]
+    staging = Staging(tmp_path, plan)
+    restaged = restage_existing(tmp_path, plan, staging)
     assert 1 <= restaged <= 2 and all(staging.intact(k) for k in keys(3 + restaged)[3:])
 
 
@@ -201,7 +214,7 @@ def test_restaging_a_truncated_tar_keeps_its_whole_samples(tmp_path, fake_render
 def test_rebuild_refuses_a_recipe_that_disagrees_with_the_samples(tmp_path, fake_render, capsys):
     # issue 19 case 13: was exit 0 with the manifest rewritten for 12 samples at 320x240
     pipeline.run(make_recipe(samples=8, samples_per_shard=2), tmp_path)
-    shutil.rmtree(tmp_path / dataset.STATE)
+    shutil.rmtree(tmp_path / STATE)
     (tmp_path / "manifest.json").unlink()
     wrong = tmp_path / "wrong.yaml"
     wrong.write_text(yaml.safe_dump({**RECIPE, "samples": 12, "samples_per_shard": 3,
@@ -219,8 +232,8 @@ def test_rebuild_refuses_a_recipe_that_disagrees_with_the_samples(tmp_path, fake
     right = tmp_path / "right.yaml"
     right.write_text(yaml.safe_dump({**RECIPE, "samples": 8, "samples_per_shard": 2}))
     assert main(["verify", str(tmp_path), "--rebuild-manifest", "--recipe", str(right)]) == 0
-    assert dataset.read_manifest(tmp_path)["samples"] == 8
-    assert (tmp_path / dataset.STATE / "recipe.json").exists()  # a run can resume after the rebuild
+    assert read_manifest(tmp_path)["samples"] == 8
+    assert (tmp_path / STATE / "recipe.json").exists()  # a run can resume after the rebuild
 
 
 # ------------------------------------------------------------- case 14: damaged staging is re-rendered
@@ -228,8 +241,8 @@ def test_rebuild_refuses_a_recipe_that_disagrees_with_the_samples(tmp_path, fake
 def test_damaged_staged_samples_are_rendered_again_not_packed(tmp_path, fake_render):
     # issue 19 case 14: was "3 resumed, 0 failed" and the damage packed into the shard
     recipe = make_recipe(samples=3)
-    plan = dataset.shard_plans(recipe)[0]
-    staging = dataset.Staging(tmp_path, plan)
+    plan = shard_plans(recipe)[0]
+    staging = Staging(tmp_path, plan)
     for i, key in enumerate(keys(3)):
         staging.put(key, fake_members(recipe, i))
     meta = json.loads((staging.dir / "s0000000_v000" / "meta.json").read_text())
@@ -240,8 +253,8 @@ def test_damaged_staged_samples_are_rendered_again_not_packed(tmp_path, fake_ren
 
     summary = pipeline.run(recipe, tmp_path)
     assert summary.resumed == 0 and summary.rendered == 3 and fake_render == keys(3)
-    assert dataset.verify(tmp_path) == []
-    packed = {s["__key__"]: s for s in dataset.read_tar_samples(shard(tmp_path, 0))}
+    assert verify(tmp_path) == []
+    packed = {s["__key__"]: s for s in read_tar_samples(shard(tmp_path, 0))}
     assert packed["s0000000_v000"]["meta.json"] == fake_members(recipe, 0)["meta.json"]
     assert packed["s0000001_v000"]["transparent.png"] == fake_members(recipe, 1)["transparent.png"]
     assert "depth.exr" in packed["s0000002_v000"]
@@ -250,14 +263,14 @@ def test_damaged_staged_samples_are_rendered_again_not_packed(tmp_path, fake_ren
 def test_staging_samples_discards_a_sample_damaged_after_the_check(tmp_path):
     # issue 19 case 14: the packing step itself re-checks
     recipe = make_recipe(samples=2)
-    staging = dataset.Staging(tmp_path, dataset.shard_plans(recipe)[0])
+    staging = Staging(tmp_path, shard_plans(recipe)[0])
     for i, key in enumerate(keys(2)):
         staging.put(key, fake_members(recipe, i))
     (staging.dir / "s0000001_v000" / "extra.png").write_bytes(b"x")
     with pytest.warns(UserWarning, match="s0000001_v000"):
         assert [s["__key__"] for s in staging.samples(keys(2))] == ["s0000000_v000"]
     assert not (staging.dir / "s0000001_v000").exists()
-    assert dataset.STAGED_SHA256 not in staging.samples(keys(1))[0]
+    assert STAGED_SHA256 not in staging.samples(keys(1))[0]
     staging.put("s0000001_v000", fake_members(recipe, 1))  # replaces a damaged folder (no "Directory not empty")
     assert staging.intact("s0000001_v000")
 
@@ -282,25 +295,25 @@ def test_a_hostile_key_fails_verify_and_every_reader(tmp_path, fake_render, caps
     path = shard(tmp_path, 0)
     evil_tar(path, evil, recipe)
     manifest = json.loads((tmp_path / "manifest.json").read_text())
-    manifest["shards"][0].update(keys=[evil], count=1, sha256=dataset.sha256_file(path))
+    manifest["shards"][0].update(keys=[evil], count=1, sha256=sha256_file(path))
     (tmp_path / "manifest.json").write_text(json.dumps(manifest))
 
     assert main(["verify", str(tmp_path)]) == 2
     assert "is not a dataset key" in capsys.readouterr().err
-    with pytest.raises(integrity.DatasetError):
-        dataset.read_manifest(tmp_path)
-    with pytest.raises(integrity.DatasetError):
-        dataset.read_tar_samples(path)
+    with pytest.raises(DatasetError):
+        read_manifest(tmp_path)
+    with pytest.raises(DatasetError):
+        read_tar_samples(path)
 
     manifest["shards"][0]["keys"] = keys(1)  # the manifest lies: only the tar carries the key
     (tmp_path / "manifest.json").write_text(json.dumps(manifest))
-    problems = dataset.verify(tmp_path)
+    problems = verify(tmp_path)
     assert any("is not <key>.<member> with a sample key" in p for p in problems), problems
-    with pytest.raises(dataset.CorruptShardError, match="not a dataset key"):
-        list(dataset.read_samples(tmp_path))
+    with pytest.raises(CorruptShardError, match="not a dataset key"):
+        list(read_samples(tmp_path))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        assert list(dataset.read_samples(tmp_path, on_error="skip")) == []
+        assert list(read_samples(tmp_path, on_error="skip")) == []
     assert not (tmp_path / "outside").exists()
 
 
@@ -309,20 +322,20 @@ def test_export_paths_stay_inside_out(tmp_path):
     out = tmp_path / "out"
     assert integrity.inside(out, "image", "s0000000_v000_o1.png") == out / "image" / "s0000000_v000_o1.png"
     for name in (str(tmp_path / "EVIL_o1.png"), "../EVIL.png", "../../x/y.npy"):
-        with pytest.raises(integrity.DatasetError, match="outside the output folder"):
+        with pytest.raises(DatasetError, match="outside the output folder"):
             integrity.inside(out / "image", name)
 
 
 def test_meta_paths_are_resolved_under_the_dataset(tmp_path):
     # issue 19 case 15: no absolute or '..' path from meta.json is honoured
-    assert dataset.asset_path(tmp_path, "meshes/abc.ply") == tmp_path / "meshes" / "abc.ply"
+    assert asset_path(tmp_path, "meshes/abc.ply") == tmp_path / "meshes" / "abc.ply"
     for rel in ("/etc/passwd", "../x.ply", "meshes/../../x.ply", "C:\\x.ply", ""):
-        with pytest.raises(integrity.DatasetError):
-            dataset.asset_path(tmp_path, rel)
+        with pytest.raises(DatasetError):
+            asset_path(tmp_path, rel)
     (tmp_path / "meshes").mkdir()
     (tmp_path / "meshes" / "link.ply").symlink_to("/etc/hostname")
-    with pytest.raises(integrity.DatasetError):
-        dataset.asset_path(tmp_path, "meshes/link.ply")
+    with pytest.raises(DatasetError):
+        asset_path(tmp_path, "meshes/link.ply")
 
 
 # ------------------------------------------------------------ case 16: storage and manifest errors
@@ -346,11 +359,11 @@ def test_rebuild_on_a_read_only_disk_is_one_line_exit_3(tmp_path, fake_render, m
     def read_only(path, data):
         raise OSError(errno.EROFS, "Read-only file system")
 
-    monkeypatch.setattr(dataset, "_write_json_atomic", read_only)
+    monkeypatch.setattr(layout, "write_json_atomic", read_only)
     assert main(["verify", str(tmp_path), "--rebuild-manifest"]) == 3
     err = capsys.readouterr().err.replace("\n", "")
     assert err.startswith("storage error") and "Read-only file system" in err
-    assert str(tmp_path / dataset.STATE / "shards" / "train-000000.json") in err
+    assert str(tmp_path / STATE / "shards" / "train-000000.json") in err
 
 
 def test_disk_full_writing_a_mesh_or_environment_names_the_path(tmp_path, monkeypatch):
@@ -363,34 +376,33 @@ def test_disk_full_writing_a_mesh_or_environment_names_the_path(tmp_path, monkey
         raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(meshes.os, "replace", full)
-    store = dataset.DatasetStore(tmp_path)
+    store = DatasetStore(tmp_path)
     box = trimesh.creation.box()
-    with pytest.raises(dataset.StorageError, match="No space left") as caught:
+    with pytest.raises(StorageError, match="No space left") as caught:
         store.mesh(box, np.zeros(len(box.faces), np.uint8))
     assert str(tmp_path / "meshes") in str(caught.value)
 
-    monkeypatch.setattr(dataset, "materialize_procedural", full)
-    with pytest.raises(dataset.StorageError) as caught:
+    monkeypatch.setattr(assets, "materialize_procedural", full)
+    with pytest.raises(StorageError) as caught:
         store.environment({"kind": "sky"})
     assert str(tmp_path / "environments") in str(caught.value)
 
 
-@pytest.mark.render
-def test_add_on_a_full_disk_is_one_line_exit_3(rendered, tmp_path, monkeypatch, capsys):
+def test_add_on_a_full_disk_is_one_line_exit_3(synthetic, tmp_path, monkeypatch, capsys):
     # issue 19 case 16: was a StorageError traceback, exit 1
-    _, root, _ = rendered
+    _, root, _ = synthetic
     copy = tmp_path / "copy"
     shutil.copytree(root, copy)
 
     def full(fd):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(dataset.os, "fsync", full)
+    monkeypatch.setattr(os, "fsync", full)
     assert main(["add", str(copy), "--outputs", "plane_distance"]) == 3
     err = capsys.readouterr().err.replace("\n", "")
     assert "storage error" in err and "No space left" in err and str(copy / "shards") in err
     assert "Traceback" not in err
-    assert dataset.verify(copy) == []  # nothing half-written
+    assert verify(copy) == []  # nothing half-written
 
 
 # ----------------------------------------------------------------- real renders: cases 11, 12 and 15
@@ -403,11 +415,11 @@ def test_rendered_dataset_flipped_png_rebuilt_and_rerendered(tmp_path):
                                "transparent": {"count": [1, 1]}, "distractors": {"count": 0}})
     pipeline.run(recipe, tmp_path)
     flip_in_sample(shard(tmp_path, 0), "s0000001_v000", "transparent.png")
-    manifest = dataset.rebuild_manifest(tmp_path)
+    manifest = rebuild_manifest(tmp_path)
     assert manifest["shards"] == [] and quarantined(tmp_path) == ["train-000000.tar"]
     summary = pipeline.run(recipe, tmp_path)
     assert summary.rendered == 1 and summary.resumed == 1
-    assert dataset.read_manifest(tmp_path)["complete"] and dataset.verify(tmp_path) == []
+    assert read_manifest(tmp_path)["complete"] and verify(tmp_path) == []
 
 
 @pytest.mark.render
@@ -416,14 +428,14 @@ def test_rendered_dataset_hostile_key_and_mesh_path_cannot_escape(rendered, tmp_
     _, root, _ = rendered
     copy = tmp_path / "copy"
     shutil.copytree(root, copy)
-    manifest = dataset.read_manifest(copy)
+    manifest = read_manifest(copy)
     entry = manifest["shards"][0]
     path = copy / entry["path"]
-    samples = dataset.read_tar_samples(path)
+    samples = read_tar_samples(path)
     evil = str(tmp_path / "outside" / "EVIL")
     samples[0]["__key__"] = evil
-    path.write_bytes(dataset.tar_bytes(samples))
-    entry.update(keys=[evil, *entry["keys"][1:]], sha256=dataset.sha256_file(path))
+    path.write_bytes(tar_bytes(samples))
+    entry.update(keys=[evil, *entry["keys"][1:]], sha256=sha256_file(path))
     (copy / "manifest.json").write_text(json.dumps(manifest))
     assert main(["verify", str(copy)]) == 2
     assert main(["export", str(copy), "--format", "controlnet", str(tmp_path / "out")]) == 2
@@ -434,14 +446,14 @@ def test_rendered_dataset_hostile_key_and_mesh_path_cannot_escape(rendered, tmp_
     shutil.rmtree(copy)
     shutil.copytree(root, copy)
     path = copy / manifest["shards"][0]["path"]
-    samples = dataset.read_tar_samples(path)
+    samples = read_tar_samples(path)
     meta = json.loads(samples[0]["meta.json"])
     target = next(o for o in meta["objects"] if o["category"] not in ("table", "marker_plate"))
     target["mesh"] = "../../../../../../etc/hostname"
     samples[0]["meta.json"] = json.dumps(meta).encode()
-    path.write_bytes(dataset.tar_bytes(samples))
-    shutil.rmtree(copy / dataset.STATE / "shards")  # no recorded digest: the edited tar is taken as it is
-    assert dataset.rebuild_manifest(copy)["complete"]
+    path.write_bytes(tar_bytes(samples))
+    shutil.rmtree(copy / STATE / "shards")  # no recorded digest: the edited tar is taken as it is
+    assert rebuild_manifest(copy)["complete"]
     assert main(["export", str(copy), "--format", "bop", str(tmp_path / "bop")]) == 2
     assert "is not a dataset path" in capsys.readouterr().err
 
@@ -451,18 +463,16 @@ def test_rebuild_refuses_changed_bytes_that_still_decode(tmp_path, fake_render):
     pipeline.run(make_recipe(), tmp_path)
     flip_in_sample(shard(tmp_path, 1), "s0000005_v000", "depth.exr")
     (tmp_path / "manifest.json").unlink()
-    manifest = dataset.rebuild_manifest(tmp_path)
+    manifest = rebuild_manifest(tmp_path)
     assert [s["name"] for s in manifest["shards"]] == ["train-000000.tar"]
     assert quarantined(tmp_path) == ["train-000001.tar"]
 
 
 def test_url_rebuild_quarantines_and_a_truncated_url_manifest_is_one_line(tmp_path, fake_render, capsys):
-    # issue 19 cases 11, 12 and 16 through fsspec (generator.dataset.target)
+    # issue 19 cases 11, 12 and 16 through fsspec (generator.dataset.target.Target)
     import uuid
 
     import fsspec
-
-    from generator.dataset import target as storage
 
     pipeline.run(make_recipe(), tmp_path)
     flip_in_sample(shard(tmp_path, 1), "s0000004_v000", "transparent.png")
@@ -471,12 +481,12 @@ def test_url_rebuild_quarantines_and_a_truncated_url_manifest_is_one_line(tmp_pa
     for path in sorted(p for p in tmp_path.rglob("*") if p.is_file()):
         fs.pipe(f"{url}/{path.relative_to(tmp_path).as_posix()}", path.read_bytes())
 
-    manifest = storage.rebuild_manifest(url)
+    manifest = rebuild_manifest(url)
     assert [s["name"] for s in manifest["shards"]] == ["train-000000.tar"] and not manifest["complete"]
-    assert fs.exists(f"{url}/{dataset.QUARANTINE}/train-000001.tar")
+    assert fs.exists(f"{url}/{QUARANTINE}/train-000001.tar")
     assert not fs.exists(f"{url}/shards/train-000001.tar")
-    assert not fs.exists(f"{url}/{dataset.STATE}/shards/train-000001.json")
-    assert storage.verify(url) == []
+    assert not fs.exists(f"{url}/{STATE}/shards/train-000001.json")
+    assert verify(url) == []
 
     fs.pipe(f"{url}/manifest.json", fs.cat_file(f"{url}/manifest.json")[:50])
     assert main(["info", url]) == 2
@@ -484,12 +494,12 @@ def test_url_rebuild_quarantines_and_a_truncated_url_manifest_is_one_line(tmp_pa
     assert "manifest.json is not valid JSON" in err and "Traceback" not in err
 
 
-def test_add_on_a_damaged_meta_json_is_one_line_exit_2(rendered, tmp_path, capsys):
+def test_add_on_a_damaged_meta_json_is_one_line_exit_2(synthetic, tmp_path, capsys):
     # issue 19 case 16: `opacify add` ended in a UnicodeDecodeError traceback
-    _, root, _ = rendered
+    _, root, _ = synthetic
     copy = tmp_path / "copy"
     shutil.copytree(root, copy)
-    key = dataset.read_manifest(copy)["shards"][0]["keys"][0]
+    key = read_manifest(copy)["shards"][0]["keys"][0]
     set_byte(shard(copy, 0), key, "meta.json", 0xFF)
     before = shard(copy, 0).read_bytes()
     assert main(["add", str(copy), "--outputs", "plane_distance"]) == 2

@@ -63,7 +63,7 @@ def test_transparent_height_nan_validates_without_traceback(tmp_path, capsys):  
 
 def test_meta_json_is_strict_json():  # issue 19 case 1
     """A NaN reaching meta.json (here a timing) fails the sample instead of writing invalid JSON."""
-    from generator.render.cycles.session import RawRender
+    from generator.render.base import RawRender
 
     recipe = tiny_recipe(outputs=["transparent"])
     desc = describe(recipe, sample_scene(recipe, 0, NamingStore()), 0)
@@ -171,9 +171,9 @@ def test_a_good_hook_passes_validate(tmp_path, capsys):  # issue 19 case 5
 
 
 def test_hook_is_documented_as_executing_user_code():  # issue 19 case 5
-    from generator.recipe import Augment
+    from generator.recipe import Inpainting
 
-    assert "executes user code" in Augment.model_fields["inpainter"].description
+    assert "executes user code" in Inpainting.model_fields["inpainter"].description
 
 
 # -- case 6: meshes that break cleaning, placement or the budget -------------------------------

@@ -17,7 +17,13 @@ from pathlib import Path
 import pytest
 import yaml
 
-from generator.dataset import store as dataset
+from generator.dataset.layout import STATE
+from generator.dataset.manifest import read_manifest, recipe_fingerprint, write_recipe_state
+from generator.dataset.plan import ShardPlan
+from generator.dataset.reader import read_samples
+from generator.dataset.shards import read_tar_samples, sample_digest, tar_bytes
+from generator.dataset.staging import Staging
+from generator.dataset.verify import verify
 from generator.dataset import lock
 from generator.run import pipeline
 from generator.run import output
@@ -130,7 +136,7 @@ def test_lock_file_without_flock_is_stale_when_its_pid_is_dead(tmp_path, monkeyp
     monkeypatch.setattr(fcntl, "flock", no_flock)
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
-    state = tmp_path / dataset.STATE
+    state = tmp_path / STATE
     state.mkdir()
     (state / "lock.pid").write_text(json.dumps({**lock.this_process("opacify run"), "pid": dead.pid}))
     with lock.DatasetLock(tmp_path, "opacify run"):  # stale: taken over
@@ -149,16 +155,34 @@ def test_staging_forgets_earlier_runs():
     import tempfile
 
     root = Path(tempfile.mkdtemp())
-    staging = dataset.Staging(root, dataset.ShardPlan("train", 0, (0, 1, 2)))
+    staging = Staging(root, ShardPlan("train", 0, (0, 1, 2)))
     staging.begin("s0000000_v000", 0, {"pid": 1, "host": "h", "start": "1"})
     staging.fail("s0000001_v000", {"key": "s0000001_v000", "errors": ["boom"]})
-    staging.begin("s0000002_v000", 2, None)
-    staging.add_crash("s0000002_v000", "renderer process died")
-    assert staging.forget_earlier_runs(keep_failed=True) == ["s0000000_v000"]  # s2's went with add_crash
+    run = lock.this_process("opacify run")
+    staging.begin("s0000002_v000", 2, run)
+    (marker,) = [m for m in staging.inflight() if m["key"] == "s0000002_v000"]
+    assert staging.charge_crash(marker, "renderer process died", run)  # this run's: a crash
+    assert staging.forget_earlier_runs(keep_failed=True) == ["s0000000_v000"]  # s2's went with charge_crash
     assert staging.inflight() == []
     assert staging.done("s0000001_v000") and len(staging.crashes("s0000002_v000")) == 1
     assert staging.forget_earlier_runs() == []
     assert staging.crashes("s0000002_v000") == [] and not staging.done("s0000001_v000")
+
+
+def test_charge_crash_charges_only_this_runs_markers(tmp_path):
+    # the one crash accounting (pool, Worker, Ray): a dead worker of this run used an attempt; an
+    # earlier run's marker, or a worker this run stopped itself, did not
+    staging = Staging(tmp_path, ShardPlan("train", 0, (0, 1, 2)))
+    run, earlier = lock.this_process("opacify run"), {"pid": 1, "host": "h", "start": "1"}
+    for key, attempt, owner in [("s0000000_v000", 0, run), ("s0000001_v000", 1, earlier), ("s0000002_v000", 2, run)]:
+        staging.begin(key, attempt, owner)
+    mine, theirs, stopped = staging.inflight()
+    assert staging.charge_crash(mine, "renderer process 7 died", run)
+    assert not staging.charge_crash(theirs, "renderer process 7 died", run)
+    assert not staging.charge_crash(stopped, None, run)
+    assert staging.inflight() == []
+    assert staging.crashes("s0000000_v000") == [{"error": "renderer process 7 died"}]
+    assert staging.crashes("s0000001_v000") == staging.crashes("s0000002_v000") == []
 
 
 @pytest.mark.render
@@ -166,7 +190,7 @@ def test_three_killed_jobs_are_no_crashes(tmp_path):
     # issue 19 case 7: the whole job SIGKILLed three times while the same sample renders (a preempted
     # cluster job): the fourth run renders it; before, it was recorded as failed for good
     recipe, out = write_recipe(tmp_path, samples=2, retries=2), tmp_path / "out"
-    marker = out / dataset.STATE / "staging" / "train-000000" / "s0000001_v000.inflight.json"
+    marker = out / STATE / "staging" / "train-000000" / "s0000001_v000.inflight.json"
 
     def rendering_it(run) -> bool:  # this run's marker, not the one the killed run before it left
         try:
@@ -182,9 +206,9 @@ def test_three_killed_jobs_are_no_crashes(tmp_path):
         assert run.finish()[0] == -signal.SIGKILL
     code, err = run_cli(recipe, "--out", out).finish()
     assert code == 0, err
-    manifest = dataset.read_manifest(out)
+    manifest = read_manifest(out)
     assert manifest["complete"] and manifest["failures"] == [] and "writing" not in manifest
-    assert [s["__key__"] for s in dataset.read_samples(out)] == keys_of(2)
+    assert [s["__key__"] for s in read_samples(out)] == keys_of(2)
 
 
 @pytest.mark.render
@@ -195,20 +219,20 @@ def test_rerun_retries_failed_samples_unless_keep_failed(tmp_path, capsys):
     recipe, _ = fake_dataset(out, recipe=fake_recipe(render={"width": 16, "height": 12, "samples": 1}), fail={4})
     recipe_path = tmp_path / "r.yaml"
     recipe_path.write_text(yaml.safe_dump(recipe.model_dump(mode="json")))
-    kept = {s["__key__"]: dataset.sample_digest(s) for s in dataset.read_samples(out)}
+    kept = {s["__key__"]: sample_digest(s) for s in read_samples(out)}
 
     assert main(["run", str(recipe_path), "--out", str(out), "--keep-failed"]) == 1
     assert "0 rendered" in capsys.readouterr().err
-    assert [f["key"] for f in dataset.read_manifest(out)["failures"]] == ["s0000004_v000"]
+    assert [f["key"] for f in read_manifest(out)["failures"]] == ["s0000004_v000"]
 
     summary = pipeline.run(recipe, out)
     assert (summary.rendered, summary.resumed, summary.failed) == (1, 2, 0)  # shard 1 only: s3, s5 from the tar
-    manifest = dataset.read_manifest(out)
+    manifest = read_manifest(out)
     assert manifest["complete"] and manifest["failures"] == [] and manifest["samples"] == 6
-    samples = {s["__key__"]: s for s in dataset.read_samples(out)}
+    samples = {s["__key__"]: s for s in read_samples(out)}
     assert sorted(samples) == keys_of(6)
-    assert {k: dataset.sample_digest(samples[k]) for k in kept} == kept  # not re-rendered
-    assert dataset.verify(out) == []
+    assert {k: sample_digest(samples[k]) for k in kept} == kept  # not re-rendered
+    assert verify(out) == []
 
 
 # ------------------------------------------------------------ case 8 (+9): workers die with the parent
@@ -239,8 +263,8 @@ def test_killed_parent_takes_its_workers_along(tmp_path, capsys):
 
     code, err = run_cli(recipe, "--out", out, "--workers", 2).finish()
     assert code == 0, err
-    assert [s["__key__"] for s in dataset.read_samples(out)] == keys_of(8)
-    assert dataset.verify(out) == []
+    assert [s["__key__"] for s in read_samples(out)] == keys_of(8)
+    assert verify(out) == []
 
 
 # -------------------------------------------------- case 10: readers see only what the manifest lists
@@ -250,10 +274,10 @@ def test_read_samples_yields_only_manifest_keys(tmp_path):
     # growing the dataset) yields only the listed ones
     fake_dataset(tmp_path)
     path = tmp_path / "shards" / "train-000001.tar"
-    samples = dataset.read_tar_samples(path)
+    samples = read_tar_samples(path)
     extra = {**samples[0], "__key__": "s0000006_v000"}
-    path.write_bytes(dataset.tar_bytes([*samples, extra]))
-    assert [s["__key__"] for s in dataset.read_samples(tmp_path)] == keys_of(6)
+    path.write_bytes(tar_bytes([*samples, extra]))
+    assert [s["__key__"] for s in read_samples(tmp_path)] == keys_of(6)
 
 
 @pytest.mark.render
@@ -270,7 +294,7 @@ def test_manifest_tells_the_truth_while_a_run_grows_the_dataset(tmp_path):
     def check(event):
         if event["event"] not in ("start", "shard"):
             return
-        manifest = dataset.read_manifest(out)
+        manifest = read_manifest(out)
         console = Console(record=True, width=200)
         _print_info(out, console)
         listed = [k for s in manifest["shards"] for k in s["keys"]]
@@ -279,16 +303,16 @@ def test_manifest_tells_the_truth_while_a_run_grows_the_dataset(tmp_path):
         assert manifest["planned_samples"] == 4
         assert dataset_info(out)["writing"]["pid"] == os.getpid()
         assert "being written by opacify run" in console.export_text()
-        assert dataset.verify(out) == []
-        assert [s["__key__"] for s in dataset.read_samples(out)] == listed
+        assert verify(out) == []
+        assert [s["__key__"] for s in read_samples(out)] == listed
 
     pipeline.run(recipe_from_dict({**TINY, "samples": 4}), out, progress=check)
     assert [s["name"] for s in seen["start"]["shards"]] == ["train-000000.tar"]  # shard 1 is being rewritten
     assert not seen["start"]["complete"] and seen["start"]["samples"] == 2
     assert seen["train-000001.tar"]["samples"] == 4
-    final = dataset.read_manifest(out)
+    final = read_manifest(out)
     assert final["complete"] and "writing" not in final and dataset_info(out)["writing"] is None
-    assert dataset.verify(out) == []
+    assert verify(out) == []
 
 
 # --------------------------------------------------- case 17: run after add; the rate of a resume
@@ -298,10 +322,10 @@ def test_run_accepts_the_outputs_opacify_add_added(tmp_path):
     recipe = recipe_from_dict({**TINY})
     output.prepare_output(recipe, tmp_path, overwrite=False)
     added = recipe.model_copy(update={"outputs": [*recipe.outputs, "plane_distance"]})
-    dataset.write_recipe_state(tmp_path, added)  # what augment.add_outputs writes
+    write_recipe_state(tmp_path, added)  # what augment.add_outputs writes
     resumed = output.prepare_output(recipe, tmp_path, overwrite=False)
     assert "plane_distance" in resumed.outputs
-    assert dataset.recipe_fingerprint(resumed) == dataset.recipe_fingerprint(added)
+    assert recipe_fingerprint(resumed) == recipe_fingerprint(added)
 
 
 def test_refusal_names_the_difference_and_the_way_out(tmp_path):
@@ -328,10 +352,10 @@ def test_add_then_rerun_and_grow(tmp_path, capsys):
     assert main(["run", str(recipe_path), "--out", str(out)]) == 0
     assert "0 rendered, 0 resumed" in capsys.readouterr().err
     assert main(["run", str(recipe_path), "--out", str(out), "--samples", "3"]) == 0
-    samples = list(dataset.read_samples(out))
+    samples = list(read_samples(out))
     assert [s["__key__"] for s in samples] == keys_of(3)
     assert all("plane_distance.exr" in s for s in samples)
-    assert dataset.verify(out) == []
+    assert verify(out) == []
 
 
 def test_rate_leaves_resumed_samples_out():

@@ -1,4 +1,5 @@
-"""Inpainting augmentation (seed 004 section 2.4), the pure part: the two steps and the hook."""
+"""Inpainting augmentation (Klein et al., "Monocular Underwater Vision Pipeline for 6DoF Annotations", §2.4),
+the pure part: the two steps and the hook."""
 
 from __future__ import annotations
 

@@ -7,9 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import decode, tiny_recipe
-from generator.dataset import store as dataset
+from conftest import decode, render_fixture, tiny_recipe
+from generator.dataset.reader import read_samples
 from generator.scene import lens
+from generator.scene.camera import is_distorted, project
 from generator.scene.meshes import load_ply
 from generator.recipe import RecipeError
 from generator.scene.description import Camera, Distortion
@@ -32,7 +33,7 @@ def _newton_rays(K, distortion, w, h, iterations=30):
     target = np.column_stack([u.ravel(), v.ravel()])
     K = np.asarray(K)
     xy = (target - K[:2, 2]) / np.diag(K)[:2]
-    fwd = lambda p: lens.project(np.column_stack([p, np.ones(len(p))]), K, distortion)  # noqa: E731
+    fwd = lambda p: project(np.column_stack([p, np.ones(len(p))]), K, distortion)  # noqa: E731
     eps = 1e-6
     for _ in range(iterations):
         r = fwd(xy) - target
@@ -61,7 +62,7 @@ def test_default_camera_is_undistorted_and_not_serialized():
 
     recipe = tiny_recipe()
     desc = describe(recipe, sample_scene(recipe, 0, NamingStore()), 0)
-    assert not lens.is_distorted(desc.camera.distortion)
+    assert not is_distorted(desc.camera.distortion)
     assert "distortion" not in desc.model_dump(mode="json")["camera"]  # old descriptions: byte-identical
 
 
@@ -84,7 +85,7 @@ def test_warp_moves_a_point_where_opencv_projects_it():
     rng = np.random.default_rng(1)
     for _ in range(10):
         p = np.array([*rng.uniform(-0.5, 0.5, 2), 1.0])
-        u, v = lens.project(p[None], cam.K, cam.distortion)[0]
+        u, v = project(p[None], cam.K, cam.distortion)[0]
         if not (3 < u < 196 and 3 < v < 146):
             continue
         img = np.zeros((rc.height, rc.width), np.float32)
@@ -100,7 +101,7 @@ def test_warp_moves_a_point_where_opencv_projects_it():
 
 
 # -- real renders ----------------------------------------------------------------------------
-@pytest.fixture(scope="module", params=[OPENCV, FISHEYE], ids=["opencv", "fisheye"])
+@render_fixture(scope="module", params=[OPENCV, FISHEYE], ids=["opencv", "fisheye"])
 def distorted(request, tmp_path_factory):
     from generator.run.pipeline import run
 
@@ -109,7 +110,7 @@ def distorted(request, tmp_path_factory):
     out = tmp_path_factory.mktemp("lens")
     summary = run(recipe, out)
     assert summary.failed == 0, summary.failures
-    return out, [decode(s) for s in dataset.read_samples(out)]
+    return out, [decode(s) for s in read_samples(out)]
 
 
 def _cast_rays(root: Path, meta: dict, xy: np.ndarray):
@@ -133,7 +134,7 @@ def test_distorted_render_matches_ray_cast_through_the_lens(distorted):
     s = samples[0]
     meta = s["meta"]
     dist = Distortion(**meta["distortion"])
-    assert meta["distortion"]["model"] in ("opencv", "fisheye") and lens.is_distorted(dist)
+    assert meta["distortion"]["model"] in ("opencv", "fisheye") and is_distorted(dist)
     assert meta["scene"]["camera"]["distortion"] == meta["distortion"]
     h, w = meta["height"], meta["width"]
     assert s["transparent"].shape == (h, w, 3)
@@ -175,7 +176,7 @@ def test_distorted_vertices_project_onto_their_object(distorted):
         verts, _, _ = load_ply(root / obj["mesh"])
         m = np.array(obj["object_to_world"])
         pc = (verts @ m[:3, :3].T + m[:3, 3]) @ w2c[:3, :3].T + w2c[:3, 3]
-        uv = lens.project(pc, meta["K"], dist)
+        uv = project(pc, meta["K"], dist)
         ui, vi = np.rint(uv).astype(int).T
         inside = (ui >= 1) & (vi >= 1) & (ui < meta["width"] - 1) & (vi < meta["height"] - 1)
         ui, vi, z = ui[inside], vi[inside], pc[inside, 2]

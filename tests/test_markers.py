@@ -6,9 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
-from conftest import decode, tiny_recipe
-from generator.dataset import store as dataset
-from generator.scene import lens
+from conftest import decode, render_fixture, tiny_recipe
+from generator.dataset.reader import read_samples
+from generator.scene.camera import project
 from generator.scene import markers
 from generator.scene.assets import NamingStore
 from generator.recipe import Markers, RecipeError
@@ -81,15 +81,15 @@ def _render(tmp_path_factory, name, **camera):
     summary = run(recipe, out)
     assert summary.failed == 0, summary.failures
     assert list(out.glob("textures/*.png"))
-    return [decode(s) for s in dataset.read_samples(out)]
+    return [decode(s) for s in read_samples(out)]
 
 
-@pytest.fixture(scope="module")
+@render_fixture(scope="module")
 def plate_renders(tmp_path_factory):
     return _render(tmp_path_factory, "plate")
 
 
-@pytest.fixture(scope="module")
+@render_fixture(scope="module")
 def distorted_plate_renders(tmp_path_factory):
     return _render(tmp_path_factory, "plate_lens", distortion={"model": "opencv", "coeffs": [-0.25, 0.08, 0.001, -0.001, 0.0]})
 
@@ -105,7 +105,7 @@ def _detect(sample):
     for c, i in zip(corners, np.ravel(ids) if ids is not None else []):
         assert int(i) in recorded, f"detected id {i} not on the plate"
         pc = recorded[int(i)] @ w2c[:3, :3].T + w2c[:3, 3]
-        expect = lens.project(pc, meta["K"], dist)
+        expect = project(pc, meta["K"], dist)
         errors.append(np.linalg.norm(c.reshape(4, 2) - expect, axis=1))
         found.append(int(i))
     return found, np.array(errors), recorded, corners, ids
@@ -119,7 +119,7 @@ def signed(sample):
     out = []
     for c, i in zip(corners, np.ravel(ids)):
         pc = recorded[int(i)] @ w2c[:3, :3].T + w2c[:3, 3]
-        out.append(c.reshape(4, 2) - lens.project(pc, meta["K"], Distortion(**meta["distortion"])))
+        out.append(c.reshape(4, 2) - project(pc, meta["K"], Distortion(**meta["distortion"])))
     return np.concatenate(out)
 
 
@@ -151,7 +151,8 @@ def test_detected_markers_match_in_a_distorted_image(distorted_plate_renders):
 
 
 def test_pnp_recovers_the_camera_pose(distorted_plate_renders):
-    """The seed's pose tracking: PnP (RANSAC) on every detected corner -> the stored camera pose."""
+    """The pose tracking of Klein et al., "Monocular Underwater Vision Pipeline for 6DoF Annotations":
+    PnP (RANSAC) on every detected corner -> the stored camera pose."""
     for s in distorted_plate_renders:
         meta = s["meta"]
         found, _, recorded, corners, ids = _detect(s)

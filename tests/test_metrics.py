@@ -1,4 +1,4 @@
-"""Depth metrics (seed 001 §4.2 / seed 000 §4.2): hand-computed values and real renders."""
+"""Depth metrics (TCG-Depth §4.2 / OpacifyDepth §4.2): hand-computed values, the synthetic dataset and real renders."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import pytest
 
 from generator.report import metrics as M
 from generator.labels import sensor_depth as sd
+from generator.recipe import SensorDepth
 
 
 def test_hand_computed_values():
@@ -84,11 +85,11 @@ def test_alignment():
         M.depth_metrics(rel, gt, align_method="bogus")
 
 
-def test_perturbed_rendered_depth_gives_expected_rmse(rendered):
+def test_perturbed_depth_gives_expected_rmse(tiny_dataset):
     rng = np.random.default_rng(11)
     sigma = 0.01
     ev = M.Evaluator()
-    for s in rendered[2]:
+    for s in tiny_dataset[2]:
         gt = s["depth"]
         pred = np.where(gt > 0, gt + rng.normal(0, sigma, gt.shape), 0)
         ev.add(pred, gt, mask_tr=s["mask_tr"])
@@ -99,18 +100,18 @@ def test_perturbed_rendered_depth_gives_expected_rmse(rendered):
     assert r["rmse"] == pytest.approx(sigma, abs=tol)
     assert r["mae"] == pytest.approx(sigma * math.sqrt(2 / math.pi), abs=4 * sigma / math.sqrt(n))
     scaled = M.Evaluator()
-    for s in rendered[2]:
+    for s in tiny_dataset[2]:
         scaled.add(s["depth"] * 1.07, s["depth"])
     r = scaled.result("image")["all"]
     assert r["rel"] == pytest.approx(0.07, rel=1e-5)
     assert r["delta_1.05"] == 0 and r["delta_1.10"] == 1 and r["delta_1.25"] == 1
 
 
-def test_simulated_raw_depth_fails_on_glass_only(rendered):
-    """Raw depth of rendered samples scored against GT: large errors inside M_tr, small outside."""
+def test_simulated_raw_depth_fails_on_glass_only(tiny_dataset):
+    """Raw depth of the samples scored against GT: large errors inside M_tr, small outside."""
     ev = M.Evaluator()
-    settings = sd.SensorDepth(profile="realsense_d435")
-    for s in rendered[2]:
+    settings = SensorDepth(profile="realsense_d435")
+    for s in tiny_dataset[2]:
         meta = s["meta"]
         behind = np.where(s["depth"] > 0, s["depth"] + 0.1, 0)  # whatever is behind, 10 cm further
         raw = sd.simulate_raw_depth(s["depth"], behind, s["mask_obj"], s["mask_tr"], meta["objects"], meta["K"],

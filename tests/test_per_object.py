@@ -1,13 +1,13 @@
-"""Per-object passes (seed 004 Eq. 1-3): each object rendered alone, composed back into the scene."""
+"""Per-object passes (Klein et al., "Monocular Underwater Vision Pipeline for 6DoF Annotations", Eq. 1-3):
+each object rendered alone, composed back into the scene."""
 
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
-from conftest import decode, tiny_recipe
+from conftest import decode, render_fixture, tiny_recipe
 from generator.labels import per_object as compose
-from generator.dataset import store as dataset
+from generator.dataset.reader import read_samples
 
 
 def test_compose_pure():
@@ -21,7 +21,7 @@ def test_compose_pure():
     np.testing.assert_array_equal(S, [[0, 4], [4, 0]])
 
 
-@pytest.fixture(scope="module")
+@render_fixture(scope="module")
 def per_object(tmp_path_factory):
     from generator.run.pipeline import run
 
@@ -30,7 +30,7 @@ def per_object(tmp_path_factory):
     out = tmp_path_factory.mktemp("per_object")
     summary = run(recipe, out)
     assert summary.failed == 0, summary.failures
-    raw = list(dataset.read_samples(out))
+    raw = list(read_samples(out))
     return [(decode(s), *compose.read_per_object(s)) for s in raw], raw
 
 

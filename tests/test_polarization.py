@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from generator.dataset import store as dataset
+from generator.dataset.manifest import read_manifest
+from generator.dataset.reader import read_samples
+from generator.dataset.verify import verify
 from generator.scene import environments
 from generator.render.mitsuba import scene_dict as mitsuba_scene
 from generator.labels import polarization
@@ -18,7 +20,7 @@ from generator.codecs import read_exr_bytes, write_exr
 from generator.scene.meshes import save_ply
 from generator.scene.description import Camera, EnvironmentMap, Material, RenderParams, SceneDescription, SceneObject
 
-from conftest import decode, tiny_recipe
+from conftest import decode, render_fixture, tiny_recipe
 
 # -- pure -------------------------------------------------------------------------------------
 
@@ -112,7 +114,7 @@ def test_sensor_dict_fov_and_flip():
 mi = pytest.importorskip("mitsuba")
 
 
-@pytest.fixture(scope="session")
+@render_fixture(scope="session")
 def polarized(tmp_path_factory):
     from generator.run.pipeline import run
 
@@ -127,7 +129,7 @@ def polarized(tmp_path_factory):
     out = tmp_path_factory.mktemp("polarized")
     summary = run(recipe, out)
     assert summary.failed == 0, summary.failures
-    return recipe, out, list(dataset.read_samples(out))
+    return recipe, out, list(read_samples(out))
 
 
 def stokes_of(sample):
@@ -137,7 +139,7 @@ def stokes_of(sample):
 
 def test_polarized_members_and_meta(polarized):
     recipe, root, samples = polarized
-    assert dataset.verify(root) == []
+    assert verify(root) == []
     for s in samples:
         assert {"stokes.exr", "polarizers.exr", "dolp.exr", "aolp.exr", "plane_distance.exr"} <= set(s)
         meta = json.loads(s["meta.json"])["polarization"]
@@ -217,21 +219,22 @@ def test_add_stokes_to_existing_dataset(rendered, tmp_path):
     _, root, _ = rendered
     copy = tmp_path / "ds"
     shutil.copytree(root, copy)
-    before = {s["__key__"]: s for s in dataset.read_samples(copy)}
+    before = {s["__key__"]: s for s in read_samples(copy)}
     assert main(["add", str(copy), "--outputs", "stokes"]) == 0
-    assert dataset.verify(copy) == []
-    manifest = dataset.read_manifest(copy)
+    assert verify(copy) == []
+    manifest = read_manifest(copy)
     assert "stokes" in manifest["recipe"]["outputs"] and "stokes.exr" in manifest["members"]
-    after = list(dataset.read_samples(copy))
+    after = list(read_samples(copy))
     assert [s["__key__"] for s in after] == list(before)
     for s in after:
         for member in ("transparent.png", "depth.exr", "mask_obj.png"):
             assert s[member] == before[s["__key__"]][member]  # Cycles images untouched
         assert "polarization" in json.loads(s["meta.json"])
     assert main(["add", str(copy), "--outputs", "stokes"]) == 0  # a second add is a no-op
-    assert dataset.read_manifest(copy)["shards"] == manifest["shards"]
+    assert read_manifest(copy)["shards"] == manifest["shards"]
 
 
+@pytest.mark.render
 def test_fresnel_sphere(tmp_path):
     """Smooth black dielectric sphere under uniform white light: DoLP follows Fresnel at the incidence
     angle of the rendered normal, and AoLP is perpendicular to the projected normal."""
@@ -286,11 +289,12 @@ def cv2_erode(mask):
 
 
 def test_no_variant_error_names_the_fix(monkeypatch):
-    from generator.render import mitsuba_stokes
+    from generator.render.mitsuba import stokes
 
-    monkeypatch.setattr(mitsuba_stokes.mi, "variants", lambda: [])
+    mi, _ = stokes.import_mitsuba()
+    monkeypatch.setattr(mi, "variants", lambda: [])
     with pytest.raises(polarization.PolarizationUnavailable, match="libllvm19|pip install mitsuba"):
-        mitsuba_stokes.choose_variant(False)
+        stokes.choose_variant(False)
 
 
 def test_environment_pool_has_bpy_hdris():

@@ -12,14 +12,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from generator.dataset import store as dataset
+from generator.dataset.reader import read_samples
+from generator.dataset.verify import verify
+from generator.scene.assets import asset_path
 from generator.scene import environments
 from generator.scene import sampling
-from generator.dataset.store import DatasetStore, NamingStore
+from generator.scene.assets import DatasetStore, NamingStore
 from generator.codecs import read_exr_bytes, write_exr
 from generator.scene.description import EnvironmentMap, SceneDescription
 
-from conftest import tiny_recipe
+from conftest import render_fixture, tiny_recipe
 
 SUNSET = "blender:studiolights/world/sunset.exr"
 
@@ -130,10 +132,10 @@ def test_dataset_references_stay_inside_the_dataset(tmp_path, ref):  # issue 19 
 def test_asset_path_refuses_escapes(tmp_path):
     (tmp_path / "ds").mkdir()
     (tmp_path / "ds" / "link").symlink_to(tmp_path)
-    assert dataset.asset_path(tmp_path / "ds", "environments/a.exr") == tmp_path / "ds" / "environments" / "a.exr"
+    assert asset_path(tmp_path / "ds", "environments/a.exr") == tmp_path / "ds" / "environments" / "a.exr"
     for rel in ("/abs.exr", "../a.exr", "a/../../b", "C:\\x.exr", "link/x.exr"):
         with pytest.raises(ValueError, match="is not a dataset path"):
-            dataset.asset_path(tmp_path / "ds", rel)
+            asset_path(tmp_path / "ds", rel)
 
 
 def test_absolute_studio_light_of_an_older_dataset_maps_to_the_catalog():
@@ -144,7 +146,7 @@ def test_absolute_studio_light_of_an_older_dataset_maps_to_the_catalog():
 
 # -- real: render, move, re-render ------------------------------------------------------------------
 
-@pytest.fixture(scope="module")
+@render_fixture(scope="module")
 def moved(tmp_path_factory):
     """A 32x24 dataset lit by a studio light and a user HDRI, moved to another folder, the HDRI folder deleted."""
     from generator.run.pipeline import run
@@ -169,7 +171,7 @@ def moved(tmp_path_factory):
 def test_moved_dataset_re_renders_its_scenes(moved):  # issue 19 case 18
     from generator.render.cycles.session import CyclesRenderer
 
-    samples = list(dataset.read_samples(moved))
+    samples = list(read_samples(moved))
     renderer = CyclesRenderer(moved)
     try:
         for s in samples:
@@ -194,10 +196,10 @@ def test_moved_dataset_takes_opacify_add(moved, tmp_path, monkeypatch):  # issue
     with pytest.raises(environments.EnvironmentAssetError, match=no_bpy):
         add_outputs(copy, ["stokes"])
     assert main(["add", str(copy), "--outputs", "stokes"]) == 2  # one clear line, no traceback
-    assert dataset.verify(copy) == []  # nothing rewritten
+    assert verify(copy) == []  # nothing rewritten
     monkeypatch.undo()
     assert main(["add", str(copy), "--outputs", "stokes"]) == 0
-    assert dataset.verify(copy) == []
-    for s in dataset.read_samples(copy):
+    assert verify(copy) == []
+    for s in read_samples(copy):
         s0 = read_exr_bytes(s["stokes.exr"])["S0"]
         assert np.isfinite(s0).all() and s0.mean() > 0

@@ -9,7 +9,10 @@ import sys
 import numpy as np
 import pytest
 
-from generator.dataset import store as dataset
+from generator.codecs import decode_png
+from generator.dataset.manifest import read_manifest
+from generator.dataset.reader import read_samples
+from generator.dataset.verify import verify
 from generator.codecs import read_exr_bytes
 from generator.run.pipeline import run
 from generator.recipe import recipe_from_dict
@@ -27,7 +30,7 @@ VOLATILE_META = ("timings", "versions")
 
 
 def test_import_generator_does_not_import_ray():
-    code = ("import sys, generator, generator.run.pipeline, generator.dataset.store, generator.cli; "
+    code = ("import sys, generator, generator.run.pipeline, generator.dataset.shards, generator.cli; "
             "assert 'ray' not in sys.modules, 'ray imported'")
     subprocess.run([sys.executable, "-c", code], check=True)
 
@@ -56,10 +59,10 @@ def test_ray_backend_equals_process_backend(tmp_path):
         ray.shutdown()
     assert not list((tmp_path / "staging").glob("shards/*.tar"))  # published, then removed locally
     assert summary.failed == 0 and summary.rendered == 4
-    assert dataset.verify(ray_out) == []
+    assert verify(ray_out) == []
     assert len({e["name"] for e in events if e["event"] == "shard"}) == 4
 
-    a, b = list(dataset.read_samples(proc_out)), list(dataset.read_samples(ray_out))
+    a, b = list(read_samples(proc_out)), list(read_samples(ray_out))
     assert [s["__key__"] for s in a] == [s["__key__"] for s in b] == [f"s{i:07d}_v000" for i in range(4)]
     identical = 0
     for sa, sb in zip(a, b):
@@ -71,7 +74,7 @@ def test_ray_backend_equals_process_backend(tmp_path):
                 identical += 1
                 continue
             if name.endswith(".png"):
-                x, y = dataset.decode_png(px_a[name]).astype(float), dataset.decode_png(px_b[name]).astype(float)
+                x, y = decode_png(px_a[name]).astype(float), decode_png(px_b[name]).astype(float)
                 assert np.abs(x - y).max() <= 1, name
             else:
                 for ch, arr in read_exr_bytes(px_a[name]).items():
@@ -80,7 +83,7 @@ def test_ray_backend_equals_process_backend(tmp_path):
     print(f"bit-identical members: {identical} of {total}")
     assert identical == total, "Cycles with the same seed and thread count should be bit-identical"
     # same shard bytes except meta.json timings: compare the manifests' keys / counts
-    ma, mb = dataset.read_manifest(proc_out), dataset.read_manifest(ray_out)
+    ma, mb = read_manifest(proc_out), read_manifest(ray_out)
     assert [(s["name"], s["keys"]) for s in ma["shards"]] == [(s["name"], s["keys"]) for s in mb["shards"]]
 
 
@@ -98,11 +101,11 @@ def test_ray_actor_death_is_survived(tmp_path, monkeypatch):
     finally:
         ray.shutdown()
     assert summary.failed == 1 and summary.rendered == 2
-    [failure] = dataset.read_manifest(tmp_path)["failures"]
+    [failure] = read_manifest(tmp_path)["failures"]
     assert failure["key"] == "s0000001_v000" and failure["attempts"] == 2 and failure["seed"] == recipe.seed
     assert sum(e["event"] == "workers_lost" for e in events) == 2
-    assert [s["__key__"] for s in dataset.read_samples(tmp_path)] == ["s0000000_v000", "s0000002_v000"]
-    assert dataset.verify(tmp_path) == []
+    assert [s["__key__"] for s in read_samples(tmp_path)] == ["s0000000_v000", "s0000002_v000"]
+    assert verify(tmp_path) == []
 
 
 def test_ray_flags_need_the_ray_backend(tmp_path, capsys):

@@ -8,8 +8,8 @@ import pytest
 import yaml
 
 from generator import cli
-from generator.recipe import DEFAULT_OUTPUTS, CameraSettings, Recipe, RecipeError, RenderSettings, TransparentClass, load_recipe, recipe_from_dict
-from generator.scene.vessels import OPAQUE_PARTS, VESSEL_KINDS
+from generator.recipe import DEFAULT_OUTPUTS, OPAQUE_PARTS, VESSEL_KINDS, CameraSettings, Recipe, RecipeError, RenderSettings, TransparentClass, load_recipe, recipe_from_dict
+
 
 RECIPES = sorted((Path(__file__).resolve().parents[1] / "recipes").glob("*.yaml"))
 

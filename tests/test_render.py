@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from raycast import cast as ray_cast
+from raycast import cast as ray_cast, world_to_pixels
 
 pytestmark = pytest.mark.render
 
@@ -69,10 +69,14 @@ def test_depth_positive_exactly_on_surfaces(rendered):
 
 
 def test_pair_differs_inside_objects_only_where_transparent(rendered):
+    """The opaque twin swaps the transparent materials only (same scene, camera and noise seed): on glass
+    the images differ strongly (here 70-90 levels on average); off the glass only indirect light changes
+    (shadows and reflections of the swapped objects: about 0.5-1.7 levels on average here)."""
     for s in rendered[2]:
-        tr, op = s["transparent"].astype(int), s["opaque"].astype(int)
+        diff = np.abs(s["transparent"].astype(int) - s["opaque"].astype(int))
         inside = s["mask_tr"] == 1
-        assert np.abs(tr - op)[inside].mean() > 5.0, "the metallic twin must look different on glass"
+        assert diff[inside].mean() > 5.0, "the metallic twin must look different on glass"
+        assert diff[~inside].mean() < 3.0, "off the glass the twin must be the same image (only glass is swapped)"
 
 
 def test_depth_matches_ray_cast(with_reference):
@@ -141,7 +145,7 @@ def test_intrinsics_match_blender_projection():
     from bpy_extras.object_utils import world_to_camera_view
     from mathutils import Matrix, Vector
 
-    from generator.scene.camera import intrinsics, look_at, project, to_blender_camera
+    from generator.scene.camera import intrinsics, look_at, to_blender_camera
 
     scene = bpy.context.scene
     cam = bpy.data.objects.new("k_test", bpy.data.cameras.new("k_test"))
@@ -160,7 +164,7 @@ def test_intrinsics_match_blender_projection():
             bpy.context.view_layer.update()
             K = intrinsics(w, h, 30.0, 36.0, 24.0, fit, *shift)
             points = rng.uniform(-0.1, 0.1, (20, 3)) + [0, 0, 0.05]
-            uv, z = project(K, c2w, points)
+            uv, z = world_to_pixels(K, c2w, points)
             for p, (u, v), zz in zip(points, uv, z):
                 ndc = world_to_camera_view(scene, cam, Vector(p))
                 assert ndc.z == pytest.approx(zz, rel=1e-5)

@@ -12,7 +12,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from generator.dataset import store as dataset
+from generator.dataset.layout import STATE
+from generator.dataset.manifest import read_manifest
+from generator.dataset.reader import read_samples
+from generator.dataset.verify import verify
 from generator.cli import main
 
 pytestmark = pytest.mark.render
@@ -43,7 +46,7 @@ def wait_for(predicate, timeout=180.0):
 
 
 def staged_in_second_shard(out: Path) -> bool:
-    folder = out / dataset.STATE / "staging" / "train-000001"
+    folder = out / STATE / "staging" / "train-000001"
     return folder.is_dir() and any(p.is_dir() and not p.name.endswith(".tmp") for p in folder.iterdir())
 
 
@@ -73,18 +76,18 @@ def test_killed_run_resumes_exactly(tmp_path):
     assert rerun.returncode == 0, rerun.stderr
     assert "1 resumed" in rerun.stderr or "2 resumed" in rerun.stderr, rerun.stderr  # staged work was kept
 
-    keys = [s["__key__"] for s in dataset.read_samples(out)]
+    keys = [s["__key__"] for s in read_samples(out)]
     assert keys == [f"s{i:07d}_v000" for i in range(6)]
-    assert dataset.verify(out) == []
-    manifest = dataset.read_manifest(out)
+    assert verify(out) == []
+    manifest = read_manifest(out)
     assert manifest["complete"] and manifest["samples"] == 6
-    assert not (out / dataset.STATE / "staging").exists()
+    assert not (out / STATE / "staging").exists()
     assert not list((out / "shards").glob(".*.tmp"))
 
     # Growing the dataset renders only the new samples and keeps the old ones.
     before = (out / "shards" / "train-000000.tar").read_bytes()
     assert main(["run", str(recipe_path), "--out", str(out), "--samples", "7"]) == 0
-    keys = [s["__key__"] for s in dataset.read_samples(out)]
+    keys = [s["__key__"] for s in read_samples(out)]
     assert keys == [f"s{i:07d}_v000" for i in range(7)]
     assert (out / "shards" / "train-000000.tar").read_bytes() == before
 
@@ -93,7 +96,7 @@ def test_killed_run_resumes_exactly(tmp_path):
     data = bytearray(shard.read_bytes())
     data[len(data) // 2] ^= 0xFF
     shard.write_bytes(bytes(data))
-    problems = dataset.verify(out)
+    problems = verify(out)
     assert any("train-000001" in p and "sha256" in p for p in problems)
     assert main(["verify", str(out)]) == 1
 
@@ -105,7 +108,7 @@ def test_interrupt_message_and_exit_code(tmp_path):
     out = tmp_path / "out"
     proc = opacify("run", recipe_path, "--out", out)
     try:
-        assert wait_for(lambda: (out / dataset.STATE / "staging").exists() or proc.poll() is not None)
+        assert wait_for(lambda: (out / STATE / "staging").exists() or proc.poll() is not None)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=120)
     finally:

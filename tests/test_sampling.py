@@ -10,13 +10,13 @@ import pytest
 
 from generator.scene import environments
 from generator.scene import sampling
-from generator.scene.camera import project
-from generator.dataset.store import DatasetStore, NamingStore
+from generator.scene.assets import DatasetStore, NamingStore
 from generator.scene.meshes import load_ply
 from generator.recipe import recipe_from_dict
 from generator.rng import rng_for
 from generator.scene.description import sample_key
 from generator.scene.vessels import VESSEL_KINDS
+from raycast import world_to_pixels
 
 BUSY = {"transparent": {"count": [3, 6]}, "distractors": {"count": [3, 6]}}
 
@@ -319,7 +319,7 @@ def test_fixed_camera_distance_and_centred_target():
         c2w = np.array(cam.cam_to_world)
         target = build.bounds.mean(0)
         assert np.linalg.norm(c2w[:3, 3] - target) == pytest.approx(0.8)
-        uv, z = project(np.array(cam.K), c2w, target[None])
+        uv, z = world_to_pixels(np.array(cam.K), c2w, target[None])
         assert uv[0] == pytest.approx([cam.K[0][2], cam.K[1][2]], abs=1e-6)
         assert z[0] == pytest.approx(0.8)
         elevation = np.degrees(np.arcsin((c2w[2, 3] - target[2]) / 0.8))

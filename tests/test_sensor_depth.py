@@ -8,8 +8,8 @@ import pytest
 from pydantic import ValidationError
 
 from generator.labels import sensor_depth as sd
-from generator.scene.camera import project
-from tests.raycast import cast
+from generator.recipe import SENSOR_PROFILES, SensorDepth, StereoSettings, TransparentResponse
+from tests.raycast import cast, world_to_pixels
 
 
 def behind_depth(root, meta) -> np.ndarray:
@@ -20,8 +20,8 @@ def behind_depth(root, meta) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def with_behind(rendered):
-    _, root, samples = rendered
+def with_behind(tiny_dataset):
+    _, root, samples = tiny_dataset
     return [(s, behind_depth(root, s["meta"])) for s in samples]
 
 
@@ -30,15 +30,15 @@ def _mm(z):
 
 
 def test_settings_validate():
-    assert set(sd.PROFILES) >= {"realsense_d435", "realsense_l515", "ideal"}
-    assert sd.SensorDepth().sensor.name == "realsense_d435"
+    assert set(SENSOR_PROFILES) >= {"realsense_d435", "realsense_l515", "ideal"}
+    assert SensorDepth().sensor.name == "realsense_d435"
     with pytest.raises(ValidationError, match="unknown sensor profile"):
-        sd.SensorDepth(profile="kinect_v9")
+        SensorDepth(profile="kinect_v9")
     with pytest.raises(ValidationError, match="sum to 1"):
-        sd.TransparentResponse(missing=0.5, behind=0.2)
+        TransparentResponse(missing=0.5, behind=0.2)
     with pytest.raises(ValidationError, match="odd"):
-        sd.StereoSettings(block_size=4)
-    d435 = sd.PROFILES["realsense_d435"]
+        StereoSettings(block_size=4)
+    d435 = SENSOR_PROFILES["realsense_d435"]
     assert d435.sigma(np.array(1.0)) == pytest.approx(0.0025)  # 2.5 mm at 1 m
     assert d435.sigma(np.array(2.0)) == pytest.approx(4 * 0.0025)  # grows with z²
 
@@ -52,7 +52,7 @@ def test_behind_stand_in_is_behind_the_glass(with_behind):
 
 
 def test_transparent_pixels_get_zero_or_behind_depth(with_behind):
-    settings = sd.SensorDepth(profile="ideal", transparent={"missing": 0.5, "behind": 0.5, "object_uniform": 0.0,
+    settings = SensorDepth(profile="ideal", transparent={"missing": 0.5, "behind": 0.5, "object_uniform": 0.0,
                                                             "region_px": 6})
     seen = {"zero": 0, "behind": 0}
     for s, behind in with_behind:
@@ -71,8 +71,8 @@ def test_transparent_pixels_get_zero_or_behind_depth(with_behind):
     assert seen["zero"] > 20 and seen["behind"] > 20  # both outcomes really happen
 
 
-def test_no_behind_pass_means_glass_returns_nothing(rendered):
-    for s in rendered[2]:
+def test_no_behind_pass_means_glass_returns_nothing(tiny_dataset):
+    for s in tiny_dataset[2]:
         meta = s["meta"]
         raw = sd.simulate_raw_depth(s["depth"], None, s["mask_obj"], s["mask_tr"], meta["objects"], meta["K"],
                                     np.random.default_rng(0))
@@ -82,7 +82,7 @@ def test_no_behind_pass_means_glass_returns_nothing(rendered):
 
 
 def test_opaque_pixels_are_gt_plus_noise_within_3_sigma(with_behind):
-    settings = sd.SensorDepth(profile="realsense_d435")
+    settings = SensorDepth(profile="realsense_d435")
     p = settings.sensor
     errs, sigmas = [], []
     for s, behind in with_behind:
@@ -105,7 +105,7 @@ def test_opaque_pixels_are_gt_plus_noise_within_3_sigma(with_behind):
 
 
 def test_range_limits_respected():
-    p = sd.PROFILES["realsense_d435"]
+    p = SENSOR_PROFILES["realsense_d435"]
     depth = np.tile(np.linspace(0.05, 14.0, 400, dtype=np.float32), (8, 1))
     zeros = np.zeros(depth.shape, np.uint16)
     K = np.array([[400.0, 0, 199.5], [0, 400.0, 3.5], [0, 0, 1]])
@@ -117,10 +117,10 @@ def test_range_limits_respected():
     assert valid[(depth > 0.4) & (depth < 8)].mean() > 0.9
 
 
-def test_deterministic_per_seed(rendered):
-    s = rendered[2][0]
+def test_deterministic_per_seed(synthetic):
+    s = synthetic[2][0]
     meta = s["meta"]
-    settings = sd.SensorDepth(transparent={"missing": 0.3, "behind": 0.7, "object_uniform": 0.0})
+    settings = SensorDepth(transparent={"missing": 0.3, "behind": 0.7, "object_uniform": 0.0})
     behind = np.where(s["depth"] > 0, s["depth"] + 0.05, 0)
 
     def run(seed):
@@ -138,7 +138,7 @@ def test_deterministic_per_seed(rendered):
 def test_edge_dropout_only_near_discontinuities():
     depth = np.full((40, 60), 0.6, np.float32)
     depth[:, 30:] = 1.2  # one vertical step edge at column 30
-    profile = sd.PROFILES["realsense_d435"].model_copy(update={"hole_density": 0.0, "edge_dropout": 1.0,
+    profile = SENSOR_PROFILES["realsense_d435"].model_copy(update={"hole_density": 0.0, "edge_dropout": 1.0,
                                                                "edge_width_px": 2})
     raw = sd.apply_profile(depth, profile, 60.0, np.random.default_rng(3))
     cols = np.nonzero((raw == 0).any(axis=0))[0]
@@ -149,7 +149,7 @@ def test_edge_dropout_only_near_discontinuities():
 
 def test_speckle_holes_are_seeded_and_sparse():
     depth = np.full((100, 100), 0.8, np.float32)
-    profile = sd.PROFILES["realsense_d435"]
+    profile = SENSOR_PROFILES["realsense_d435"]
     a = sd.apply_profile(depth, profile, 100.0, np.random.default_rng(5))
     b = sd.apply_profile(depth, profile, 100.0, np.random.default_rng(5))
     np.testing.assert_array_equal(a, b)
@@ -187,7 +187,7 @@ def test_stereo_depth_recovers_known_disparity(disparity):
 def test_stereo_raw_depth_is_uint16_mm_and_fails_without_texture():
     K = np.array([[110.0, 0, 79.5], [0, 110.0, 47.5], [0, 0, 1]])
     left, right = _shifted_pair(12.0)
-    settings = sd.SensorDepth(model="stereo", profile="realsense_d415")
+    settings = SensorDepth(model="stereo", profile="realsense_d415")
     raw = sd.stereo_raw_depth(left, right, K, settings)
     assert raw.dtype == np.uint16
     truth_mm = 110.0 * 0.055 / 12.0 * 1000
@@ -213,8 +213,8 @@ def test_right_camera_gives_disparity_f_b_over_z():
     left = look_at((0.3, -0.5, 0.4), (0, 0, 0))
     right = sd.right_camera(left, 0.05)
     pts = np.random.default_rng(0).uniform(-0.1, 0.1, (20, 3))
-    uv_l, z_l = project(K, left, pts)
-    uv_r, z_r = project(K, right, pts)
+    uv_l, z_l = world_to_pixels(K, left, pts)
+    uv_r, z_r = world_to_pixels(K, right, pts)
     np.testing.assert_allclose(z_l, z_r, atol=1e-9)  # same orientation: same z
     np.testing.assert_allclose(uv_l[:, 1], uv_r[:, 1], atol=1e-9)  # rectified: same rows
     np.testing.assert_allclose(uv_l[:, 0] - uv_r[:, 0], 300.0 * 0.05 / z_l, rtol=1e-9)
@@ -224,9 +224,9 @@ def test_docs_list_every_profile_and_setting():
     from pathlib import Path
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "depth-completion.md").read_text()
-    for name in sd.PROFILES:
+    for name in SENSOR_PROFILES:
         assert f"`{name}`" in text
-    for field in sd.TransparentResponse.model_fields:
+    for field in TransparentResponse.model_fields:
         assert f"`transparent.{field}`" in text
-    for field in sd.StereoSettings.model_fields:
+    for field in StereoSettings.model_fields:
         assert f"stereo.{field}`" in text

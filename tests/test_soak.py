@@ -17,7 +17,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from generator.dataset import store as dataset
+from generator.dataset.manifest import read_manifest
+from generator.dataset.reader import read_samples
+from generator.dataset.verify import verify
 
 RECIPES = sorted((Path(__file__).parent.parent / "recipes").glob("*.yaml"))
 VIEWS = 50
@@ -48,13 +50,13 @@ def run_soak(recipe: Path, tmp_path: Path, prelude: str = "") -> subprocess.Comp
 def test_every_shipped_recipe_survives_many_views(recipe, tmp_path):
     proc = run_soak(recipe, tmp_path)
     assert proc.returncode == 0, f"exit {proc.returncode}\n{proc.stderr[-4000:]}"
-    manifest = dataset.read_manifest(tmp_path / "out")
+    manifest = read_manifest(tmp_path / "out")
     assert manifest["samples"] == VIEWS and manifest["complete"], manifest["failures"]
     assert manifest["failures"] == []
-    assert dataset.verify(tmp_path / "out") == []
+    assert verify(tmp_path / "out") == []
     keys = [k for s in manifest["shards"] for k in s["keys"]]
     assert len(keys) == len(set(keys)) == VIEWS
-    scenes = {json.loads(s["meta.json"])["scene_index"] for s in dataset.read_samples(tmp_path / "out")}
+    scenes = {json.loads(s["meta.json"])["scene_index"] for s in read_samples(tmp_path / "out")}
     assert len(scenes) < VIEWS / 4  # several views of each built scene
 
 

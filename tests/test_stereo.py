@@ -31,7 +31,8 @@ def _scene_state(renderer):
 @pytest.fixture(scope="module")
 def stereo(tmp_path_factory):
     from generator.labels import sensor_depth as sd
-    from generator.dataset.store import DatasetStore
+    from generator.recipe import SensorDepth
+    from generator.scene.assets import DatasetStore
     from generator.labels.masks import make_labels
     from generator.render.cycles.session import CyclesRenderer
     from generator.render.cycles.stereo_ir import render_ir_pair
@@ -44,7 +45,7 @@ def stereo(tmp_path_factory):
     try:
         before = renderer.render(desc)
         state = _scene_state(renderer)
-        settings = sd.SensorDepth(**SETTINGS)
+        settings = SensorDepth(**SETTINGS)
         timings = {}
         left, right = render_ir_pair(renderer, desc, settings, timings=timings)
         state_after = _scene_state(renderer)
@@ -150,7 +151,7 @@ def test_scene_restored(stereo):
 
 
 def test_scene_restored_on_error(stereo, monkeypatch):
-    from generator.render import stereo_ir
+    from generator.render.cycles import stereo_ir
 
     renderer = stereo["renderer"]
     state = _scene_state(renderer)

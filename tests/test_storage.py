@@ -20,10 +20,15 @@ import pytest
 import yaml
 from fsspec.implementations.memory import MemoryFileSystem
 
-from generator.dataset import store as dataset
+from generator.dataset.layout import STATE
+from generator.dataset.manifest import read_manifest
+from generator.dataset.plan import plan_keys, shard_plans
+from generator.dataset.reader import read_samples
+from generator.dataset.verify import verify
+from generator.scene.assets import StorageError
 from generator.run import output
 from generator.run import worker as worker_mod
-from generator.dataset import target as storage
+from generator.dataset.target import Target, _asset_paths, default_staging, is_url
 from generator.cli import main
 from generator.run.pipeline import run
 
@@ -42,9 +47,9 @@ def comparable(sample: dict) -> tuple[dict, dict]:
 
 def url_samples(url: str) -> list[dict]:
     """The samples of the shards listed in the manifest at `url` (raw bytes, like read_samples)."""
-    target = storage.Target(url)
+    target = Target(url)
     samples = []
-    for shard in storage.read_manifest(url)["shards"]:
+    for shard in read_manifest(url)["shards"]:
         with tarfile.open(fileobj=io.BytesIO(target.fs.cat_file(target.path(shard["path"])))) as tar:
             by_key: dict[str, dict] = {}
             for info in tar:
@@ -56,21 +61,21 @@ def url_samples(url: str) -> list[dict]:
 
 def assert_same_dataset(local: Path, url: str) -> None:
     """Same shards, keys, members, scene descriptions and pixels as the local-path run."""
-    ml, mu = dataset.read_manifest(local), storage.read_manifest(url)
+    ml, mu = read_manifest(local), read_manifest(url)
     assert [(s["name"], s["keys"], s["count"]) for s in ml["shards"]] == \
         [(s["name"], s["keys"], s["count"]) for s in mu["shards"]]
     assert (ml["members"], ml["complete"], ml["failures"]) == (mu["members"], mu["complete"], mu["failures"])
-    a, b = list(dataset.read_samples(local)), url_samples(url)
+    a, b = list(read_samples(local)), url_samples(url)
     assert [s["__key__"] for s in a] == [s["__key__"] for s in b]
     for sa, sb in zip(a, b):
         assert comparable(sa) == comparable(sb), sa["__key__"]
-    target = storage.Target(url)
-    for rel in storage._asset_paths(b):  # every mesh / HDR the samples name is at the target
+    target = Target(url)
+    for rel in _asset_paths(b):  # every mesh / HDR the samples name is at the target
         assert target.exists(rel), rel
 
 
 def names(url: str, rel: str) -> list[str]:
-    target = storage.Target(url)
+    target = Target(url)
     return sorted(Path(p).name for p in target.fs.ls(target.path(rel), detail=False)) if target.exists(rel) else []
 
 
@@ -90,30 +95,30 @@ def test_memory_target_equals_local_run(rendered, tmp_path, capsys):
     assert summary.failed == 0 and summary.rendered == 3 and summary.out == url
     assert_same_dataset(local, url)
     assert not list((tmp_path / "staging" / "shards").glob("*.tar"))  # published: the staging keeps no tars
-    assert not (tmp_path / "staging" / dataset.STATE / "staging").exists()
+    assert not (tmp_path / "staging" / STATE / "staging").exists()
     assert names(url, "shards") == ["train-000000.tar", "train-000001.tar"]  # no temporary names left
 
-    assert storage.verify(url) == []
+    assert verify(url) == []
     assert main(["verify", url]) == 0
     capsys.readouterr()
     assert main(["info", url, "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["samples"] == 3
-    assert info["bytes"]["shards"] == sum(s["bytes"] for s in storage.read_manifest(url)["shards"])
+    assert info["bytes"]["shards"] == sum(s["bytes"] for s in read_manifest(url)["shards"])
 
     # manifest and records rebuilt at the target from its tars alone
-    target, before = storage.Target(url), storage.read_manifest(url)
+    target, before = Target(url), read_manifest(url)
     target.fs.rm(target.path("manifest.json"))
-    target.fs.rm(target.path(f"{dataset.STATE}/shards"), recursive=True)
+    target.fs.rm(target.path(f"{STATE}/shards"), recursive=True)
     assert main(["verify", url, "--rebuild-manifest"]) == 0
-    assert storage.read_manifest(url) == before
+    assert read_manifest(url) == before
 
     # a damaged shard at the target is caught by name
     path = target.path("shards/train-000001.tar")
     data = bytearray(target.fs.cat_file(path))
     data[len(data) // 2] ^= 0xFF
     target.fs.pipe_file(path, bytes(data))
-    assert any("train-000001" in p and "sha256" in p for p in storage.verify(url))
+    assert any("train-000001" in p and "sha256" in p for p in verify(url))
     assert main(["verify", url]) == 1
 
     with pytest.raises(ValueError, match="memory://"):
@@ -130,8 +135,8 @@ def test_marker_plate_texture_is_published(tmp_path):
     assert run(recipe, url, staging=tmp_path / "staging").failed == 0
     samples = url_samples(url)
     texture = json.loads(samples[0]["meta.json"])["markers"]["texture"]
-    assert texture.startswith("textures/") and texture in storage._asset_paths(samples)
-    target = storage.Target(url)
+    assert texture.startswith("textures/") and texture in _asset_paths(samples)
+    target = Target(url)
     assert target.fs.cat_file(target.path(texture)) == (tmp_path / "staging" / texture).read_bytes()
     target.fs.rm(target.path(""), recursive=True)
 
@@ -145,18 +150,18 @@ def test_file_target_resumes_from_the_target(rendered, tmp_path):
     url = f"file://{remote}"
     assert main(["run", str(write_recipe(tmp_path, recipe)), "--out", url, "--staging", str(tmp_path / "s1")]) == 0
     assert_same_dataset(local, url)
-    assert dataset.verify(remote) == []  # readable as a local dataset folder too
-    assert [s["__key__"] for s in dataset.read_samples(remote)] == [s["__key__"] for s in dataset.read_samples(local)]
+    assert verify(remote) == []  # readable as a local dataset folder too
+    assert [s["__key__"] for s in read_samples(remote)] == [s["__key__"] for s in read_samples(local)]
     assert run(recipe, url, staging=tmp_path / "s1").rendered == 0  # nothing left to do
 
     # staging lost, and the run was killed between shard 1's tar and its record
-    (remote / dataset.STATE / "shards" / "train-000001.json").unlink()
+    (remote / STATE / "shards" / "train-000001.json").unlink()
     summary = run(recipe, url, staging=tmp_path / "s2")
     assert (summary.rendered, summary.resumed) == (0, 1)  # restaged from the target's tar
     assert_same_dataset(local, url)
 
     # staging lost, and shard 1 never reached the target
-    (remote / dataset.STATE / "shards" / "train-000001.json").unlink()
+    (remote / STATE / "shards" / "train-000001.json").unlink()
     (remote / "shards" / "train-000001.tar").unlink()
     summary = run(recipe, url, staging=tmp_path / "s3")
     assert (summary.rendered, summary.resumed) == (1, 0)
@@ -168,7 +173,7 @@ def test_file_target_resumes_from_the_target(rendered, tmp_path):
     assert (summary.rendered, summary.resumed) == (1, 1)
     keys = [s["__key__"] for s in url_samples(url)]
     assert keys == ["s0000000_v000", "s0000000_v001", "s0000001_v000", "s0000001_v001"]
-    assert (remote / "shards" / "train-000000.tar").read_bytes() == before and dataset.verify(remote) == []
+    assert (remote / "shards" / "train-000000.tar").read_bytes() == before and verify(remote) == []
 
     with pytest.raises(output.DatasetExistsError):  # another recipe is refused at the target
         run(tiny_recipe(seed=8), url, staging=tmp_path / "s5")
@@ -204,18 +209,18 @@ def test_full_target_stops_cleanly_and_resumes(rendered, tmp_path, capsys):
     staged shard, every planned sample exactly once."""
     recipe, local, _ = rendered
     fsspec.register_implementation("fullmem", FullMemoryFS, clobber=True)
-    sizes = [s["bytes"] for s in dataset.read_manifest(local)["shards"]]
+    sizes = [s["bytes"] for s in read_manifest(local)["shards"]]
     FullMemoryFS.limit, FullMemoryFS.used = sizes[0] + sizes[1] // 2, 0
     url, staging = f"fullmem://quota/{uuid.uuid4().hex}", tmp_path / "staging"
 
-    with pytest.raises(dataset.StorageError) as info:
+    with pytest.raises(StorageError) as info:
         run(recipe, url, staging=staging)
     message = str(info.value)
     assert "could not publish shards/train-000001.tar" in message and "No space left on device" in message
     assert "run the same command again" in message
     assert names(url, "shards") == ["train-000000.tar"]
-    assert names(url, f"{dataset.STATE}/shards") == ["train-000000.json"]
-    stopped = storage.read_manifest(url)  # kept true while the run went (issue 19 case 10): shard 0 only
+    assert names(url, f"{STATE}/shards") == ["train-000000.json"]
+    stopped = read_manifest(url)  # kept true while the run went (issue 19 case 10): shard 0 only
     assert [s["name"] for s in stopped["shards"]] == ["train-000000.tar"]
     assert not stopped["complete"] and "writing" not in stopped
 
@@ -228,8 +233,8 @@ def test_full_target_stops_cleanly_and_resumes(rendered, tmp_path, capsys):
     summary = run(recipe, url, staging=staging)
     assert (summary.rendered, summary.resumed, summary.failed) == (0, 1, 0)  # nothing rendered twice
     keys = [s["__key__"] for s in url_samples(url)]
-    assert keys == [k for p in dataset.shard_plans(recipe) for k in dataset.plan_keys(p)]
-    assert storage.read_manifest(url)["complete"] and storage.verify(url) == []
+    assert keys == [k for p in shard_plans(recipe) for k in plan_keys(p)]
+    assert read_manifest(url)["complete"] and verify(url) == []
     assert_same_dataset(local, url)
 
 
@@ -238,14 +243,14 @@ def test_object_store_uploads_go_straight_to_the_final_name(tmp_path):
     upload failed part-way is removed, never left under its name."""
     fsspec.register_implementation("fullmem", FullMemoryFS, clobber=True)
     url = f"fullmem://direct/{uuid.uuid4().hex}"
-    target = storage.Target(url)
+    target = Target(url)
     target.direct = True  # as for s3://, gs://, az://
     local = tmp_path / "x.tar"
     local.write_bytes(b"x" * 1000)
     FullMemoryFS.limit, FullMemoryFS.used = 1500, 0
     try:
         target.put(local, "shards/a.tar")
-        with pytest.raises(dataset.StorageError, match="No space left on device"):
+        with pytest.raises(StorageError, match="No space left on device"):
             target.put(local, "shards/b.tar")
     finally:
         FullMemoryFS.limit = None
@@ -259,7 +264,7 @@ def test_concurrent_uploads_of_one_file(tmp_path):
 
     def put():
         try:
-            storage.Target(url).put(local, "manifest.json")
+            Target(url).put(local, "manifest.json")
         except OSError as err:
             errors.append(err)
 
@@ -272,10 +277,10 @@ def test_concurrent_uploads_of_one_file(tmp_path):
 
 
 def test_url_detection_and_staging_folder(tmp_path, capsys):
-    assert storage.is_url("s3://bucket/prefix") and storage.is_url("file:///abs") and storage.is_url("memory://x")
-    assert not storage.is_url("data/x") and not storage.is_url(Path("s3://x")) and not storage.is_url("C:\\data")
-    a, b = storage.default_staging("s3://bucket/ds"), storage.default_staging("s3://bucket/ds/")
-    assert a == b and a != storage.default_staging("s3://bucket/other") and "bucket_ds" in a.name
+    assert is_url("s3://bucket/prefix") and is_url("file:///abs") and is_url("memory://x")
+    assert not is_url("data/x") and not is_url(Path("s3://x")) and not is_url("C:\\data")
+    a, b = default_staging("s3://bucket/ds"), default_staging("s3://bucket/ds/")
+    assert a == b and a != default_staging("s3://bucket/other") and "bucket_ds" in a.name
     recipe = write_recipe(tmp_path, tiny_recipe())
     assert main(["run", str(recipe), "--out", str(tmp_path / "o"), "--staging", str(tmp_path / "s")]) == 2
     assert main(["run", str(recipe), "--out", str(tmp_path / "o"), "--recycle-after", "-1"]) == 2
@@ -298,7 +303,7 @@ def test_recycle_after_keeps_outputs(rendered, tmp_path, monkeypatch):
     monkeypatch.setattr(worker_mod, "make_renderer", lambda *a, **k: made.append(a) or real(*a, **k))
     summary = run(recipe, tmp_path / "out", recycle_after=1)
     assert summary.rendered == 3 and len(made) == 3  # the first renderer, then one per later sample
-    a, b = list(dataset.read_samples(local)), list(dataset.read_samples(tmp_path / "out"))
+    a, b = list(read_samples(local)), list(read_samples(tmp_path / "out"))
     assert [s["__key__"] for s in a] == [s["__key__"] for s in b]
     for sa, sb in zip(a, b):
         assert comparable(sa) == comparable(sb), sa["__key__"]  # bit-identical pixels, same scenes
@@ -374,10 +379,10 @@ def test_ctrl_c_with_workers_stops_after_the_current_samples(tmp_path):
     assert not list(out.glob(".opacify/staging/*/*.crashes.json"))
 
     assert main(["run", str(recipe_path), "--out", str(out)]) == 0
-    manifest = dataset.read_manifest(out)
+    manifest = read_manifest(out)
     assert manifest["complete"] and manifest["failures"] == []
-    assert [s["__key__"] for s in dataset.read_samples(out)] == [f"s{i:07d}_v000" for i in range(8)]
-    assert dataset.verify(out) == []
+    assert [s["__key__"] for s in read_samples(out)] == [f"s{i:07d}_v000" for i in range(8)]
+    assert verify(out) == []
 
 
 @pytest.mark.render

@@ -1,4 +1,5 @@
-"""Training triplets (crop / paste-back) and mask augmentation, on real Cycles renders."""
+"""Training triplets (crop / paste-back) and mask augmentation, on the synthetic dataset and (render tier)
+on real Cycles renders."""
 
 from __future__ import annotations
 
@@ -59,8 +60,8 @@ def test_round_trip_is_exact_on_a_linear_ramp(size):
     assert q[0] == pytest.approx((33.0 + 0.5 - t.left) * size / t.side - 0.5)
 
 
-def test_triplets_on_renders(rendered):
-    _, _, samples = rendered
+def test_triplets_on_renders(tiny_dataset):
+    _, _, samples = tiny_dataset
     count = 0
     for s in samples:
         expected = [o["id"] for o in s["meta"]["objects"] if o["transparent"] and o["visible_pixels"] > 0
@@ -91,17 +92,17 @@ def test_triplets_on_renders(rendered):
     assert count >= 2
 
 
-def test_crop_then_paste_reproduces_pixels(rendered):
+def test_crop_then_paste_reproduces_pixels(tiny_dataset):
     """T_B⁻¹(T_B(I)) == I inside B up to resampling error. Tolerance, per pixel: for an enlarging crop
     (scale s = size / S > 1), bilinear up then bilinear back mixes each pixel with its neighbours by at
     most 1/(4s) per axis, so |error| <= sum_8-neighbours |I_n - I| / (2 s) + 2 (two 8-bit roundings);
-    on these 4-spp renders the mean error is also below 5 levels. Outside the paste mask nothing changes."""
-    _, _, samples = rendered
+    on these images the mean error is also below 5 levels. Outside the paste mask nothing changes."""
+    _, _, samples = tiny_dataset
     checked = 0
     for s in samples:
         img = s["transparent"].astype(float)
         h, w = img.shape[:2]
-        pad = np.pad(img, ((1, 1), (1, 1), (0, 0)), mode="edge")
+        pad = np.pad(img, ((1, 1), (1, 1), (0, 0)))  # zeros: a window reaching past the image pads with zeros
         neighbours = sum(np.abs(pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] - img) for dy in (-1, 0, 1) for dx in (-1, 0, 1))
         for t in triplets.sample_triplets(s, size=512, margin=0.1):
             tr = t.transform
@@ -117,7 +118,7 @@ def test_crop_then_paste_reproduces_pixels(rendered):
             # the test can fail: a crop off by 3 output pixels breaks the tolerance
             shifted = triplets.paste_back(np.roll(crop, 3, axis=1), tr, np.zeros_like(s["transparent"]), mask=box)
             assert np.abs(shifted.astype(float) - img)[box].mean() > err[box].mean() + 1
-            # the seed's inference paste: the edited masked crop goes back only inside M_tr
+            # OpacifyDepth's inference paste (§3.3): the edited masked crop goes back only inside M_tr
             full = s["opaque"].copy()
             out = triplets.paste_back(t.masked_input, tr, full)
             m_tr = tr.mask
@@ -130,8 +131,8 @@ def test_crop_then_paste_reproduces_pixels(rendered):
 
 # --------------------------------------------------------------------------- mask augmentation
 
-def _object_masks(rendered):
-    _, _, samples = rendered
+def _object_masks(dataset):
+    _, _, samples = dataset
     out = []
     for s in samples:
         for o in s["meta"]["objects"]:
@@ -153,18 +154,18 @@ def test_mask_augmentation_model():
     assert not MaskAugmentation().is_identity()
 
 
-def test_strength_zero_is_identity(rendered):
-    for m_tr, m_obj in _object_masks(rendered):
+def test_strength_zero_is_identity(tiny_dataset):
+    for m_tr, m_obj in _object_masks(tiny_dataset):
         for params in (MaskAugmentation(strength=0), MaskAugmentation(morph_px=0, elastic_px=0, holes=0, islands=0),
                        MaskAugmentation(probability=0)):
             out = augment_mask(m_tr, m_obj, params, np.random.default_rng(1))
             assert (out == m_tr).all()
 
 
-def test_augmentation_is_seeded_and_bounded(rendered):
+def test_augmentation_is_seeded_and_bounded(tiny_dataset):
     params = MaskAugmentation(strength=1.0, morph_px=2, elastic_px=2, holes=3, islands=3, blob_px=2, contain_px=3)
     changed_any = False
-    for m_tr, m_obj in _object_masks(rendered):
+    for m_tr, m_obj in _object_masks(tiny_dataset):
         a = augment_mask(m_tr, m_obj, params, np.random.default_rng(5))
         b = augment_mask(m_tr, m_obj, params, np.random.default_rng(5))
         c = augment_mask(m_tr, m_obj, params, np.random.default_rng(6))
@@ -182,13 +183,13 @@ def test_augmentation_is_seeded_and_bounded(rendered):
 
 
 @pytest.mark.parametrize("kind", ["morph", "elastic"])
-def test_each_perturbation_is_bounded_by_its_amplitude(rendered, kind):
+def test_each_perturbation_is_bounded_by_its_amplitude(tiny_dataset, kind):
     from scipy.ndimage import distance_transform_edt
 
     params = MaskAugmentation(morph_px=3 if kind == "morph" else 0, elastic_px=3 if kind == "elastic" else 0,
                               holes=0, islands=0, contain_px=10)
     total_changed = 0
-    for m_tr, m_obj in _object_masks(rendered):
+    for m_tr, m_obj in _object_masks(tiny_dataset):
         dist_in, dist_out = distance_transform_edt(m_tr), distance_transform_edt(~m_tr)
         for seed in range(4):
             out = augment_mask(m_tr, m_obj, params, np.random.default_rng(seed))
@@ -199,8 +200,8 @@ def test_each_perturbation_is_bounded_by_its_amplitude(rendered, kind):
     assert total_changed > 0
 
 
-def test_augmented_triplets_are_deterministic(rendered):
-    _, _, samples = rendered
+def test_augmented_triplets_are_deterministic(tiny_dataset):
+    _, _, samples = tiny_dataset
     params = MaskAugmentation(strength=1.5)
     a = triplets.sample_triplets(samples[0], size=64, augmentation=params, seed=3)
     b = triplets.sample_triplets(samples[0], size=64, augmentation=params, seed=3)

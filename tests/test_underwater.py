@@ -1,4 +1,5 @@
-"""Underwater scenes: the water volume, the caustics light and the flat-port housing (seed 004)."""
+"""Underwater scenes: the water volume, the caustics light and the flat-port housing
+(Klein et al., "Monocular Underwater Vision Pipeline for 6DoF Annotations")."""
 
 from __future__ import annotations
 
@@ -6,10 +7,12 @@ import cv2
 import numpy as np
 import pytest
 
-from conftest import decode, tiny_recipe
+from conftest import decode, render_fixture, tiny_recipe
 from generator.labels import per_object as compose
-from generator.dataset import store as dataset
+from generator.codecs import decode_png
+from generator.dataset.reader import read_samples
 from generator.scene import lens
+from generator.scene.camera import pixel_rays, project
 from generator.scene import markers
 from generator.scene.assets import NamingStore
 from generator.recipe import RecipeError
@@ -44,17 +47,17 @@ def test_port_rays_follow_snells_law_and_project_back():
     cam = _camera(distortion=Distortion(model="opencv", coeffs=[-0.1, 0.02, 0.0, 0.0, 0.0]))
     u, v = np.meshgrid(np.arange(0, 96, 5.0), np.arange(0, 72, 5.0))
     uv = np.column_stack([u.ravel(), v.ravel()])
-    xy, ok = lens.pixel_rays(uv, cam)
+    xy, ok = pixel_rays(uv, cam)
     assert ok.all()
     air = cv2.undistortPoints(uv.reshape(-1, 1, 2), np.array(cam.K), np.array(cam.distortion.coeffs)).reshape(-1, 2)
     np.testing.assert_allclose(xy, snell_rays(air, N_WATER), atol=1e-6)
     # a point anywhere along the water ray lands back on its pixel
     points = np.column_stack([xy, np.ones(len(xy))]) * np.linspace(0.3, 5.0, len(xy))[:, None]
-    np.testing.assert_allclose(lens.project(points, cam.K, cam.distortion, cam.housing), uv, atol=1e-4)
+    np.testing.assert_allclose(project(points, cam.K, cam.distortion, cam.housing), uv, atol=1e-4)
     # the port magnifies: the water field of view is narrower than the lens's (about 1/n paraxially)
     assert np.abs(xy).max() < np.abs(air).max() / N_WATER * 1.0001
     # beyond the critical angle no air ray reaches a water point
-    assert np.isnan(lens.project(np.array([[2.0, 0.0, 1.0]]), cam.K, None, cam.housing)).all()
+    assert np.isnan(project(np.array([[2.0, 0.0, 1.0]]), cam.K, None, cam.housing)).all()
 
 
 @pytest.mark.parametrize("distortion", [None, Distortion(model="opencv", coeffs=[-0.08, 0.01, 0.0005, -0.0005, 0.0]),
@@ -69,13 +72,13 @@ def test_water_calibration_approximates_the_port(distortion):
     assert cal["distortion"]["model"] == (distortion.model if distortion else "opencv")
     rng = np.random.default_rng(0)
     uv = rng.uniform([0, 0], [639, 479], (200, 2))
-    xy, _ = lens.pixel_rays(uv, cam)
+    xy, _ = pixel_rays(uv, cam)
     points = np.column_stack([xy, np.ones(len(xy))]) * rng.uniform(0.5, 5, (200, 1))
-    fitted = lens.project(points, cal["K"], Distortion(**cal["distortion"]))
+    fitted = project(points, cal["K"], Distortion(**cal["distortion"]))
     err = np.linalg.norm(fitted - uv, axis=1)
     assert err.max() < max(3 * cal["max_px"], 0.05) and cal["rms_px"] < 0.1, (err.max(), cal)
     # a pinhole with f x n alone (the paraxial rule) is off by pixels at the image edge
-    paraxial = lens.project(points, cal["K"], None if distortion is None else distortion)
+    paraxial = project(points, cal["K"], None if distortion is None else distortion)
     assert np.linalg.norm(paraxial - uv, axis=1).max() > 1.0
 
 
@@ -109,13 +112,14 @@ def test_water_leaves_the_rest_of_the_scene_unchanged():
         assert b.water.name in ("pool", "lake") and 0.5 <= b.water.turbidity <= 2.0
 
 
+@pytest.mark.render
 def test_water_volume_absorbs_each_channel():
     """The Cycles water shader: an emitter seen through L metres of absorbing water keeps
     exp(-sigma_a * L) of each channel (Beer-Lambert, computed here)."""
     import bpy
 
-    from generator.render import blender_compat as compat
-    from generator.render.cycles.session import _water_volume
+    from generator.render.cycles import compat
+    from generator.render.cycles.materials import water_volume
     from generator.scene.description import Water
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -152,7 +156,7 @@ def test_water_volume_absorbs_each_channel():
     box = bpy.context.object
     box.scale = (30, 30, length + 1.0)
     water = bpy.data.materials.new("water")
-    _water_volume(compat.node_tree(water), Water(name="t", ior=1.333, absorption=list(sigma), scattering=[0, 0, 0],
+    water_volume(compat.node_tree(water), Water(name="t", ior=1.333, absorption=list(sigma), scattering=[0, 0, 0],
                                                  turbidity=0, anisotropy=0, box_min=[0] * 3, box_max=[1] * 3))
     box.data.materials.append(water)
     np.testing.assert_allclose(mean_rgb() / air, np.exp(-sigma * length), rtol=0.03)
@@ -169,14 +173,17 @@ def _recipe(**over):
     return tiny_recipe(**base)
 
 
-@pytest.fixture(scope="module")
+@render_fixture(scope="module")
 def underwater(tmp_path_factory):
     """The same scene in air, under water with caustics, and under water without them."""
     from generator.run.pipeline import run
 
     variants = {
         "air": _recipe(),
-        "caustics": _recipe(underwater={"enabled": True, "waters": CLEAR, "caustics": {"probability": 1.0}}),
+        # a fixed light, whatever the water stream draws: 12 cm cells, and dim enough that its lines
+        # do not saturate the 8-bit image
+        "caustics": _recipe(underwater={"enabled": True, "waters": CLEAR, "caustics": {
+            "probability": 1.0, "power_w": 300.0, "cell_m": 0.12, "sharpness": 12.0}}),
         "plain": _recipe(underwater={"enabled": True, "waters": CLEAR, "caustics": {"probability": 0.0}}),
     }
     out = {}
@@ -184,13 +191,14 @@ def underwater(tmp_path_factory):
         root = tmp_path_factory.mktemp(f"uw_{name}")
         summary = run(recipe, root)
         assert summary.failed == 0, summary.failures
-        raw = next(iter(dataset.read_samples(root)))
+        raw = next(iter(read_samples(root)))
         out[name] = (root, decode(raw) | {"per_object": compose.read_per_object(raw)})
     return out
 
 
 def test_per_object_passes_compose_to_the_full_scene_under_water(underwater):
-    """Seed 004 Eq. 1-3 through the water and the port: D = min_n I_n and S = argmin_n I_n equal
+    """Klein et al., "Monocular Underwater Vision Pipeline for 6DoF Annotations", Eq. 1-3, through
+    the water and the port: D = min_n I_n and S = argmin_n I_n equal
     the full scene's depth and ids (away from silhouettes), with no holes from the medium."""
     from scipy.ndimage import binary_erosion
 
@@ -260,7 +268,7 @@ def _detect(sample):
 
 
 def pnp_errors(sample) -> tuple[float, float, int]:
-    """The seed's pose tracking under water: detected corners -> air rays (cv2.undistortPoints with
+    """The paper's pose tracking under water: detected corners -> air rays (cv2.undistortPoints with
     the recorded K and distortion) -> water rays (Snell at the port) -> PnP RANSAC. Returns the
     rotation error (deg), translation error (fraction of the camera distance), markers found."""
     meta = sample["meta"]
@@ -298,18 +306,20 @@ def pnp_recipe(turbidity: float = 1.0, samples: int = 2, spp: int = 8):
         outputs=["transparent", "mask_obj"])
 
 
+@pytest.mark.render
 def test_pnp_recovers_the_camera_pose_under_clear_water(tmp_path):
-    """Seed 004's marker tracking on a 640x480 render under clear water, through the flat port and
+    """The marker tracking of Klein et al., "Monocular Underwater Vision Pipeline for 6DoF Annotations" on
+    a 640x480 render under clear water, through the flat port and
     a distorting lens: rotation error < 0.5 deg, translation error < 0.5 % of the camera distance."""
     from generator.run.pipeline import run
 
     summary = run(pnp_recipe(), tmp_path)
     assert summary.failed == 0, summary.failures
-    for s in (decode(x) for x in dataset.read_samples(tmp_path)):
+    for s in (decode(x) for x in read_samples(tmp_path)):
         angle, rel, found = pnp_errors(s)
         print(f"under water: {found} markers, rotation error {angle:.3f} deg, translation {100 * rel:.3f} %")
         assert found >= 6 and angle < 0.5 and rel < 0.005, (found, angle, rel)
-        # the toolkit's own tracker (markers.camera_pose_from_image, through lens.pixel_rays) agrees
+        # the toolkit's own tracker (markers.camera_pose_from_image, through camera.pixel_rays) agrees
         meta = s["meta"]
         estimate, n = markers.camera_pose_from_image(s["transparent"], meta)
         plate = np.array(meta["markers"]["plate_to_world"])[:3, 3]
@@ -332,7 +342,7 @@ def test_pnp_recovers_the_camera_pose_under_clear_water(tmp_path):
 def test_augmented_image_removes_the_plate_and_keeps_the_objects(underwater):
     _, s = underwater["air"]
     meta = s["meta"]
-    aug = dataset.decode_png(_member(underwater["air"][0], s["__key__"], "augmented.png"))
+    aug = decode_png(_member(underwater["air"][0], s["__key__"], "augmented.png"))
     plate = np.array(meta["augmented"]["removed_ids"])
     keep = np.array(meta["augmented"]["kept_ids"])
     assert meta["augmented"]["inpainter"] == "telea" and len(plate) == 1 and len(keep) >= 1
@@ -349,4 +359,4 @@ def test_augmented_image_removes_the_plate_and_keeps_the_objects(underwater):
 
 
 def _member(root, key, name):
-    return next(x for x in dataset.read_samples(root) if x["__key__"] == key)[name]
+    return next(x for x in read_samples(root) if x["__key__"] == key)[name]

@@ -6,7 +6,7 @@ import numpy as np
 import trimesh
 
 from generator.scene import environments
-from generator.dataset.store import DatasetStore
+from generator.scene.assets import DatasetStore
 from generator.codecs import write_exr
 from generator.scene.meshes import load_ply
 from generator.recipe import recipe_from_dict

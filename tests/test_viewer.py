@@ -1,4 +1,5 @@
-"""Contact sheet and HTML report on real renders; the report is opened in headless Chromium."""
+"""Contact sheet and HTML report (on the synthetic dataset and, in the render tier, on real renders); the
+report is opened in headless Chromium."""
 
 from __future__ import annotations
 
@@ -14,13 +15,13 @@ import pytest
 
 from generator.report import html as report
 from generator.report import viewer
-from generator.dataset.store import decode_png
+from generator.codecs import decode_png
 
 
-def test_view_cli_writes_sheet(rendered, tmp_path):
+def test_view_cli_writes_sheet(tiny_dataset, tmp_path):
     from generator.cli import main
 
-    recipe, folder, decoded = rendered
+    recipe, folder, decoded = tiny_dataset
     out = tmp_path / "sheet.png"
     assert main(["view", str(folder), "--samples", "16", "--tile-height", "72", "--out", str(out)]) == 0
     sheet = decode_png(out.read_bytes())
@@ -46,8 +47,8 @@ def test_colour_maps():
                          "meta": {"objects": []}})[0][0] == "DoLP"
 
 
-def test_report_collects_statistics(rendered, tmp_path):
-    _, folder, decoded = rendered
+def test_report_collects_statistics(tiny_dataset, tmp_path):
+    _, folder, decoded = tiny_dataset
     out = tmp_path / "report.html"
     stats = report.report(folder, out)
     assert stats["keys"] == [s["__key__"] for s in decoded]
@@ -100,12 +101,12 @@ class _CDP:
         raise TimeoutError(method)
 
 
-def test_report_in_headless_chromium(rendered, tmp_path):
+def test_report_in_headless_chromium(synthetic, tmp_path):
     pytest.importorskip("websocket")
     browser = _chromium()
     if browser is None:
         pytest.skip("no chromium on PATH (Debian: apt-get install -y chromium)")
-    _, folder, decoded = rendered
+    _, folder, decoded = synthetic
     page = tmp_path / "report.html"
     report.report(folder, page)
     profile = tmp_path / "profile"

@@ -10,10 +10,14 @@ import time
 
 import numpy as np
 
-from generator.dataset import store as dataset
+from generator.codecs import encode_png
+from generator.dataset.manifest import software_versions
+from generator.dataset.members import member_names
 from generator.labels import masks as labels
 from generator.codecs import exr_bytes
+from generator.labels.per_object import per_object_outputs
 from generator.recipe import Recipe
+from generator.scene.lens import camera_meta
 
 
 CYCLES_MEMBERS = {"transparent.png", "opaque.png", "mask_obj.png", "mask_tr.png", "depth.exr", "normal.exr",
@@ -27,22 +31,28 @@ def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict,
     lab = labels.make_labels(raw, desc.camera.cam_to_world)
     visible = labels.visible_pixels(lab["mask_obj"], [o.id for o in desc.objects])
     images = {
-        "transparent.png": lambda: dataset.encode_png(labels.srgb8(raw.transparent)),
-        "opaque.png": lambda: dataset.encode_png(labels.srgb8(raw.opaque)),
-        "mask_obj.png": lambda: dataset.encode_png(lab["mask_obj"]),
-        "mask_tr.png": lambda: dataset.encode_png(lab["mask_tr"]),
+        "transparent.png": lambda: encode_png(labels.srgb8(raw.transparent)),
+        "opaque.png": lambda: encode_png(labels.srgb8(raw.opaque)),
+        "mask_obj.png": lambda: encode_png(lab["mask_obj"]),
+        "mask_tr.png": lambda: encode_png(lab["mask_tr"]),
         "depth.exr": lambda: exr_bytes({"Z": lab["depth"]}),
         "normal.exr": lambda: exr_bytes({c: lab["normal"][..., i] for i, c in enumerate("XYZ")}),
         "transparent.exr": lambda: exr_bytes({"RGB": raw.transparent}),
         "opaque.exr": lambda: exr_bytes({"RGB": raw.opaque}),
         "plane_distance.exr": lambda: plane_distance_member(desc, lab["depth"], lab["normal"]),
     }
-    wanted = [m for m in dataset.member_names(recipe) if m in CYCLES_MEMBERS]
+    wanted = [m for m in member_names(recipe) if m in CYCLES_MEMBERS]
     members = {name: images[name]() for name in wanted}
     meta = sample_meta(desc, visible, timings, renderer_info)
-    from generator.labels.per_object import pose_lens_extras  # markers, distortion, per-object passes (opt-in sections)
-
-    pose_lens_extras(recipe, desc, raw, members, meta)
+    meta.update(camera_meta(desc.camera))
+    if desc.water is not None:
+        meta["water"] = desc.water.model_dump(include={"name", "ior", "absorption", "scattering", "turbidity",
+                                                       "anisotropy"}) | {"caustics": desc.water.caustics is not None}
+    if desc.markers is not None:
+        meta["markers"] = desc.markers
+    if "per_object" in recipe.outputs:
+        per_object_members, meta["per_object"] = per_object_outputs(raw)
+        members.update(per_object_members)
     if "augmented" in recipe.outputs:
         members["augmented.png"], meta["augmented"] = augmented_member(recipe, desc, raw, lab)
     if "depth_raw" in recipe.outputs:
@@ -56,14 +66,15 @@ def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict,
 
 
 def augmented_member(recipe: Recipe, desc, raw, lab) -> tuple[bytes, dict]:
-    """The transparent image with the marker plate inpainted away (seed 004 section 2.4)."""
+    """The transparent image with the marker plate inpainted away
+    (Klein et al., "Monocular Underwater Vision Pipeline for 6DoF Annotations", §2.4 Inpainting)."""
     from generator.labels import inpaint
 
     a = recipe.augment
     remove, keep = inpaint.plate_and_objects(desc.objects)
     image = inpaint.augment(labels.srgb8(raw.transparent), lab["mask_obj"], remove, keep,
                             inpaint.load_inpainter(a.inpainter, a.radius_px), a.grow_px, a.feather_px)
-    return dataset.encode_png(image), {"inpainter": a.inpainter, "removed_ids": remove, "kept_ids": keep}
+    return encode_png(image), {"inpainter": a.inpainter, "removed_ids": remove, "kept_ids": keep}
 
 
 def raw_depth_member(recipe: Recipe, desc, raw, lab) -> tuple[bytes, dict]:
@@ -75,14 +86,15 @@ def raw_depth_member(recipe: Recipe, desc, raw, lab) -> tuple[bytes, dict]:
         if raw.ir_pair is None:
             raise RuntimeError("sensor_depth.model 'stereo' needs the IR pair render")
         result = sd.stereo_raw_depth(*raw.ir_pair, desc.camera.K, settings)
-        return dataset.encode_png(result), sd.sensor_meta(settings)
+        return encode_png(result), sd.sensor_meta(settings)
     result = sd.simulate(lab["depth"], raw.depth_behind, lab["mask_obj"], lab["mask_tr"], desc.objects,
                          desc.camera.K, sd.sensor_rng(recipe.seed, desc.index), settings)
-    return dataset.encode_png(result.raw_mm), sd.sensor_meta(settings, result, lab["mask_tr"])
+    return encode_png(result.raw_mm), sd.sensor_meta(settings, result, lab["mask_tr"])
 
 
 def plane_distance_member(desc, depth, normal) -> bytes:
-    """Seed 002 Eq. (7): D(p) = depth(p) * (N(p) . K^-1 p~), so depth = D / (N . K^-1 p~)."""
+    """Eq. (7) of "Depth Estimation for Picking Transparent Objects Using a Polarization Camera":
+    D(p) = depth(p) * (N(p) . K^-1 p~), so depth = D / (N . K^-1 p~)."""
     from generator.labels.polarization import plane_distance
 
     return exr_bytes({"D": plane_distance(depth, normal, desc.camera.K)})
@@ -136,6 +148,6 @@ def sample_meta(desc, visible: dict[int, int], timings: dict, renderer_info: dic
         "camera_convention": "OpenCV (x right, y down, z forward); world Z up; metres",
         "objects": objects, "environment": desc.environment.model_dump(mode="json"),
         "render": {**desc.render.model_dump(mode="json"), **renderer_info},
-        "versions": dataset.software_versions(), "timings": timings,
+        "versions": software_versions(), "timings": timings,
         "scene": desc.model_dump(mode="json"),
     }

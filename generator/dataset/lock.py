@@ -68,7 +68,7 @@ def _pid_exists(pid: int) -> bool:
 
 
 def this_process(command: str = "opacify") -> dict:
-    """Who holds a lock: also the run id written into in-flight markers (generator.dataset.store.Staging)."""
+    """Who holds a lock: also the run id written into in-flight markers (generator.dataset.staging.Staging)."""
     return {"pid": os.getpid(), "host": socket.gethostname(), "start": process_start(os.getpid()),
             "started": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"), "command": command}
 

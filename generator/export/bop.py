@@ -29,8 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
-from generator.dataset import store as dataset
-from generator.codecs import read_exr_bytes
+from generator.dataset.manifest import read_manifest
+from generator.dataset.reader import read_samples
+
+from generator.scene.assets import asset_path
+from generator.codecs import decode_png, read_exr_bytes
 from generator.dataset.integrity import inside
 from generator.scene.meshes import load_ply
 
@@ -49,14 +52,14 @@ def rasterize_silhouette(vertices_cam: np.ndarray, faces: np.ndarray, K, distort
     """Amodal mask by projecting every triangle (in front of the camera) and filling it."""
     import cv2
 
-    from generator.scene import lens
+    from generator.scene.camera import project
 
     front = vertices_cam[:, 2] > 1e-4
     keep = front[faces].all(axis=1)
     mask = np.zeros((h, w), np.uint8)
     if not keep.any():
         return mask.astype(bool)
-    uv = lens.project(np.where(front[:, None], vertices_cam, 1.0), K, distortion)
+    uv = project(np.where(front[:, None], vertices_cam, 1.0), K, distortion)
     tri = np.rint(uv[faces[keep]] * 16).astype(np.int32)  # 4 fractional bits
     cv2.fillPoly(mask, list(tri), 1, lineType=cv2.LINE_8, shift=4)
     return mask.astype(bool)
@@ -84,7 +87,7 @@ def export_bop(root: Path, out: Path, progress=None, *, overwrite: bool = False,
     from generator.scene.description import Distortion
 
     root, out = Path(root), Path(out)
-    manifest = dataset.read_manifest(root)
+    manifest = read_manifest(root)
     if out.exists() and any(out.iterdir()):
         if not overwrite:
             raise FileExistsError(f"{out} is not empty; pass --overwrite")
@@ -97,7 +100,7 @@ def export_bop(root: Path, out: Path, progress=None, *, overwrite: bool = False,
     warnings, amodal_source, camera = [], set(), None
     if progress:
         progress({"event": "start", "planned": manifest.get("samples", 0), "done": 0})
-    for sample in dataset.read_samples(root):
+    for sample in read_samples(root):
         meta = json.loads(sample["meta.json"])
         w, h, K = meta["width"], meta["height"], np.array(meta["K"], float)
         dist = Distortion(**meta.get("distortion", {"model": "none", "coeffs": []}))
@@ -114,7 +117,7 @@ def export_bop(root: Path, out: Path, progress=None, *, overwrite: bool = False,
         depth = read_exr_bytes(sample["depth.exr"])["Z"]
         d = np.clip(np.rint(np.where(depth > 0, depth, 0) * 1000.0 / DEPTH_SCALE), 0, 65535).astype(np.uint16)
         cv2.imwrite(str(folder / "depth" / f"{im:06d}.png"), d)
-        mask_obj = dataset.decode_png(sample["mask_obj.png"])
+        mask_obj = decode_png(sample["mask_obj.png"])
         per_object = {}
         if "per_object_depth.exr" in sample:
             per_object = {int(k): v > 0 for k, v in read_exr_bytes(sample["per_object_depth.exr"]).items()}
@@ -130,7 +133,7 @@ def export_bop(root: Path, out: Path, progress=None, *, overwrite: bool = False,
             if obj["mesh"] not in obj_ids:
                 obj_ids[obj["mesh"]] = len(obj_ids) + 1
                 oid = obj_ids[obj["mesh"]]
-                models_info[str(oid)] = _write_model(dataset.asset_path(root, obj["mesh"]),
+                models_info[str(oid)] = _write_model(asset_path(root, obj["mesh"]),
                                                      out / "models" / f"obj_{oid:06d}.ply")
             m2c = w2c @ np.array(obj["object_to_world"], float)
             gts.append({"cam_R_m2c": m2c[:3, :3].ravel().tolist(), "cam_t_m2c": (m2c[:3, 3] * 1000).tolist(),
@@ -139,7 +142,7 @@ def export_bop(root: Path, out: Path, progress=None, *, overwrite: bool = False,
                 amodal = per_object[obj["id"]]
                 amodal_source.add("per_object passes")
             else:
-                verts, faces, _ = load_ply(dataset.asset_path(root, obj["mesh"]))
+                verts, faces, _ = load_ply(asset_path(root, obj["mesh"]))
                 vc = verts @ m2c[:3, :3].T + m2c[:3, 3]
                 amodal = rasterize_silhouette(vc, faces, K, dist, w, h)
                 amodal_source.add("rasterized mesh silhouettes")

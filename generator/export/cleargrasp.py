@@ -24,9 +24,10 @@ from typing import Callable
 
 import numpy as np
 
-from generator.dataset import store as dataset
+from generator.dataset.manifest import read_manifest
+from generator.dataset.reader import read_samples
 from generator.scene.camera import to_blender_camera
-from generator.codecs import write_exr
+from generator.codecs import decode_png, encode_png, write_exr
 from generator.export.transcg import _prepare, decode_sample, transparent_object_mask
 
 LAYOUT_VERSION = "ClearGrasp synthetic dataset v1.0 (cleargrasp-dataset-train/<object>/ folders)"
@@ -86,17 +87,17 @@ def export_cleargrasp(root: Path, out: Path, progress: Callable[[dict], None] | 
     if rgb not in ("jpg", "png"):
         raise ValueError(f"rgb {rgb!r}: allowed 'jpg', 'png'")
     root, out = Path(root), Path(out)
-    manifest = dataset.read_manifest(root)
+    manifest = read_manifest(root)
     _prepare(out, overwrite, "json-files")
     for sub in FOLDERS:
         (out / sub).mkdir(parents=True, exist_ok=True)
     if progress:
         progress({"event": "start", "planned": manifest["samples"], "done": 0})
     keys = []
-    for i, sample in enumerate(dataset.read_samples(root)):
+    for i, sample in enumerate(read_samples(root)):
         s = decode_sample(sample, REQUIRED)
         meta, stem = s["meta"], f"{i:09d}"
-        image = dataset.decode_png(sample["transparent.png"])
+        image = decode_png(sample["transparent.png"])
         if rgb == "jpg":
             ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(image[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, 95])
             if not ok:
@@ -109,10 +110,10 @@ def export_cleargrasp(root: Path, out: Path, progress: Callable[[dict], None] | 
         n = cleargrasp_normals(s["normal"])
         write_exr(out / "camera-normals" / f"{stem}-cameraNormals.exr", {c: n[..., k] for k, c in enumerate("RGB")})
         viz = np.where((np.abs(n).sum(-1) > 0)[..., None], np.rint((n + 1) / 2 * 255), 0).astype(np.uint8)
-        (out / "camera-normals" / "rgb-visualizations" / f"{stem}-cameraNormals.png").write_bytes(dataset.encode_png(viz))
+        (out / "camera-normals" / "rgb-visualizations" / f"{stem}-cameraNormals.png").write_bytes(encode_png(viz))
         seg = np.where(transparent_object_mask(s["mask_obj"], s["mask_tr"], meta, mask), s["mask_obj"], 0)
         seg = seg.astype(np.uint8 if seg.max(initial=0) < 256 else np.uint16)
-        (out / "segmentation-masks" / f"{stem}-segmentation-mask.png").write_bytes(dataset.encode_png(seg))
+        (out / "segmentation-masks" / f"{stem}-segmentation-mask.png").write_bytes(encode_png(seg))
         (out / "json-files" / f"{stem}-masks.json").write_text(json.dumps(masks_json(meta), indent=1))
         keys.append(s["key"])
         if progress:

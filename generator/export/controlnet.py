@@ -27,7 +27,8 @@ from typing import Callable
 import numpy as np
 
 from generator.train.loader import iter_samples
-from generator.dataset.store import encode_png, read_manifest
+from generator.codecs import encode_png
+from generator.dataset.manifest import read_manifest
 from generator.dataset.integrity import inside
 from generator.train.mask_noise import MaskAugmentation
 from generator.train.triplets import sample_triplets

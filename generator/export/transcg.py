@@ -29,10 +29,12 @@ from typing import Callable
 
 import numpy as np
 
-from generator.dataset import store as dataset
-from generator.codecs import read_exr_bytes
+from generator.dataset.manifest import read_manifest
+from generator.dataset.reader import read_samples
+from generator.codecs import decode_png, encode_png, read_exr_bytes
 from generator.dataset.integrity import inside
-from generator.labels.sensor_depth import SensorDepth, sensor_rng, simulate_raw_depth
+from generator.labels.sensor_depth import sensor_rng, simulate_raw_depth
+from generator.recipe import SensorDepth
 
 INTRINSICS_FILES = ("1-camIntrinsics-D435.npy", "2-camIntrinsics-L515.npy", "camIntrinsics-D435.npy",
                     "camIntrinsics-L515.npy")
@@ -53,12 +55,12 @@ def decode_sample(sample: dict, required=REQUIRED) -> dict:
         out["depth"] = read_exr_bytes(sample["depth.exr"])["Z"]
     for name in ("mask_obj", "mask_tr"):
         if f"{name}.png" in sample:
-            out[name] = dataset.decode_png(sample[f"{name}.png"])
+            out[name] = decode_png(sample[f"{name}.png"])
     if "normal.exr" in sample:
         n = read_exr_bytes(sample["normal.exr"])
         out["normal"] = np.stack([n[c] for c in "XYZ"], axis=-1)
     if "depth_raw.png" in sample:
-        raw = dataset.decode_png(sample["depth_raw.png"])
+        raw = decode_png(sample["depth_raw.png"])
         if raw.dtype != np.uint16 or raw.ndim != 2:
             raise ValueError(f"sample {out['key']}: depth_raw.png must be a uint16 HxW PNG, got {raw.dtype} {raw.shape}")
         out["depth_raw"] = raw
@@ -109,7 +111,7 @@ def _prepare(out: Path, overwrite: bool, marker: str) -> None:
 
 
 def _write_png(path: Path, array: np.ndarray) -> None:
-    path.write_bytes(dataset.encode_png(array))
+    path.write_bytes(encode_png(array))
 
 
 def export_transcg(root: Path, out: Path, progress: Callable[[dict], None] | None = None, *,
@@ -122,7 +124,7 @@ def export_transcg(root: Path, out: Path, progress: Callable[[dict], None] | Non
     :func:`transparent_object_mask`).
     """
     root, out = Path(root), Path(out)
-    manifest = dataset.read_manifest(root)
+    manifest = read_manifest(root)
     _prepare(out, overwrite, "metadata.json")
     split = manifest["recipe"].get("split", "train")
     if progress:
@@ -132,7 +134,7 @@ def export_transcg(root: Path, out: Path, progress: Callable[[dict], None] | Non
     objects: dict[int, list] = {}
     keys: dict[int, dict] = {}
     Ks, sources = [], set()
-    for sample in dataset.read_samples(root):
+    for sample in read_samples(root):
         s = decode_sample(sample)
         meta = s["meta"]
         number = scenes.setdefault(meta["scene_index"], len(scenes) + 1)

@@ -1,6 +1,7 @@
-"""Inpainting augmentation (seed 004 section 2.4): remove the pose plate, keep the objects.
+"""Inpainting augmentation: remove the pose plate, keep the objects
+(Klein et al., "Monocular Underwater Vision Pipeline for 6DoF Annotations", §2.4 Inpainting).
 
-Two steps, as in the seed: (1) inpaint every object pixel, plate included, so the background
+Two steps, as in that paper's Figure 1: (1) inpaint every object pixel, plate included, so the background
 (table, water, environment) fills them; (2) alpha-blend the objects back from the render, with a
 mask that leaves the plate out. Step 1 never sees a partial object, so the inpainter cannot grow
 object fragments into the hole. OpenCV's Telea / Navier-Stokes inpainting is the default; a

@@ -1,4 +1,5 @@
-"""Per-object passes and their composition (seed 004, section 2.3, Eq. 1-3). Pure numpy.
+"""Per-object passes and their composition, pure numpy
+(Klein et al., "Monocular Underwater Vision Pipeline for 6DoF Annotations", §2.3 Post Processing, Eq. 1-3).
 
 Given N pixel-aligned depth maps I_n, each of one object rendered alone (0 = the object is not
 hit there), the scene depth, validity mask and segmentation are
@@ -68,30 +69,15 @@ def read_per_object(sample: dict) -> tuple[list[int], np.ndarray]:
     return ids, np.stack([channels[channel_name(i)] for i in ids])
 
 
-def pose_lens_extras(recipe, desc, raw, members: dict, meta: dict) -> None:
-    """meta.json `distortion` (always), `markers` (pose plate) and `per_object`, and the per-object
-    members, added to a sample being encoded (called by pipeline.encode_sample)."""
-    from generator.scene.lens import meta_entry
-
-    meta["distortion"] = meta_entry(desc.camera.distortion)
-    if desc.camera.housing is not None:
-        from generator.scene.lens import water_calibration
-
-        meta["housing"] = desc.camera.housing.model_dump()
-        meta["water_calibration"] = water_calibration(desc.camera)
-    if desc.water is not None:
-        meta["water"] = desc.water.model_dump(include={"name", "ior", "absorption", "scattering", "turbidity",
-                                                       "anisotropy"}) | {"caustics": desc.water.caustics is not None}
-    if desc.markers is not None:
-        meta["markers"] = desc.markers
+def per_object_outputs(raw) -> tuple[dict[str, bytes], dict]:
+    """The per-object members of a sample (outputs: per_object) and their meta.json `per_object` entry."""
     depths = getattr(raw, "per_object_depth", None)
-    if "per_object" in recipe.outputs:
-        if depths is None:
-            raise RuntimeError("outputs has per_object but the renderer gave no per-object passes")
-        ids = list(raw.per_object_ids)
-        members.update(per_object_members(ids, depths))
-        meta["per_object"] = {
-            "channels": [channel_name(i) for i in ids], "ids": ids,
-            "pixels": {channel_name(i): int(np.sum(depths[k] > 0)) for k, i in enumerate(ids)},
-            "depth": "z-depth (m) of each object rendered alone, first surface (glass included), 0 = not hit",
-        }
+    if depths is None:
+        raise RuntimeError("outputs has per_object but the renderer gave no per-object passes")
+    ids = list(raw.per_object_ids)
+    meta = {
+        "channels": [channel_name(i) for i in ids], "ids": ids,
+        "pixels": {channel_name(i): int(np.sum(depths[k] > 0)) for k, i in enumerate(ids)},
+        "depth": "z-depth (m) of each object rendered alone, first surface (glass included), 0 = not hit",
+    }
+    return per_object_members(ids, depths), meta

@@ -24,156 +24,19 @@ depth PNGs. ``depth.exr`` (ground truth) stays the first-surface depth.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Iterable, Literal
+from typing import Any, Iterable
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
-
-from generator.rng import rng_for
-
-SENSOR_STREAM = 3  # rng stream id of the sensor model (generator.rng: SCENE 0, VIEW 1, RENDER 2)
+from generator.recipe import SENSOR_PROFILES, SensorDepth, SensorProfile, TransparentResponse
+from generator.rng import Stream, rng_for
 
 # outcome codes of simulate(): what the sensor did at each pixel
 OPAQUE, MISSING, BEHIND, SURFACE = 0, 1, 2, 3
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)  # finite floats, as recipe.Strict
-
-
-class SensorProfile(_Strict):
-    """A depth camera's error model (distances in metres)."""
-
-    name: str = Field(description="profile name")
-    description: str = Field("", description="what the profile imitates")
-    depth_unit_m: float = Field(0.001, gt=0, description="size of one count of the 16-bit output (0.001 = millimetres)")
-    min_depth_m: float = Field(0.28, ge=0, description="nearest returned depth; closer returns 0")
-    max_depth_m: float = Field(10.0, gt=0, description="farthest returned depth; farther returns 0")
-    noise_a: float = Field(0.0, ge=0, description="σ(z) = a·z² + b: quadratic term (1/m), stereo error grows with z²")
-    noise_b: float = Field(0.0, ge=0, description="σ(z) = a·z² + b: constant term (m)")
-    baseline_m: float = Field(0.0, ge=0, description="stereo baseline; 0 = not a stereo sensor (no disparity quantization)")
-    native_width: int = Field(1280, ge=1, description="sensor's native depth width in pixels: the render's focal length is "
-                              "rescaled to it for disparity quantization, f_native = fx · native_width / width")
-    subpixel: float = Field(0.0, ge=0, description="disparity quantization step in native pixels (0 = none)")
-    edge_dropout: float = Field(0.0, ge=0, le=1, description="probability a pixel near a depth discontinuity returns 0")
-    edge_width_px: int = Field(1, ge=0, le=64, description="half-width of the band around discontinuities")
-    edge_threshold: float = Field(0.05, gt=0, description="relative depth jump |Δz|/z between neighbours that is a discontinuity")
-    hole_density: float = Field(0.0, ge=0, le=1, description="per-pixel probability of a speckle-hole seed")
-    hole_radius_px: int = Field(1, ge=0, le=64, description="radius of a speckle hole")
-
-    @model_validator(mode="after")
-    def _range(self):
-        if self.min_depth_m >= self.max_depth_m:
-            raise ValueError("min_depth_m must be < max_depth_m")
-        return self
-
-    def sigma(self, z: np.ndarray) -> np.ndarray:
-        """Std-dev (m) of the depth noise at depth z (m)."""
-        return self.noise_a * np.square(z) + self.noise_b
-
-    def quantization_error(self, z: np.ndarray, fx: float, width: int) -> np.ndarray:
-        """Largest depth change (m) disparity quantization makes at depth z: z²/(f·B) · step/2."""
-        if self.baseline_m <= 0 or self.subpixel <= 0:
-            return np.zeros_like(np.asarray(z, float))
-        f = fx * self.native_width / width
-        return np.square(z) / (f * self.baseline_m) * self.subpixel / 2 * 1.01 + 1e-12
-
-
-PROFILES: dict[str, SensorProfile] = {
-    p.name: p for p in (
-        SensorProfile(
-            name="realsense_d435",
-            description="Intel RealSense D435 active IR stereo at 1280x720 (TransCG camera 1): 50 mm baseline, "
-                        "RMS subpixel ~0.08 px -> σ ≈ 2.5 mm at 1 m, 1/32 px disparity steps, min-Z 0.28 m",
-            min_depth_m=0.28, max_depth_m=10.0, noise_a=0.0025, noise_b=0.0, baseline_m=0.050, native_width=1280,
-            subpixel=1 / 32, edge_dropout=0.5, edge_width_px=1, edge_threshold=0.05,
-            hole_density=0.0008, hole_radius_px=2),
-        SensorProfile(
-            name="realsense_d415",
-            description="Intel RealSense D415 active IR stereo at 1280x720: 55 mm baseline, narrower FOV, min-Z 0.16 m",
-            min_depth_m=0.16, max_depth_m=10.0, noise_a=0.0016, noise_b=0.0, baseline_m=0.055, native_width=1280,
-            subpixel=1 / 32, edge_dropout=0.4, edge_width_px=1, edge_threshold=0.05,
-            hole_density=0.0005, hole_radius_px=2),
-        SensorProfile(
-            name="realsense_l515",
-            description="Intel RealSense L515 LiDAR (TransCG camera 2): ToF-like, σ ≈ 2-3 mm nearly independent of z, "
-                        "no disparity quantization, flying pixels at edges",
-            min_depth_m=0.25, max_depth_m=9.0, noise_a=0.0005, noise_b=0.0015, baseline_m=0.0, native_width=1024,
-            subpixel=0.0, edge_dropout=0.7, edge_width_px=1, edge_threshold=0.05,
-            hole_density=0.0003, hole_radius_px=1),
-        SensorProfile(
-            name="ideal",
-            description="no noise, no dropout: only the transparent-surface rule, the range and millimetre rounding",
-            min_depth_m=0.0, max_depth_m=65.0),
-    )
-}
-
-
-class TransparentResponse(_Strict):
-    """What the sensor returns on transparent surfaces (rule model); probabilities sum to 1."""
-
-    missing: float = Field(0.6, ge=0, le=1, description="probability a region returns nothing (0)")
-    behind: float = Field(0.4, ge=0, le=1, description="probability a region returns the depth of what lies behind the glass")
-    surface: float = Field(0.0, ge=0, le=1, description="probability a region returns the glass surface itself (frosted / dirty glass)")
-    region_px: int = Field(24, ge=1, le=4096, description="typical side (px) of a region: an object's transparent pixels are "
-                           "split into random Voronoi cells of about region_px² pixels")
-    object_uniform: float = Field(0.3, ge=0, le=1, description="probability that all regions of an object share one outcome")
-
-    @model_validator(mode="after")
-    def _sum(self):
-        if abs(self.missing + self.behind + self.surface - 1.0) > 1e-6:
-            raise ValueError("missing + behind + surface must sum to 1")
-        return self
-
-
-class StereoSettings(_Strict):
-    """Active-stereo model: IR pair rendered with a projected dot pattern, then OpenCV SGBM."""
-
-    baseline_m: float | None = Field(None, gt=0, le=1, description="left-right IR baseline; default: the profile's (D435 50 mm)")
-    pattern_density: float = Field(0.12, gt=0, le=1, description="fraction of projector pixels that are dots")
-    pattern_dot_px: float = Field(1.0, gt=0, le=16, description="dot radius in projector pixels")
-    pattern_size: int | None = Field(None, ge=64, le=8192, description="projector pattern texture side in pixels "
-                                     "(default: about one projector pixel per camera pixel)")
-    ambient: float = Field(0.05, ge=0, le=1, description="environment / other lights' strength during IR renders")
-    projector_strength: float = Field(20.0, gt=0, le=1e6, description="projector spot-light power in W (the dot pattern needs contrast)")
-    samples: int = Field(16, ge=1, le=4096, description="Cycles samples of each IR render (no denoising)")
-    block_size: int = Field(5, ge=1, le=31, description="SGBM matching block size (odd)")
-    uniqueness: int = Field(10, ge=0, le=100, description="SGBM uniqueness ratio (%)")
-    speckle_window: int = Field(100, ge=0, le=10000, description="SGBM speckle filter window (0 = off)")
-    speckle_range: int = Field(2, ge=0, le=1000, description="SGBM speckle filter max disparity variation")
-
-    @field_validator("block_size")
-    @classmethod
-    def _odd(cls, v):
-        if v % 2 == 0:
-            raise ValueError("block_size must be odd")
-        return v
-
-
-class SensorDepth(_Strict):
-    """Simulated raw sensor depth (`depth_raw.png`, uint16 mm, 0 = invalid)."""
-
-    model: Literal["rule", "stereo"] = Field("rule", description="rule = fast rule-based (ClearGrasp/TransCG style); "
-                                             "stereo = rendered IR pair + OpenCV semi-global matching")
-    profile: str = Field("realsense_d435", description=f"sensor profile, from {sorted(PROFILES)}")
-    transparent: TransparentResponse = TransparentResponse()
-    stereo: StereoSettings = StereoSettings()
-
-    @field_validator("profile")
-    @classmethod
-    def _profile(cls, v):
-        if v not in PROFILES:
-            raise ValueError(f"unknown sensor profile; allowed: {sorted(PROFILES)}")
-        return v
-
-    @property
-    def sensor(self) -> SensorProfile:
-        return PROFILES[self.profile]
-
-
 def sensor_rng(seed: int, index: int) -> np.random.Generator:
     """The sensor model's random stream of sample `index` (independent of scene/view/render streams)."""
-    return rng_for(seed, index, SENSOR_STREAM)
+    return rng_for(seed, index, Stream.SENSOR)
 
 
 # -- rule model ----------------------------------------------------------------------------------
@@ -327,7 +190,7 @@ def simulate_raw_depth(depth: np.ndarray, depth_behind: np.ndarray | None, mask_
 
 def raw_to_metres(raw: np.ndarray, profile: SensorProfile | str = "realsense_d435") -> np.ndarray:
     """uint16 counts -> float32 metres (0 stays 0)."""
-    profile = PROFILES[profile] if isinstance(profile, str) else profile
+    profile = SENSOR_PROFILES[profile] if isinstance(profile, str) else profile
     return (np.asarray(raw, np.float64) * profile.depth_unit_m).astype(np.float32)
 
 

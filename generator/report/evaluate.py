@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from generator.dataset import store as dataset
+from generator.dataset.reader import read_samples
 from generator.report import metrics
-from generator.codecs import read_exr, read_exr_bytes
+from generator.codecs import decode_png, read_exr, read_exr_bytes
 
 REGIONS = ("tr", "obj", "all", "non_tr")
 
@@ -39,7 +39,7 @@ def evaluate(pred_dir: Path, root: Path, *, align: str | None = None, aggregate:
     """Metrics per region over every sample that has a prediction; lists the samples without one."""
     evaluator = metrics.Evaluator(align_method=align)
     missing, used = [], 0
-    for sample in dataset.read_samples(root):
+    for sample in read_samples(root):
         key = sample["__key__"]
         pred = load_prediction(pred_dir, key)
         if pred is None:
@@ -49,8 +49,8 @@ def evaluate(pred_dir: Path, root: Path, *, align: str | None = None, aggregate:
         gt = read_exr_bytes(sample["depth.exr"])["Z"]
         if pred.shape != gt.shape:
             raise ValueError(f"prediction for {key} has shape {pred.shape}, ground truth {gt.shape}")
-        evaluator.add(pred, gt, mask_tr=dataset.decode_png(sample["mask_tr.png"]),
-                      mask_obj=dataset.decode_png(sample["mask_obj.png"]),
+        evaluator.add(pred, gt, mask_tr=decode_png(sample["mask_tr.png"]),
+                      mask_obj=decode_png(sample["mask_obj.png"]),
                       object_ids=metrics.object_ids_without_table(meta))
         used += 1
         if progress:

@@ -20,7 +20,8 @@ from typing import Callable
 import numpy as np
 
 from generator.train.loader import MODALITIES, iter_samples
-from generator.dataset.store import encode_png, read_manifest
+from generator.codecs import encode_png
+from generator.dataset.manifest import read_manifest
 from generator.report.viewer import contact_sheet, dataset_modalities
 
 STAT_MODALITIES = ("transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "transparent_linear",
@@ -58,7 +59,8 @@ def svg_histogram(values, title: str, xlabel: str, bins: int = 30, width: int = 
             f'<line x1="{pad_l}" y1="{pad_t}" x2="{pad_l}" y2="{axis_y}" stroke="#333"/>',
             f'<text x="{pad_l}" y="{axis_y + 14}" font-size="11">{lo:.3g}</text>',
             f'<text x="{pad_l + pw}" y="{axis_y + 14}" font-size="11" text-anchor="end">{hi:.3g}</text>',
-            f'<text x="{pad_l + pw / 2}" y="{height - 4}" font-size="11" text-anchor="middle">{html.escape(xlabel)}</text>',
+            f'<text x="{pad_l + pw / 2}" y="{height - 4}" font-size="11" text-anchor="middle">'
+            f'{html.escape(xlabel)}</text>',
             f'<text x="{pad_l - 4}" y="{pad_t + 8}" font-size="11" text-anchor="end">{top}</text>',
             f'<text x="{pad_l - 4}" y="{axis_y}" font-size="11" text-anchor="end">0</text>',
         ]
@@ -83,7 +85,8 @@ def svg_bars(labels: list[str], series: dict[str, list[float]], title: str, ylab
         for i, v in enumerate(vals):
             h = ph * float(v) / top
             y = pad_t + ph - ph * base[i] / top - h
-            body.append(f'<rect x="{pad_l + i * bw:.2f}" y="{y:.2f}" width="{max(bw - 1, 0.5):.2f}" height="{h:.2f}" fill="{c}"/>')
+            body.append(f'<rect x="{pad_l + i * bw:.2f}" y="{y:.2f}" width="{max(bw - 1, 0.5):.2f}" '
+                        f'height="{h:.2f}" fill="{c}"/>')
         base += np.asarray(vals, float)
         body.append(f'<rect x="{pad_l + pw + 10}" y="{pad_t + 16 * k}" width="10" height="10" fill="{c}"/>'
                     f'<text x="{pad_l + pw + 24}" y="{pad_t + 16 * k + 9}" font-size="11">{html.escape(name)}</text>')
@@ -202,7 +205,7 @@ def render_html(root: str | Path, stats: dict, sheets: list[bytes]) -> str:
     timing_series = {k: [t.get(k, 0.0) for t in stats["timings"]] for k in stages
                      if k not in ("render_s",)}  # render_s is the sum of the stage timings; keep the stages
     timing_rows = [{"key": key, **{k: t.get(k, float("nan")) for k in stages}}
-                   for key, t in zip(stats["keys"], stats["timings"])]
+                   for key, t in zip(stats["keys"], stats["timings"], strict=True)]
     tr = np.asarray(stats["transparent_fraction"])
     ranges = np.asarray(stats["depth_ranges"]) if stats["depth_ranges"] else np.zeros((0, 2))
     charts = [
@@ -250,7 +253,7 @@ def report(root: str | Path, out: str | Path, max_samples: int = 64, sheet_rows:
     stats = collect(root, progress)
     sheets, chunk = [], []
     shown = iter_samples(root, dataset_modalities(root))
-    for _, sample in zip(range(max_samples), shown):
+    for _, sample in zip(range(max_samples), shown, strict=False):  # the first max_samples
         chunk.append(sample)
         if len(chunk) == sheet_rows:
             sheets.append(encode_png(contact_sheet(chunk, tile_height)))

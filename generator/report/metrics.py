@@ -1,7 +1,9 @@
 """Depth-completion / depth-estimation metrics (numpy only).
 
-The six numbers the transparent-object depth-completion papers report (seed 001 §4.2, TCG-Depth on
-TransCG; seed 000 §4.2), computed over a mask Ω of valid pixels:
+The six numbers the transparent-object depth-completion papers report (TCG-Depth: "A Two-Stage
+Symmetric Confidence-Guided Framework for Transparent Object Depth Completion", §4.2 Evaluation Metrics,
+on TransCG; OpacifyDepth: "Reliable Depth for Transparent Objects", §4.2 Quantitative Evaluation),
+computed over a mask Ω of valid pixels:
 
     RMSE  = sqrt( 1/N * sum_i (y_i - y^_i)^2 )                      metres
     REL   = 1/N * sum_i |y_i - y^_i| / y^_i                           (AbsRel, unit-less)
@@ -12,12 +14,12 @@ with y_i the predicted and y^_i the ground-truth depth of pixel i, N = |Ω| the 
 pixels inside the evaluation mask. δ is returned as a fraction in [0, 1]; the papers print it in
 percent (``format_table`` does too).
 
-Ω (seed 000: "the valid pixel set within the evaluation mask"):
+Ω (OpacifyDepth §4.2: "the valid pixel set within the evaluation mask"):
 
 - a pixel is **valid** when its ground truth is finite and > 0 (GT 0 = "no surface"/no label is
   excluded, as in TransCG's and ClearGrasp's evaluation code);
 - the **evaluation mask** is a region: ``"all"`` (every valid pixel), ``"tr"`` (the transparent
-  region Ω_tr = {x | M_tr(x) = 1}, seed 000), ``"non_tr"`` (the rest of the valid image),
+  region Ω_tr = {x | M_tr(x) = 1}, OpacifyDepth §4.2), ``"non_tr"`` (the rest of the valid image),
   ``"obj"`` (pixels of objects, table excluded, when object ids are given).
 
 **Predictions that are 0, negative or non-finite** are kept in Ω and count as errors: they are
@@ -31,11 +33,11 @@ convention some sensor papers use).
 **Aggregation across images.** ``aggregate="image"`` (default) computes every metric per image
 and averages the per-image values over images (images whose Ω is empty are skipped) — this is
 what the TransCG evaluator does (per-sample masked means, RMSE = mean over images of the per-image
-RMSE) and what ClearGrasp's evaluation does, so it is the convention behind the numbers in seed
-001's tables. ``aggregate="pixel"`` pools all pixels of all images into one Ω (RMSE = sqrt of the
+RMSE) and what ClearGrasp's evaluation does, so it is the convention behind the numbers in
+TCG-Depth's tables. ``aggregate="pixel"`` pools all pixels of all images into one Ω (RMSE = sqrt of the
 pooled mean squared error), which weights large transparent regions more.
 
-**Alignment** for relative-depth predictors (monocular models, seed 000) is optional and per
+**Alignment** for relative-depth predictors (monocular models, as in OpacifyDepth) is optional and per
 image, fitted on Ω with positive predictions: ``"median"`` (s = median(y^)/median(y)),
 ``"scale"`` (least squares s minimising |s*y - y^|^2) or ``"scale_shift"`` (least squares s, t
 minimising |s*y + t - y^|^2).
@@ -214,12 +216,6 @@ class Evaluator:
                 raise ValueError(f"aggregate {aggregate!r}: allowed 'image', 'pixel'")
             out[name] = {**m, "n": int(sum(s.n for s in used)), "images": len(used)}
         return out
-
-
-def aggregate_images(per_image: list[dict[str, float]]) -> dict[str, float]:
-    """Mean of per-image metric dicts (the TransCG / ClearGrasp convention), NaN images skipped."""
-    used = [p for p in per_image if p.get("n", 1) > 0]
-    return {k: float(np.mean([p[k] for p in used])) if used else float("nan") for k in METRICS}
 
 
 def format_table(result: dict[str, dict[str, float]], title: str = "depth metrics"):

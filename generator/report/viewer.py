@@ -18,7 +18,8 @@ import cv2
 import numpy as np
 
 from generator.train.loader import MODALITIES, iter_samples
-from generator.dataset.store import encode_png, read_manifest
+from generator.codecs import encode_png
+from generator.dataset.manifest import read_manifest
 
 GAP = 4
 LABEL_H = 16
@@ -153,7 +154,7 @@ def view(root: str | Path, out: str | Path | None = None, samples: int = 16, til
          progress: Callable[[dict], None] | None = None) -> np.ndarray:
     """Contact sheet of the first ``samples`` samples of a dataset; written as PNG to ``out`` if given."""
     stream = iter_samples(root, dataset_modalities(root))
-    chosen = (s for _, s in zip(range(samples), stream))
+    chosen = (s for _, s in zip(range(samples), stream, strict=False))  # the first `samples`
     sheet = contact_sheet(chosen, tile_height, progress)
     if out is not None:
         Path(out).parent.mkdir(parents=True, exist_ok=True)

@@ -13,11 +13,18 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+from generator.dataset.layout import STATE
 
-from generator.dataset import store as dataset
+from generator.dataset.manifest import read_manifest, write_manifest, write_recipe_state
+from generator.dataset.members import member_names
+
+from generator.dataset.plan import ShardPlan, shard_plans
+from generator.dataset.shards import read_tar_samples, write_shard
+
+from generator.scene.assets import DatasetError, StorageError
 from generator.scene import environments
 from generator.codecs import read_exr_bytes
-from generator.dataset.integrity import DatasetError, strict_json
+from generator.dataset.integrity import strict_json
 from generator.dataset.lock import DatasetLock
 from generator.recipe import OUTPUTS, Recipe, RecipeError
 from generator.scene.description import SceneDescription
@@ -31,13 +38,13 @@ def add_outputs(root: Path, outputs: list[str], progress: Callable[[dict], None]
     bad = [o for o in outputs if o not in ADDABLE]
     if bad:
         raise RecipeError("--outputs", [("--outputs", bad, f"modalities that can be added: {list(ADDABLE)}")])
-    dataset.read_manifest(root)  # a dataset at all, before its folder is locked
+    read_manifest(root)  # a dataset at all, before its folder is locked
     with DatasetLock(root, "opacify add"):  # one writer at a time: not while a run grows it (generator.dataset.lock)
         return _add_outputs_locked(root, outputs, progress)
 
 
 def _add_outputs_locked(root: Path, outputs: list[str], progress) -> dict:
-    manifest = dataset.read_manifest(root)
+    manifest = read_manifest(root)
     recipe = Recipe.model_validate(manifest["recipe"])
     new_outputs = [o for o in OUTPUTS if o in recipe.outputs or o in outputs]
     recipe = recipe.model_copy(update={"outputs": new_outputs})
@@ -54,20 +61,20 @@ def _add_outputs_locked(root: Path, outputs: list[str], progress) -> dict:
     finally:
         if polarizer is not None:
             polarizer.close()
-    plans = dataset.shard_plans(recipe, manifest["planned_samples"])
+    plans = shard_plans(recipe, manifest["planned_samples"])
     try:
-        dataset.write_recipe_state(root, recipe)  # later `opacify run`s resume with the extended recipe
-        return dataset.write_manifest(root, recipe, plans)
-    except dataset.StorageError:
+        write_recipe_state(root, recipe)  # later `opacify run`s resume with the extended recipe
+        return write_manifest(root, recipe, plans)
+    except StorageError:
         raise
     except OSError as err:  # disk full / read-only: one line naming the folder, exit 3 (cli)
-        raise dataset.StorageError(root, "could not record the added outputs", err) from err
+        raise StorageError(root, "could not record the added outputs", err) from err
 
 
 def _add_to_shard(root, shard, recipe, outputs, polarizer, stokes_members, plane_distance_member, progress):
     path = root / shard["path"]
-    wanted = set(dataset.member_names(recipe, outputs)) - {"meta.json"}
-    samples = dataset.read_tar_samples(path)
+    wanted = set(member_names(recipe, outputs)) - {"meta.json"}
+    samples = read_tar_samples(path)
     if all(wanted <= set(s) for s in samples):  # done by an earlier, interrupted `add`
         for _ in samples:
             _emit(progress)
@@ -86,9 +93,9 @@ def _add_to_shard(root, shard, recipe, outputs, polarizer, stokes_members, plane
         sample["meta.json"] = json.dumps(meta, indent=1).encode()
         _emit(progress)
     split, number = shard["name"].removesuffix(".tar").rsplit("-", 1)
-    plan = dataset.ShardPlan(split, int(number), (), recipe.views_per_scene)
-    old = json.loads((root / dataset.STATE / "shards" / f"{plan.name}.json").read_text())
-    record = dataset.write_shard(root, plan, samples, old["failures"])
+    plan = ShardPlan(split, int(number), (), recipe.views_per_scene)
+    old = json.loads((root / STATE / "shards" / f"{plan.name}.json").read_text())
+    record = write_shard(root, plan, samples, old["failures"])
     assert record["keys"] == shard["keys"]
 
 

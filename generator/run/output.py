@@ -7,9 +7,9 @@ import json
 from pathlib import Path
 
 
-from generator.dataset import store as dataset
-from generator.dataset import lock
-from generator.dataset import target as storage
+from generator.dataset import layout
+from generator.dataset.manifest import recipe_fingerprint, write_recipe_state
+from generator.dataset.target import Target, default_staging
 from generator.recipe import Recipe
 
 
@@ -17,56 +17,30 @@ class DatasetExistsError(RuntimeError):
     pass
 
 
-def prepare_output(recipe: Recipe, root: Path, overwrite: bool) -> Recipe:
+def prepare_output(recipe: Recipe, out: "Path | str | Target", overwrite: bool, staging: Path | None = None) -> Recipe:
     """Refuse to mix a different recipe into an existing dataset; resume the same one. Returns the
-    recipe to resume with: `recipe`, plus the outputs `opacify add` gave the dataset since."""
-    root = Path(root)
-    state = root / dataset.STATE / "recipe.json"
-    if overwrite and root.exists():
-        for name in dataset.DATASET_ENTRIES:
-            _remove_entry(root / name)
-    stored = json.loads(state.read_text()) if state.exists() else None
-    recipe = with_added_outputs(recipe, stored)
-    _refuse_other_recipe(root, stored, (root / "manifest.json").exists(), recipe)
-    root.mkdir(parents=True, exist_ok=True)
-    dataset.write_recipe_state(root, recipe)
+    recipe to resume with: `recipe`, plus the outputs `opacify add` gave the dataset since. The
+    target's .opacify/recipe.json decides, then (for a URL) that of its local `staging` folder."""
+    target = Target.of(out)
+    root = target.folder if target.local else Path(staging)
+    published = None
+    for place in [target] if target.local else [target, Target(root)]:
+        if overwrite:
+            place.clear()
+        state = place.read_json(layout.RECIPE_STATE)
+        published = state if place is target else published
+        recipe = with_added_outputs(recipe, state)
+        _refuse_other_recipe(place.name, state, place.exists("manifest.json"), recipe)
+    Path(root).mkdir(parents=True, exist_ok=True)
+    write_recipe_state(root, recipe)
+    if not target.local and published != json.loads((Path(root) / layout.RECIPE_STATE).read_text()):
+        target.publish(root, layout.RECIPE_STATE)  # new, or the sample count changed
     return recipe
 
 
-def _remove_entry(path: Path) -> None:
-    """--overwrite removes `path`; of DIR/.opacify it keeps the lock files this run holds (generator.dataset.lock)."""
-    import shutil
-
-    if path.name == dataset.STATE and path.is_dir():
-        for child in path.iterdir():
-            if not child.name.startswith(lock.LOCK):
-                _remove_entry(child)
-    elif path.is_dir():
-        shutil.rmtree(path)
-    elif path.exists() or path.is_symlink():
-        path.unlink()
-
-
-def prepare_target(target: storage.Target, recipe: Recipe, root: Path, overwrite: bool) -> Recipe:
-    """prepare_output for an fsspec target (its .opacify/recipe.json) and its local staging folder."""
-    if overwrite:
-        target.clear()
-    state = target.read_json(f"{dataset.STATE}/recipe.json")
-    recipe = with_added_outputs(recipe, state)
-    _refuse_other_recipe(target.url, state, target.exists("manifest.json"), recipe)
-    recipe = prepare_output(recipe, root, overwrite)
-    local = Path(root) / dataset.STATE / "recipe.json"
-    if state != json.loads(local.read_text()):  # new, or the sample count changed
-        target.put(local, f"{dataset.STATE}/recipe.json")
-    return recipe
-
-
-def stored_recipe_state(root: Path, target: storage.Target | None) -> dict | None:
-    """DIR/.opacify/recipe.json of the dataset a run resumes (None: a new dataset)."""
-    if target is not None:
-        return target.read_json(f"{dataset.STATE}/recipe.json")
-    path = Path(root) / dataset.STATE / "recipe.json"
-    return json.loads(path.read_text()) if path.exists() else None
+def stored_recipe_state(target: Target) -> dict | None:
+    """.opacify/recipe.json of the dataset a run resumes (None: a new dataset)."""
+    return target.read_json(layout.RECIPE_STATE)
 
 
 def with_added_outputs(recipe: Recipe, state: dict | None) -> Recipe:
@@ -81,12 +55,12 @@ def with_added_outputs(recipe: Recipe, state: dict | None) -> Recipe:
     if not added or not set(added) <= set(ADDABLE):
         return recipe
     extended = recipe.model_copy(update={"outputs": [o for o in OUTPUTS if o in recipe.outputs or o in added]})
-    return extended if dataset.recipe_fingerprint(extended) == state["fingerprint"] else recipe
+    return extended if recipe_fingerprint(extended) == state["fingerprint"] else recipe
 
 
 def _refuse_other_recipe(where, state: dict | None, has_manifest: bool, recipe: Recipe) -> None:
     if state is not None:
-        if state["fingerprint"] != dataset.recipe_fingerprint(recipe):
+        if state["fingerprint"] != recipe_fingerprint(recipe):
             raise DatasetExistsError(f"{where} holds a dataset made from a different recipe "
                                      f"({_recipe_differences(state['recipe'], recipe)}); {_advice(where, state, recipe)}")
     elif has_manifest:
@@ -101,7 +75,7 @@ def _advice(where, state: dict, recipe: Recipe) -> str:
     stored_outputs = state["recipe"].get("outputs", [])
     new = [o for o in recipe.outputs if o not in stored_outputs]
     without_new = recipe.model_copy(update={"outputs": [o for o in recipe.outputs if o not in new]})
-    if new and set(new) <= set(ADDABLE) and dataset.recipe_fingerprint(without_new) == state["fingerprint"]:
+    if new and set(new) <= set(ADDABLE) and recipe_fingerprint(without_new) == state["fingerprint"]:
         return (f"to give its samples {', '.join(new)}, run `opacify add {where} --outputs {' '.join(new)}` "
                 "(then this run resumes it), or choose another --out")
     return ("resume it with the recipe it was made with, choose another --out, or pass --overwrite to delete it "
@@ -122,15 +96,13 @@ def _recipe_differences(stored: dict, recipe: Recipe, limit: int = 4) -> str:
     return "differs in " + ", ".join(diffs[:limit]) + more if diffs else "other settings"
 
 
-def _output(out, staging, workers: int, backend: str) -> tuple[Path, storage.Target | None]:
-    """The local folder a run writes into, and the fsspec target it publishes to (None: `out` is local)."""
-    if not storage.is_url(out):
+def _output(out, staging, workers: int, backend: str) -> tuple[Path, Target]:
+    """The target a run writes, and the local folder it stages in: a local folder is its own staging."""
+    target = Target(out)
+    if target.local:
         if staging is not None:
             raise ValueError("staging is only for an fsspec URL out; a local out folder is its own staging")
-        return Path(out), None
-    target = storage.Target(out)
+        return target.folder, target
     if target.in_process and (workers > 1 or backend == "ray"):
         raise ValueError(f"{out}: a memory:// filesystem exists only in this process; use workers=1")
-    return (Path(staging) if staging is not None else storage.default_staging(out)), target
-
-
+    return (Path(staging) if staging is not None else default_staging(out)), target

@@ -13,12 +13,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 
-from generator.dataset import store as dataset
 from generator.dataset import lock
-from generator.dataset import target as storage
-from generator.dataset.store import ShardPlan, Staging
+from generator.dataset.manifest import write_manifest
+from generator.dataset.plan import ShardPlan, select_shards, shard_plans
+from generator.dataset.staging import Staging
+from generator.dataset.target import Target
 from generator.recipe import Recipe
-from generator.run.output import _output, prepare_output, prepare_target, stored_recipe_state, with_added_outputs
+from generator.run.output import _output, prepare_output, stored_recipe_state, with_added_outputs
 from generator.run.worker import ORPHAN_EXIT, Progress, Worker, _emit, check_inpainter, check_polarization
 
 class StopRequested(KeyboardInterrupt):
@@ -126,7 +127,7 @@ def run(
     "ray": long-lived Ray actors (generator.run.ray_backend.run_ray; `ray_options` = address,
     num_cpus_per_worker, num_gpus_per_worker). Both run the same deterministic shard plan.
     `out` is a folder or an fsspec URL (str, e.g. "s3://bucket/prefix"): then samples are staged in
-    `staging` (default storage.default_staging(out)) and finished shards published to the URL
+    `staging` (default generator.dataset.target.default_staging(out)) and finished shards published to the URL
     (generator.dataset.target). `recycle_after` N > 0: every worker re-creates its renderer after N renders.
     Samples that failed in earlier runs are rendered again unless `keep_failed`.
 
@@ -137,15 +138,12 @@ def run(
     root, target = _output(out, staging, workers, backend)
     t0 = time.perf_counter()
     if not overwrite:  # (read again under the lock) the recipe `opacify add` extended, for the checks
-        recipe = with_added_outputs(recipe, stored_recipe_state(root, target))
+        recipe = with_added_outputs(recipe, stored_recipe_state(target))
     check_polarization(recipe)
     check_inpainter(recipe)
     with lock.DatasetLock(root, "opacify run", shard, num_shards) as held:
-        if target is None:
-            recipe = prepare_output(recipe, root, overwrite)
-        else:
-            recipe = prepare_target(target, recipe, root, overwrite)
-        summary = RunSummary(out=out if target else root, planned=0)
+        recipe = prepare_output(recipe, target, overwrite, staging=root)
+        summary = RunSummary(out=target.folder or target.url, planned=0)
         _run_locked(recipe, root, target, summary, held.me, keep_failed, progress,
                     dict(workers=workers, shard=shard, num_shards=num_shards, renderer=renderer, backend=backend,
                          ray_options=ray_options, recycle_after=recycle_after))
@@ -155,8 +153,8 @@ def run(
 
 def _run_locked(recipe, root, target, summary: RunSummary, run_id: dict, keep_failed: bool, progress,
                 how: dict) -> None:
-    plans = dataset.shard_plans(recipe)
-    mine = dataset.select_shards(plans, how["shard"], how["num_shards"])
+    plans = shard_plans(recipe)
+    mine = select_shards(plans, how["shard"], how["num_shards"])
     for p in mine:  # no earlier run lives (we hold the lock): its markers are no crashes
         Staging(root, p).forget_earlier_runs(keep_failed)
     manifest = _LiveManifest(root, target, recipe, plans, run_id)
@@ -182,7 +180,7 @@ def _run_locked(recipe, root, target, summary: RunSummary, run_id: dict, keep_fa
             manifest.shard_done(event["name"])
         _emit(progress, event)
 
-    options = {"publish": target.url if target else None, "recycle_after": how["recycle_after"], "run_id": run_id}
+    options = {"publish": None if target.local else target.url, "recycle_after": how["recycle_after"], "run_id": run_id}
     try:
         _render(recipe, root, how, todo, on_event, options)
     except BaseException:  # storage error, Ctrl-C: the manifest lists what is finished, not "writing"
@@ -221,12 +219,12 @@ class _LiveManifest:
     """manifest.json kept true during a run: written (atomically) at the start, after every finished
     shard and at the end. While the run goes on it says `"writing": true` and names the writer."""
 
-    def __init__(self, root: Path, target: storage.Target | None, recipe: Recipe, plans, run_id: dict):
+    def __init__(self, root: Path, target: Target, recipe: Recipe, plans, run_id: dict):
         self.root, self.target, self.recipe, self.plans, self.run_id = root, target, recipe, plans, run_id
         self.records = self._read(plans)
 
     def _read(self, plans) -> dict[str, dict | None]:
-        found = self.target.records(plans) if self.target else [dataset.shard_record(self.root, p) for p in plans]
+        found = self.target.records(plans)
         return {p.name: r for p, r in zip(plans, found)}
 
     def shard_done(self, tar_name: str) -> None:
@@ -239,10 +237,9 @@ class _LiveManifest:
         if reread:  # the final manifest: every shard's record as it is now (other SLURM jobs' too)
             self.records = self._read(self.plans)
         extra = {"writing": True, "writer": self.run_id} if writing else None
-        manifest = dataset.write_manifest(self.root, self.recipe, self.plans, extra,
-                                          records=[self.records[p.name] for p in self.plans])
-        if self.target is not None:
-            self.target.put(self.root / "manifest.json", "manifest.json")
+        manifest = write_manifest(self.root, self.recipe, self.plans, extra,
+                                  records=[self.records[p.name] for p in self.plans])
+        self.target.publish(self.root, "manifest.json")
         return manifest
 
     def publish_if_possible(self) -> None:
@@ -359,7 +356,7 @@ def _drain(queue, on_event) -> None:
         on_event(queue.get())
 
 
-def _account_crashes(out, plans, exitcodes: dict, run_id: dict | None = None) -> list[str]:
+def _account_crashes(out, plans, exitcodes: dict, run_id: dict) -> list[str]:
     """After a pool broke (this run, the parent, lives on): the sample a dead worker was rendering
     used one attempt; samples of workers the pool itself stopped (SIGTERM) did not. Returns the keys
     charged with a crash."""
@@ -370,12 +367,10 @@ def _account_crashes(out, plans, exitcodes: dict, run_id: dict | None = None) ->
         staging = Staging(out, plan)
         for marker in staging.inflight():
             code = exitcodes.get(marker["pid"])
-            if code == -signal.SIGTERM or (run_id and not lock.same_process(marker.get("run"), run_id)):
-                staging.end(marker["key"])
-                continue
             how = (f"signal {signal.Signals(-code).name}" if code is not None and code < 0 and -code in
                    signal.valid_signals() else f"exit code {code}")
-            staging.add_crash(marker["key"], f"renderer process {marker['pid']} died with {how} while rendering "
-                                             f"(attempt {marker['attempt'] + 1})")
-            charged.append(marker["key"])
+            why = None if code == -signal.SIGTERM else (f"renderer process {marker['pid']} died with {how} while "
+                                                         f"rendering (attempt {marker['attempt'] + 1})")
+            if staging.charge_crash(marker, why, run_id):
+                charged.append(marker["key"])
     return charged

@@ -16,9 +16,8 @@ import os
 import time
 from pathlib import Path
 
-from generator.dataset import lock
 from generator.run import worker as worker_mod
-from generator.dataset.store import Staging
+from generator.dataset.staging import Staging
 from generator.recipe import Recipe
 
 MAX_IDLE_REPLACEMENTS = 3  # actors lost in a row, without any sample rendered, before giving up
@@ -134,7 +133,7 @@ def _run_actors(ray, Queue, recipe, out, renderer, workers, todo, on_event, num_
         ray.kill(queue.actor)
 
 
-def _charge_crash(out: Path, shard, pid_ref, err, run_id: dict | None = None) -> list[str]:
+def _charge_crash(out: Path, shard, pid_ref, err, run_id: dict) -> list[str]:
     """The in-flight sample of the dead actor used one attempt: the driver lives, so this is a crash
     (markers of earlier runs, whose driver died too, were dropped when this run started)."""
     import ray
@@ -145,10 +144,10 @@ def _charge_crash(out: Path, shard, pid_ref, err, run_id: dict | None = None) ->
         pid = None
     staging, charged = Staging(out, shard), []
     for marker in staging.inflight():
-        if run_id and not lock.same_process(marker.get("run"), run_id):
-            staging.end(marker["key"])
-        elif pid is None or marker["pid"] == pid:
-            staging.add_crash(marker["key"], f"Ray actor (pid {marker['pid']}) died while rendering "
-                                             f"(attempt {marker['attempt'] + 1}): {str(err).splitlines()[0]}")
+        if pid is not None and marker["pid"] != pid:  # another actor's sample: that actor lives
+            continue
+        why = (f"Ray actor (pid {marker['pid']}) died while rendering (attempt {marker['attempt'] + 1}): "
+               f"{str(err).splitlines()[0]}")
+        if staging.charge_crash(marker, why, run_id):
             charged.append(marker["key"])
     return charged

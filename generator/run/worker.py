@@ -13,31 +13,33 @@ from pathlib import Path
 from typing import Callable
 
 
-from generator.dataset import store as dataset
-from generator.dataset import lock
-from generator.dataset import target as storage
-from generator.dataset.store import DatasetStore, ShardPlan, Staging
+from generator.dataset import shards
+from generator.dataset.plan import ShardPlan, plan_keys
+from generator.dataset.staging import Staging, restage_existing
+from generator.dataset.target import Target
 from generator.recipe import Recipe, RecipeError
+from generator.render import base as render_base
+from generator.render.base import STOKES, Renderer
+from generator.scene.assets import DISK_ERRNOS, DatasetStore
 from generator.scene.sampling import SceneBuild, describe, sample_scene
 from generator.dataset.encode import encode_sample
 
 Progress = Callable[[dict], None]
 
-def make_renderer(name: str, root: Path, threads: int, device: str):
-    if name == "cycles":
-        from generator.render.cycles.session import CyclesRenderer
-
-        return CyclesRenderer(root, threads=threads, device=device)
-    raise ValueError(f"unknown renderer {name!r}; allowed: cycles")
+POLARIZER = "mitsuba"  # the registered renderer that renders `stokes` next to the main one
 
 
-def make_polarizer(recipe: Recipe, root: Path):
+def make_renderer(name: str, root: Path, recipe: Recipe, threads: int) -> Renderer:
+    """The main renderer (`name` in the registry) with the recipe's device and sensor settings."""
+    return render_base.create(name, root, threads=threads, device=recipe.render.device,
+                              sensor_depth=recipe.sensor_depth)
+
+
+def make_polarizer(recipe: Recipe, root: Path) -> Renderer:
     """The Mitsuba adapter for `stokes` (imported only when asked for)."""
-    from generator.render.mitsuba.stokes import MitsubaRenderer
-
     p = recipe.polarization
-    return MitsubaRenderer(root, spectral=p.spectral, spp=p.samples, max_depth=p.max_depth,
-                           device=recipe.render.device, preference=p.variant)
+    return render_base.create(POLARIZER, root, spectral=p.spectral, spp=p.samples, max_depth=p.max_depth,
+                              device=recipe.render.device, preference=p.variant)
 
 
 def check_polarization(recipe: Recipe) -> str | None:
@@ -75,16 +77,16 @@ class Worker:
         self.store = DatasetStore(self.root)
         self.renderer_name, self.threads = renderer, threads or recipe.render.threads
         self.recycle_after, self._renders = recycle_after, 0
-        self.target = storage.Target(publish) if publish else None
-        self.wants_behind = "depth_raw" in recipe.outputs and recipe.sensor_depth.model == "rule"
+        self.target = Target(publish) if publish else None
+        self.needs = render_base.needs_of(recipe)  # what the outputs ask of the renderers
+        render_base.check_capabilities(self.needs, [renderer, *([POLARIZER] if STOKES in self.needs else [])])
         self._build: SceneBuild | None = None
         self._start_renderers()
 
     def _start_renderers(self) -> None:
-        self.renderer = make_renderer(self.renderer_name, self.root, self.threads, self.recipe.render.device)
-        self.renderer_info = {"renderer": self.renderer_name,
-                              "device_used": getattr(self.renderer, "device_used", "cpu")}
-        self.polarizer = make_polarizer(self.recipe, self.root) if "stokes" in self.recipe.outputs else None
+        self.renderer = make_renderer(self.renderer_name, self.root, self.recipe, self.threads)
+        self.renderer_info = {"renderer": self.renderer_name, "device_used": self.renderer.device_used}
+        self.polarizer = make_polarizer(self.recipe, self.root) if STOKES in self.needs else None
 
     def _recycle_if_due(self) -> None:
         """--recycle-after N: fresh renderers (Cycles resets Blender to factory settings) after N renders,
@@ -106,15 +108,9 @@ class Worker:
         t0 = time.perf_counter()
         desc = describe(self.recipe, self.scene(scene_index), view_index)
         t1 = time.perf_counter()
-        raw = self.renderer.render(desc, behind=self.wants_behind, opaque="opaque" in self.recipe.outputs)
-        if "depth_raw" in self.recipe.outputs and self.recipe.sensor_depth.model == "stereo":
-            from generator.render.cycles.stereo_ir import render_ir_pair
-
-            t_ir = time.perf_counter()
-            raw.ir_pair = render_ir_pair(self.renderer, desc, self.recipe.sensor_depth)
-            raw.timings["render_ir_pair_s"] = time.perf_counter() - t_ir
+        raw = self.renderer.render(desc, self.needs & self.renderer.capabilities)
         t2 = time.perf_counter()
-        polar = self.polarizer.render(desc) if self.polarizer is not None else None
+        polar = self.polarizer.render(desc, self.needs & self.polarizer.capabilities) if self.polarizer else None
         t3 = time.perf_counter()
         timings = {"sample_s": t1 - t0, **raw.timings, "render_s": t2 - t1, "mitsuba_s": t3 - t2}
         members = encode_sample(self.recipe, desc, raw, timings, self.renderer_info, polar)
@@ -124,8 +120,8 @@ class Worker:
         staging = Staging(self.root, shard)
         if self.target is not None:
             self.target.fetch_shard(self.root, shard)
-        dataset.restage_existing(self.root, shard, staging)
-        keys = dataset.plan_keys(shard)
+        restage_existing(self.root, shard, staging)
+        keys = plan_keys(shard)
         for index, key in zip(shard.indices, keys):
             scene_index, view_index = divmod(index, self.recipe.views_per_scene)
             if staging.done(key):
@@ -134,7 +130,7 @@ class Worker:
             self._render_with_retries(staging, index, scene_index, view_index, key, progress)
         samples = staging.samples(keys)
         self._exit_if_orphaned()
-        record = dataset.write_shard(self.root, shard, samples, staging.failures(keys))
+        record = shards.write_shard(self.root, shard, samples, staging.failures(keys))
         if self.target is not None:
             self.target.publish_shard(self.root, record, samples)
         staging.remove()
@@ -146,13 +142,9 @@ class Worker:
         in-flight marker survives) used one attempt, so a sample that keeps crashing Blender ends as
         failed. Markers of earlier runs were dropped when this run started (no crash: the job died)."""
         for marker in staging.inflight():
-            if marker["key"] != key:
-                continue
-            if lock.same_process(marker.get("run"), self.run_id):  # a lost worker of this run (e.g. Ray)
-                staging.add_crash(key, f"renderer process {marker['pid']} died while rendering "
-                                       f"(killed, crashed or aborted; attempt {marker['attempt'] + 1})")
-            else:
-                staging.end(key)
+            if marker["key"] == key:  # a lost worker: of this run (e.g. Ray) a crash, of an earlier run none
+                staging.charge_crash(marker, f"renderer process {marker['pid']} died while rendering (killed, "
+                                             f"crashed or aborted; attempt {marker['attempt'] + 1})", self.run_id)
         errors = [c["error"] for c in staging.crashes(key)]
         last = "(no Python traceback: the renderer process died)"
         for attempt in range(len(errors), self.recipe.retries + 1):
@@ -163,7 +155,7 @@ class Worker:
                 _, members = self.render_sample(scene_index, view_index)
             except Exception as err:  # noqa: BLE001 - recorded per sample, the run goes on
                 staging.end(key)
-                if isinstance(err, OSError) and err.errno in dataset.DISK_ERRNOS:
+                if isinstance(err, OSError) and err.errno in DISK_ERRNOS:
                     raise  # the storage is at fault, not the sample: stop, keep everything, resume later
                 errors.append(f"{type(err).__name__}: {err}")
                 self._build = None

@@ -2,5 +2,7 @@
 
 `description` holds the JSON-serialisable `SceneDescription` every sample stores in meta.json;
 `sampling` draws one from a recipe and a seed; `placement`, `vessels`, `markers`, `environments`
-and `meshes` supply its parts; `camera` and `lens` hold the OpenCV camera model. No bpy here.
+and `meshes` supply its parts; `camera` is the OpenCV camera model (projection through lens and
+port both ways), `lens` the distorted render's warp and meta.json lens entries; `assets` the asset
+stores. No bpy here.
 """

@@ -1,6 +1,12 @@
-"""Pinhole camera maths in the OpenCV convention (x right, y down, z forward; pixel centres at integers).
+"""The camera model in the OpenCV convention (x right, y down, z forward; pixel centres at integers):
+Blender-derived intrinsics, look-at poses, and the projection both ways through the lens and a
+flat-port housing (`project`: camera-frame points -> pixels; `pixel_rays`: pixels -> scene rays).
 
-The Blender camera (-Z forward, +Y up) is converted here and nowhere else.
+Lens models and coefficient order are OpenCV's (the meta.json `distortion` entry): ``opencv`` is
+k1, k2, p1, p2[, k3[, k4, k5, k6]] as in ``cv2.projectPoints``, ``fisheye`` is k1..k4 of OpenCV's
+equidistant model. A flat port (underwater) adds Snell's law between lens and scene
+(``port_to_water``). Rendering such a camera (the wider pinhole render and the warp) is
+generator.scene.lens. The Blender camera (-Z forward, +Y up) is converted here and nowhere else.
 """
 
 from __future__ import annotations
@@ -76,19 +82,91 @@ def opencv_to_mitsuba(cam_to_world: np.ndarray) -> np.ndarray:
     return np.asarray(cam_to_world) @ OPENCV_TO_MITSUBA
 
 
-def project(K: np.ndarray, cam_to_world: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World points (N,3) -> pixel coordinates (N,2) and camera z-depth (N,)."""
-    world_to_cam = np.linalg.inv(cam_to_world)
-    pc = points @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
-    uv = pc @ np.asarray(K).T
-    return uv[:, :2] / uv[:, 2:3], pc[:, 2]
+# -- lens and flat port: OpenCV's own projection, and its inverse ---------------------------------
+def is_distorted(distortion) -> bool:
+    """Whether the lens is not an ideal pinhole (a fisheye is not one even with k1..k4 = 0)."""
+    if distortion is None or distortion.model == "none":
+        return False
+    return distortion.model == "fisheye" or any(c != 0 for c in distortion.coeffs)
 
 
-def pixel_rays(K: np.ndarray, cam_to_world: np.ndarray, width: int, height: int):
-    """Per-pixel ray origins and unit world directions through pixel centres (row-major)."""
-    u, v = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
-    pix = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1)
-    d_cam = pix @ np.linalg.inv(K).T  # z = 1: scaling by ray t gives z-depth directly
-    d_world = d_cam @ np.asarray(cam_to_world)[:3, :3].T
-    origins = np.broadcast_to(np.asarray(cam_to_world)[:3, 3], d_world.shape)
-    return origins, d_world, d_cam
+def _criteria():
+    import cv2
+
+    return (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+
+
+def port_to_water(xy: np.ndarray, ior: float) -> np.ndarray:
+    """Normalized ray coordinates on the air side of a flat port -> in the water (Snell's law at a
+    plane perpendicular to the axis: the ray stays in its plane, sin(theta_w) = sin(theta_a) / n)."""
+    xy = np.asarray(xy, np.float64)
+    r_a = np.hypot(xy[:, 0], xy[:, 1])
+    sin_w = r_a / np.sqrt(1 + r_a * r_a) / ior
+    r_w = sin_w / np.sqrt(1 - sin_w * sin_w)
+    return xy * np.where(r_a > 0, r_w / np.maximum(r_a, 1e-300), 1 / ior)[:, None]
+
+
+def water_to_port(xy: np.ndarray, ior: float) -> np.ndarray:
+    """The inverse of port_to_water; NaN beyond the port's critical angle (no air ray reaches it)."""
+    xy = np.asarray(xy, np.float64)
+    r_w = np.hypot(xy[:, 0], xy[:, 1])
+    sin_a = ior * r_w / np.sqrt(1 + r_w * r_w)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r_a = np.where(sin_a < 1, sin_a / np.sqrt(1 - sin_a * sin_a), np.nan)
+    return xy * np.where(r_w > 0, r_a / np.maximum(r_w, 1e-300), ior)[:, None]
+
+
+def project(points_cam: np.ndarray, K, distortion, housing=None) -> np.ndarray:
+    """Camera-frame points (N,3), z > 0 -> distorted pixels (N,2) (OpenCV's own projection; behind a
+    flat-port `housing`, the point's water ray is first refracted to its air ray)."""
+    import cv2
+
+    pts = np.asarray(points_cam, np.float64).reshape(-1, 3)
+    if housing is not None:
+        air = water_to_port(pts[:, :2] / pts[:, 2:3], housing.ior)
+        pts = np.column_stack([air, np.ones(len(air))])
+    pts = pts.reshape(-1, 1, 3)
+    K = np.asarray(K, np.float64)
+    zero = np.zeros(3)
+    if distortion is None or distortion.model == "none":
+        uv, _ = cv2.projectPoints(pts, zero, zero, K, None)
+    elif distortion.model == "opencv":
+        uv, _ = cv2.projectPoints(pts, zero, zero, K, np.asarray(distortion.coeffs, np.float64))
+    else:
+        uv, _ = cv2.fisheye.projectPoints(pts, zero, zero, K, np.asarray(distortion.coeffs, np.float64))
+    return uv.reshape(-1, 2)
+
+
+def pixel_rays(uv: np.ndarray, camera) -> tuple[np.ndarray, np.ndarray]:
+    """Image pixels (N,2) -> normalized coordinates (N,2) of their rays in the scene (in the water
+    behind a housing) and a validity flag."""
+    uv = np.asarray(uv, np.float64).reshape(-1, 2)
+    K = np.asarray(camera.K, np.float64)
+    if is_distorted(camera.distortion):
+        xy, ok = undistort_pixels(uv, K, camera.distortion)
+    else:
+        xy, ok = (uv - K[:2, 2]) / np.diag(K)[:2], np.ones(len(uv), bool)
+    if getattr(camera, "housing", None) is not None:
+        xy = port_to_water(xy, camera.housing.ior)
+    return xy, ok
+
+
+def undistort_pixels(uv: np.ndarray, K, distortion) -> tuple[np.ndarray, np.ndarray]:
+    """Distorted pixels (N,2) -> normalized pinhole coordinates (N,2) and a validity flag: pixels
+    whose ray does not project back onto them (outside the invertible part of the model) are invalid."""
+    import cv2
+
+    pts = np.asarray(uv, np.float64).reshape(-1, 1, 2)
+    K = np.asarray(K, np.float64)
+    D = np.asarray(distortion.coeffs, np.float64)
+    if distortion.model == "opencv":
+        xy = cv2.undistortPointsIter(pts, K, D, None, None, _criteria()).reshape(-1, 2)
+    else:
+        xy = cv2.fisheye.undistortPoints(pts, K, D, criteria=_criteria()).reshape(-1, 2)
+    ok = np.all(np.isfinite(xy), axis=1)
+    xy = np.where(ok[:, None], xy, 0.0)
+    back = project(np.column_stack([xy, np.ones(len(xy))]), K, distortion)
+    ok &= np.linalg.norm(back - uv.reshape(-1, 2), axis=1) < 0.05
+    if distortion.model == "fisheye":
+        ok &= np.hypot(xy[:, 0], xy[:, 1]) < np.tan(np.radians(85.0))
+    return xy, ok

@@ -167,7 +167,9 @@ class RenderParams(Model):
     caustics: bool
     device: str
     seed: int  # Cycles noise seed, the same for both images of the pair
-    per_object: bool = False  # also render each object alone (depth + visibility, seed 004 Eq. 1-3)
+    # also render each object alone: depth + visibility (Eq. 1-3 of Klein et al., "Monocular Underwater
+    # Vision Pipeline for 6DoF Annotations")
+    per_object: bool = False
 
     @model_serializer(mode="wrap")
     def _serialize(self, handler):

@@ -1,10 +1,7 @@
-"""Lens distortion: render an undistorted pinhole image at a margin, then warp it to the distorted one.
+"""Rendering a distorted lens: render an undistorted pinhole image at a margin, then warp it to the
+distorted one; and the meta.json lens entries (the in-water calibration of a flat port).
 
-Models and coefficient order are OpenCV's (the meta.json `distortion` entry):
-
-- ``opencv``: k1, k2, p1, p2[, k3[, k4, k5, k6]] as in ``cv2.projectPoints``;
-- ``fisheye``: k1, k2, k3, k4 of OpenCV's equidistant model (``cv2.fisheye.projectPoints``).
-
+The lens models and the projection both ways are generator.scene.camera's (`project`, `pixel_rays`).
 K in meta.json stays the pinhole matrix of the model: a camera-frame point X lands on the pixel
 ``cv2.projectPoints(X, 0, 0, K, coeffs)`` (or the fisheye variant). The renderer renders with a
 wider pinhole ``K_render`` whose image covers every distorted pixel's ray, and each distorted
@@ -23,107 +20,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from generator.scene.camera import intrinsics, is_distorted, pixel_rays, project
+
 MAX_RENDER_SCALE = 2.5  # the undistorted render is at most this many times the image side
 PAD = 2  # render pixels beyond the outermost ray on each side (bilinear needs a neighbour)
-_CRITERIA = None
-
-
-def coeff_counts(model: str) -> tuple[int, ...]:
-    return {"none": (0,), "opencv": (4, 5, 8), "fisheye": (4,)}[model]
-
-
-def is_distorted(distortion) -> bool:
-    """Whether the lens is not an ideal pinhole (a fisheye is not one even with k1..k4 = 0)."""
-    if distortion is None or distortion.model == "none":
-        return False
-    return distortion.model == "fisheye" or any(c != 0 for c in distortion.coeffs)
-
-
-def _criteria():
-    import cv2
-
-    return (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
 
 
 def needs_warp(camera) -> bool:
     """Whether a camera's image differs from its pinhole render (lens distortion or a port)."""
     return is_distorted(camera.distortion) or getattr(camera, "housing", None) is not None
-
-
-def port_to_water(xy: np.ndarray, ior: float) -> np.ndarray:
-    """Normalized ray coordinates on the air side of a flat port -> in the water (Snell's law at a
-    plane perpendicular to the axis: the ray stays in its plane, sin(theta_w) = sin(theta_a) / n)."""
-    xy = np.asarray(xy, np.float64)
-    r_a = np.hypot(xy[:, 0], xy[:, 1])
-    sin_w = r_a / np.sqrt(1 + r_a * r_a) / ior
-    r_w = sin_w / np.sqrt(1 - sin_w * sin_w)
-    return xy * np.where(r_a > 0, r_w / np.maximum(r_a, 1e-300), 1 / ior)[:, None]
-
-
-def water_to_port(xy: np.ndarray, ior: float) -> np.ndarray:
-    """The inverse of port_to_water; NaN beyond the port's critical angle (no air ray reaches it)."""
-    xy = np.asarray(xy, np.float64)
-    r_w = np.hypot(xy[:, 0], xy[:, 1])
-    sin_a = ior * r_w / np.sqrt(1 + r_w * r_w)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        r_a = np.where(sin_a < 1, sin_a / np.sqrt(1 - sin_a * sin_a), np.nan)
-    return xy * np.where(r_w > 0, r_a / np.maximum(r_w, 1e-300), ior)[:, None]
-
-
-def project(points_cam: np.ndarray, K, distortion, housing=None) -> np.ndarray:
-    """Camera-frame points (N,3), z > 0 -> distorted pixels (N,2) (OpenCV's own projection; behind a
-    flat-port `housing`, the point's water ray is first refracted to its air ray)."""
-    import cv2
-
-    pts = np.asarray(points_cam, np.float64).reshape(-1, 3)
-    if housing is not None:
-        air = water_to_port(pts[:, :2] / pts[:, 2:3], housing.ior)
-        pts = np.column_stack([air, np.ones(len(air))])
-    pts = pts.reshape(-1, 1, 3)
-    K = np.asarray(K, np.float64)
-    zero = np.zeros(3)
-    if distortion is None or distortion.model == "none":
-        uv, _ = cv2.projectPoints(pts, zero, zero, K, None)
-    elif distortion.model == "opencv":
-        uv, _ = cv2.projectPoints(pts, zero, zero, K, np.asarray(distortion.coeffs, np.float64))
-    else:
-        uv, _ = cv2.fisheye.projectPoints(pts, zero, zero, K, np.asarray(distortion.coeffs, np.float64))
-    return uv.reshape(-1, 2)
-
-
-def pixel_rays(uv: np.ndarray, camera) -> tuple[np.ndarray, np.ndarray]:
-    """Image pixels (N,2) -> normalized coordinates (N,2) of their rays in the scene (in the water
-    behind a housing) and a validity flag."""
-    uv = np.asarray(uv, np.float64).reshape(-1, 2)
-    K = np.asarray(camera.K, np.float64)
-    if is_distorted(camera.distortion):
-        xy, ok = undistort_pixels(uv, K, camera.distortion)
-    else:
-        xy, ok = (uv - K[:2, 2]) / np.diag(K)[:2], np.ones(len(uv), bool)
-    if getattr(camera, "housing", None) is not None:
-        xy = port_to_water(xy, camera.housing.ior)
-    return xy, ok
-
-
-def undistort_pixels(uv: np.ndarray, K, distortion) -> tuple[np.ndarray, np.ndarray]:
-    """Distorted pixels (N,2) -> normalized pinhole coordinates (N,2) and a validity flag: pixels
-    whose ray does not project back onto them (outside the invertible part of the model) are invalid."""
-    import cv2
-
-    pts = np.asarray(uv, np.float64).reshape(-1, 1, 2)
-    K = np.asarray(K, np.float64)
-    D = np.asarray(distortion.coeffs, np.float64)
-    if distortion.model == "opencv":
-        xy = cv2.undistortPointsIter(pts, K, D, None, None, _criteria()).reshape(-1, 2)
-    else:
-        xy = cv2.fisheye.undistortPoints(pts, K, D, criteria=_criteria()).reshape(-1, 2)
-    ok = np.all(np.isfinite(xy), axis=1)
-    xy = np.where(ok[:, None], xy, 0.0)
-    back = project(np.column_stack([xy, np.ones(len(xy))]), K, distortion)
-    ok &= np.linalg.norm(back - uv.reshape(-1, 2), axis=1) < 0.05
-    if distortion.model == "fisheye":
-        ok &= np.hypot(xy[:, 0], xy[:, 1]) < np.tan(np.radians(85.0))
-    return xy, ok
 
 
 @dataclass
@@ -143,8 +48,6 @@ class RenderCamera:
 
 def render_camera(camera, max_scale: float = MAX_RENDER_SCALE) -> RenderCamera:
     """K_render and the remap tables for a distorted (or port-housed) `camera` (scene.Camera)."""
-    from generator.scene.camera import intrinsics
-
     w, h, K = camera.width, camera.height, np.asarray(camera.K, np.float64)
     u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
     xy, ok = pixel_rays(np.column_stack([u.ravel(), v.ravel()]), camera)
@@ -203,18 +106,25 @@ def warp_passes(passes: dict[str, np.ndarray], rc: RenderCamera, index: str = "I
     return out
 
 
-def meta_entry(distortion) -> dict:
-    if distortion is None:
-        return {"model": "none", "coeffs": []}
-    return {"model": distortion.model, "coeffs": [float(c) for c in distortion.coeffs]}
+def camera_meta(camera) -> dict:
+    """The meta.json lens entries of a camera: `distortion` (always); behind a flat port also the
+    `housing` and its `water_calibration`."""
+    d = camera.distortion
+    entry = {"distortion": {"model": "none", "coeffs": []} if d is None else
+             {"model": d.model, "coeffs": [float(c) for c in d.coeffs]}}
+    if camera.housing is not None:
+        entry["housing"] = camera.housing.model_dump()
+        entry["water_calibration"] = water_calibration(camera)
+    return entry
 
 
 def water_calibration(camera, grid: int = 64) -> dict:
-    """What an in-water calibration of a port-housed camera gives (seed 004: "the distortion model
-    calibrated for the right medium"): the pinhole K with the focal length times n and the lens's own
-    model (opencv k1, k2, p1, p2, k3 / fisheye k1..k4) fitted by least squares to the exact port
-    mapping over the image. Tools without a port model (cv2.solvePnP, BOP) can use it; rms_px and
-    max_px say how far it is from the exact mapping."""
+    """What an in-water calibration of a port-housed camera gives (§2.1 of Klein et al., "Monocular
+    Underwater Vision Pipeline for 6DoF Annotations": "the parameterized distortion model calibrated
+    for the right medium"): the pinhole K with the focal length times n and the lens's own model
+    (opencv k1, k2, p1, p2, k3 / fisheye k1..k4) fitted by least squares to the exact port mapping
+    over the image. Tools without a port model (cv2.solvePnP, BOP) can use it; rms_px and max_px say
+    how far it is from the exact mapping."""
     from generator.scene.description import Distortion
 
     n = camera.housing.ior

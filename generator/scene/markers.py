@@ -67,7 +67,7 @@ def make_plate(m) -> Plate:
     image = np.full((height_px, width_px), 255, np.uint8)
     sx, sy = width_px / ppm, height_px / ppm
     markers = []
-    for marker_id, (r, c) in zip(ids, layout):
+    for marker_id, (r, c) in zip(ids, layout, strict=False):  # `count` may leave fewer cells than ids
         x0, y0 = margin_px + c * pitch_px, margin_px + r * pitch_px  # texture pixel of the top-left corner
         image[y0:y0 + marker_px, x0:x0 + marker_px] = cv2.aruco.generateImageMarker(dictionary, marker_id, marker_px, 1)
         px = np.array([[x0, y0], [x0 + marker_px, y0], [x0 + marker_px, y0 + marker_px], [x0, y0 + marker_px]], float)
@@ -126,16 +126,17 @@ def detect(image_rgb: np.ndarray, dictionary: str) -> list[tuple[int, np.ndarray
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
     detector = cv2.aruco.ArucoDetector(aruco_dictionary(dictionary), params)
     corners, ids, _ = detector.detectMarkers(cv2.cvtColor(np.ascontiguousarray(image_rgb), cv2.COLOR_RGB2GRAY))
-    return [(int(i), c.reshape(4, 2)) for c, i in zip(corners, np.ravel(ids) if ids is not None else [])]
+    return [(int(i), c.reshape(4, 2)) for c, i in zip(corners, np.ravel(ids) if ids is not None else [], strict=True)]
 
 
 def camera_pose_from_image(image_rgb: np.ndarray, meta: dict) -> tuple[np.ndarray | None, int]:
-    """The seed's pose tracking on one sample: detect the plate's markers in the image, turn their
+    """The pose tracking of Klein et al., "Monocular Underwater Vision Pipeline for 6DoF Annotations" (§2.1)
+    on one sample: detect the plate's markers in the image, turn their
     corners into scene rays (meta.json's K, distortion and flat-port housing) and solve PnP with
     RANSAC against the recorded corners. Returns (cam_to_world in OpenCV axes or None, markers found)."""
     import cv2
 
-    from generator.scene.lens import pixel_rays
+    from generator.scene.camera import pixel_rays
     from generator.scene.description import Camera
 
     recorded = {m["id"]: np.asarray(m["corners_world"], np.float64) for m in meta["markers"]["markers"]}

@@ -21,7 +21,7 @@ from generator.scene import placement
 from generator.scene.camera import intrinsics, look_at
 from generator.scene.meshes import MeshError, list_mesh_files, load_user_mesh
 from generator.recipe import Recipe
-from generator.rng import SCENE, VIEW, WATER, render_seed, rng_for
+from generator.rng import Stream, render_seed, rng_for
 from generator.scene.description import Camera, Caustics, Distortion, Housing, EnvironmentMap, ImageTexture, Material, RenderParams, SceneDescription, SceneObject, Texture, Water, sample_key
 from generator.scene.vessels import VESSEL_KINDS, make_vessel
 
@@ -140,7 +140,8 @@ def _transparent_object(recipe: Recipe, rng, user_files: list[Path]):
 def _distractor(recipe: Recipe, rng):
     d = recipe.distractors
     shape, size = _pick(rng, d.shapes), _u(rng, d.size)
-    if shape in VESSEL_KINDS:  # an opaque vessel, e.g. the seed's opaque plastic bottles
+    # an opaque vessel, e.g. the opaque plastic bottles of "Depth Estimation for Picking Transparent Objects"
+    if shape in VESSEL_KINDS:
         mesh = make_vessel(shape, rng, height=size, wall_thickness=0.003).mesh
     elif shape == "box":
         mesh = trimesh.creation.box(extents=size * rng.uniform(0.4, 1.0, 3))
@@ -198,7 +199,7 @@ def _environment(recipe: Recipe, rng, store: AssetStore) -> EnvironmentMap:
 
 def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBuild:
     """Objects, poses, materials and environment of scene `scene_index` (deterministic)."""
-    rng = rng_for(recipe.seed, scene_index, SCENE)
+    rng = rng_for(recipe.seed, scene_index, Stream.SCENE)
     user_files = _user_files(recipe) if recipe.transparent.user_mesh_probability > 0 else []
     candidates, dropped = [], []
     for _ in range(_i(rng, recipe.transparent.count)):
@@ -231,7 +232,7 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
         table_half = plate.free_half
     spots = placement.place_footprints([p.radius for p in posed], rng, table_half)
     objects, corners = [], []
-    for (mesh, face_part, parts, category, source, materials, _), pose, xy in zip(candidates, posed, spots):
+    for (mesh, face_part, parts, category, source, materials, _), pose, xy in zip(candidates, posed, spots, strict=True):
         if xy is None:
             dropped.append(f"scene {scene_index}: {category}: no free spot on the table")
             continue
@@ -270,7 +271,7 @@ def sample_water(recipe: Recipe, scene_index: int, bounds: np.ndarray) -> Water:
     """The water volume of a scene: a box up to above the highest camera the recipe allows. Its own
     random stream, so turning water on leaves the rest of the scene unchanged."""
     u = recipe.underwater
-    rng = rng_for(recipe.seed, scene_index, WATER)
+    rng = rng_for(recipe.seed, scene_index, Stream.WATER)
     name = _weighted_choice(rng, {n: u.waters[n].weight for n in sorted(u.waters)})
     w = u.waters[name]
     turbidity = _u(rng, w.turbidity)
@@ -302,7 +303,7 @@ def _plate(settings_json: str) -> markers.Plate:
 
 
 def sample_camera(recipe: Recipe, build: SceneBuild, view_index: int) -> Camera:
-    rng = rng_for(recipe.seed, build.scene_index, view_index, VIEW)
+    rng = rng_for(recipe.seed, build.scene_index, view_index, Stream.VIEW)
     c, r = recipe.camera, recipe.render
     centre = build.bounds.mean(0)
     target = centre + rng.normal(0, c.look_at_jitter, 3) if c.look_at_jitter > 0 else centre

@@ -16,10 +16,7 @@ from typing import Callable
 import numpy as np
 import trimesh
 
-VESSEL_KINDS: tuple[str, ...] = (
-    "bottle", "cup", "wine_glass", "beaker", "flask", "bowl", "vase", "jar",
-)
-OPAQUE_PARTS = ("cap", "label", "base", "block")  # decoration kinds
+from generator.recipe import OPAQUE_PARTS, VESSEL_KINDS
 CAP_KINDS = ("bottle", "jar", "flask")  # kinds with a neck a cap can sit on
 
 _MIN_WALL = 3e-4  # thinner walls are not manufacturable and break the erosion sampling

@@ -34,8 +34,8 @@ from typing import Iterable, Iterator
 import numpy as np
 import webdataset as wds
 
-from generator.dataset.store import read_manifest
-from generator.codecs import read_exr_bytes
+from generator.codecs import decode_png, read_exr_bytes
+from generator.dataset.manifest import read_manifest
 
 # modality -> (tar member, EXR channel order or None for non-EXR)
 MODALITIES: dict[str, tuple[str, tuple[str, ...] | None]] = {
@@ -58,18 +58,6 @@ MODALITIES: dict[str, tuple[str, tuple[str, ...] | None]] = {
 }
 MEMBER_TO_MODALITY = {member: name for name, (member, _) in MODALITIES.items()}
 DEFAULT_MODALITIES = ("transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "meta")
-
-
-def decode_png(data: bytes) -> np.ndarray:
-    """PNG bytes -> uint8 / uint16 array as stored (colour as RGB)."""
-    import cv2
-
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise ValueError("not a decodable PNG")
-    if img.ndim == 3:
-        img = img[..., 2::-1] if img.shape[2] in (3, 4) else img
-    return np.ascontiguousarray(img)
 
 
 def decode_exr(data: bytes, channels: tuple[str, ...] | None = None) -> np.ndarray | dict:

@@ -1,4 +1,5 @@
-"""Seeded boundary perturbation of the transparent-region mask M_tr (seed 000 §3.2).
+"""Seeded boundary perturbation of the transparent-region mask M_tr (OpacifyDepth §3.2
+"Mask Generation and Augmentation").
 
 Mimics the errors of a real transparent-object segmenter so the editing model learns to cope with
 imperfect masks. Applied in this order, each step drawn from the generator it is given:

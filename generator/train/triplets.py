@@ -1,4 +1,5 @@
-"""Training triplets for the image-editing model (seed 000 §3.2 "Sample Assembly", §3.3 inference).
+"""Training triplets for the image-editing model (OpacifyDepth §3.2 "Sample Assembly",
+§3.3 "Inference pipeline").
 
 For every transparent object of a sample (``meta.json`` objects with ``transparent: true`` and
 visible pixels):
@@ -18,8 +19,9 @@ the part outside the image is **zero-padded**. The window is then resized to ``s
 images with ``cv2.INTER_AREA`` when shrinking and ``cv2.INTER_LINEAR`` when enlarging, masks with
 ``cv2.INTER_NEAREST_EXACT``. Output pixel ``(u, v)`` samples the full image at
 ``x = left + (u + 0.5) * S / size - 0.5`` (pixel centres, OpenCV's resize convention), so the
-crop's intrinsics are ``K' = A @ K`` with ``A = [[s, 0, s*(0.5 - left) - 0.5], [0, s, s*(0.5 - top) - 0.5], [0, 0, 1]]``,
-``s = size / S`` (``CropTransform.intrinsics``).
+crop's intrinsics are ``K' = A @ K`` with
+``A = [[s, 0, s*(0.5 - left) - 0.5], [0, s, s*(0.5 - top) - 0.5], [0, 0, 1]]``, ``s = size / S``
+(``CropTransform.intrinsics``).
 
 ``paste_back`` is T_B⁻¹: it resizes an edited ``size x size`` crop back to ``S x S`` (bilinear
 point sampling at the inverse map by default) and writes it into the full image at the window,
@@ -32,7 +34,6 @@ from __future__ import annotations
 
 import zlib
 from dataclasses import asdict, dataclass, field
-from typing import Iterable, Iterator
 
 import cv2
 import numpy as np
@@ -218,9 +219,3 @@ def sample_triplets(sample: dict, size: int = 512, margin: float = 0.1,
             target=apply(image_op, t), mask_obj=apply(m_obj.astype(np.uint8), t, nearest=True), transform=t,
         ))
     return out
-
-
-def iter_triplets(samples: Iterable[dict], **kwargs) -> Iterator[Triplet]:
-    """Triplets of a stream of decoded samples (e.g. ``generator.train.loader.iter_samples``)."""
-    for sample in samples:
-        yield from sample_triplets(sample, **kwargs)

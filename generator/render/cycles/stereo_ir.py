@@ -1,10 +1,11 @@
 """Active-stereo IR pair in Cycles (physically based raw depth, in the spirit of DREDS).
 
-:func:`render_ir_pair` renders, inside an already built :class:`CyclesRenderer` scene, the left and
-the right infrared image of a rectified stereo pair lit by a dot-pattern projector. The images go
-through the same transparent and specular materials as the RGB pair, so on glass the pattern is
-refracted, reflected or missing and semi-global matching (:func:`generator.labels.sensor_depth.stereo_raw_depth`)
-fails there the way real active-stereo sensors fail.
+:func:`render_ir_pair` renders (for :meth:`CyclesRenderer.render`, when asked for the IR_PAIR
+capability), inside an already built scene, the left and the right infrared image of a rectified
+stereo pair lit by a dot-pattern projector. The images go through the same transparent and
+specular materials as the RGB pair, so on glass the pattern is refracted, reflected or missing and
+semi-global matching (:func:`generator.labels.sensor_depth.stereo_raw_depth`) fails there the way
+real active-stereo sensors fail.
 
 Design
 ------
@@ -21,7 +22,7 @@ Design
   extension, non-colour data) → Emission *Strength*. The cone covers the whole camera frustum
   seen from the projector (image corners plus the parallax of the projector offset at the
   profile's minimum depth, plus a margin). The pattern is a fixed property of the simulated device:
-  drawn from ``rng_for(desc.seed, PATTERN_STREAM)`` (the same for every sample of a dataset).
+  drawn from ``rng_for(desc.seed, Stream.PATTERN)`` (the same for every sample of a dataset).
 * **Ambient.** The IR cameras see mostly the projector: the world background (and any other
   light of the scene) is scaled by ``AMBIENT_FRACTION`` (``StereoSettings`` has no such field;
   pass ``ambient=`` to override).
@@ -45,13 +46,13 @@ import bpy
 import numpy as np
 
 from generator.labels import sensor_depth
-from generator.scene.camera import to_blender_camera
-from generator.rng import rng_for
 from generator.render.cycles import compat
-from generator.render.cycles.session import _matrix, render_passes
+from generator.render.cycles.geometry import blender_matrix
+from generator.render.cycles.passes import render_passes
+from generator.rng import Stream, rng_for
+from generator.scene.camera import to_blender_camera
 
 AMBIENT_FRACTION = 0.05  # world / other lights relative strength during IR renders
-PATTERN_STREAM = 31  # rng stream of the projector pattern (sensor_depth.SENSOR_STREAM is 3)
 CONE_MARGIN = 1.05  # extra tangent of the projector's half cone beyond the camera frustum
 _PREFIX = "opacify_ir_"
 
@@ -70,7 +71,7 @@ def baseline_of(settings) -> float:
 
 @lru_cache(maxsize=4)
 def _pattern(size: int, density: float, dot_px: float, seed: int) -> np.ndarray:
-    rng = rng_for(seed, PATTERN_STREAM)
+    rng = rng_for(seed, Stream.PATTERN)
     return sensor_depth.dot_pattern(size, size, rng, density=density, dot_px=dot_px)
 
 
@@ -195,7 +196,7 @@ def render_ir_pair(renderer, desc, settings, *, ambient: float | None = None,
 
     renderer          a CyclesRenderer (``desc`` is built first; the build is cached per scene)
     desc              the sample's SceneDescription; the left IR camera is ``desc.camera``
-    settings          ``sensor_depth.SensorDepth`` (its ``stereo`` and profile) or a StereoSettings
+    settings          ``recipe.SensorDepth`` (its ``stereo`` and profile) or a StereoSettings
     ambient           world / other-light strength factor during the IR renders (default: the
                       settings' ``stereo.ambient``)
     projector_offset  projector position on the baseline, as a fraction of it from the left camera
@@ -222,17 +223,17 @@ def render_ir_pair(renderer, desc, settings, *, ambient: float | None = None,
         projector = _make_projector(scene, image, half_t, float(s.projector_strength))
         light_data = projector.data
         added_objects.append(projector)
-        projector.matrix_world = _matrix(to_blender_camera(sensor_depth.right_camera(c2w, offset)))
+        projector.matrix_world = blender_matrix(to_blender_camera(sensor_depth.right_camera(c2w, offset)))
         right = bpy.data.objects.new(_PREFIX + "right_camera", scene.camera.data)
         scene.collection.objects.link(right)
         added_objects.append(right)
-        right.matrix_world = _matrix(to_blender_camera(sensor_depth.right_camera(c2w, baseline)))
+        right.matrix_world = blender_matrix(to_blender_camera(sensor_depth.right_camera(c2w, baseline)))
         cy.samples, cy.seed, cy.use_denoising = int(s.samples), int(desc.render.seed), False
         images = []
         for name, camera in (("ir_left_s", left_camera), ("ir_right_s", right)):
             t0 = time.perf_counter()
             scene.camera = camera
-            images.append(render_passes(scene, renderer._passes_path)["Image"][..., :3].mean(axis=-1))
+            images.append(render_passes(scene, renderer.passes_path)["Image"][..., :3].mean(axis=-1))
             if timings is not None:
                 timings[name] = time.perf_counter() - t0
         left_ir, right_ir = (np.ascontiguousarray(np.nan_to_num(x), dtype=np.float32) for x in images)
@@ -247,8 +248,3 @@ def render_ir_pair(renderer, desc, settings, *, ambient: float | None = None,
         for target, name, value in reversed(saved):
             setattr(target, name, value)
 
-
-def render_raw_depth(renderer, desc, settings, timings: dict | None = None) -> np.ndarray:
-    """Stereo-model ``depth_raw`` of `desc`: the IR pair -> SGBM -> uint16 profile units, 0 = invalid."""
-    left, right = render_ir_pair(renderer, desc, settings, timings=timings)
-    return sensor_depth.stereo_raw_depth(left, right, np.asarray(desc.camera.K), settings)

@@ -1,13 +1,14 @@
-"""'Opacify this scene': the user's own open Blender scene -> one dataset sample (the pair + labels).
+"""'Opacify this scene': the user's own open Blender scene -> its SceneDescription and RawRender.
 
-Non-destructive: rendering happens in a temporary scene that links the user's collections; the
-metallic twin is swapped into material slots and every slot, pass index and the temporary data
-are restored/removed afterwards, even on error.
+Reads the scene (camera, meshes with modifiers applied, materials) into a SceneDescription and
+renders the pair and the label passes. Non-destructive: rendering happens in a temporary scene that
+links the user's collections; the metallic twin is swapped into material slots and every slot,
+pass index and the temporary data are restored/removed afterwards, even on error. Writing the
+sample into a dataset: generator.run.user_scene.
 """
 
 from __future__ import annotations
 
-import json
 import shutil
 import tempfile
 import time
@@ -17,14 +18,21 @@ import bpy
 import numpy as np
 import trimesh
 
-from generator.dataset import store as dataset
-from generator.scene.camera import from_blender_camera, intrinsics
 from generator.labels.masks import TRANSPARENT_PASS_INDEX
-from generator.scene.meshes import save_ply
-from generator.recipe import DEFAULT_OUTPUTS, Recipe
-from generator.scene.description import Camera, EnvironmentMap, Material, RenderParams, SceneDescription, SceneObject, sample_key
+from generator.render.base import RawRender
 from generator.render.cycles import compat
-from generator.render.cycles.session import RawRender, configure_passes, render_passes
+from generator.render.cycles.passes import configure_passes, render_passes
+from generator.scene.camera import from_blender_camera, intrinsics
+from generator.scene.description import (
+    Camera,
+    EnvironmentMap,
+    Material,
+    RenderParams,
+    SceneDescription,
+    SceneObject,
+    sample_key,
+)
+from generator.scene.meshes import save_ply
 
 TRANSPARENT_NODES = {"BSDF_GLASS", "BSDF_TRANSPARENT", "BSDF_REFRACTION"}
 
@@ -135,11 +143,10 @@ def _export_mesh(obj, depsgraph, root: Path) -> str:
     return "meshes/" + save_ply(tm, part.astype(np.uint8), root / "meshes")
 
 
-def opacify_scene(user_scene, out: str | Path, *, metal_color=(0.8, 0.8, 0.8), metal_roughness=0.25,
-                  samples: int = 64, seed: int = 0) -> str:
-    """Render the open scene's pair + labels from its camera into the dataset at `out`; returns the key."""
-    root = Path(out)
-    index = _next_index(root)
+def render_user_scene(user_scene, root: Path, index: int, *, metal_color=(0.8, 0.8, 0.8),
+                      metal_roughness=0.25, samples: int = 64, seed: int = 0) -> tuple[SceneDescription, RawRender]:
+    """The open scene as sample `index` (scene and key): its description and its pair + label passes,
+    rendered from its camera; the meshes are stored in the dataset at `root` (root/meshes)."""
     camera = _camera(user_scene)
     objects = [o for o in user_scene.objects if o.type == "MESH" and not o.hide_render]
     saved_obj = {o.name: o.pass_index for o in objects}
@@ -160,7 +167,7 @@ def opacify_scene(user_scene, out: str | Path, *, metal_color=(0.8, 0.8, 0.8), m
         passes = render_passes(tmp_scene, passes_path)
         t1 = time.perf_counter()
         for obj in objects:
-            for slot, mat in zip(obj.material_slots, slots[obj.name]):
+            for slot, mat in zip(obj.material_slots, slots[obj.name], strict=True):
                 if mat is not None and is_transparent(mat):
                     slot.material = twin
         opaque = render_passes(tmp_scene, passes_path)["Image"][..., :3]
@@ -175,7 +182,7 @@ def opacify_scene(user_scene, out: str | Path, *, metal_color=(0.8, 0.8, 0.8), m
                 parts=[m.name for m in mats], materials=mats, source={"blend": bpy.data.filepath}))
     finally:
         for obj in objects:
-            for slot, mat in zip(obj.material_slots, slots[obj.name]):
+            for slot, mat in zip(obj.material_slots, slots[obj.name], strict=True):
                 slot.material = mat
             obj.pass_index = saved_obj[obj.name]
         for m in materials:
@@ -199,31 +206,4 @@ def opacify_scene(user_scene, out: str | Path, *, metal_color=(0.8, 0.8, 0.8), m
                     normal_world=np.stack([passes[f"Normal.{c}"] for c in "XYZ"], -1),
                     object_index=passes["IndexOB.V"], material_index=passes["IndexMA.V"],
                     timings={"render_transparent_s": t1 - t0, "render_opaque_s": t2 - t1})
-    _write_sample(root, user_recipe(camera), desc, raw)
-    return desc.key
-
-
-def user_recipe(camera: Camera) -> Recipe:
-    """The recipe recorded for a dataset of user-scene samples (outputs and size; nothing sampled)."""
-    return Recipe(name="opacify_scene", split="user", samples_per_shard=1, outputs=list(DEFAULT_OUTPUTS),
-                  render={"width": camera.width, "height": camera.height})
-
-
-def _next_index(root: Path) -> int:
-    records = sorted((root / dataset.STATE / "shards").glob("user-*.json")) if root.exists() else []
-    return len(records)
-
-
-def _write_sample(root: Path, recipe: Recipe, desc: SceneDescription, raw: RawRender) -> None:
-    """One sample = one shard `shards/user-{index}.tar`, so each click appends atomically."""
-    from generator.dataset.encode import encode_sample
-
-    members = encode_sample(recipe, desc, raw, dict(raw.timings), {"renderer": "cycles", "origin": "user_scene"})
-    plan = dataset.ShardPlan("user", desc.index, (desc.index,), 1)
-    dataset.write_shard(root, plan, [{"__key__": desc.key, **members}], [])
-    plans = [dataset.ShardPlan("user", i, (i,), 1) for i in range(desc.index + 1)]
-    dataset.write_manifest(root, recipe.model_copy(update={"samples": len(plans)}), plans,
-                           {"origin": "opacify this scene"})
-    (root / dataset.STATE).mkdir(parents=True, exist_ok=True)
-    (root / dataset.STATE / "recipe.json").write_text(json.dumps({
-        "fingerprint": dataset.recipe_fingerprint(recipe), "recipe": recipe.model_dump(mode="json")}))
+    return desc, raw

@@ -18,7 +18,7 @@ Volume absorption (absorption_density > 0) is approximated by the tint (recorded
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 

@@ -1,7 +1,8 @@
-"""Mitsuba 3 adapter: SceneDescription -> Stokes images (S0..S3) plus depth/normal AOVs.
+"""Mitsuba 3 adapter: SceneDescription -> Stokes images (S0..S3) plus depth/normal AOVs (STOKES).
 
-The only module that imports mitsuba. It renders the very scene the Cycles adapter renders: the
-stored PLY meshes (split per material part), poses, camera K and pose, HDR, rotation, strength.
+The only module that imports mitsuba, on first use (`import_mitsuba`), not at import. It renders
+the very scene the Cycles adapter renders: the stored PLY meshes (split per material part), poses,
+camera K and pose, HDR, rotation, strength.
 
 Variants: the LLVM-vectorized polarized variant when a recent libLLVM is present (drjit crashes
 on LLVM 15 with "Cannot select: fmaximum"), else the scalar polarized one. The pip wheel has no
@@ -10,6 +11,7 @@ scalar mono polarized variant, so mono on scalar renders spectral and reduces it
 
 from __future__ import annotations
 
+import functools
 import glob
 import os
 import shutil
@@ -19,6 +21,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from generator.labels.polarization import PolarizationUnavailable
+from generator.render.base import STOKES
+from generator.render.mitsuba.scene_dict import scene_dict
+from generator.scene import assets, environments
+from generator.scene.description import SceneDescription
+from generator.scene.meshes import part_ply
 
 MIN_LLVM = 16
 
@@ -35,19 +44,16 @@ def find_libllvm() -> str | None:
     return max(found)[1] if found else None
 
 
-_LLVM = find_libllvm()
-if _LLVM:  # must be set before drjit loads
-    os.environ["DRJIT_LIBLLVM_PATH"] = _LLVM
+@functools.lru_cache(maxsize=1)
+def import_mitsuba():
+    """(mitsuba, drjit), imported on the first call: DRJIT_LIBLLVM_PATH must be set before drjit loads."""
+    llvm = find_libllvm()
+    if llvm:
+        os.environ["DRJIT_LIBLLVM_PATH"] = llvm
+    import drjit
+    import mitsuba
 
-import drjit as dr  # noqa: E402
-import mitsuba as mi  # noqa: E402
-
-from generator.scene import assets
-from generator.scene import environments  # noqa: E402
-from generator.scene.meshes import part_ply  # noqa: E402
-from generator.render.mitsuba.scene_dict import scene_dict  # noqa: E402
-from generator.labels.polarization import PolarizationUnavailable  # noqa: E402
-from generator.scene.description import SceneDescription  # noqa: E402
+    return mitsuba, drjit
 
 
 def variant_candidates(spectral: bool, device: str) -> list[str]:
@@ -55,7 +61,7 @@ def variant_candidates(spectral: bool, device: str) -> list[str]:
     out = []
     if device == "gpu":
         out.append(f"cuda_ad_{colour}_polarized")
-    if _LLVM:
+    if find_libllvm():
         out.append(f"llvm_ad_{colour}_polarized")
     out.append("scalar_spectral_polarized")
     return out
@@ -63,6 +69,7 @@ def variant_candidates(spectral: bool, device: str) -> list[str]:
 
 def choose_variant(spectral: bool, device: str = "cpu", preference: str = "auto") -> str:
     """The first polarized variant that loads here; PolarizationUnavailable names the fix."""
+    mi, _ = import_mitsuba()
     candidates = variant_candidates(spectral, device)
     if preference != "auto":
         candidates = [v for v in candidates if v.startswith(preference)] or [preference]
@@ -103,11 +110,16 @@ def _z_depth(t: np.ndarray, desc: SceneDescription) -> np.ndarray:
 
 
 class MitsubaRenderer:
+    """Renders the Stokes images of SceneDescriptions with the first polarized variant that loads."""
+
+    capabilities = frozenset({STOKES})
+
     def __init__(self, dataset_dir: str | Path, spectral: bool = False, spp: int = 64, max_depth: int = 12,
                  device: str = "cpu", preference: str = "auto"):
         self.dataset_dir = Path(dataset_dir)
         self.spectral, self.spp, self.max_depth = spectral, spp, max_depth
         self.variant = choose_variant(spectral, device, preference)
+        self.device_used = self.variant.split("_")[0]  # cuda, llvm or scalar
         self.mono = not spectral
         self._parts = Path(tempfile.mkdtemp(prefix="opacify-mitsuba-"))
 
@@ -115,7 +127,10 @@ class MitsubaRenderer:
         path = part_ply(assets.asset_path(self.dataset_dir, mesh), part, self._parts)
         return None if path is None else str(path)
 
-    def render(self, desc: SceneDescription) -> StokesRender:
+    def render(self, desc: SceneDescription, needs: frozenset[str] = frozenset({STOKES})) -> StokesRender:
+        if not set(needs) <= self.capabilities:
+            raise ValueError(f"Mitsuba cannot render {sorted(set(needs) - self.capabilities)}")
+        mi, dr = import_mitsuba()
         mi.set_variant(self.variant)
         t0 = time.perf_counter()
         env = environments.resolve_environment(desc.environment, self.dataset_dir)

@@ -1,0 +1,174 @@
+"""Crash-safe staging of finished samples under DIR/.opacify/staging/<shard>/<key>/, and the crash
+accounting of the samples being rendered there (in-flight markers, crash and failure records).
+
+A staged sample is a folder renamed into place when complete, with its members' sha256: a damaged
+one is discarded, never packed. Samples of an existing tar are restaged from it (no re-render).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import warnings
+from pathlib import Path
+
+from generator.dataset import integrity, layout, lock
+from generator.dataset.plan import ShardPlan, plan_keys
+from generator.dataset.shards import whole_tar_samples
+from generator.scene.assets import StorageError
+
+STAGED_SHA256 = ".sha256.json"  # in each staged sample folder: its members' sha256 (Staging.put)
+
+
+class Staging:
+    """Per-shard staging of finished samples under DIR/.opacify/staging/<shard>/<key>/."""
+
+    def __init__(self, root: Path, plan: ShardPlan):
+        self.dir = Path(root) / layout.STATE / "staging" / plan.name
+
+    def done(self, key: str) -> bool:
+        return self.intact(key) or (self.dir / f"{key}.failed.json").exists()
+
+    def put(self, key: str, members: dict[str, bytes]) -> None:
+        tmp = self.dir / f"{key}.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        try:
+            tmp.mkdir(parents=True)
+            for name, data in members.items():
+                (tmp / name).write_bytes(data)
+            # the members' sha256, checked before the sample is packed or counted as done (intact)
+            (tmp / STAGED_SHA256).write_text(json.dumps({n: hashlib.sha256(d).hexdigest() for n, d in members.items()}))
+            shutil.rmtree(self.dir / key, ignore_errors=True)  # a damaged earlier copy, being replaced
+            os.replace(tmp, self.dir / key)
+        except OSError as err:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise StorageError(tmp, f"could not stage sample {key}", err) from err
+
+    def restage(self, tar: Path, wanted: set[str], expected: set[str] | None = None) -> int:
+        """Put the `wanted` samples of a shard tar back into staging (no re-render); of a damaged tar (cut,
+        bit-flipped) only the samples that read whole and decode (whole_tar_samples). Returns how many of
+        `wanted` the tar holds whole."""
+        count = 0
+        for sample in whole_tar_samples(tar, expected):
+            key = sample.pop("__key__")
+            if key in wanted:
+                count += 1
+                if not self.done(key):
+                    self.put(key, sample)
+        return count
+
+    def fail(self, key: str, record: dict) -> None:
+        self.dir.mkdir(parents=True, exist_ok=True)
+        layout.write_json_atomic(self.dir / f"{key}.failed.json", record)
+
+    # Crash accounting. A worker marks the sample it is rendering as in flight (with its pid and
+    # the run it works for: the pid, host and start of the run's main process, generator.dataset.lock);
+    # if the worker dies (SIGKILL, os.abort in Blender, OOM kill) while its run lives, the run turns
+    # the marker into a crash record (charge_crash), so the retry budget `recipe.retries` also counts
+    # crashes. A marker whose run died too (the whole job killed or preempted) is no crash: the next
+    # run drops it (forget_earlier_runs).
+    def begin(self, key: str, attempt: int, run: dict | None = None) -> None:
+        self.dir.mkdir(parents=True, exist_ok=True)
+        layout.write_json_atomic(self.dir / f"{key}.inflight.json",
+                                 {"key": key, "pid": os.getpid(), "attempt": attempt, "run": run})
+
+    def end(self, key: str) -> None:
+        (self.dir / f"{key}.inflight.json").unlink(missing_ok=True)
+
+    def inflight(self) -> list[dict]:
+        if not self.dir.is_dir():
+            return []
+        markers = []
+        for path in sorted(self.dir.glob("*.inflight.json")):
+            try:
+                markers.append(json.loads(path.read_text()))
+            except FileNotFoundError:  # that sample just finished
+                pass
+        return markers
+
+    def charge_crash(self, marker: dict, why: str | None, run_id: dict | None) -> bool:
+        """Settle the in-flight `marker` of a renderer process that is gone. When it rendered for this run
+        (`run_id`, which lives on) and `why` says how it died, that is a crash: recorded as `why`, it uses
+        one attempt; returns True. A marker of another (earlier) run, or `why` None (this run stopped the
+        process itself, e.g. SIGTERM), is dropped: no attempt used; returns False."""
+        crashed = why is not None and lock.same_process(marker.get("run"), run_id)
+        if crashed:
+            layout.write_json_atomic(self.dir / f"{marker['key']}.crashes.json",
+                                     [*self.crashes(marker["key"]), {"error": why}])
+        self.end(marker["key"])
+        return crashed
+
+    def forget_earlier_runs(self, keep_failed: bool = False) -> list[str]:
+        """At the start of a run (which holds the dataset lock, so no earlier run lives): drop the
+        in-flight markers earlier runs left (not crashes) and, unless `keep_failed`, their failed and
+        crash records, so failed samples get a fresh budget of attempts. Returns the dropped markers' keys."""
+        dropped = [m["key"] for m in self.inflight()]
+        for key in dropped:
+            self.end(key)
+        if not keep_failed and self.dir.is_dir():
+            for path in [*self.dir.glob("*.failed.json"), *self.dir.glob("*.crashes.json")]:
+                path.unlink(missing_ok=True)
+        return dropped
+
+    def crashes(self, key: str) -> list[dict]:
+        path = self.dir / f"{key}.crashes.json"
+        return json.loads(path.read_text()) if path.exists() else []
+
+    def samples(self, keys: list[str]) -> list[dict]:
+        """The intact staged samples of `keys`; a damaged one is discarded (the next run renders it)."""
+        out = []
+        for key in keys:
+            folder = self.dir / key
+            if not folder.is_dir():
+                continue
+            problem = self.damage(key)
+            if problem is not None:
+                warnings.warn(f"staged sample {folder} is damaged ({problem}): discarded, it is rendered again",
+                              stacklevel=2)
+                shutil.rmtree(folder, ignore_errors=True)
+                continue
+            sample = {"__key__": key}
+            sample.update({p.name: p.read_bytes() for p in sorted(folder.iterdir()) if p.name != STAGED_SHA256})
+            out.append(sample)
+        return out
+
+    def intact(self, key: str) -> bool:
+        """Whether `key` is staged with exactly the members put there, byte for byte."""
+        return (self.dir / key).is_dir() and self.damage(key) is None
+
+    def damage(self, key: str) -> str | None:
+        """What is wrong with the staged folder of `key` (None: intact). A folder staged before
+        checksums were written (no .sha256.json) must decode instead."""
+        folder = self.dir / key
+        try:
+            names = {p.name for p in folder.iterdir()} - {STAGED_SHA256}
+            if not (folder / STAGED_SHA256).exists():
+                problems = integrity.sample_problems({n: (folder / n).read_bytes() for n in names})
+                return "; ".join(problems) or None
+            sums = json.loads((folder / STAGED_SHA256).read_text())
+            if set(sums) != names:
+                return f"members {sorted(names)} != staged {sorted(sums)}"
+            changed = [n for n, h in sums.items() if hashlib.sha256((folder / n).read_bytes()).hexdigest() != h]
+            return f"{', '.join(sorted(changed))} changed since staging" if changed else None
+        except (OSError, ValueError) as err:
+            return f"unreadable ({type(err).__name__}: {err})"
+
+    def failures(self, keys: list[str]) -> list[dict]:
+        return [json.loads((self.dir / f"{k}.failed.json").read_text())
+                for k in keys if (self.dir / f"{k}.failed.json").exists()]
+
+    def remove(self) -> None:
+        shutil.rmtree(self.dir, ignore_errors=True)
+        try:
+            self.dir.parent.rmdir()  # drop the staging folder once no shard is in flight
+        except OSError:
+            pass
+
+
+def restage_existing(root: Path, plan: ShardPlan, staging: Staging) -> int:
+    """Move the samples of an outdated tar of this shard back into staging (no re-render). Of a damaged
+    tar (cut, bit-flipped) only the samples that read whole and decode come back: the rest is rendered."""
+    path = Path(root) / "shards" / f"{plan.name}.tar"
+    return staging.restage(path, set(plan_keys(plan))) if path.exists() else 0
