@@ -40,8 +40,11 @@ def child_env(snap: Path) -> dict:
 def add_work_args(ap) -> None:
     """The --out / --no-snapshot flags every bench shares."""
     ap.add_argument("--out", type=Path, default=None, help="work folder (default: a temp folder)")
-    ap.add_argument("--no-snapshot", action="store_true",
-                    help="import the live checkout instead of a frozen copy of generator/ + recipes/")
+    ap.add_argument(
+        "--no-snapshot",
+        action="store_true",
+        help="import the live checkout instead of a frozen copy of generator/ + recipes/",
+    )
 
 
 def prepare_work(args, prefix: str) -> tuple[Path, Path]:

@@ -19,17 +19,31 @@ import warnings
 from pathlib import Path
 
 from generator.dataset.plan import shard_plans
-from generator.run.worker import Worker
 from generator.recipe import recipe_from_dict
+from generator.run.worker import Worker
 
 
 def run(device: str, args) -> dict:
     outputs = ["transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal"] + (["stokes"] if args.stokes else [])
-    recipe = recipe_from_dict({
-        "name": "bench", "seed": 99, "samples": args.samples, "samples_per_shard": args.samples, "outputs": outputs,
-        "render": {"width": args.size, "height": args.size, "samples": args.spp, "denoise": False, "device": device},
-        "polarization": {"samples": args.spp}, "transparent": {"count": [2, 4]}, "distractors": {"count": [1, 2]},
-    })
+    recipe = recipe_from_dict(
+        {
+            "name": "bench",
+            "seed": 99,
+            "samples": args.samples,
+            "samples_per_shard": args.samples,
+            "outputs": outputs,
+            "render": {
+                "width": args.size,
+                "height": args.size,
+                "samples": args.spp,
+                "denoise": False,
+                "device": device,
+            },
+            "polarization": {"samples": args.spp},
+            "transparent": {"count": [2, 4]},
+            "distractors": {"count": [1, 2]},
+        }
+    )
     out = Path(tempfile.mkdtemp(prefix=f"opacify-bench-{device}-"))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -48,10 +62,16 @@ def run(device: str, args) -> dict:
     worker.close()
     steady = slice(1, None) if len(walls) > 1 else slice(None)  # the first sample loads kernels
     mean = lambda xs: sum(xs[steady]) / len(xs[steady])  # noqa: E731
-    return {"device": device, "used": meta["render"]["device_used"],
-            "variant": meta.get("polarization", {}).get("variant", "-"), "startup_s": startup,
-            "wall_s": mean(walls), "cycles_s": mean(cycles), "mitsuba_s": mean(mitsuba),
-            "warnings": sorted({str(w.message) for w in caught})}
+    return {
+        "device": device,
+        "used": meta["render"]["device_used"],
+        "variant": meta.get("polarization", {}).get("variant", "-"),
+        "startup_s": startup,
+        "wall_s": mean(walls),
+        "cycles_s": mean(cycles),
+        "mitsuba_s": mean(mitsuba),
+        "warnings": sorted({str(w.message) for w in caught}),
+    }
 
 
 def main() -> None:
@@ -61,17 +81,23 @@ def main() -> None:
     ap.add_argument("--spp", type=int, default=64)
     ap.add_argument("--stokes", action="store_true", help="also render Mitsuba Stokes images")
     args = ap.parse_args()
-    print(f"machine  {platform.node()} ({platform.processor() or platform.machine()}); "
-          f"{args.samples} samples {args.size}x{args.size}, {args.spp} spp")
+    print(
+        f"machine  {platform.node()} ({platform.processor() or platform.machine()}); "
+        f"{args.samples} samples {args.size}x{args.size}, {args.spp} spp"
+    )
     results = [run(d, args) for d in ("cpu", "gpu")]
     for r in results:
-        print(f"{r['device']:>4}: used {r['used']:<6} mitsuba {r['variant']:<28} start {r['startup_s']:.1f} s, "
-              f"per sample {r['wall_s']:.2f} s (Cycles pair {r['cycles_s']:.2f} s, Mitsuba {r['mitsuba_s']:.2f} s)")
+        print(
+            f"{r['device']:>4}: used {r['used']:<6} mitsuba {r['variant']:<28} start {r['startup_s']:.1f} s, "
+            f"per sample {r['wall_s']:.2f} s (Cycles pair {r['cycles_s']:.2f} s, Mitsuba {r['mitsuba_s']:.2f} s)"
+        )
         for w in r["warnings"]:
             print(f"      warning: {w}")
     cpu, gpu = results
-    print(f"speed-up gpu / cpu: {cpu['wall_s'] / gpu['wall_s']:.2f}x per sample, "
-          f"{cpu['cycles_s'] / gpu['cycles_s']:.2f}x Cycles")
+    print(
+        f"speed-up gpu / cpu: {cpu['wall_s'] / gpu['wall_s']:.2f}x per sample, "
+        f"{cpu['cycles_s'] / gpu['cycles_s']:.2f}x Cycles"
+    )
 
 
 if __name__ == "__main__":

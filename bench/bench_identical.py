@@ -57,17 +57,32 @@ def checkout(ref: str, dst: Path) -> Path:
     if ref is None:
         subprocess.run(["cp", "-r", str(ROOT / "generator"), str(ROOT / "recipes"), str(dst)], check=True)
     else:
-        archive = subprocess.run(["git", "-C", str(ROOT), "archive", ref, "generator", "recipes"],
-                                 check=True, capture_output=True).stdout
+        archive = subprocess.run(
+            ["git", "-C", str(ROOT), "archive", ref, "generator", "recipes"], check=True, capture_output=True
+        ).stdout
         tarfile.open(fileobj=io.BytesIO(archive)).extractall(dst, filter="data")
     return dst
 
 
 def render(code: Path, recipe: str, out: Path, args) -> float:
     env = {**os.environ, "PYTHONPATH": str(code)}
-    cmd = [sys.executable, "-m", "generator.cli", "run", str(code / recipe), "--out", str(out),
-           "--samples", str(args.samples), "--resolution", args.resolution,
-           "--render-samples", str(args.render_samples), "--progress", "jsonl"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "generator.cli",
+        "run",
+        str(code / recipe),
+        "--out",
+        str(out),
+        "--samples",
+        str(args.samples),
+        "--resolution",
+        args.resolution,
+        "--render-samples",
+        str(args.render_samples),
+        "--progress",
+        "jsonl",
+    ]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=code, env=env, capture_output=True, text=True)
     if proc.returncode != 0:
@@ -102,8 +117,11 @@ def compare(a: dict[str, str], b: dict[str, str], allow: list[str]) -> tuple[lis
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--ref", default="HEAD", help="git revision to compare the working tree with")
-    ap.add_argument("--recipes", nargs="*", default=sorted(p.relative_to(ROOT).as_posix()
-                                                         for p in (ROOT / "recipes").glob("*.yaml")))
+    ap.add_argument(
+        "--recipes",
+        nargs="*",
+        default=sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "recipes").glob("*.yaml")),
+    )
     ap.add_argument("--samples", type=int, default=4)
     ap.add_argument("--resolution", default="48x36")
     ap.add_argument("--render-samples", type=int, default=2)
@@ -121,8 +139,11 @@ def main(argv=None) -> int:
         t_new = render(new_code, recipe, work / "out-new" / name, args)
         a, b = contents(work / "out-ref" / name), contents(work / "out-new" / name)
         differ, allowed = compare(a, b, args.allow)
-        verdict = "identical" if not differ and not allowed else (
-            f"{len(allowed)} allowed differences" if not differ else f"{len(differ)} DIFFER")
+        verdict = (
+            "identical"
+            if not differ and not allowed
+            else (f"{len(allowed)} allowed differences" if not differ else f"{len(differ)} DIFFER")
+        )
         print(f"{name:28s} {len(a):6d} {t_ref:7.1f} {t_new:7.1f}  {verdict}")
         for k in differ[:20]:
             print(f"    differs: {k}")

@@ -135,13 +135,33 @@ class Run:
         return self.proc.returncode, self.stderr.read()
 
 
-def campaign(recipe_path: Path, out: Path, kills: int, *, seed: int = 0, workers: int = 2, env: dict | None = None,
-             cwd: Path | None = None, log=print) -> dict:
+def campaign(
+    recipe_path: Path,
+    out: Path,
+    kills: int,
+    *,
+    seed: int = 0,
+    workers: int = 2,
+    env: dict | None = None,
+    cwd: Path | None = None,
+    log=print,
+) -> dict:
     """Kill runs of `recipe_path` into `out` `kills` times at random, resume, check; returns the record
     ({"kills": [...], "runs": n, "rounds": n, "problems": [...]}; no problems = the pipeline held)."""
     rng = random.Random(seed)
-    base = [sys.executable, "-m", "generator.cli", "run", str(recipe_path), "--out", str(out),
-            "--workers", str(workers), "--progress", "jsonl"]
+    base = [
+        sys.executable,
+        "-m",
+        "generator.cli",
+        "run",
+        str(recipe_path),
+        "--out",
+        str(out),
+        "--workers",
+        str(workers),
+        "--progress",
+        "jsonl",
+    ]
     record = {"kills": [], "runs": 0, "rounds": 1, "problems": []}
     seen: dict[int, str | None] = {}  # every process a run had: none may be left at the end
     overwrite = False
@@ -162,8 +182,10 @@ def campaign(recipe_path: Path, out: Path, kills: int, *, seed: int = 0, workers
             killed_at = time.time()
             os.kill(victim, signal.SIGKILL)
             record["kills"].append({"run": record["runs"], "kind": kind, "pid": victim, "after_work": run.work()})
-            log(f"kill {len(record['kills'])}/{kills}: run {record['runs']} {kind} pid {victim} "
-                f"after {run.work()} samples/shards")
+            log(
+                f"kill {len(record['kills'])}/{kills}: run {record['runs']} {kind} pid {victim} "
+                f"after {run.work()} samples/shards"
+            )
             if kind == "parent":
                 run.finish()
                 record["problems"] += _orphans(family, out, killed_at)
@@ -204,8 +226,9 @@ def _orphans(family: dict[int, str | None], out: Path, killed_at: float, grace: 
     problems = [f"process {pid} outlived its killed parent by {grace:.0f} s" for pid in still_running(family)]
     for tar in sorted((out / "shards").glob("*.tar")) if (out / "shards").is_dir() else []:
         if tar.stat().st_mtime > killed_at + 1.0:
-            problems.append(f"{tar.name} was published {tar.stat().st_mtime - killed_at:.1f} s after the parent "
-                            "was killed")
+            problems.append(
+                f"{tar.name} was published {tar.stat().st_mtime - killed_at:.1f} s after the parent was killed"
+            )
     return problems
 
 
@@ -225,21 +248,28 @@ def check(out: Path, recipe_path: Path, seen: dict[int, str | None], env, cwd) -
             keys += sorted({m.name.split(".", 1)[0] for m in t})
     if sorted(keys) != planned:
         twice = sorted({k for k in keys if keys.count(k) > 1})
-        problems.append(f"keys in the tars differ from the plan: missing {sorted(set(planned) - set(keys))}, "
-                        f"twice {twice}, unplanned {sorted(set(keys) - set(planned))}")
-    verify = subprocess.run([sys.executable, "-m", "generator.cli", "verify", str(out)], capture_output=True,
-                            text=True, env=env, cwd=cwd)
+        problems.append(
+            f"keys in the tars differ from the plan: missing {sorted(set(planned) - set(keys))}, "
+            f"twice {twice}, unplanned {sorted(set(keys) - set(planned))}"
+        )
+    verify = subprocess.run(
+        [sys.executable, "-m", "generator.cli", "verify", str(out)], capture_output=True, text=True, env=env, cwd=cwd
+    )
     if verify.returncode != 0:
         problems.append(f"opacify verify exited {verify.returncode}: {verify.stderr.strip()[-600:]}")
     manifest = json.loads((out / "manifest.json").read_text())
     if not manifest["complete"] or manifest["failures"] or manifest["samples"] != len(planned):
-        problems.append(f"manifest: complete {manifest['complete']}, {manifest['samples']} samples, "
-                        f"{len(manifest['failures'])} failures")
+        problems.append(
+            f"manifest: complete {manifest['complete']}, {manifest['samples']} samples, "
+            f"{len(manifest['failures'])} failures"
+        )
     if manifest.get("writing"):
         problems.append("the final manifest still says it is being written")
     if (out / ".opacify" / "staging").exists():
-        problems.append("staging left behind: " + ", ".join(str(p.relative_to(out))
-                                                            for p in (out / ".opacify" / "staging").rglob("*")))
+        problems.append(
+            "staging left behind: "
+            + ", ".join(str(p.relative_to(out)) for p in (out / ".opacify" / "staging").rglob("*"))
+        )
     end = time.time() + 10  # a pool's helper processes exit just after their run
     while still_running(seen) and time.time() < end:
         time.sleep(0.1)
@@ -251,9 +281,8 @@ def check(out: Path, recipe_path: Path, seen: dict[int, str | None], env, cwd) -
 
 def main() -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from _snapshot import add_work_args, child_env, prepare_work
-
     import yaml
+    from _snapshot import add_work_args, child_env, prepare_work
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--kills", type=int, default=10, help="SIGKILLs in all (default 10)")
@@ -267,16 +296,20 @@ def main() -> None:
     recipe_path.write_text(yaml.safe_dump({**RECIPE, "samples": args.samples}))
     out = work / "dataset"
     t0 = time.time()
-    record = campaign(recipe_path, out, args.kills, seed=args.seed, workers=args.workers, env=child_env(code),
-                      cwd=code)
+    record = campaign(recipe_path, out, args.kills, seed=args.seed, workers=args.workers, env=child_env(code), cwd=code)
     kinds = [k["kind"] for k in record["kills"]]
-    print(f"{len(kinds)} SIGKILLs ({kinds.count('parent')} parent, {kinds.count('worker')} worker) over "
-          f"{record['runs']} runs in {record['rounds']} round(s), {args.samples} samples, {args.workers} workers, "
-          f"seed {args.seed}: {time.time() - t0:.0f} s")
+    print(
+        f"{len(kinds)} SIGKILLs ({kinds.count('parent')} parent, {kinds.count('worker')} worker) over "
+        f"{record['runs']} runs in {record['rounds']} round(s), {args.samples} samples, {args.workers} workers, "
+        f"seed {args.seed}: {time.time() - t0:.0f} s"
+    )
     for problem in record["problems"]:
         print("PROBLEM:", problem)
-    print("ok: every planned key exactly once, verify clean, no process left" if not record["problems"]
-          else f"{len(record['problems'])} problem(s)")
+    print(
+        "ok: every planned key exactly once, verify clean, no process left"
+        if not record["problems"]
+        else f"{len(record['problems'])} problem(s)"
+    )
     sys.exit(1 if record["problems"] else 0)
 
 

@@ -94,7 +94,9 @@ _COMMON = """
 
 # One naive sample: a fresh process that rebuilds everything and renders one sample (the
 # `blender -b -P render_one.py -- INDEX` of the naive loop).
-NAIVE_CHILD = textwrap.dedent(_COMMON + """
+NAIVE_CHILD = textwrap.dedent(
+    _COMMON
+    + """
     index = int(sys.argv[3])
     worker = Worker(recipe, out)
     staging = Staging(out, plan)
@@ -105,10 +107,13 @@ NAIVE_CHILD = textwrap.dedent(_COMMON + """
     t5 = time.perf_counter()
     print("RESULT " + json.dumps({"import_bpy": t1 - t0, "import_generator": t2 - t1, "renderer": t3 - t2,
                                   "sample": t4 - t3, "close": t5 - t4, "cycles": cycles(timings)}), flush=True)
-""")
+"""
+)
 
 # Opacify: one process, one Worker, all samples; the next index comes on stdin (interleaving).
-OPACIFY_CHILD = textwrap.dedent(_COMMON + """
+OPACIFY_CHILD = textwrap.dedent(
+    _COMMON
+    + """
     prepare_output(recipe, out, overwrite=False)
     worker = Worker(recipe, out)
     staging = Staging(out, plan)
@@ -128,14 +133,15 @@ OPACIFY_CHILD = textwrap.dedent(_COMMON + """
     write_manifest(out, recipe, [plan])
     worker.close()
     print("END " + json.dumps({}), flush=True)
-""")
+"""
+)
 
 
 def _read(proc, prefix: str) -> dict:
     for line in proc.stdout:
         at = line.find(prefix + " {")  # a renderer may have printed to stdout without a newline
         if at >= 0:
-            return json.loads(line[at + len(prefix) + 1:])
+            return json.loads(line[at + len(prefix) + 1 :])
     raise RuntimeError(f"child ended before printing {prefix}")
 
 
@@ -151,8 +157,14 @@ def _reap(proc) -> float:
 def naive_sample(spec_json: str, out: Path, index: int, log) -> tuple[float, float, dict]:
     """(wall spawn-to-exit, CPU seconds, the child's timings) of one naive process."""
     t0 = time.perf_counter()
-    proc = subprocess.Popen([PY, "-c", NAIVE_CHILD, spec_json, str(out), str(index)], cwd=SNAP,
-                            env=child_env(SNAP), stdout=subprocess.PIPE, stderr=log, text=True)
+    proc = subprocess.Popen(
+        [PY, "-c", NAIVE_CHILD, spec_json, str(out), str(index)],
+        cwd=SNAP,
+        env=child_env(SNAP),
+        stdout=subprocess.PIPE,
+        stderr=log,
+        text=True,
+    )
     try:
         res = _read(proc, "RESULT")
         proc.stdout.read()
@@ -163,6 +175,7 @@ def naive_sample(spec_json: str, out: Path, index: int, log) -> tuple[float, flo
 
 def startup_costs(reps: int) -> dict:
     """Median wall of `python -c pass`, `python -c 'import bpy'` and bpy + Opacify's modules (fresh process each)."""
+
     def med(code):
         walls = []
         for _ in range(reps):
@@ -170,6 +183,7 @@ def startup_costs(reps: int) -> dict:
             subprocess.run([PY, "-c", code], check=True, capture_output=True, cwd=SNAP, env=child_env(SNAP))
             walls.append(time.perf_counter() - t0)
         return statistics.median(walls)
+
     bare = med("pass")
     with_bpy = med("import bpy")
     full = med("import bpy, generator.run.pipeline, generator.render.cycles.session")
@@ -201,15 +215,25 @@ def bench_config(name: str, spec: dict, n: int, work: Path) -> dict:
     recipe = load_recipe(spec["path"]).with_overrides(render=spec["render"], **spec["top"])
     spec_json = json.dumps(spec)  # children rebuild the recipe from the YAML + overrides
     r = recipe.render
-    print(f"\n== {name}: {r.width}x{r.height}, {r.samples} spp, denoise {r.denoise}, {n} samples "
-          f"(recipe seed {recipe.seed}), loops interleaved ==", flush=True)
+    print(
+        f"\n== {name}: {r.width}x{r.height}, {r.samples} spp, denoise {r.denoise}, {n} samples "
+        f"(recipe seed {recipe.seed}), loops interleaved ==",
+        flush=True,
+    )
     out_o, out_n = work / f"{name}-opacify", work / f"{name}-naive"
     (plan,) = shard_plans(recipe)
 
     with open(work / f"{name}-opacify.log", "w") as log_o, open(work / f"{name}-naive.log", "w") as log_n:
         t_o0 = time.perf_counter()
-        opac = subprocess.Popen([PY, "-c", OPACIFY_CHILD, spec_json, str(out_o)], cwd=SNAP, env=child_env(SNAP),
-                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log_o, text=True)
+        opac = subprocess.Popen(
+            [PY, "-c", OPACIFY_CHILD, spec_json, str(out_o)],
+            cwd=SNAP,
+            env=child_env(SNAP),
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=log_o,
+            text=True,
+        )
         ready = _read(opac, "READY")
         startup_o = time.perf_counter() - t_o0
         walls_o, cpus_o, cyc_o, walls_n, cpus_n, parts = [], [], [], [], [], []
@@ -230,7 +254,7 @@ def bench_config(name: str, spec: dict, n: int, work: Path) -> dict:
             parts.append(res)
 
         for i, index in enumerate(plan.indices):
-            for step in ((opacify_sample, naive) if i % 2 == 0 else (naive, opacify_sample)):
+            for step in (opacify_sample, naive) if i % 2 == 0 else (naive, opacify_sample):
                 step(index)
         t = time.perf_counter()
         opac.stdin.write("end\n")
@@ -250,48 +274,74 @@ def bench_config(name: str, spec: dict, n: int, work: Path) -> dict:
 
     total_o = startup_o + sum(walls_o) + end_o
     total_n = sum(walls_n) + end_n
-    print(f"opacify  start-up {startup_o:.2f} s (import bpy {ready['import_bpy']:.2f}, generator "
-          f"{ready['import_generator']:.2f}, renderer {ready['renderer']:.2f}; {ready['cpu']:.2f} s CPU), "
-          f"shard + manifest + exit {end_o:.2f} s, total {total_o:.2f} s wall, {cpu_o_total:.2f} s CPU")
+    print(
+        f"opacify  start-up {startup_o:.2f} s (import bpy {ready['import_bpy']:.2f}, generator "
+        f"{ready['import_generator']:.2f}, renderer {ready['renderer']:.2f}; {ready['cpu']:.2f} s CPU), "
+        f"shard + manifest + exit {end_o:.2f} s, total {total_o:.2f} s wall, {cpu_o_total:.2f} s CPU"
+    )
     print(f"opacify  per-sample wall: {fmt(walls_o)} s | CPU: {fmt(cpus_o)} s | Cycles pair: {fmt(cyc_o)} s")
-    print(f"naive    per-sample wall (spawn-to-exit): {fmt(walls_n)} s | CPU: {fmt(cpus_n)} s | "
-          f"Cycles pair: {fmt(p['cycles'] for p in parts)} s; shard + manifest {end_n:.2f} s")
+    print(
+        f"naive    per-sample wall (spawn-to-exit): {fmt(walls_n)} s | CPU: {fmt(cpus_n)} s | "
+        f"Cycles pair: {fmt(p['cycles'] for p in parts)} s; shard + manifest {end_n:.2f} s"
+    )
     mean = {k: statistics.mean(p[k] for p in parts) for k in parts[0]}
     inside = sum(mean[k] for k in ("import_bpy", "import_generator", "renderer", "sample", "close"))
-    print(f"naive    mean per process: import bpy {mean['import_bpy']:.2f} s, import generator "
-          f"{mean['import_generator']:.2f} s, renderer setup {mean['renderer']:.2f} s, sample "
-          f"{mean['sample']:.2f} s (Cycles {mean['cycles']:.2f} s), close {mean['close']:.2f} s, "
-          f"interpreter start + exit {statistics.mean(walls_n) - inside:.2f} s")
+    print(
+        f"naive    mean per process: import bpy {mean['import_bpy']:.2f} s, import generator "
+        f"{mean['import_generator']:.2f} s, renderer setup {mean['renderer']:.2f} s, sample "
+        f"{mean['sample']:.2f} s (Cycles {mean['cycles']:.2f} s), close {mean['close']:.2f} s, "
+        f"interpreter start + exit {statistics.mean(walls_n) - inside:.2f} s"
+    )
 
     digests_o, digests_n = png_digests(out_o), png_digests(out_n)
     same = digests_o == digests_n and len(digests_o) == n
     shard_bytes = sum(t.stat().st_size for t in (out_o / "shards").glob("*.tar"))
-    print(f"same keys and transparent.png bytes in both datasets: {'yes' if same else 'NO'}; "
-          f"{shard_bytes / n / 1e6:.3f} MB stored per sample")
+    print(
+        f"same keys and transparent.png bytes in both datasets: {'yes' if same else 'NO'}; "
+        f"{shard_bytes / n / 1e6:.3f} MB stored per sample"
+    )
     steady = walls_o[1:] or walls_o  # the first sample pays one-time Cycles setup (kernels, denoiser)
-    res = {"name": name, "n": n, "naive": total_n / n, "opacify": total_o / n, "steady": statistics.mean(steady),
-           "naive_cpu": sum(cpus_n) / n, "opacify_cpu": cpu_o_total / n,
-           "steady_cpu": statistics.mean(cpus_o[1:] or cpus_o), "same": same}
+    res = {
+        "name": name,
+        "n": n,
+        "naive": total_n / n,
+        "opacify": total_o / n,
+        "steady": statistics.mean(steady),
+        "naive_cpu": sum(cpus_n) / n,
+        "opacify_cpu": cpu_o_total / n,
+        "steady_cpu": statistics.mean(cpus_o[1:] or cpus_o),
+        "same": same,
+    }
     res["ratio"] = res["naive"] / res["opacify"]
     res["ratio_steady"] = res["naive"] / res["steady"]
     res["ratio_cpu"] = res["naive_cpu"] / res["opacify_cpu"]
     res["ratio_cpu_steady"] = res["naive_cpu"] / res["steady_cpu"]
-    print(f"per sample wall: naive {res['naive']:.2f} s, opacify {res['opacify']:.2f} s (start-up amortised "
-          f"over {n}), opacify steady (samples 2..N) {res['steady']:.2f} s")
-    print(f"per sample CPU:  naive {res['naive_cpu']:.2f} s, opacify {res['opacify_cpu']:.2f} s, "
-          f"opacify steady {res['steady_cpu']:.2f} s")
-    print(f"RATIO naive/opacify: wall {res['ratio']:.2f}x amortised, {res['ratio_steady']:.2f}x steady | "
-          f"CPU {res['ratio_cpu']:.2f}x amortised, {res['ratio_cpu_steady']:.2f}x steady "
-          f"(issue 7 target >= 1.3x at quickstart settings)", flush=True)
+    print(
+        f"per sample wall: naive {res['naive']:.2f} s, opacify {res['opacify']:.2f} s (start-up amortised "
+        f"over {n}), opacify steady (samples 2..N) {res['steady']:.2f} s"
+    )
+    print(
+        f"per sample CPU:  naive {res['naive_cpu']:.2f} s, opacify {res['opacify_cpu']:.2f} s, "
+        f"opacify steady {res['steady_cpu']:.2f} s"
+    )
+    print(
+        f"RATIO naive/opacify: wall {res['ratio']:.2f}x amortised, {res['ratio_steady']:.2f}x steady | "
+        f"CPU {res['ratio_cpu']:.2f}x amortised, {res['ratio_cpu_steady']:.2f}x steady "
+        f"(issue 7 target >= 1.3x at quickstart settings)",
+        flush=True,
+    )
     return res
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=6, help="samples per configuration without :N (default 6)")
-    ap.add_argument("--configs", default="quickstart,512:3",
-                    help="comma list of CONFIG[:SAMPLES]; CONFIG is quickstart (the recipe's own size) or a "
-                         "square size like 512 (default quickstart,512:3)")
+    ap.add_argument(
+        "--configs",
+        default="quickstart,512:3",
+        help="comma list of CONFIG[:SAMPLES]; CONFIG is quickstart (the recipe's own size) or a "
+        "square size like 512 (default quickstart,512:3)",
+    )
     ap.add_argument("--recipe", type=Path, default=ROOT / "recipes" / "quickstart.yaml")
     ap.add_argument("--spp", type=int, default=None, help="override render.samples (default: the recipe's)")
     ap.add_argument("--reps", type=int, default=3, help="repetitions of the start-up measurement")
@@ -306,14 +356,21 @@ def main() -> None:
     base = {"path": str(recipe_path), "render": {"samples": args.spp} if args.spp else {}}
 
     t_start = time.perf_counter()
-    print(f"machine  {platform.node()} ({platform.machine()}), {len(os.sched_getaffinity(0))} cores, "
-          f"load average {os.getloadavg()[0]:.2f} at start (shared machine: other jobs compete for the cores)")
-    print(f"python   {PY}; `python -c ... import bpy` stands in for `blender -b -P`; code: "
-          f"{'frozen copy ' + str(SNAP) if SNAP != ROOT else 'live checkout'}")
+    print(
+        f"machine  {platform.node()} ({platform.machine()}), {len(os.sched_getaffinity(0))} cores, "
+        f"load average {os.getloadavg()[0]:.2f} at start (shared machine: other jobs compete for the cores)"
+    )
+    print(
+        f"python   {PY}; `python -c ... import bpy` stands in for `blender -b -P`; code: "
+        f"{'frozen copy ' + str(SNAP) if SNAP != ROOT else 'live checkout'}"
+    )
     costs = startup_costs(args.reps)
-    print(f"start-up (median of {args.reps}): `python -c pass` {costs['python']:.3f} s, "
-          f"`python -c 'import bpy'` {costs['python+bpy']:.3f} s -> import bpy {costs['import_bpy']:.3f} s; "
-          f"bpy + generator (pipeline, renderer; pulls webdataset -> torch) {costs['full']:.3f} s", flush=True)
+    print(
+        f"start-up (median of {args.reps}): `python -c pass` {costs['python']:.3f} s, "
+        f"`python -c 'import bpy'` {costs['python+bpy']:.3f} s -> import bpy {costs['import_bpy']:.3f} s; "
+        f"bpy + generator (pipeline, renderer; pulls webdataset -> torch) {costs['full']:.3f} s",
+        flush=True,
+    )
 
     results = []
     for entry in args.configs.split(","):
@@ -329,10 +386,12 @@ def main() -> None:
 
     print("\n== summary (per sample; opacify = start-up amortised / steady) ==")
     for r in results:
-        print(f"{r['name']:>10} x{r['n']}: wall naive {r['naive']:.2f} s, opacify {r['opacify']:.2f} / "
-              f"{r['steady']:.2f} s -> {r['ratio']:.2f}x / {r['ratio_steady']:.2f}x | CPU naive "
-              f"{r['naive_cpu']:.2f} s, opacify {r['opacify_cpu']:.2f} / {r['steady_cpu']:.2f} s -> "
-              f"{r['ratio_cpu']:.2f}x / {r['ratio_cpu_steady']:.2f}x | identical output {'yes' if r['same'] else 'NO'}")
+        print(
+            f"{r['name']:>10} x{r['n']}: wall naive {r['naive']:.2f} s, opacify {r['opacify']:.2f} / "
+            f"{r['steady']:.2f} s -> {r['ratio']:.2f}x / {r['ratio_steady']:.2f}x | CPU naive "
+            f"{r['naive_cpu']:.2f} s, opacify {r['opacify_cpu']:.2f} / {r['steady_cpu']:.2f} s -> "
+            f"{r['ratio_cpu']:.2f}x / {r['ratio_cpu_steady']:.2f}x | identical output {'yes' if r['same'] else 'NO'}"
+        )
     print(f"load average at end {os.getloadavg()[0]:.2f}; {time.perf_counter() - t_start:.0f} s; work folder {work}")
 
 

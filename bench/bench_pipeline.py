@@ -19,8 +19,8 @@ from pathlib import Path
 from generator.dataset.plan import plan_keys, shard_plans
 from generator.dataset.shards import write_shard
 from generator.dataset.staging import Staging
-from generator.run.worker import Worker
 from generator.recipe import recipe_from_dict
+from generator.run.worker import Worker
 
 
 def rss_mb() -> float:
@@ -38,18 +38,24 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
 
-    recipe = recipe_from_dict({
-        "name": "bench", "seed": 1234, "samples": args.samples, "samples_per_shard": args.samples,
-        "render": {"width": args.size, "height": args.size, "samples": args.spp, "denoise": False},
-        "transparent": {"count": [2, 4]}, "distractors": {"count": [1, 3]},
-    })
+    recipe = recipe_from_dict(
+        {
+            "name": "bench",
+            "seed": 1234,
+            "samples": args.samples,
+            "samples_per_shard": args.samples,
+            "render": {"width": args.size, "height": args.size, "samples": args.spp, "denoise": False},
+            "transparent": {"count": [2, 4]},
+            "distractors": {"count": [1, 3]},
+        }
+    )
     out = args.out or Path(tempfile.mkdtemp(prefix="opacify-bench-"))
     worker = Worker(recipe, out)
     (plan,) = shard_plans(recipe)
     per_sample, rss, staged = [], [], Staging(out, plan)
     t_start = time.perf_counter()
     last = t_start
-    for index, key in zip(plan.indices, plan_keys(plan)):
+    for index, key in zip(plan.indices, plan_keys(plan), strict=True):
         _, members = worker.render_sample(*divmod(index, recipe.views_per_scene))
         staged.put(key, members)
         now = time.perf_counter()
@@ -65,15 +71,19 @@ def main() -> None:
     steady = per_sample[1:] or per_sample  # the first sample pays one-time setup (kernel load)
     wall = sum(w for w, _ in steady) / len(steady)
     floor = sum(c for _, c in steady) / len(steady)
-    print(f"machine            {platform.node()} ({platform.processor() or platform.machine()}), "
-          f"{len(__import__('os').sched_getaffinity(0))} cores")
+    print(
+        f"machine            {platform.node()} ({platform.processor() or platform.machine()}), "
+        f"{len(__import__('os').sched_getaffinity(0))} cores"
+    )
     print(f"recipe             {args.samples} samples, {args.size}x{args.size}, {args.spp} spp, pair + passes")
     print(f"total              {total:.1f} s ({args.samples / total * 3600:.0f} samples/hour incl. shard write)")
     print(f"per sample (2..N)  wall {wall:.2f} s, Cycles {floor:.2f} s -> overhead ratio {wall / floor:.3f}")
     print(f"first sample       wall {per_sample[0][0]:.2f} s, Cycles {per_sample[0][1]:.2f} s")
     i5 = min(4, len(rss) - 1)
-    print(f"RSS                sample {i5 + 1}: {rss[i5]:.0f} MB, sample {len(rss)}: {rss[-1]:.0f} MB, "
-          f"growth {rss[-1] - rss[i5]:+.0f} MB")
+    print(
+        f"RSS                sample {i5 + 1}: {rss[i5]:.0f} MB, sample {len(rss)}: {rss[-1]:.0f} MB, "
+        f"growth {rss[-1] - rss[i5]:+.0f} MB"
+    )
     print(f"dataset            {out}")
 
 

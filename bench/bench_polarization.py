@@ -13,8 +13,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from generator.scene.assets import DatasetStore
 from generator.recipe import load_recipe
+from generator.scene.assets import DatasetStore
 from generator.scene.sampling import describe, sample_scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,8 +29,13 @@ def main() -> None:
     args = ap.parse_args()
 
     recipe = load_recipe(ROOT / "recipes" / "polarization_bottles.yaml")
-    recipe = recipe.model_copy(update={"render": recipe.render.model_copy(update={
-        "width": args.size, "height": args.size, "samples": args.cycles_spp, "denoise": False})})
+    recipe = recipe.model_copy(
+        update={
+            "render": recipe.render.model_copy(
+                update={"width": args.size, "height": args.size, "samples": args.cycles_spp, "denoise": False}
+            )
+        }
+    )
     out = Path(tempfile.mkdtemp(prefix="opacify-polbench-"))
     store = DatasetStore(out)
     descs = [describe(recipe, sample_scene(recipe, i, store), 0) for i in range(args.samples)]
@@ -49,8 +54,9 @@ def main() -> None:
     results = {}
     for preference in ("llvm", "scalar"):
         try:
-            renderer = MitsubaRenderer(out, spp=args.spp, max_depth=recipe.polarization.max_depth,
-                                       preference=preference)
+            renderer = MitsubaRenderer(
+                out, spp=args.spp, max_depth=recipe.polarization.max_depth, preference=preference
+            )
         except Exception as err:  # noqa: BLE001 - report and go on with the other variant
             print(f"{preference:7s} unavailable: {err}")
             continue
@@ -61,8 +67,10 @@ def main() -> None:
         results[renderer.variant] = (time.perf_counter() - t) / len(descs)
         renderer.close()
 
-    print(f"scenes            {args.samples} x polarization_bottles, {args.size}x{args.size}, "
-          f"Mitsuba {args.spp} spp, Cycles {args.cycles_spp} spp")
+    print(
+        f"scenes            {args.samples} x polarization_bottles, {args.size}x{args.size}, "
+        f"Mitsuba {args.spp} spp, Cycles {args.cycles_spp} spp"
+    )
     print(f"Cycles pair       {cycles_s:.2f} s/sample")
     for variant, seconds in results.items():
         share = seconds / (seconds + cycles_s)

@@ -1,6 +1,6 @@
 """Active-stereo raw depth cost: the two IR renders against the RGB pair of the same samples.
 
-    python bench/bench_stereo.py [--samples 3] [--size 640x480] [--spp 32] [--ir-spp 16]
+python bench/bench_stereo.py [--samples 3] [--size 640x480] [--spp 32] [--ir-spp 16]
 """
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from generator.scene.assets import DatasetStore
 from generator.recipe import recipe_from_dict
+from generator.scene.assets import DatasetStore
 from generator.scene.sampling import describe, sample_scene
 
 
@@ -23,17 +23,21 @@ def main() -> None:
     ap.add_argument("--ir-spp", type=int, default=16, help="Cycles samples of each IR render")
     args = ap.parse_args()
     w, h = (int(x) for x in args.size.split("x"))
-    recipe = recipe_from_dict({
-        "seed": 5, "samples": args.samples, "render": {"width": w, "height": h, "samples": args.spp},
-        "outputs": ["transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "depth_raw"],
-        "sensor_depth": {"model": "stereo", "stereo": {"samples": args.ir_spp}},
-    })
+    recipe = recipe_from_dict(
+        {
+            "seed": 5,
+            "samples": args.samples,
+            "render": {"width": w, "height": h, "samples": args.spp},
+            "outputs": ["transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "depth_raw"],
+            "sensor_depth": {"model": "stereo", "stereo": {"samples": args.ir_spp}},
+        }
+    )
     out = Path(tempfile.mkdtemp(prefix="opacify-stereobench-"))
     descs = [describe(recipe, sample_scene(recipe, i, DatasetStore(out)), 0) for i in range(args.samples)]
 
+    from generator.labels.sensor_depth import stereo_raw_depth
     from generator.render.cycles.session import CyclesRenderer
     from generator.render.cycles.stereo_ir import render_ir_pair
-    from generator.labels.sensor_depth import stereo_raw_depth
 
     renderer = CyclesRenderer(out)
     renderer.render(descs[0])  # warm-up

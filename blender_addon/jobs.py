@@ -17,8 +17,18 @@ import bpy
 
 
 def command(recipe, out, *, samples, seed, resolution=None, render_samples=None, overwrite=False) -> list[str]:
-    args = ["run", str(recipe), "--out", str(out), "--samples", str(samples), "--seed", str(seed),
-            "--progress", "jsonl"]
+    args = [
+        "run",
+        str(recipe),
+        "--out",
+        str(out),
+        "--samples",
+        str(samples),
+        "--seed",
+        str(seed),
+        "--progress",
+        "jsonl",
+    ]
     if resolution:
         args += ["--resolution", f"{resolution[0]}x{resolution[1]}"]
     if render_samples:
@@ -28,8 +38,18 @@ def command(recipe, out, *, samples, seed, resolution=None, render_samples=None,
     if bpy.app.binary_path:  # a real Blender: run a headless one on the entry script
         from generator import blender_entry
 
-        return [bpy.app.binary_path, "-b", "--factory-startup", "--python-use-system-env",
-                "--python-exit-code", "2", "-P", blender_entry.__file__, "--", *args]
+        return [
+            bpy.app.binary_path,
+            "-b",
+            "--factory-startup",
+            "--python-use-system-env",
+            "--python-exit-code",
+            "2",
+            "-P",
+            blender_entry.__file__,
+            "--",
+            *args,
+        ]
     return [sys.executable, "-m", "generator.cli", *args]
 
 

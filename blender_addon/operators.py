@@ -73,8 +73,11 @@ class OPACIFY_OT_preview_sample(_GeneratorOperator, bpy.types.Operator):
             return {"CANCELLED"}
         index = settings.preview_index
         # meshes of the preview go next to the dataset (or a temp folder), never into the add-on folder
-        root = Path(bpy.path.abspath(settings.output)) / ".preview" if settings.output else \
-            Path(tempfile.mkdtemp(prefix="opacify-preview-"))
+        root = (
+            Path(bpy.path.abspath(settings.output)) / ".preview"
+            if settings.output
+            else Path(tempfile.mkdtemp(prefix="opacify-preview-"))
+        )
         build = sample_scene(recipe, index // recipe.views_per_scene, DatasetStore(root))
         desc = describe(recipe, build, index % recipe.views_per_scene)
         old = bpy.data.scenes.get(PREVIEW_SCENE)
@@ -106,9 +109,14 @@ class OPACIFY_OT_render_dataset(_GeneratorOperator, bpy.types.Operator):
             raise ValueError("choose a recipe file and an output folder first")
         _recipe(s)  # validate before anything starts
         argv = jobs.command(
-            bpy.path.abspath(s.recipe), bpy.path.abspath(s.output), samples=s.samples, seed=s.seed,
+            bpy.path.abspath(s.recipe),
+            bpy.path.abspath(s.output),
+            samples=s.samples,
+            seed=s.seed,
             resolution=(s.width, s.height) if s.override_resolution else None,
-            render_samples=s.render_samples if s.override_render_samples else None, overwrite=s.overwrite)
+            render_samples=s.render_samples if s.override_render_samples else None,
+            overwrite=s.overwrite,
+        )
         job = jobs.DatasetJob(argv)
         _JOBS[context.scene.name] = job
         s.status, s.progress = "starting", 0.0
@@ -186,9 +194,14 @@ class OPACIFY_OT_opacify_scene(_GeneratorOperator, bpy.types.Operator):
             self.report({"ERROR"}, "choose an output folder first")
             return {"CANCELLED"}
         try:
-            key = opacify_scene(context.scene, bpy.path.abspath(s.output), metal_color=tuple(s.metal_color),
-                                metal_roughness=s.metal_roughness,
-                                samples=s.render_samples if s.override_render_samples else 64, seed=s.seed)
+            key = opacify_scene(
+                context.scene,
+                bpy.path.abspath(s.output),
+                metal_color=tuple(s.metal_color),
+                metal_roughness=s.metal_roughness,
+                samples=s.render_samples if s.override_render_samples else 64,
+                seed=s.seed,
+            )
         except (ValueError, RuntimeError) as err:
             self.report({"ERROR"}, str(err))
             return {"CANCELLED"}

@@ -24,7 +24,7 @@ or install into Blender's Python:
 
 def cli_args(argv: list[str]) -> list[str]:
     """The arguments after Blender's `--` separator (all of them when there is none)."""
-    return argv[argv.index("--") + 1:] if "--" in argv else argv[1:]
+    return argv[argv.index("--") + 1 :] if "--" in argv else argv[1:]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -40,8 +40,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     args = cli_args(argv)
     if "--workers" in args and args[args.index("--workers") + 1] != "1" and _inside_blender_binary():
-        sys.stderr.write("opacify: inside a Blender binary run one worker per process; "
-                         "scale out with --shard I --num-shards N (one Blender per shard job)\n")
+        sys.stderr.write(
+            "opacify: inside a Blender binary run one worker per process; "
+            "scale out with --shard I --num-shards N (one Blender per shard job)\n"
+        )
         return 2
     return opacify(args)
 

@@ -72,57 +72,114 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="render a recipe into a dataset folder (resumable)")
     run.add_argument("recipe", type=Path)
-    run.add_argument("--out", type=_path_or_url, required=True,
-                     help="dataset folder, or an fsspec URL (s3://bucket/prefix, gs://..., file:///abs/path)")
-    run.add_argument("--staging", type=Path, help="with a URL --out: the local folder samples and shards are staged "
-                                                  "in before upload (default: a cache folder named after the URL)")
-    run.add_argument("--recycle-after", type=int, default=0, metavar="N",
-                     help="re-create each worker's Blender session after N renders, to bound its memory "
-                          "(default 0: never); outputs are unchanged")
+    run.add_argument(
+        "--out",
+        type=_path_or_url,
+        required=True,
+        help="dataset folder, or an fsspec URL (s3://bucket/prefix, gs://..., file:///abs/path)",
+    )
+    run.add_argument(
+        "--staging",
+        type=Path,
+        help="with a URL --out: the local folder samples and shards are staged "
+        "in before upload (default: a cache folder named after the URL)",
+    )
+    run.add_argument(
+        "--recycle-after",
+        type=int,
+        default=0,
+        metavar="N",
+        help="re-create each worker's Blender session after N renders, to bound its memory "
+        "(default 0: never); outputs are unchanged",
+    )
     run.add_argument("--samples", type=int, help="override the recipe's sample count")
     run.add_argument("--seed", type=int, help="override the recipe's seed")
-    run.add_argument("--workers", type=int, default=None,
-                     help="parallel renderer processes (default 1), or Ray actors with --backend ray "
-                          "(default: cluster CPUs // --num-cpus-per-worker)")
-    run.add_argument("--backend", choices=["process", "ray"], default="process",
-                     help="process: a process pool on this machine; ray: Ray actors on a cluster (pip install .[ray])")
-    run.add_argument("--address", help="Ray cluster to join: auto, HOST:PORT or ray://HOST:10001 "
-                                       "(default: $RAY_ADDRESS, else a local Ray instance)")
-    run.add_argument("--num-cpus-per-worker", type=float, default=None,
-                     help="Ray: CPUs reserved per actor = its Cycles threads (default 1)")
-    run.add_argument("--num-gpus-per-worker", type=float, default=None,
-                     help="Ray: GPUs reserved per actor (default 0; set with render.device gpu)")
+    run.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="parallel renderer processes (default 1), or Ray actors with --backend ray "
+        "(default: cluster CPUs // --num-cpus-per-worker)",
+    )
+    run.add_argument(
+        "--backend",
+        choices=["process", "ray"],
+        default="process",
+        help="process: a process pool on this machine; ray: Ray actors on a cluster (pip install .[ray])",
+    )
+    run.add_argument(
+        "--address",
+        help="Ray cluster to join: auto, HOST:PORT or ray://HOST:10001 "
+        "(default: $RAY_ADDRESS, else a local Ray instance)",
+    )
+    run.add_argument(
+        "--num-cpus-per-worker",
+        type=float,
+        default=None,
+        help="Ray: CPUs reserved per actor = its Cycles threads (default 1)",
+    )
+    run.add_argument(
+        "--num-gpus-per-worker",
+        type=float,
+        default=None,
+        help="Ray: GPUs reserved per actor (default 0; set with render.device gpu)",
+    )
     run.add_argument("--shard", type=int, help="render only job SHARD of --num-shards (0-based)")
     run.add_argument("--num-shards", type=int, help="number of jobs the shard plan is split over")
     run.add_argument("--overwrite", action="store_true", help="replace an existing dataset in --out")
-    run.add_argument("--keep-failed", action="store_true",
-                     help="do not render again the samples that failed in earlier runs (default: retry them)")
+    run.add_argument(
+        "--keep-failed",
+        action="store_true",
+        help="do not render again the samples that failed in earlier runs (default: retry them)",
+    )
     run.add_argument("--resolution", metavar="WxH", help="override render.width x render.height")
-    run.add_argument("--device", choices=["cpu", "gpu"], help="override render.device: gpu renders Cycles on "
-                     "OptiX/CUDA/HIP/oneAPI and Mitsuba on cuda when present, else the CPU with a warning")
+    run.add_argument(
+        "--device",
+        choices=["cpu", "gpu"],
+        help="override render.device: gpu renders Cycles on "
+        "OptiX/CUDA/HIP/oneAPI and Mitsuba on cuda when present, else the CPU with a warning",
+    )
     run.add_argument("--render-samples", type=int, help="override render.samples (Cycles samples per pixel)")
-    run.add_argument("--progress", choices=["bar", "jsonl"], default="bar",
-                     help="progress as a bar on stderr, or JSON lines on stdout (for the add-on and tools)")
+    run.add_argument(
+        "--progress",
+        choices=["bar", "jsonl"],
+        default="bar",
+        help="progress as a bar on stderr, or JSON lines on stdout (for the add-on and tools)",
+    )
 
     validate = sub.add_parser("validate", help="check a recipe without rendering")
     validate.add_argument("recipe", type=Path)
-    validate.add_argument("--dry-run", type=int, default=1, metavar="N",
-                          help="also sample the first N scene descriptions (no render)")
+    validate.add_argument(
+        "--dry-run", type=int, default=1, metavar="N", help="also sample the first N scene descriptions (no render)"
+    )
 
     add = sub.add_parser("add", help="add modalities to an existing dataset from its stored scenes")
     add.add_argument("dir", type=Path)
-    add.add_argument("--outputs", nargs="+", required=True, metavar="OUTPUT",
-                     help="modalities to add: stokes, plane_distance")
+    add.add_argument(
+        "--outputs", nargs="+", required=True, metavar="OUTPUT", help="modalities to add: stokes, plane_distance"
+    )
 
     ev = sub.add_parser("eval", help="score depth predictions against a dataset's ground truth")
     ev.add_argument("pred_dir", type=Path, help="one <key>.npy / .exr (metres) or .png (uint16 mm) per sample")
     ev.add_argument("dir", type=Path, help="Opacify dataset folder")
-    ev.add_argument("--region", choices=["tr", "obj", "all", "non_tr", "every"], default="every",
-                    help="report this region (tr = transparent M_tr, obj = objects, all = valid image)")
-    ev.add_argument("--align", choices=["median", "scale", "scale_shift"], default=None,
-                    help="align relative-depth predictions before scoring")
-    ev.add_argument("--aggregate", choices=["image", "pixel"], default="image",
-                    help="mean of per-image metrics (the papers') or pooled over all pixels")
+    ev.add_argument(
+        "--region",
+        choices=["tr", "obj", "all", "non_tr", "every"],
+        default="every",
+        help="report this region (tr = transparent M_tr, obj = objects, all = valid image)",
+    )
+    ev.add_argument(
+        "--align",
+        choices=["median", "scale", "scale_shift"],
+        default=None,
+        help="align relative-depth predictions before scoring",
+    )
+    ev.add_argument(
+        "--aggregate",
+        choices=["image", "pixel"],
+        default="image",
+        help="mean of per-image metrics (the papers') or pooled over all pixels",
+    )
     ev.add_argument("--json", type=Path, help="write the metrics here (default PRED_DIR/metrics.json)")
 
     info = sub.add_parser("info", help="summarize a dataset folder")
@@ -131,10 +188,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     verify = sub.add_parser("verify", help="re-check every shard against the manifest")
     verify.add_argument("dir", type=_path_or_url, help="dataset folder or fsspec URL")
-    verify.add_argument("--rebuild-manifest", action="store_true",
-                        help="first rebuild manifest.json and .opacify/shards/ from the shard tars alone")
-    verify.add_argument("--recipe", type=Path,
-                        help="with --rebuild-manifest: the recipe, when DIR/.opacify/recipe.json is gone")
+    verify.add_argument(
+        "--rebuild-manifest",
+        action="store_true",
+        help="first rebuild manifest.json and .opacify/shards/ from the shard tars alone",
+    )
+    verify.add_argument(
+        "--recipe", type=Path, help="with --rebuild-manifest: the recipe, when DIR/.opacify/recipe.json is gone"
+    )
 
     export = sub.add_parser("export", help="write a dataset in another tool's layout (transcg, cleargrasp, ...)")
     export.add_argument("dir", type=Path, help="Opacify dataset folder")
@@ -147,7 +208,9 @@ def build_parser() -> argparse.ArgumentParser:
     cn.add_argument("--prompt", help="prompt template with {trigger} and {category}")
     cn.add_argument("--trigger", help="trigger token in the prompt (default opcfy)")
     cn.add_argument("--mask-aug", type=Path, metavar="YAML", help="MaskAugmentation parameters (YAML/JSON file)")
-    cn.add_argument("--mask-aug-strength", type=float, help="perturb M_tr with default MaskAugmentation at this strength")
+    cn.add_argument(
+        "--mask-aug-strength", type=float, help="perturb M_tr with default MaskAugmentation at this strength"
+    )
     cn.add_argument("--seed", type=int, help="seed of the mask augmentation (default 0)")
 
     view = sub.add_parser("view", help="contact sheet of a dataset (PNG)")
@@ -179,9 +242,17 @@ def _path_or_url(text: str):
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        commands = {"run": cmd_run, "validate": cmd_validate, "add": cmd_add, "info": cmd_info, "verify": cmd_verify,
-                    "export": cmd_export, "view": cmd_view, "report": cmd_report,
-                    "eval": cmd_eval}
+        commands = {
+            "run": cmd_run,
+            "validate": cmd_validate,
+            "add": cmd_add,
+            "info": cmd_info,
+            "verify": cmd_verify,
+            "export": cmd_export,
+            "view": cmd_view,
+            "report": cmd_report,
+            "eval": cmd_eval,
+        }
         return commands[args.command](args)
     except (RecipeError, PolarizationUnavailable) as err:  # user text: escaped, never read as rich markup
         console.print(f"[red]{escape(str(err))}[/red]", highlight=False)
@@ -199,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
         return 3
 
 
-def _load(args) -> "Recipe":  # noqa: F821
+def _load(args) -> Recipe:  # noqa: F821
     recipe = load_recipe(args.recipe)
     overrides = {k: getattr(args, k, None) for k in ("samples", "seed")}
     render = {"samples": getattr(args, "render_samples", None), "device": getattr(args, "device", None)}
@@ -207,8 +278,9 @@ def _load(args) -> "Recipe":  # noqa: F821
         try:
             render["width"], render["height"] = (int(x) for x in args.resolution.lower().split("x"))
         except ValueError:
-            raise RecipeError("<command line>", [("--resolution", args.resolution, "WIDTHxHEIGHT, e.g. 640x480")]) \
-                from None
+            raise RecipeError(
+                "<command line>", [("--resolution", args.resolution, "WIDTHxHEIGHT, e.g. 640x480")]
+            ) from None
     if any(v is not None for v in [*overrides.values(), *render.values()]):
         return recipe.with_overrides(render=render, **overrides)
     return recipe
@@ -222,12 +294,17 @@ def cmd_run(args) -> int:
     if (args.shard is None) != (args.num_shards is None) or (
         args.num_shards is not None and not 0 <= args.shard < args.num_shards
     ):
-        raise RecipeError("<command line>", [("--shard/--num-shards", (args.shard, args.num_shards),
-                                              "both together, with 0 <= shard < num_shards")])
+        raise RecipeError(
+            "<command line>",
+            [("--shard/--num-shards", (args.shard, args.num_shards), "both together, with 0 <= shard < num_shards")],
+        )
     if args.workers is not None and args.workers < 1:
         raise RecipeError("<command line>", [("--workers", args.workers, "an integer >= 1")])
-    ray_flags = {"address": args.address, "num_cpus_per_worker": args.num_cpus_per_worker,
-                 "num_gpus_per_worker": args.num_gpus_per_worker}
+    ray_flags = {
+        "address": args.address,
+        "num_cpus_per_worker": args.num_cpus_per_worker,
+        "num_gpus_per_worker": args.num_gpus_per_worker,
+    }
     if args.backend != "ray" and any(v is not None for v in ray_flags.values()):
         raise RecipeError("<command line>", [("--address/--num-*-per-worker", "", "only with --backend ray")])
     if args.recycle_after < 0:
@@ -245,26 +322,36 @@ def cmd_run(args) -> int:
                 print(json.dumps(event), flush=True)
             stop.check()
             if event["event"] == "start":
-                bar.update(task, total=event["planned"], completed=event["done"], worked=0,
-                           work_start=bar.get_time())
+                bar.update(task, total=event["planned"], completed=event["done"], worked=0, work_start=bar.get_time())
             elif event["event"] == "sample":
                 worked[0] += not event.get("resumed")
                 bar.update(task, advance=1, worked=worked[0])
                 if event.get("failed"):
                     bar.console.print(f"[red]sample {event['key']} failed: {event['error']}[/red]")
             elif event["event"] == "workers_lost":
-                bar.console.print(f"[yellow]lost renderer worker(s) (exit codes {event['exitcodes']}); "
-                                  f"resubmitting {', '.join(event['resubmitting'])}"
-                                  + (f"; {', '.join(event['crashed_samples'])} used an attempt"
-                                     if event["crashed_samples"] else "") + "[/yellow]")
+                bar.console.print(
+                    f"[yellow]lost renderer worker(s) (exit codes {event['exitcodes']}); "
+                    f"resubmitting {', '.join(event['resubmitting'])}"
+                    + (f"; {', '.join(event['crashed_samples'])} used an attempt" if event["crashed_samples"] else "")
+                    + "[/yellow]"
+                )
 
         try:
             stop.install()
-            summary = run(recipe, args.out, workers=args.workers or (0 if args.backend == "ray" else 1),
-                          shard=args.shard, num_shards=args.num_shards, overwrite=args.overwrite,
-                          progress=on_event, backend=args.backend, staging=args.staging,
-                          recycle_after=args.recycle_after, keep_failed=args.keep_failed,
-                          ray_options={k: v for k, v in ray_flags.items() if v is not None})
+            summary = run(
+                recipe,
+                args.out,
+                workers=args.workers or (0 if args.backend == "ray" else 1),
+                shard=args.shard,
+                num_shards=args.num_shards,
+                overwrite=args.overwrite,
+                progress=on_event,
+                backend=args.backend,
+                staging=args.staging,
+                recycle_after=args.recycle_after,
+                keep_failed=args.keep_failed,
+                ray_options={k: v for k, v in ray_flags.items() if v is not None},
+            )
         except (DatasetExistsError, lock.DatasetLocked) as err:
             console.print(f"[red]{escape(str(err))}[/red]", highlight=False, soft_wrap=True)
             return 2
@@ -309,8 +396,15 @@ class _StopOnSigint:
 
 
 def _progress_bar(description: str):
-    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), RateColumn(),
-               TimeElapsedColumn(), TextColumn("ETA"), RemainingColumn())
+    columns = (
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        RateColumn(),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        RemainingColumn(),
+    )
     return Progress(*columns, console=console, transient=False)
 
 
@@ -332,8 +426,9 @@ def _dataset_command(cmd):
             return 2
         except OSError as err:  # dataset.StorageError names the path; a bare OSError its filename
             where = f" ({err.filename})" if getattr(err, "filename", None) and str(err.filename) not in str(err) else ""
-            console.print(f"[red]storage error: {escape(str(err))}{escape(where)}[/red]", highlight=False,
-                          soft_wrap=True)
+            console.print(
+                f"[red]storage error: {escape(str(err))}{escape(where)}[/red]", highlight=False, soft_wrap=True
+            )
             return 3
 
     return run_command
@@ -366,10 +461,8 @@ def cmd_eval(args) -> int:
     except (FileNotFoundError, ValueError) as err:
         console.print(f"[red]{err}[/red]")
         return 2
-    regions = result["regions"] if args.region == "every" else \
-        {args.region: result["regions"].get(args.region, {})}
-    Console().print(format_table(regions, title=f"depth metrics ({result['samples']} samples, "
-                                                f"{args.aggregate} mean)"))
+    regions = result["regions"] if args.region == "every" else {args.region: result["regions"].get(args.region, {})}
+    Console().print(format_table(regions, title=f"depth metrics ({result['samples']} samples, {args.aggregate} mean)"))
     if result["missing"]:
         console.print(f"[yellow]{len(result['missing'])} samples had no prediction[/yellow]")
     out = args.json or args.pred_dir / "metrics.json"
@@ -379,10 +472,9 @@ def cmd_eval(args) -> int:
 
 
 def cmd_validate(args) -> int:
+    from generator.run.worker import check_inpainter, check_polarization
     from generator.scene.assets import NamingStore
     from generator.scene.sampling import describe, sample_scene
-
-    from generator.run.worker import check_inpainter, check_polarization
 
     recipe = _load(args)
     check_inpainter(recipe)  # the same checks as `run`
@@ -393,9 +485,11 @@ def cmd_validate(args) -> int:
     variant = check_polarization(recipe)
     if variant:
         console.print(f"polarization: Mitsuba variant {variant}")
-    console.print(f"[green]ok[/green]: {escape(str(args.recipe))} is a valid recipe "
-                  f"({recipe.samples} samples, {recipe.views_per_scene} views/scene, "
-                  f"{recipe.render.width}x{recipe.render.height}, outputs {', '.join(recipe.outputs)})")
+    console.print(
+        f"[green]ok[/green]: {escape(str(args.recipe))} is a valid recipe "
+        f"({recipe.samples} samples, {recipe.views_per_scene} views/scene, "
+        f"{recipe.render.width}x{recipe.render.height}, outputs {', '.join(recipe.outputs)})"
+    )
     return 0
 
 
@@ -407,11 +501,18 @@ def dataset_info(root) -> dict:
     manifest = read_manifest(target)
     sizes = {sub: target.tree_bytes(sub) for sub in ("shards", "meshes", "environments")}
     return {
-        "dir": str(root), "name": manifest["recipe"]["name"], "samples": manifest["samples"],
-        "planned_samples": manifest["planned_samples"], "complete": manifest["complete"],
-        "shards": len(manifest["shards"]), "members": manifest["members"], "failures": len(manifest["failures"]),
-        "bytes": sizes, "resolution": [manifest["recipe"]["render"]["width"], manifest["recipe"]["render"]["height"]],
-        "seed": manifest["recipe"]["seed"], "versions": manifest["versions"],
+        "dir": str(root),
+        "name": manifest["recipe"]["name"],
+        "samples": manifest["samples"],
+        "planned_samples": manifest["planned_samples"],
+        "complete": manifest["complete"],
+        "shards": len(manifest["shards"]),
+        "members": manifest["members"],
+        "failures": len(manifest["failures"]),
+        "bytes": sizes,
+        "resolution": [manifest["recipe"]["render"]["width"], manifest["recipe"]["render"]["height"]],
+        "seed": manifest["recipe"]["seed"],
+        "versions": manifest["versions"],
         "writing": target.writer(manifest),
     }
 
@@ -453,12 +554,16 @@ def cmd_verify(args) -> int:
         # it rewrites records and the manifest: not while a run or `add` writes the folder
         with target.writer_lock("opacify verify --rebuild-manifest"):
             manifest = rebuild_manifest(target, recipe)
-        console.print(f"rebuilt {escape(str(args.dir))}/manifest.json from the shards: {len(manifest['shards'])} "
-                      f"shards, {manifest['samples']} of {manifest['planned_samples']} samples"
-                      + ("" if manifest["complete"] else " (incomplete: run again to render the rest)")
-                      + "".join(f"; damaged shard moved aside to {q} (a run renders its damaged samples again)"
-                              for q in manifest.get("quarantined", [])),
-                      highlight=False)
+        console.print(
+            f"rebuilt {escape(str(args.dir))}/manifest.json from the shards: {len(manifest['shards'])} "
+            f"shards, {manifest['samples']} of {manifest['planned_samples']} samples"
+            + ("" if manifest["complete"] else " (incomplete: run again to render the rest)")
+            + "".join(
+                f"; damaged shard moved aside to {q} (a run renders its damaged samples again)"
+                for q in manifest.get("quarantined", [])
+            ),
+            highlight=False,
+        )
     problems = verify(target)
     for p in problems:
         console.print(f"[red]{escape(p)}[/red]", highlight=False, soft_wrap=True)
@@ -486,13 +591,20 @@ def cmd_export(args) -> int:
                 bar.advance(task)
 
         try:
-            summary = EXPORTERS[args.format](args.dir, args.out, progress=on_event, overwrite=args.overwrite,
-                                             **_exporter_options(EXPORTERS[args.format], args))
+            summary = EXPORTERS[args.format](
+                args.dir,
+                args.out,
+                progress=on_event,
+                overwrite=args.overwrite,
+                **_exporter_options(EXPORTERS[args.format], args),
+            )
         except ValueError as err:  # an option out of range, a sample the format cannot take
             console.print(f"[red]{escape(str(err))}[/red]", highlight=False, soft_wrap=True)
             return 2
-    console.print(f"[green]done[/green]: {args.format} export of {args.dir} -> {args.out} "
-                  f"({', '.join(f'{k} {v}' for k, v in summary.items() if k in ('samples', 'scenes', 'triplets'))})")
+    console.print(
+        f"[green]done[/green]: {args.format} export of {args.dir} -> {args.out} "
+        f"({', '.join(f'{k} {v}' for k, v in summary.items() if k in ('samples', 'scenes', 'triplets'))})"
+    )
     return 0
 
 
@@ -522,8 +634,9 @@ def cmd_view(args) -> int:
     total = read_manifest(args.dir)["samples"]
     with _progress_bar("viewing") as bar:
         task = bar.add_task("contact sheet", total=min(args.samples, total))
-        sheet = view(args.dir, args.out, samples=args.samples, tile_height=args.tile_height,
-                     progress=lambda e: bar.advance(task))
+        sheet = view(
+            args.dir, args.out, samples=args.samples, tile_height=args.tile_height, progress=lambda e: bar.advance(task)
+        )
     console.print(f"[green]done[/green]: {args.out} ({sheet.shape[1]}x{sheet.shape[0]})")
     return 0
 

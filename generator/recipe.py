@@ -27,7 +27,14 @@ from pydantic import (
 
 # procedural vessel kinds and their opaque decorations (built by generator.scene.vessels)
 VESSEL_KINDS: tuple[str, ...] = (
-    "bottle", "cup", "wine_glass", "beaker", "flask", "bowl", "vase", "jar",
+    "bottle",
+    "cup",
+    "wine_glass",
+    "beaker",
+    "flask",
+    "bowl",
+    "vase",
+    "jar",
 )
 OPAQUE_PARTS = ("cap", "label", "base", "block")
 
@@ -45,7 +52,7 @@ class RecipeError(ValueError):
 
 def _short_repr(value: Any, limit: int = 200) -> str:
     text = repr(value)
-    return text if len(text) <= limit else text[:limit - 3] + "..."
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _as_range(value: Any) -> Any:
@@ -66,8 +73,10 @@ def _bounded(lo: float | None, hi: float | None, exclusive_low: bool = False):
     def check(value):
         low_ok = lo is None or (value[0] > lo if exclusive_low else value[0] >= lo)
         if not low_ok or (hi is not None and value[1] > hi):
-            raise ValueError(f"must lie in {'(' if exclusive_low else '['}{lo if lo is not None else '-inf'}, "
-                             f"{hi if hi is not None else 'inf'}]")
+            raise ValueError(
+                f"must lie in {'(' if exclusive_low else '['}{lo if lo is not None else '-inf'}, "
+                f"{hi if hi is not None else 'inf'}]"
+            )
         return value
 
     check.limits, check.exclusive_low = (lo, hi), exclusive_low  # read by docgen
@@ -126,18 +135,21 @@ class LensDistortion(Strict):
     """Lens model (OpenCV conventions). K stays the pinhole matrix of the model; images are rendered
     undistorted at a margin and warped (see docs/poses-and-lenses.md)."""
 
-    model: Literal["none", "opencv", "fisheye"] = Field("none", description="none = ideal pinhole; opencv = "
-                                                        "k1,k2,p1,p2[,k3[,k4,k5,k6]]; fisheye = equidistant k1..k4")
+    model: Literal["none", "opencv", "fisheye"] = Field(
+        "none", description="none = ideal pinhole; opencv = k1,k2,p1,p2[,k3[,k4,k5,k6]]; fisheye = equidistant k1..k4"
+    )
     coeffs: list[Annotated[float, Field(ge=-1000, le=1000)]] = Field(
-        [], description="coefficients in OpenCV's order (cv2.projectPoints / cv2.fisheye)")
+        [], description="coefficients in OpenCV's order (cv2.projectPoints / cv2.fisheye)"
+    )
 
     @model_validator(mode="after")
     def _count(self):
         allowed = {"none": (0,), "opencv": (4, 5, 8), "fisheye": (4,)}[self.model]
         if len(self.coeffs) not in allowed:
             counts = " or ".join(map(str, allowed))
-            raise FieldProblem("coeffs", self.coeffs,
-                               f"model {self.model!r} takes {counts} coefficients, got {len(self.coeffs)}")
+            raise FieldProblem(
+                "coeffs", self.coeffs, f"model {self.model!r} takes {counts} coefficients, got {len(self.coeffs)}"
+            )
         return self
 
 
@@ -145,13 +157,20 @@ class CameraSettings(Strict):
     """Camera on a spherical cap around the object group, looking at it with jitter."""
 
     focal_mm: Annotated[Range, _bounded(1.0, 5000.0)] = Field((35.0, 35.0), description="lens focal length in mm")
-    sensor_width_mm: float = Field(36.0, ge=1, le=200, description="sensor width in mm; Blender sensor fit AUTO maps it to the larger image side")
-    distance: Annotated[Range, _bounded(0.05, 100.0)] = Field((0.6, 1.0), description="distance from the look-at point in metres")
-    elevation_deg: Annotated[Range, _bounded(0.0, 89.9)] = Field((25.0, 60.0), description="elevation above the table plane in degrees")
-    azimuth_deg: Annotated[Range, _bounded(-720.0, 720.0)] = Field((0.0, 360.0), description="azimuth around the look-at point in degrees")
+    sensor_width_mm: float = Field(
+        36.0, ge=1, le=200, description="sensor width in mm; Blender sensor fit AUTO maps it to the larger image side"
+    )
+    distance: Annotated[Range, _bounded(0.05, 100.0)] = Field(
+        (0.6, 1.0), description="distance from the look-at point in metres"
+    )
+    elevation_deg: Annotated[Range, _bounded(0.0, 89.9)] = Field(
+        (25.0, 60.0), description="elevation above the table plane in degrees"
+    )
+    azimuth_deg: Annotated[Range, _bounded(-720.0, 720.0)] = Field(
+        (0.0, 360.0), description="azimuth around the look-at point in degrees"
+    )
     look_at_jitter: float = Field(0.02, ge=0, le=1, description="std-dev (m) of look-at point jitter")
     distortion: LensDistortion = Field(LensDistortion(), description="lens distortion model")
-
 
 
 class TransparentClass(Strict):
@@ -162,8 +181,9 @@ class TransparentClass(Strict):
     transmission: UnitRange = Field((0.95, 1.0), description="Principled transmission weight")
     roughness: UnitRange = Field((0.0, 0.05), description="surface roughness")
     tint_saturation: UnitRange = Field((0.0, 0.25), description="saturation of the colour tint (0 = clear)")
-    absorption_density: Annotated[Range, _bounded(0.0, 1e4)] = Field((0.0, 0.0), description="volume absorption density (1/m) using the tint colour")
-
+    absorption_density: Annotated[Range, _bounded(0.0, 1e4)] = Field(
+        (0.0, 0.0), description="volume absorption density (1/m) using the tint colour"
+    )
 
 
 def _default_classes() -> dict[str, TransparentClass]:
@@ -176,11 +196,17 @@ def _default_classes() -> dict[str, TransparentClass]:
 class TransparentObjects(Strict):
     count: CountRange = Field((1, 3), description="number of transparent objects per scene")
     kinds: list[str] = Field(list(VESSEL_KINDS), description=f"procedural vessel kinds, from {list(VESSEL_KINDS)}")
-    mesh_folders: list[Path] = Field([], description="folders of user meshes (OBJ/PLY/STL/GLB/glTF), relative to the recipe")
-    user_mesh_probability: float = Field(0.0, ge=0, le=1, description="probability an object is a user mesh instead of a vessel")
+    mesh_folders: list[Path] = Field(
+        [], description="folders of user meshes (OBJ/PLY/STL/GLB/glTF), relative to the recipe"
+    )
+    user_mesh_probability: float = Field(
+        0.0, ge=0, le=1, description="probability an object is a user mesh instead of a vessel"
+    )
     height: Annotated[Range, _bounded(0.03, 1.0)] = Field(
-        (0.08, 0.25), description="vessel height / user-mesh largest extent in metres (smaller vessels cannot be "
-        "built; a 1 m thin-walled vessel takes seconds)")
+        (0.08, 0.25),
+        description="vessel height / user-mesh largest extent in metres (smaller vessels cannot be "
+        "built; a 1 m thin-walled vessel takes seconds)",
+    )
     wall_thickness: _positive_up_to(0.02) = Field((0.002, 0.005), description="vessel wall thickness in metres")
     decorations: dict[str, float] = Field(
         {"cap": 0.4, "label": 0.3, "base": 0.1, "block": 0.3},
@@ -216,7 +242,6 @@ class TransparentObjects(Strict):
             raise ValueError("at least one transparent material class is required")
         return v
 
-
     @model_validator(mode="after")
     def _sources(self):
         if not self.kinds and not (self.mesh_folders and self.user_mesh_probability > 0):
@@ -239,7 +264,8 @@ class Distractors(Strict):
     size: Annotated[Range, _bounded(0.005, 2.0)] = Field((0.03, 0.10), description="largest extent in metres")
     shapes: list[Literal[PRIMITIVES + VESSEL_KINDS]] = Field(
         ["box", "cylinder", "sphere", "cone", "torus"],
-        description="primitive shapes, or vessel kinds for opaque (e.g. painted plastic) vessels")
+        description="primitive shapes, or vessel kinds for opaque (e.g. painted plastic) vessels",
+    )
     roughness: UnitRange = Field((0.2, 0.9), description="roughness of their diffuse/glossy materials")
     metallic_probability: float = Field(0.2, ge=0, le=1, description="probability a distractor is metallic")
 
@@ -251,7 +277,9 @@ class Distractors(Strict):
 
 
 class Table(Strict):
-    size: Annotated[Range, _bounded(0.3, 20.0)] = Field((1.2, 2.0), description="side length of the square table top in metres")
+    size: Annotated[Range, _bounded(0.3, 20.0)] = Field(
+        (1.2, 2.0), description="side length of the square table top in metres"
+    )
     textures: list[Literal["plain", "checker", "noise", "wood", "marble", "tiles"]] = Field(
         ["plain", "checker", "noise", "wood", "marble", "tiles"], description="procedural table textures"
     )
@@ -268,12 +296,20 @@ class Table(Strict):
 class Environment(Strict):
     """Random HDR lighting: the bpy package's studio HDRIs, procedural skies, user folders."""
 
-    blender_weight: float = Field(1.0, ge=0, le=1e6, description="relative weight of the HDRIs bpy ships (studiolights/world)")
-    procedural_weight: float = Field(1.0, ge=0, le=1e6, description="relative weight of procedural HDRs synthesized here")
+    blender_weight: float = Field(
+        1.0, ge=0, le=1e6, description="relative weight of the HDRIs bpy ships (studiolights/world)"
+    )
+    procedural_weight: float = Field(
+        1.0, ge=0, le=1e6, description="relative weight of procedural HDRs synthesized here"
+    )
     folder_weight: float = Field(1.0, ge=0, le=1e6, description="relative weight of the user folders' .hdr/.exr files")
-    folders: list[Path] = Field([], description="folders of user .hdr/.exr equirectangular maps, relative to the recipe")
+    folders: list[Path] = Field(
+        [], description="folders of user .hdr/.exr equirectangular maps, relative to the recipe"
+    )
     strength: Annotated[Range, _bounded(0.0, 1000.0)] = Field((0.7, 1.5), description="background strength multiplier")
-    rotation_deg: Annotated[Range, _bounded(-720.0, 720.0)] = Field((0.0, 360.0), description="rotation about the world Z axis in degrees")
+    rotation_deg: Annotated[Range, _bounded(-720.0, 720.0)] = Field(
+        (0.0, 360.0), description="rotation about the world Z axis in degrees"
+    )
 
     @model_validator(mode="after")
     def _some_source(self):
@@ -285,8 +321,13 @@ class Environment(Strict):
 
 # cv2.aruco predefined dictionaries -> number of markers (ids 0..n-1); tests check it against cv2
 ARUCO_SIZES = {f"DICT_{b}X{b}_{n}": n for b in (4, 5, 6, 7) for n in (50, 100, 250, 1000)} | {
-    "DICT_ARUCO_ORIGINAL": 1024, "DICT_APRILTAG_16h5": 30, "DICT_APRILTAG_25h9": 35, "DICT_APRILTAG_36h10": 2320,
-    "DICT_APRILTAG_36h11": 587, "DICT_ARUCO_MIP_36h12": 250}
+    "DICT_ARUCO_ORIGINAL": 1024,
+    "DICT_APRILTAG_16h5": 30,
+    "DICT_APRILTAG_25h9": 35,
+    "DICT_APRILTAG_36h10": 2320,
+    "DICT_APRILTAG_36h11": 587,
+    "DICT_ARUCO_MIP_36h12": 250,
+}
 ARUCO_DICTIONARIES = tuple(ARUCO_SIZES)
 
 
@@ -302,9 +343,13 @@ class Markers(Strict):
     rows: int = Field(4, ge=1, le=64, description="marker grid rows")
     cols: int = Field(4, ge=1, le=64, description="marker grid columns")
     layout: Literal["border", "grid"] = Field(
-        "border", description="border = markers on the grid's outer ring, objects inside it; grid = every cell")
-    ids: list[Annotated[int, Field(ge=0)]] = Field([], description="marker ids, row by row (default 0, 1, 2...); each must be in the "
-                                                "dictionary (DICT_5X5_100: 0..99), as must the default ids of all used cells")
+        "border", description="border = markers on the grid's outer ring, objects inside it; grid = every cell"
+    )
+    ids: list[Annotated[int, Field(ge=0)]] = Field(
+        [],
+        description="marker ids, row by row (default 0, 1, 2...); each must be in the "
+        "dictionary (DICT_5X5_100: 0..99), as must the default ids of all used cells",
+    )
     count: int | None = Field(None, ge=1, le=4096, description="use only the first `count` marker cells")
     thickness_m: float = Field(0.006, gt=0, le=0.5, description="plate thickness in metres")
     yaw_deg: Annotated[Range, _bounded(-720.0, 720.0)] = Field((0.0, 360.0), description="plate rotation about world Z")
@@ -323,14 +368,18 @@ class Markers(Strict):
             raise FieldProblem("ids", self.ids, "marker ids must be distinct")
         size = ARUCO_SIZES[self.dictionary]
         if self.ids and max(self.ids) >= size:
-            raise FieldProblem("ids", self.ids,
-                               f"marker id {max(self.ids)} is not in {self.dictionary} (ids 0..{size - 1})")
+            raise FieldProblem(
+                "ids", self.ids, f"marker id {max(self.ids)} is not in {self.dictionary} (ids 0..{size - 1})"
+            )
         used = min(cells, self.count or cells)
         if not self.ids and used > size:
-            raise FieldProblem("dictionary", self.dictionary,
-                               f"{used} marker cells ({self.rows} x {self.cols} {self.layout}) need ids "
-                               f"0..{used - 1}, but {self.dictionary} has {size} markers: choose a larger "
-                               "dictionary, fewer rows/cols, or set count")
+            raise FieldProblem(
+                "dictionary",
+                self.dictionary,
+                f"{used} marker cells ({self.rows} x {self.cols} {self.layout}) need ids "
+                f"0..{used - 1}, but {self.dictionary} has {size} markers: choose a larger "
+                "dictionary, fewer rows/cols, or set count",
+            )
         return self
 
 
@@ -346,9 +395,15 @@ class WaterType(Strict):
 
     weight: float = Field(1.0, ge=0, le=1e6, description="relative weight among the water types")
     absorption: Coefficients = Field((0.35, 0.06, 0.03), description="absorption coefficient per channel (1/m)")
-    scattering: Coefficients = Field((0.02, 0.02, 0.02), description="scattering coefficient per channel at turbidity 1 (1/m)")
-    turbidity: Annotated[Range, _bounded(0.0, 100.0)] = Field((1.0, 1.0), description="scattering multiplier, sampled per scene")
-    anisotropy: float = Field(0.85, ge=-0.99, le=0.99, description="Henyey-Greenstein g of the scattering (forward > 0)")
+    scattering: Coefficients = Field(
+        (0.02, 0.02, 0.02), description="scattering coefficient per channel at turbidity 1 (1/m)"
+    )
+    turbidity: Annotated[Range, _bounded(0.0, 100.0)] = Field(
+        (1.0, 1.0), description="scattering multiplier, sampled per scene"
+    )
+    anisotropy: float = Field(
+        0.85, ge=-0.99, le=0.99, description="Henyey-Greenstein g of the scattering (forward > 0)"
+    )
 
 
 def _default_waters() -> dict[str, WaterType]:
@@ -373,13 +428,19 @@ class Underwater(Strict):
     Off by default."""
 
     enabled: bool = Field(False, description="put scene and camera under water")
-    waters: dict[str, WaterType] = Field(default_factory=_default_waters, description="water types to sample from, by name")
+    waters: dict[str, WaterType] = Field(
+        default_factory=_default_waters, description="water types to sample from, by name"
+    )
     ior: float = Field(1.333, ge=1.0, le=2.0, description="refractive index of the water")
-    depth_above_camera_m: NonNegRange = Field((0.3, 2.0), description="water surface height above the highest possible camera")
+    depth_above_camera_m: NonNegRange = Field(
+        (0.3, 2.0), description="water surface height above the highest possible camera"
+    )
     caustics: CausticsLight = CausticsLight()
     housing: Literal["flat_port", "none"] = Field(
-        "flat_port", description="flat_port = camera in air behind a flat port (refraction at the port); "
-        "none = camera directly in the water (an ideal in-water pinhole)")
+        "flat_port",
+        description="flat_port = camera in air behind a flat port (refraction at the port); "
+        "none = camera directly in the water (an ideal in-water pinhole)",
+    )
 
     @field_validator("waters")
     @classmethod
@@ -395,13 +456,16 @@ class Inpainting(Strict):
     the objects are blended back (Klein et al., "Monocular Underwater Vision Pipeline for 6DoF
     Annotations", §2.4 Inpainting)."""
 
-    inpainter: str = Field("telea", pattern=r"^(telea|ns|[A-Za-z_][\w.]*:[A-Za-z_]\w*)$", description=
-                           "telea / ns (OpenCV) or a hook 'package.module:function' called as "
-                           "function(image_rgb_uint8, mask_bool) -> image_rgb_uint8 (e.g. a diffusion inpainter). "
-                           "A hook executes user code: its module is imported (by `validate` and `run`) when "
-                           "`outputs` has augmented, so a recipe that names one is code-bearing - run only "
-                           "recipes you trust. It must be an installed, non-standard-library module and a Python "
-                           "function taking (image, mask)")
+    inpainter: str = Field(
+        "telea",
+        pattern=r"^(telea|ns|[A-Za-z_][\w.]*:[A-Za-z_]\w*)$",
+        description="telea / ns (OpenCV) or a hook 'package.module:function' called as "
+        "function(image_rgb_uint8, mask_bool) -> image_rgb_uint8 (e.g. a diffusion inpainter). "
+        "A hook executes user code: its module is imported (by `validate` and `run`) when "
+        "`outputs` has augmented, so a recipe that names one is code-bearing - run only "
+        "recipes you trust. It must be an installed, non-standard-library module and a Python "
+        "function taking (image, mask)",
+    )
     radius_px: float = Field(5.0, gt=0, le=100, description="OpenCV inpainting radius in pixels")
     grow_px: int = Field(2, ge=0, le=50, description="widen the inpainted hole over anti-aliased edges (pixels)")
     feather_px: float = Field(1.0, ge=0, le=20, description="blur of the blend-back alpha (pixels)")
@@ -414,7 +478,8 @@ class Polarization(Strict):
     samples: int = Field(64, ge=1, le=65536, description="Mitsuba samples per pixel")
     max_depth: int = Field(12, ge=1, le=1024, description="path length (glass needs many bounces)")
     variant: Literal["auto", "llvm", "scalar", "cuda"] = Field(
-        "auto", description="Mitsuba backend: auto = cuda (device gpu) > llvm (libLLVM >= 16) > scalar")
+        "auto", description="Mitsuba backend: auto = cuda (device gpu) > llvm (libLLVM >= 16) > scalar"
+    )
     mosaic: bool = Field(False, description="also store `pol_raw.exr`, the 2x2 polarizer-array sensor frame")
 
 
@@ -429,13 +494,21 @@ class SensorProfile(Strict):
     max_depth_m: float = Field(10.0, gt=0, description="farthest returned depth; farther returns 0")
     noise_a: float = Field(0.0, ge=0, description="σ(z) = a·z² + b: quadratic term (1/m), stereo error grows with z²")
     noise_b: float = Field(0.0, ge=0, description="σ(z) = a·z² + b: constant term (m)")
-    baseline_m: float = Field(0.0, ge=0, description="stereo baseline; 0 = not a stereo sensor (no disparity quantization)")
-    native_width: int = Field(1280, ge=1, description="sensor's native depth width in pixels: the render's focal length is "
-                              "rescaled to it for disparity quantization, f_native = fx · native_width / width")
+    baseline_m: float = Field(
+        0.0, ge=0, description="stereo baseline; 0 = not a stereo sensor (no disparity quantization)"
+    )
+    native_width: int = Field(
+        1280,
+        ge=1,
+        description="sensor's native depth width in pixels: the render's focal length is "
+        "rescaled to it for disparity quantization, f_native = fx · native_width / width",
+    )
     subpixel: float = Field(0.0, ge=0, description="disparity quantization step in native pixels (0 = none)")
     edge_dropout: float = Field(0.0, ge=0, le=1, description="probability a pixel near a depth discontinuity returns 0")
     edge_width_px: int = Field(1, ge=0, le=64, description="half-width of the band around discontinuities")
-    edge_threshold: float = Field(0.05, gt=0, description="relative depth jump |Δz|/z between neighbours that is a discontinuity")
+    edge_threshold: float = Field(
+        0.05, gt=0, description="relative depth jump |Δz|/z between neighbours that is a discontinuity"
+    )
     hole_density: float = Field(0.0, ge=0, le=1, description="per-pixel probability of a speckle-hole seed")
     hole_radius_px: int = Field(1, ge=0, le=64, description="radius of a speckle hole")
 
@@ -458,31 +531,64 @@ class SensorProfile(Strict):
 
 
 SENSOR_PROFILES: dict[str, SensorProfile] = {
-    p.name: p for p in (
+    p.name: p
+    for p in (
         SensorProfile(
             name="realsense_d435",
             description="Intel RealSense D435 active IR stereo at 1280x720 (TransCG camera 1): 50 mm baseline, "
-                        "RMS subpixel ~0.08 px -> σ ≈ 2.5 mm at 1 m, 1/32 px disparity steps, min-Z 0.28 m",
-            min_depth_m=0.28, max_depth_m=10.0, noise_a=0.0025, noise_b=0.0, baseline_m=0.050, native_width=1280,
-            subpixel=1 / 32, edge_dropout=0.5, edge_width_px=1, edge_threshold=0.05,
-            hole_density=0.0008, hole_radius_px=2),
+            "RMS subpixel ~0.08 px -> σ ≈ 2.5 mm at 1 m, 1/32 px disparity steps, min-Z 0.28 m",
+            min_depth_m=0.28,
+            max_depth_m=10.0,
+            noise_a=0.0025,
+            noise_b=0.0,
+            baseline_m=0.050,
+            native_width=1280,
+            subpixel=1 / 32,
+            edge_dropout=0.5,
+            edge_width_px=1,
+            edge_threshold=0.05,
+            hole_density=0.0008,
+            hole_radius_px=2,
+        ),
         SensorProfile(
             name="realsense_d415",
             description="Intel RealSense D415 active IR stereo at 1280x720: 55 mm baseline, narrower FOV, min-Z 0.16 m",
-            min_depth_m=0.16, max_depth_m=10.0, noise_a=0.0016, noise_b=0.0, baseline_m=0.055, native_width=1280,
-            subpixel=1 / 32, edge_dropout=0.4, edge_width_px=1, edge_threshold=0.05,
-            hole_density=0.0005, hole_radius_px=2),
+            min_depth_m=0.16,
+            max_depth_m=10.0,
+            noise_a=0.0016,
+            noise_b=0.0,
+            baseline_m=0.055,
+            native_width=1280,
+            subpixel=1 / 32,
+            edge_dropout=0.4,
+            edge_width_px=1,
+            edge_threshold=0.05,
+            hole_density=0.0005,
+            hole_radius_px=2,
+        ),
         SensorProfile(
             name="realsense_l515",
             description="Intel RealSense L515 LiDAR (TransCG camera 2): ToF-like, σ ≈ 2-3 mm nearly independent of z, "
-                        "no disparity quantization, flying pixels at edges",
-            min_depth_m=0.25, max_depth_m=9.0, noise_a=0.0005, noise_b=0.0015, baseline_m=0.0, native_width=1024,
-            subpixel=0.0, edge_dropout=0.7, edge_width_px=1, edge_threshold=0.05,
-            hole_density=0.0003, hole_radius_px=1),
+            "no disparity quantization, flying pixels at edges",
+            min_depth_m=0.25,
+            max_depth_m=9.0,
+            noise_a=0.0005,
+            noise_b=0.0015,
+            baseline_m=0.0,
+            native_width=1024,
+            subpixel=0.0,
+            edge_dropout=0.7,
+            edge_width_px=1,
+            edge_threshold=0.05,
+            hole_density=0.0003,
+            hole_radius_px=1,
+        ),
         SensorProfile(
             name="ideal",
             description="no noise, no dropout: only the transparent-surface rule, the range and millimetre rounding",
-            min_depth_m=0.0, max_depth_m=65.0),
+            min_depth_m=0.0,
+            max_depth_m=65.0,
+        ),
     )
 }
 
@@ -491,11 +597,22 @@ class TransparentResponse(Strict):
     """What the sensor returns on transparent surfaces (rule model); probabilities sum to 1."""
 
     missing: float = Field(0.6, ge=0, le=1, description="probability a region returns nothing (0)")
-    behind: float = Field(0.4, ge=0, le=1, description="probability a region returns the depth of what lies behind the glass")
-    surface: float = Field(0.0, ge=0, le=1, description="probability a region returns the glass surface itself (frosted / dirty glass)")
-    region_px: int = Field(24, ge=1, le=4096, description="typical side (px) of a region: an object's transparent pixels are "
-                           "split into random Voronoi cells of about region_px² pixels")
-    object_uniform: float = Field(0.3, ge=0, le=1, description="probability that all regions of an object share one outcome")
+    behind: float = Field(
+        0.4, ge=0, le=1, description="probability a region returns the depth of what lies behind the glass"
+    )
+    surface: float = Field(
+        0.0, ge=0, le=1, description="probability a region returns the glass surface itself (frosted / dirty glass)"
+    )
+    region_px: int = Field(
+        24,
+        ge=1,
+        le=4096,
+        description="typical side (px) of a region: an object's transparent pixels are "
+        "split into random Voronoi cells of about region_px² pixels",
+    )
+    object_uniform: float = Field(
+        0.3, ge=0, le=1, description="probability that all regions of an object share one outcome"
+    )
 
     @model_validator(mode="after")
     def _sum(self):
@@ -507,13 +624,21 @@ class TransparentResponse(Strict):
 class StereoSettings(Strict):
     """Active-stereo model: IR pair rendered with a projected dot pattern, then OpenCV SGBM."""
 
-    baseline_m: float | None = Field(None, gt=0, le=1, description="left-right IR baseline; default: the profile's (D435 50 mm)")
+    baseline_m: float | None = Field(
+        None, gt=0, le=1, description="left-right IR baseline; default: the profile's (D435 50 mm)"
+    )
     pattern_density: float = Field(0.12, gt=0, le=1, description="fraction of projector pixels that are dots")
     pattern_dot_px: float = Field(1.0, gt=0, le=16, description="dot radius in projector pixels")
-    pattern_size: int | None = Field(None, ge=64, le=8192, description="projector pattern texture side in pixels "
-                                     "(default: about one projector pixel per camera pixel)")
+    pattern_size: int | None = Field(
+        None,
+        ge=64,
+        le=8192,
+        description="projector pattern texture side in pixels (default: about one projector pixel per camera pixel)",
+    )
     ambient: float = Field(0.05, ge=0, le=1, description="environment / other lights' strength during IR renders")
-    projector_strength: float = Field(20.0, gt=0, le=1e6, description="projector spot-light power in W (the dot pattern needs contrast)")
+    projector_strength: float = Field(
+        20.0, gt=0, le=1e6, description="projector spot-light power in W (the dot pattern needs contrast)"
+    )
     samples: int = Field(16, ge=1, le=4096, description="Cycles samples of each IR render (no denoising)")
     block_size: int = Field(5, ge=1, le=31, description="SGBM matching block size (odd)")
     uniqueness: int = Field(10, ge=0, le=100, description="SGBM uniqueness ratio (%)")
@@ -531,8 +656,11 @@ class StereoSettings(Strict):
 class SensorDepth(Strict):
     """Simulated raw sensor depth (`depth_raw.png`, uint16 mm, 0 = invalid)."""
 
-    model: Literal["rule", "stereo"] = Field("rule", description="rule = fast rule-based (ClearGrasp/TransCG style); "
-                                             "stereo = rendered IR pair + OpenCV semi-global matching")
+    model: Literal["rule", "stereo"] = Field(
+        "rule",
+        description="rule = fast rule-based (ClearGrasp/TransCG style); "
+        "stereo = rendered IR pair + OpenCV semi-global matching",
+    )
     profile: str = Field("realsense_d435", description=f"sensor profile, from {sorted(SENSOR_PROFILES)}")
     transparent: TransparentResponse = TransparentResponse()
     stereo: StereoSettings = StereoSettings()
@@ -549,8 +677,19 @@ class SensorDepth(Strict):
         return SENSOR_PROFILES[self.profile]
 
 
-OUTPUTS = ("transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "stokes", "plane_distance",
-           "depth_raw", "per_object", "augmented")
+OUTPUTS = (
+    "transparent",
+    "opaque",
+    "mask_obj",
+    "mask_tr",
+    "depth",
+    "normal",
+    "stokes",
+    "plane_distance",
+    "depth_raw",
+    "per_object",
+    "augmented",
+)
 DEFAULT_OUTPUTS = OUTPUTS[:6]
 
 
@@ -564,11 +703,13 @@ class Recipe(Strict):
     samples_per_shard: int = Field(100, ge=1, le=1_000_000, description="samples per WebDataset shard")
     split: str = Field("train", pattern=r"^[A-Za-z0-9_]+$", description="split name used in shard names")
     outputs: list[Literal[OUTPUTS]] = Field(
-        list(DEFAULT_OUTPUTS), description=f"modalities written per sample, from {list(OUTPUTS)} "
+        list(DEFAULT_OUTPUTS),
+        description=f"modalities written per sample, from {list(OUTPUTS)} "
         "(stokes = Mitsuba polarization; plane_distance = the distance map of Eq. 7 of 'Depth Estimation "
         "for Picking Transparent Objects Using a Polarization Camera'; "
         "depth_raw = simulated raw sensor depth; per_object = each object's own depth and mask, "
-        "rendered alone; augmented = the transparent image with the marker plate inpainted away)")
+        "rendered alone; augmented = the transparent image with the marker plate inpainted away)",
+    )
     retries: int = Field(2, ge=0, le=100, description="re-tries of a failing sample before it is recorded as failed")
     render: RenderSettings = RenderSettings()
     camera: CameraSettings = CameraSettings()
@@ -580,8 +721,12 @@ class Recipe(Strict):
     polarization: Polarization = Polarization()
     markers: Markers = Field(Markers(), description="ArUco pose plate (off by default)")
     augment: Inpainting = Field(Inpainting(), description="inpainting augmentation (when `outputs` has augmented)")
-    underwater: Underwater = Field(Underwater(), description="water volume, caustics and flat-port housing (off by default)")
-    sensor_depth: SensorDepth = Field(SensorDepth(), description="raw sensor depth model (when `outputs` has depth_raw)")
+    underwater: Underwater = Field(
+        Underwater(), description="water volume, caustics and flat-port housing (off by default)"
+    )
+    sensor_depth: SensorDepth = Field(
+        SensorDepth(), description="raw sensor depth model (when `outputs` has depth_raw)"
+    )
 
     @field_validator("outputs")
     @classmethod
@@ -590,7 +735,7 @@ class Recipe(Strict):
             raise ValueError("at least one output is required")
         return list(dict.fromkeys(v))
 
-    def with_overrides(self, render: dict | None = None, **overrides: Any) -> "Recipe":
+    def with_overrides(self, render: dict | None = None, **overrides: Any) -> Recipe:
         """A copy with top-level fields (and `render` fields) replaced (CLI flags), validated again."""
         data = self.model_dump()
         data.update({k: v for k, v in overrides.items() if v is not None})
@@ -612,8 +757,13 @@ def _resolve_paths(recipe: Recipe, base_dir: Path | None) -> list[tuple[str, Any
             if not path.is_dir():
                 problems.append((f"{section}.{attr}.{i}", str(folder), "an existing folder"))
             elif not any(p.suffix.lower() in _ASSET_EXTENSIONS[section] for p in path.rglob("*")):
-                problems.append((f"{section}.{attr}.{i}", str(folder),
-                                 f"a folder holding {'/'.join(_ASSET_EXTENSIONS[section])} files"))
+                problems.append(
+                    (
+                        f"{section}.{attr}.{i}",
+                        str(folder),
+                        f"a folder holding {'/'.join(_ASSET_EXTENSIONS[section])} files",
+                    )
+                )
             resolved.append(path.resolve())
         object.__setattr__(model, attr, resolved)
     return problems
@@ -705,7 +855,7 @@ def _read_text(path: Path) -> str:
     try:
         return raw.decode("utf-8")
     except UnicodeDecodeError as err:
-        line = raw[:err.start].count(b"\n") + 1
+        line = raw[: err.start].count(b"\n") + 1
         raise RecipeError(str(path), [("<file>", f"byte {raw[err.start]:#04x} on line {line}", "UTF-8 text")]) from None
 
 
@@ -741,14 +891,25 @@ def _check_expanded_size(root: yaml.Node, source: str) -> None:
         if id(node) in open_nodes:
             raise RecipeError(source, [("<yaml>", _where(node), "no recursive alias (a value containing itself)")])
         open_nodes.add(id(node))
-        children = node.value if isinstance(node, yaml.SequenceNode) else (
-            [n for pair in node.value for n in pair] if isinstance(node, yaml.MappingNode) else [])
+        children = (
+            node.value
+            if isinstance(node, yaml.SequenceNode)
+            else ([n for pair in node.value for n in pair] if isinstance(node, yaml.MappingNode) else [])
+        )
         total = 1
         for child in children:
             total += size(child)
             if total > MAX_YAML_NODES:
-                raise RecipeError(source, [("<yaml>", _where(node), f"at most {MAX_YAML_NODES} values "
-                                                                    "with aliases expanded (an alias bomb?)")])
+                raise RecipeError(
+                    source,
+                    [
+                        (
+                            "<yaml>",
+                            _where(node),
+                            f"at most {MAX_YAML_NODES} values with aliases expanded (an alias bomb?)",
+                        )
+                    ],
+                )
         open_nodes.discard(id(node))
         sizes[id(node)] = total
         return total

@@ -42,7 +42,7 @@ def intersect(origin: np.ndarray, dirs: np.ndarray, tri: np.ndarray, budget: int
     t_num = np.einsum("tk,tk->t", e2, q)
     step = max(1, budget // max(1, len(tri)))
     for a in range(0, len(dirs), step):
-        d = dirs[a:a + step]
+        d = dirs[a : a + step]
         p = np.cross(d[:, None, :], e2[None])
         det = np.einsum("rtk,tk->rt", p, e1)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -53,9 +53,9 @@ def intersect(origin: np.ndarray, dirs: np.ndarray, tri: np.ndarray, budget: int
         t = np.where((np.abs(det) > 1e-15) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9), t, np.inf)
         j = np.argmin(t, axis=1)
         tj = t[np.arange(len(j)), j]
-        better = tj < t_best[a:a + step]
-        t_best[a:a + step][better] = tj[better]
-        i_best[a:a + step][better] = j[better]
+        better = tj < t_best[a : a + step]
+        t_best[a : a + step][better] = tj[better]
+        i_best[a : a + step][better] = j[better]
     return t_best, i_best
 
 

@@ -70,8 +70,9 @@ def zbuffer_render(root: Path, desc, behind: bool = False, opaque: bool = True) 
     seen_through, z_behind = scene.first_hits(~scene.glass)  # what lies behind the glass
     hit, tri = first >= 0, np.maximum(first, 0)
     glass = hit & scene.glass[tri]
-    transparent = np.where(glass[:, None], 0.15 + 0.6 * scene.colour(seen_through, z_behind) * scene.tint[tri],
-                           scene.colour(first, z))
+    transparent = np.where(
+        glass[:, None], 0.15 + 0.6 * scene.colour(seen_through, z_behind) * scene.tint[tri], scene.colour(first, z)
+    )
     t2 = time.perf_counter()
     twin = scene.colour(first, z, metallic=desc.opaque_target) if opaque else None
     t3 = time.perf_counter()
@@ -170,8 +171,9 @@ class _Scene:
             a, b, c = (uv[sel, k, None, :] for k in range(3))
             p = np.stack([px, py], -1).astype(float)
             edges = [_cross2(q - o, p - o) for o, q in ((a, b), (b, c), (c, a))]
-            inside = (((edges[0] >= 0) & (edges[1] >= 0) & (edges[2] >= 0))
-                      | ((edges[0] <= 0) & (edges[1] <= 0) & (edges[2] <= 0)))
+            inside = ((edges[0] >= 0) & (edges[1] >= 0) & (edges[2] >= 0)) | (
+                (edges[0] <= 0) & (edges[1] <= 0) & (edges[2] <= 0)
+            )
             inside &= (px <= hi[sel, 0, None]) & (py <= hi[sel, 1, None])
             rows, cols = np.nonzero(inside)
             px, py = px[rows, cols], py[rows, cols]

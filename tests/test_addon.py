@@ -12,20 +12,25 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import decode
+from raycast import cast
 
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
 from generator.dataset.verify import verify
 
-from conftest import decode
-from raycast import cast
-
 pytestmark = pytest.mark.render
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = {"name": "tiny_batch", "seed": 11, "samples": 4, "samples_per_shard": 1,
-        "render": {"width": 48, "height": 36, "samples": 2}, "transparent": {"count": [1, 2]},
-        "distractors": {"count": 0}}
+TINY = {
+    "name": "tiny_batch",
+    "seed": 11,
+    "samples": 4,
+    "samples_per_shard": 1,
+    "render": {"width": 48, "height": 36, "samples": 2},
+    "transparent": {"count": [1, 2]},
+    "distractors": {"count": 0},
+}
 
 
 @pytest.fixture
@@ -49,10 +54,20 @@ def addon():
 
 # -- extension package ---------------------------------------------------------------------------
 
+
 def test_manifest_is_a_valid_extension_manifest():
     manifest = tomllib.loads((ROOT / "blender_addon" / "blender_manifest.toml").read_text())
-    for key in ("schema_version", "id", "version", "name", "tagline", "maintainer", "type",
-                "blender_version_min", "license"):
+    for key in (
+        "schema_version",
+        "id",
+        "version",
+        "name",
+        "tagline",
+        "maintainer",
+        "type",
+        "blender_version_min",
+        "license",
+    ):
         assert key in manifest, key
     assert manifest["type"] == "add-on" and manifest["blender_version_min"] == "4.2.0"
     assert len(manifest["tagline"]) <= 64 and not manifest["tagline"].endswith(".")
@@ -64,8 +79,12 @@ def test_manifest_is_a_valid_extension_manifest():
 def test_addon_zip_has_manifest_at_root(tmp_path):
     import zipfile
 
-    result = subprocess.run(["make", "-s", "addon", f"DIST={tmp_path}", "BIN=" + str(Path(sys.executable).parent)],
-                            cwd=ROOT, capture_output=True, text=True)
+    result = subprocess.run(
+        ["make", "-s", "addon", f"DIST={tmp_path}", "BIN=" + str(Path(sys.executable).parent)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 0, result.stderr
     (archive,) = tmp_path.glob("opacify-*.zip")
     names = zipfile.ZipFile(archive).namelist()
@@ -119,6 +138,7 @@ def test_bad_recipe_is_reported_not_raised(addon, tmp_path):
 
 # -- opacify this scene ---------------------------------------------------------------------------
 
+
 def build_user_blend(path: Path):
     """A glass sphere, an opaque cube on a floor, a camera and a world: saved and re-opened."""
     import bpy
@@ -171,8 +191,10 @@ def material_snapshot():
                     v = socket.default_value
                     values[(node.name, socket.identifier)] = tuple(v) if hasattr(v, "__len__") else v
         snap[mat.name] = (mat.pass_index, values)
-    slots = {o.name: ([s.material.name if s.material else None for s in o.material_slots], o.pass_index)
-             for o in bpy.data.objects}
+    slots = {
+        o.name: ([s.material.name if s.material else None for s in o.material_slots], o.pass_index)
+        for o in bpy.data.objects
+    }
     return snap, slots, sorted(s.name for s in bpy.data.scenes)
 
 
@@ -206,8 +228,10 @@ def test_opacify_this_scene(tmp_path):
     np.testing.assert_array_equal(x["mask_tr"] == 1, glass)  # the masks mark the glass, only the glass
     assert np.abs(x["transparent"].astype(int) - x["opaque"].astype(int))[glass].mean() > 5
     other = (x["mask_obj"] > 0) & ~glass
-    assert np.abs(x["transparent"].astype(int) - x["opaque"].astype(int))[other].mean() < \
-        np.abs(x["transparent"].astype(int) - x["opaque"].astype(int))[glass].mean()
+    assert (
+        np.abs(x["transparent"].astype(int) - x["opaque"].astype(int))[other].mean()
+        < np.abs(x["transparent"].astype(int) - x["opaque"].astype(int))[glass].mean()
+    )
     depth, ray_ids, _, _ = cast(root, x["meta"])  # independent check of depth, K and poses
     same = (ray_ids > 0) & (ray_ids == x["mask_obj"])
     assert same.sum() > 0.97 * (ray_ids > 0).sum()
@@ -220,8 +244,9 @@ ENTRY = ROOT / "generator" / "blender_entry.py"
 
 
 def run_entry(*args, python=sys.executable):
-    return subprocess.run([python, str(ENTRY), "--", *map(str, args)], capture_output=True, text=True,
-                          timeout=600, cwd=ROOT)
+    return subprocess.run(
+        [python, str(ENTRY), "--", *map(str, args)], capture_output=True, text=True, timeout=600, cwd=ROOT
+    )
 
 
 def test_entry_runs_shards_without_overlap(recipe_file, tmp_path):
@@ -242,8 +267,12 @@ def test_entry_without_generator_exits_2_with_help(tmp_path):
     probe = subprocess.run([str(base_python), "-c", "import generator"], capture_output=True, cwd=tmp_path)
     if probe.returncode == 0:
         pytest.skip("the base interpreter can import generator; cannot simulate a bare Blender Python")
-    result = subprocess.run([str(base_python), str(ENTRY), "--", "run", "x.yaml", "--out", "y"],
-                            capture_output=True, text=True, cwd=tmp_path)
+    result = subprocess.run(
+        [str(base_python), str(ENTRY), "--", "run", "x.yaml", "--out", "y"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
     assert result.returncode == 2
     assert "cannot import the `generator` package" in result.stderr and "--python-use-system-env" in result.stderr
 

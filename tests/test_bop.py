@@ -12,11 +12,11 @@ import cv2
 import numpy as np
 import pytest
 import trimesh
-
 from conftest import tiny_recipe
+
+from generator.codecs import read_exr_bytes
 from generator.dataset.reader import read_samples
 from generator.export import EXPORTERS
-from generator.codecs import read_exr_bytes
 
 ONE_SAMPLE = {"samples": 1, "views_per_scene": 1}
 # the export writes every model as ASCII PLY (about 0.5 s each): the synthetic scenes hold 2 vessels and the table
@@ -60,8 +60,10 @@ def _check_bop(src, out, summary):
         np.testing.assert_allclose(v.min(0), [mi["min_x"], mi["min_y"], mi["min_z"]], atol=1e-3)
         assert 5 < mi["diameter"] < 1000  # mm: objects are centimetres to decimetres
         models[int(oid)] = v
-    samples = {(json.loads(s["meta.json"])["scene_index"], json.loads(s["meta.json"])["view_index"]): s
-               for s in read_samples(src)}
+    samples = {
+        (json.loads(s["meta.json"])["scene_index"], json.loads(s["meta.json"])["view_index"]): s
+        for s in read_samples(src)
+    }
     checked = 0
     for (sid, im), s in samples.items():
         folder = out / summary["split"] / f"{sid:06d}"
@@ -76,10 +78,16 @@ def _check_bop(src, out, summary):
         rgb = cv2.imread(str(folder / "rgb" / f"{im:06d}.png"))
         assert rgb.shape[:2] == depth.shape
         assert len(gt) == len(ginfo)
-        for k, (g, gi) in enumerate(zip(gt, ginfo)):
+        for k, (g, gi) in enumerate(zip(gt, ginfo, strict=True)):
             assert set(g) == {"cam_R_m2c", "cam_t_m2c", "obj_id"} and len(g["cam_R_m2c"]) == 9
-            assert set(gi) == {"bbox_obj", "bbox_visib", "px_count_all", "px_count_valid", "px_count_visib",
-                               "visib_fract"}
+            assert set(gi) == {
+                "bbox_obj",
+                "bbox_visib",
+                "px_count_all",
+                "px_count_valid",
+                "px_count_visib",
+                "visib_fract",
+            }
             R, t = np.array(g["cam_R_m2c"]).reshape(3, 3), np.array(g["cam_t_m2c"])
             np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-6)
             assert 100 < t[2] < 5000  # mm
@@ -98,7 +106,7 @@ def _check_bop(src, out, summary):
             on = cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8))[vi[inside], ui[inside]] > 0
             assert on.mean() > 0.98, on.mean()
             x, y, w, h = gi["bbox_obj"]
-            assert mask[y:y + h, x:x + w].sum() == mask.sum()
+            assert mask[y : y + h, x : x + w].sum() == mask.sum()
             checked += 1
     assert checked > 0
 

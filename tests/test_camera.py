@@ -6,7 +6,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from generator.scene.camera import OPENCV_TO_BLENDER, from_blender_camera, intrinsics, look_at, pixel_rays, project, sensor_fit_axis, to_blender_camera
+from generator.scene.camera import (
+    OPENCV_TO_BLENDER,
+    from_blender_camera,
+    intrinsics,
+    look_at,
+    pixel_rays,
+    project,
+    sensor_fit_axis,
+    to_blender_camera,
+)
 from generator.scene.description import Camera
 
 # ------------------------------------------------------------------------------------- intrinsics
@@ -52,9 +61,15 @@ def test_field_of_view_matches_blender():
     assert fov == pytest.approx(2 * np.arctan(sensor / 2 / lens))
 
 
-@pytest.mark.parametrize("w, h, fit, fitted", [
-    (640, 480, "AUTO", 640), (480, 640, "AUTO", 640), (480, 640, "HORIZONTAL", 480), (640, 480, "VERTICAL", 480),
-])
+@pytest.mark.parametrize(
+    "w, h, fit, fitted",
+    [
+        (640, 480, "AUTO", 640),
+        (480, 640, "AUTO", 640),
+        (480, 640, "HORIZONTAL", 480),
+        (640, 480, "VERTICAL", 480),
+    ],
+)
 def test_shift_moves_principal_point_by_fitted_side(w, h, fit, fitted):
     base = intrinsics(w, h, 35.0, 36.0, sensor_fit=fit)
     K = intrinsics(w, h, 35.0, 36.0, sensor_fit=fit, shift_x=0.1, shift_y=-0.05)
@@ -76,8 +91,12 @@ def test_sensor_fit_axis_and_invalid_fit():
 
 # ----------------------------------------------------------------------------------------- look_at
 
-EYES = [((0.6, -0.4, 0.5), (0.0, 0.0, 0.05)), ((-1, 2, 0.3), (0.1, -0.1, 0.0)),
-        ((0.0, -1.0, 0.0), (0, 0, 0)), ((0.01, 0.0, 1.0), (0, 0, 0))]
+EYES = [
+    ((0.6, -0.4, 0.5), (0.0, 0.0, 0.05)),
+    ((-1, 2, 0.3), (0.1, -0.1, 0.0)),
+    ((0.0, -1.0, 0.0), (0, 0, 0)),
+    ((0.01, 0.0, 1.0), (0, 0, 0)),
+]
 
 
 @pytest.mark.parametrize("eye, target", EYES)
@@ -120,6 +139,7 @@ def test_look_at_known_frame():
 
 # ----------------------------------------------------------------------------------------- project
 
+
 def _to_camera(cam_to_world: np.ndarray, points: np.ndarray) -> np.ndarray:
     """World points -> camera frame (the inverse of a rigid cam_to_world)."""
     return (np.asarray(points, float) - cam_to_world[:3, 3]) @ cam_to_world[:3, :3]
@@ -152,6 +172,7 @@ def test_project_known_offsets():
 
 # -------------------------------------------------------------------------------------- pixel rays
 
+
 def test_pixel_rays_project_back_to_pixel_centres():
     w, h = 9, 7
     K = intrinsics(w, h, 30.0, 36.0, shift_x=0.03, shift_y=-0.02)
@@ -171,6 +192,7 @@ def test_centre_pixel_ray_is_optical_axis():
 
 
 # --------------------------------------------------------------------------------------- blender
+
 
 @pytest.mark.parametrize("eye, target", EYES)
 def test_blender_round_trip_and_axes(eye, target):

@@ -8,14 +8,17 @@ import json
 import numpy as np
 import pytest
 
-from generator.train import loader as data
-from generator.dataset.manifest import read_manifest
 from generator.codecs import exr_bytes
+from generator.dataset.manifest import read_manifest
+from generator.train import loader as data
 
 EXPECTED = {  # modality -> (dtype, shape for an H x W render)
-    "transparent": (np.uint8, lambda h, w: (h, w, 3)), "opaque": (np.uint8, lambda h, w: (h, w, 3)),
-    "mask_obj": (np.uint16, lambda h, w: (h, w)), "mask_tr": (np.uint8, lambda h, w: (h, w)),
-    "depth": (np.float32, lambda h, w: (h, w)), "normal": (np.float32, lambda h, w: (h, w, 3)),
+    "transparent": (np.uint8, lambda h, w: (h, w, 3)),
+    "opaque": (np.uint8, lambda h, w: (h, w, 3)),
+    "mask_obj": (np.uint16, lambda h, w: (h, w)),
+    "mask_tr": (np.uint8, lambda h, w: (h, w)),
+    "depth": (np.float32, lambda h, w: (h, w)),
+    "normal": (np.float32, lambda h, w: (h, w, 3)),
 }
 
 
@@ -55,7 +58,10 @@ def test_shard_shuffle_is_seeded(synthetic):
     a, b = data.order_shards(urls, True, 3), data.order_shards(urls, True, 3)
     assert a == b and sorted(a) == sorted(urls) and a != urls
     assert data.order_shards(urls, True, 3, epoch=1) != a
-    keys = lambda **kw: [s["__key__"] for s in data.iter_samples(folder, ["meta"], **kw)]
+
+    def keys(**kw):
+        return [s["__key__"] for s in data.iter_samples(folder, ["meta"], **kw)]
+
     plain = keys()
     orders = {tuple(keys(shuffle_shards=True, seed=seed)) for seed in range(8)}
     assert all(sorted(o) == sorted(plain) for o in orders) and len(orders) > 1  # 2 shards: both orders occur
@@ -91,6 +97,7 @@ def test_torch_iterable_dataset(tiny_dataset):
 
 # --------------------------------------------------------------------------- ControlNet export
 
+
 def test_controlnet_export_layout(tiny_dataset, tmp_path):
     """The files against the documented layout (runs without the `datasets` library)."""
     from generator.codecs import decode_png
@@ -109,8 +116,9 @@ def test_controlnet_export_layout(tiny_dataset, tmp_path):
         t = expected[(r["key"], r["object_id"])]
         assert r["crop"] == [t.transform.left, t.transform.top, t.transform.side, 48]
         np.testing.assert_array_equal(decode_png((out / "train" / r["file_name"]).read_bytes()), t.target)
-        np.testing.assert_array_equal(decode_png((out / "train" / r["conditioning_image_file_name"]).read_bytes()),
-                                      t.masked_input)
+        np.testing.assert_array_equal(
+            decode_png((out / "train" / r["conditioning_image_file_name"]).read_bytes()), t.masked_input
+        )
         assert set(np.unique(decode_png((out / "train" / r["mask_file_name"]).read_bytes()))) <= {0, 255}
 
 
@@ -128,16 +136,20 @@ def test_controlnet_export_loads_with_datasets(synthetic, tmp_path, monkeypatch)
     assert summary["triplets"] == len(expected) > 0
     ds = datasets.load_dataset(str(out), cache_dir=str(tmp_path / "cache"))["train"]
     assert {"image", "conditioning_image", "mask", "text"} <= set(ds.column_names)
-    assert isinstance(ds.features["image"], datasets.Image) and isinstance(ds.features["conditioning_image"], datasets.Image)
-    assert sorted(zip(ds["key"], ds["object_id"])) == sorted(expected)
+    assert isinstance(ds.features["image"], datasets.Image) and isinstance(
+        ds.features["conditioning_image"], datasets.Image
+    )
+    assert sorted(zip(ds["key"], ds["object_id"], strict=True)) == sorted(expected)
     by_key = {s["__key__"]: s for s in decoded}
     for row in ds:
         assert row["image"].size == row["conditioning_image"].size == row["mask"].size == (64, 64)
         assert row["text"] == f"zq metal {row['category'].replace('_', ' ')}"
-        t = next(t for t in sample_triplets(by_key[row["key"]], size=64, min_pixels=16) if t.object_id == row["object_id"])
-        np.testing.assert_array_equal(np.asarray(row["image"]), t.target)           # image = Ī_op
+        t = next(
+            t for t in sample_triplets(by_key[row["key"]], size=64, min_pixels=16) if t.object_id == row["object_id"]
+        )
+        np.testing.assert_array_equal(np.asarray(row["image"]), t.target)  # image = Ī_op
         np.testing.assert_array_equal(np.asarray(row["conditioning_image"]), t.masked_input)  # = Ī_tr
-        np.testing.assert_array_equal(np.asarray(row["mask"]) > 0, t.mask > 0)      # mask = M̄_tr
+        np.testing.assert_array_equal(np.asarray(row["mask"]) > 0, t.mask > 0)  # mask = M̄_tr
     with pytest.raises(FileExistsError):
         EXPORTERS["controlnet"](folder, out)
     meta = [json.loads(line) for line in (out / "train" / "metadata.jsonl").read_text().splitlines()]
@@ -149,8 +161,24 @@ def test_export_cli(synthetic, tmp_path):
 
     _, folder, _ = synthetic
     out = tmp_path / "cn"
-    assert main(["export", str(folder), "--format", "controlnet", str(out), "--size", "32",
-                 "--mask-aug-strength", "1", "--seed", "2"]) == 0
+    assert (
+        main(
+            [
+                "export",
+                str(folder),
+                "--format",
+                "controlnet",
+                str(out),
+                "--size",
+                "32",
+                "--mask-aug-strength",
+                "1",
+                "--seed",
+                "2",
+            ]
+        )
+        == 0
+    )
     exported = json.loads((out / "export.json").read_text())
     assert exported["size"] == 32 and exported["augmentation"]["strength"] == 1
     assert main(["export", str(folder), "--format", "nope", str(tmp_path / "x")]) == 2

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import webdataset as wds
 
-from generator.codecs import decode_png, encode_png
+from generator.codecs import decode_png, encode_png, exr_bytes, read_exr_bytes
 from generator.dataset.layout import STATE, sha256_file
 from generator.dataset.manifest import read_manifest, recipe_fingerprint, write_manifest
 from generator.dataset.members import member_names
@@ -18,18 +18,22 @@ from generator.dataset.reader import read_samples
 from generator.dataset.shards import tar_bytes, write_shard
 from generator.dataset.staging import Staging
 from generator.dataset.verify import verify
-from generator.scene.assets import DatasetStore, NamingStore
-from generator.codecs import exr_bytes, read_exr_bytes
-from generator.run.output import DatasetExistsError, prepare_output
 from generator.recipe import recipe_from_dict
+from generator.run.output import DatasetExistsError, prepare_output
+from generator.scene.assets import DatasetStore, NamingStore
 
 OUTPUTS = ["transparent", "mask_obj", "depth"]
 MEMBERS = ["depth.exr", "mask_obj.png", "meta.json", "transparent.png"]
 
 
 def small_recipe(**extra):
-    data = {"name": "t", "samples": 5, "samples_per_shard": 3, "outputs": OUTPUTS,
-            "render": {"width": 16, "height": 12}}
+    data = {
+        "name": "t",
+        "samples": 5,
+        "samples_per_shard": 3,
+        "outputs": OUTPUTS,
+        "render": {"width": 16, "height": 12},
+    }
     data.update(extra)
     return recipe_from_dict(data)
 
@@ -85,6 +89,7 @@ def ds(tmp_path):
 
 
 # ------------------------------------------------------------------------------------- round trip
+
 
 def test_manifest_contents(ds):
     root, recipe, plans, manifest, made = ds
@@ -162,7 +167,9 @@ def test_tar_is_reproducible(tmp_path):
 
 def test_different_content_different_digest(tmp_path):
     _, _, m1, _ = build_dataset(tmp_path / "a")
-    _, _, m2, _ = build_dataset(tmp_path / "b", samples=lambda i: {**fake_sample(i + 100), "__key__": fake_sample(i)["__key__"]})
+    _, _, m2, _ = build_dataset(
+        tmp_path / "b", samples=lambda i: {**fake_sample(i + 100), "__key__": fake_sample(i)["__key__"]}
+    )
     assert m1["shards"][0]["sha256"] != m2["shards"][0]["sha256"]
 
 
@@ -206,6 +213,7 @@ def test_incomplete_manifest(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------ verify
+
 
 def test_verify_good_dataset(ds):
     assert verify(ds[0]) == []
@@ -262,6 +270,7 @@ def test_verify_no_dataset(tmp_path):
 
 # -------------------------------------------------------------------------------------- shard plan
 
+
 @pytest.mark.parametrize("samples, per_shard", [(1, 1), (5, 3), (6, 3), (10, 1), (7, 100), (101, 10)])
 @pytest.mark.parametrize("num_shards", [None, 1, 2, 3, 7])
 def test_shard_plans_partition(samples, per_shard, num_shards):
@@ -297,22 +306,33 @@ def test_growing_samples_keeps_existing_shards():
 
 # ------------------------------------------------------------------------------------ member names
 
-@pytest.mark.parametrize("outputs, linear, expected", [
-    (["transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal"], False,
-     ["depth.exr", "mask_obj.png", "mask_tr.png", "meta.json", "normal.exr", "opaque.png", "transparent.png"]),
-    (["depth"], False, ["depth.exr", "meta.json"]),
-    (["depth"], True, ["depth.exr", "meta.json"]),
-    (["transparent", "mask_tr"], True, ["mask_tr.png", "meta.json", "transparent.exr", "transparent.png"]),
-    (["opaque", "transparent"], True,
-     ["meta.json", "opaque.exr", "opaque.png", "transparent.exr", "transparent.png"]),
-    (["depth", "depth", "normal"], False, ["depth.exr", "meta.json", "normal.exr"]),
-])
+
+@pytest.mark.parametrize(
+    "outputs, linear, expected",
+    [
+        (
+            ["transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal"],
+            False,
+            ["depth.exr", "mask_obj.png", "mask_tr.png", "meta.json", "normal.exr", "opaque.png", "transparent.png"],
+        ),
+        (["depth"], False, ["depth.exr", "meta.json"]),
+        (["depth"], True, ["depth.exr", "meta.json"]),
+        (["transparent", "mask_tr"], True, ["mask_tr.png", "meta.json", "transparent.exr", "transparent.png"]),
+        (
+            ["opaque", "transparent"],
+            True,
+            ["meta.json", "opaque.exr", "opaque.png", "transparent.exr", "transparent.png"],
+        ),
+        (["depth", "depth", "normal"], False, ["depth.exr", "meta.json", "normal.exr"]),
+    ],
+)
 def test_member_names(outputs, linear, expected):
     recipe = recipe_from_dict({"outputs": outputs, "render": {"linear_exr": linear}})
     assert member_names(recipe) == expected
 
 
 # ----------------------------------------------------------------------------------- prepare_output
+
 
 def test_prepare_output_new_folder(tmp_path):
     out = tmp_path / "new" / "nested"
@@ -366,6 +386,7 @@ def test_fingerprint_ignores_only_sample_count():
 
 
 # ------------------------------------------------------------------------------------------ stores
+
 
 def test_naming_store_writes_nothing(tmp_path, monkeypatch):
     import trimesh

@@ -6,18 +6,17 @@ import json
 
 import numpy as np
 import pytest
+from conftest import decode, tiny_recipe
+from raycast import cast
 
+from generator.cli import main
 from generator.codecs import decode_png
 from generator.dataset.reader import read_samples
 from generator.dataset.verify import verify
 from generator.recipe import SENSOR_PROFILES
-from generator.cli import main
 from generator.render.base import DEPTH_BEHIND, LABELS
 from generator.render.cycles.session import CyclesRenderer
 from generator.scene.description import SceneDescription
-
-from conftest import decode, tiny_recipe
-from raycast import cast
 
 pytestmark = pytest.mark.render
 
@@ -28,8 +27,13 @@ OUTPUTS = ["transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "d
 def raw_dataset(tmp_path_factory):
     from generator.run.pipeline import run
 
-    recipe = tiny_recipe(name="raw", samples=2, views_per_scene=1, outputs=OUTPUTS,
-                         sensor_depth={"profile": "realsense_d435", "transparent": {"missing": 0.5, "behind": 0.5}})
+    recipe = tiny_recipe(
+        name="raw",
+        samples=2,
+        views_per_scene=1,
+        outputs=OUTPUTS,
+        sensor_depth={"profile": "realsense_d435", "transparent": {"missing": 0.5, "behind": 0.5}},
+    )
     out = tmp_path_factory.mktemp("raw")
     summary = run(recipe, out)
     assert summary.failed == 0, summary.failures
@@ -75,8 +79,10 @@ def test_raw_depth_member(raw_dataset):
         # on glass the sensor returns nothing or something clearly behind the glass surface
         valid_tr = tr & (raw > 0)
         assert np.all(z[valid_tr] > d["depth"][valid_tr] - 0.005)
-        outcomes |= {"missing" if entry["stats"]["transparent_missing"] > 0 else "",
-                     "behind" if entry["stats"]["transparent_behind"] > 0 else ""}
+        outcomes |= {
+            "missing" if entry["stats"]["transparent_missing"] > 0 else "",
+            "behind" if entry["stats"]["transparent_behind"] > 0 else "",
+        }
     assert {"missing", "behind"} <= outcomes
 
 
@@ -104,8 +110,13 @@ def test_stereo_model_through_the_pipeline(tmp_path):
     """`sensor_depth.model: stereo` renders the IR pair per sample and stores SGBM's depth_raw.png."""
     from generator.run.pipeline import run
 
-    recipe = tiny_recipe(name="stereo", samples=1, views_per_scene=1, outputs=OUTPUTS,
-                         sensor_depth={"model": "stereo", "stereo": {"samples": 8}})
+    recipe = tiny_recipe(
+        name="stereo",
+        samples=1,
+        views_per_scene=1,
+        outputs=OUTPUTS,
+        sensor_depth={"model": "stereo", "stereo": {"samples": 8}},
+    )
     summary = run(recipe, tmp_path / "out")
     assert summary.failed == 0, summary.failures
     (s,) = list(read_samples(tmp_path / "out"))

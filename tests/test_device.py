@@ -8,16 +8,20 @@ import warnings
 
 import numpy as np
 import pytest
-
 from conftest import decode, tiny_recipe
+
 from generator.dataset.reader import read_samples
 
 
 def _run(tmp_path, device):
     from generator.run.pipeline import run
 
-    recipe = tiny_recipe(samples=1, views_per_scene=1, render={"width": 48, "height": 36, "samples": 2, "device": device},
-                         outputs=["transparent", "mask_obj", "depth"])
+    recipe = tiny_recipe(
+        samples=1,
+        views_per_scene=1,
+        render={"width": 48, "height": 36, "samples": 2, "device": device},
+        outputs=["transparent", "mask_obj", "depth"],
+    )
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         summary = run(recipe, tmp_path / device)
@@ -57,11 +61,25 @@ def test_cli_device_flag_overrides_the_recipe(tmp_path):
     from generator.cli import main
 
     recipe = tmp_path / "r.yaml"
-    recipe.write_text(yaml.safe_dump({"name": "dev", "samples": 1, "render": {"width": 32, "height": 24, "samples": 1},
-                                      "outputs": ["transparent"]}))
+    recipe.write_text(
+        yaml.safe_dump(
+            {
+                "name": "dev",
+                "samples": 1,
+                "render": {"width": 32, "height": 24, "samples": 1},
+                "outputs": ["transparent"],
+            }
+        )
+    )
     assert main(["run", str(recipe), "--out", str(tmp_path / "o"), "--device", "gpu"]) == 0
     meta = json.loads(next(iter(read_samples(tmp_path / "o")))["meta.json"])
-    assert meta["render"]["device"] == "gpu" and meta["render"]["device_used"] in ("cpu", "optix", "cuda", "hip", "oneapi")
+    assert meta["render"]["device"] == "gpu" and meta["render"]["device_used"] in (
+        "cpu",
+        "optix",
+        "cuda",
+        "hip",
+        "oneapi",
+    )
     with pytest.raises(SystemExit) as err:  # argparse: invalid choice, exit 2, nothing rendered
         main(["run", str(recipe), "--out", str(tmp_path / "o2"), "--device", "tpu"])
     assert err.value.code == 2 and not (tmp_path / "o2").exists()

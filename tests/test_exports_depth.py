@@ -12,15 +12,14 @@ import cv2
 import numpy as np
 import pytest
 
-from generator.codecs import encode_png
+from generator.cli import main
+from generator.codecs import encode_png, read_exr
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
 from generator.dataset.shards import tar_bytes
-from generator.cli import main
 from generator.export import EXPORTERS
 from generator.export.cleargrasp import export_cleargrasp
 from generator.export.transcg import export_transcg
-from generator.codecs import read_exr
 
 
 def _read(path):
@@ -165,9 +164,13 @@ def test_cleargrasp_files_match_the_spec(tiny_dataset, tmp_path):
     out = tmp_path / "cg"
     summary = export_cleargrasp(root, out)
     assert summary["samples"] == len(samples)
-    pattern = {"rgb-imgs": r"\d{9}-rgb\.jpg", "depth-imgs-rectified": r"\d{9}-depth-rectified\.exr",
-               "camera-normals": r"\d{9}-cameraNormals\.exr", "segmentation-masks": r"\d{9}-segmentation-mask\.png",
-               "json-files": r"\d{9}-masks\.json"}
+    pattern = {
+        "rgb-imgs": r"\d{9}-rgb\.jpg",
+        "depth-imgs-rectified": r"\d{9}-depth-rectified\.exr",
+        "camera-normals": r"\d{9}-cameraNormals\.exr",
+        "segmentation-masks": r"\d{9}-segmentation-mask\.png",
+        "json-files": r"\d{9}-masks\.json",
+    }
     for folder, rx in pattern.items():
         names = sorted(p.name for p in (out / folder).iterdir() if p.is_file())
         assert len(names) == len(samples) and all(re.fullmatch(rx, n) for n in names), (folder, names)
@@ -203,9 +206,13 @@ def test_cleargrasp_files_match_the_spec(tiny_dataset, tmp_path):
         np.testing.assert_allclose(cam[:3, 2], -np.array(meta["cam_to_world"])[:3, 2], atol=1e-9)  # Blender -Z forward
         w, x, y, z = info["camera"]["world_pose"]["rotation"]["quaternion"]
         assert w * w + x * x + y * y + z * z == pytest.approx(1)
-        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+        R = np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+            ]
+        )
         np.testing.assert_allclose(R, cam[:3, :3], atol=1e-6)
 
 

@@ -19,8 +19,9 @@ import numpy as np
 import pytest
 import yaml
 
-from generator.dataset import layout, shards
+from generator.cli import main
 from generator.codecs import encode_png
+from generator.dataset import layout, shards
 from generator.dataset.layout import STATE
 from generator.dataset.manifest import read_manifest, recipe_fingerprint, write_manifest
 from generator.dataset.plan import plan_keys, shard_plans
@@ -29,9 +30,8 @@ from generator.dataset.rebuild import rebuild_manifest
 from generator.dataset.shards import CorruptShardError
 from generator.dataset.staging import Staging
 from generator.dataset.verify import verify
-from generator.scene.assets import StorageError
-from generator.cli import main
 from generator.recipe import recipe_from_dict
+from generator.scene.assets import StorageError
 
 RECIPE = {
     "name": "faults",
@@ -51,9 +51,13 @@ class Run:
 
     def __init__(self, *args, env=None):
         self.events: list[dict] = []
-        self.proc = subprocess.Popen([sys.executable, "-m", "generator.cli", "run", *map(str, args),
-                                      "--progress", "jsonl"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True, env={**os.environ, **(env or {})})
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "generator.cli", "run", *map(str, args), "--progress", "jsonl"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env={**os.environ, **(env or {})},
+        )
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
@@ -92,6 +96,7 @@ def rendered_samples(events):
 
 
 # ------------------------------------------------------------------------- process backend, real renders
+
 
 @pytest.mark.render
 def test_sigkill_worker_mid_shard(tmp_path):
@@ -166,8 +171,10 @@ def small_disk(tmp_path):
     """A 64 MiB tmpfs (needs root and a mount-capable container); None when it cannot be mounted."""
     mnt = tmp_path / "tmpfs"
     mnt.mkdir()
-    ok = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64m", "tmpfs", str(mnt)],
-                        capture_output=True).returncode == 0
+    ok = (
+        subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64m", "tmpfs", str(mnt)], capture_output=True).returncode
+        == 0
+    )
     yield mnt if ok else None
     if ok:
         subprocess.run(["umount", str(mnt)], check=False)
@@ -228,9 +235,18 @@ def test_disk_full_while_writing_a_shard(tmp_path, small_disk, monkeypatch, caps
 
 # --------------------------------------------------------------------------- damaged shards (no render)
 
+
 def fake_recipe(**extra):
-    return recipe_from_dict({"name": "t", "samples": 6, "samples_per_shard": 3,
-                             "outputs": ["transparent", "depth"], "render": {"width": 16, "height": 12}, **extra})
+    return recipe_from_dict(
+        {
+            "name": "t",
+            "samples": 6,
+            "samples_per_shard": 3,
+            "outputs": ["transparent", "depth"],
+            "render": {"width": 16, "height": 12},
+            **extra,
+        }
+    )
 
 
 def fake_dataset(root: Path, recipe=None, fail=()):
@@ -241,19 +257,25 @@ def fake_dataset(root: Path, recipe=None, fail=()):
     for plan in plans:
         staging = Staging(root, plan)
         keys = plan_keys(plan)
-        for i, key in zip(plan.indices, keys):
+        for i, key in zip(plan.indices, keys, strict=True):
             if i in fail:
                 staging.fail(key, {"key": key, "index": i, "seed": recipe.seed, "attempts": 3, "errors": ["boom"]})
                 continue
             rng = np.random.default_rng(i)
-            staging.put(key, {"transparent.png": encode_png(rng.integers(0, 256, (12, 16, 3), dtype=np.uint8)),
-                              "depth.exr": exr_bytes({"Z": rng.uniform(0, 1, (12, 16)).astype(np.float32)}),
-                              "meta.json": json.dumps({"index": i, "scene": {"dropped": []}}).encode()})
+            staging.put(
+                key,
+                {
+                    "transparent.png": encode_png(rng.integers(0, 256, (12, 16, 3), dtype=np.uint8)),
+                    "depth.exr": exr_bytes({"Z": rng.uniform(0, 1, (12, 16)).astype(np.float32)}),
+                    "meta.json": json.dumps({"index": i, "scene": {"dropped": []}}).encode(),
+                },
+            )
         shards.write_shard(root, plan, staging.samples(keys), staging.failures(keys))
         staging.remove()
-    layout.write_json_atomic(root / STATE / "recipe.json",
-                               {"fingerprint": recipe_fingerprint(recipe),
-                                "recipe": recipe.model_dump(mode="json")})
+    layout.write_json_atomic(
+        root / STATE / "recipe.json",
+        {"fingerprint": recipe_fingerprint(recipe), "recipe": recipe.model_dump(mode="json")},
+    )
     return recipe, write_manifest(root, recipe, plans)
 
 
@@ -310,6 +332,7 @@ def test_bit_flipped_shard_verify_and_reader(tmp_path):
 
 
 # ------------------------------------------------------------------------------------ rebuild manifest
+
 
 def _without_volatile(manifest: dict) -> dict:
     return {k: v for k, v in manifest.items() if k != "versions"}

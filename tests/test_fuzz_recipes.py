@@ -18,16 +18,33 @@ import pytest
 import yaml
 
 from generator.cli import main
-from generator.scene.assets import NamingStore
 from generator.recipe import RecipeError, recipe_from_dict
+from generator.scene.assets import NamingStore
 from generator.scene.sampling import describe, sample_scene
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 SHIPPED = {p.name: yaml.safe_load(p.read_text()) for p in sorted(RECIPES.glob("*.yaml"))}
 N_MUTATIONS = 400
 
-_SCALARS = [math.nan, math.inf, -math.inf, None, True, "text", "", 0, -1, -0.5, 1e308, -1e308, 10**30, 1e-320,
-            2**63, 0.5, 7]
+_SCALARS = [
+    math.nan,
+    math.inf,
+    -math.inf,
+    None,
+    True,
+    "text",
+    "",
+    0,
+    -1,
+    -0.5,
+    1e308,
+    -1e308,
+    10**30,
+    1e-320,
+    2**63,
+    0.5,
+    7,
+]
 
 
 def _leaves(node, path=()):
@@ -164,7 +181,8 @@ def test_fuzzed_recipes_through_the_cli(tmp_path, capsys):
 def _renderable(recipe) -> bool:
     """Cheap to render here: no Mitsuba, no stereo IR renders."""
     return "stokes" not in recipe.outputs and not (
-        "depth_raw" in recipe.outputs and recipe.sensor_depth.model == "stereo")
+        "depth_raw" in recipe.outputs and recipe.sensor_depth.model == "stereo"
+    )
 
 
 @pytest.mark.render
@@ -173,7 +191,7 @@ def test_valid_fuzzed_recipes_render_strict_json(tmp_path):
     from generator.run.pipeline import run
 
     picked = []
-    for name, data, edits in mutations(seed=77, count=60):
+    for name, data, _edits in mutations(seed=77, count=60):
         try:
             recipe = recipe_from_dict(data, base_dir=RECIPES)
         except RecipeError:

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import errno
 import io
-import os
 import json
+import os
 import shutil
 import tarfile
 import warnings
@@ -21,8 +21,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from test_faults import flip_in_sample
 
-from generator.codecs import encode_png
+from generator.cli import main
+from generator.codecs import encode_png, exr_bytes
 from generator.dataset import integrity, layout
 from generator.dataset.layout import QUARANTINE, STATE, sha256_file
 from generator.dataset.manifest import read_manifest
@@ -32,19 +34,21 @@ from generator.dataset.rebuild import rebuild_manifest
 from generator.dataset.shards import CorruptShardError, read_tar_samples, tar_bytes
 from generator.dataset.staging import STAGED_SHA256, Staging, restage_existing
 from generator.dataset.verify import verify
-from generator.scene import assets
-from generator.scene.assets import DatasetError, DatasetStore, StorageError, asset_path
+from generator.recipe import recipe_from_dict
 from generator.run import pipeline
 from generator.run import worker as worker_mod
-from generator.cli import main
-from generator.codecs import exr_bytes
-from generator.recipe import recipe_from_dict
-
-from test_faults import flip_in_sample
+from generator.scene import assets
+from generator.scene.assets import DatasetError, DatasetStore, StorageError, asset_path
 
 WIDTH, HEIGHT = 16, 12
-RECIPE = {"name": "hostile", "seed": 5, "samples": 6, "samples_per_shard": 3, "outputs": ["transparent", "depth"],
-          "render": {"width": WIDTH, "height": HEIGHT, "samples": 1}}
+RECIPE = {
+    "name": "hostile",
+    "seed": 5,
+    "samples": 6,
+    "samples_per_shard": 3,
+    "outputs": ["transparent", "depth"],
+    "render": {"width": WIDTH, "height": HEIGHT, "samples": 1},
+}
 
 
 def make_recipe(**extra):
@@ -59,11 +63,21 @@ def fake_members(recipe, index: int) -> dict[str, bytes]:
     scene, view = divmod(index, recipe.views_per_scene)
     rng = np.random.default_rng(index)
     w, h = recipe.render.width, recipe.render.height
-    meta = {"key": sample_key(scene, view), "index": index, "scene_index": scene, "view_index": view,
-            "seed": recipe.seed, "width": w, "height": h, "scene": {"dropped": []}}
-    return {"transparent.png": encode_png(rng.integers(0, 256, (h, w, 3), dtype=np.uint8)),
-            "depth.exr": exr_bytes({"Z": rng.uniform(0.1, 1, (h, w)).astype(np.float32)}),
-            "meta.json": json.dumps(meta).encode()}
+    meta = {
+        "key": sample_key(scene, view),
+        "index": index,
+        "scene_index": scene,
+        "view_index": view,
+        "seed": recipe.seed,
+        "width": w,
+        "height": h,
+        "scene": {"dropped": []},
+    }
+    return {
+        "transparent.png": encode_png(rng.integers(0, 256, (h, w, 3), dtype=np.uint8)),
+        "depth.exr": exr_bytes({"Z": rng.uniform(0.1, 1, (h, w)).astype(np.float32)}),
+        "meta.json": json.dumps(meta).encode(),
+    }
 
 
 class FakeRenderer:
@@ -113,13 +127,16 @@ def set_byte(path: Path, key: str, member: str, value: int) -> None:
 
 # ----------------------------------------------------------------------- case 11: rebuild decodes first
 
+
 def test_rebuild_quarantines_a_bit_flipped_png_instead_of_blessing_it(tmp_path, fake_render):
     # issue 19 case 11
     recipe = make_recipe()
     pipeline.run(recipe, tmp_path)
     flip_in_sample(shard(tmp_path, 1), "s0000004_v000", "transparent.png")
-    assert integrity.member_problem("transparent.png",
-                                    read_tar_samples(shard(tmp_path, 1))[1]["transparent.png"]) is not None
+    assert (
+        integrity.member_problem("transparent.png", read_tar_samples(shard(tmp_path, 1))[1]["transparent.png"])
+        is not None
+    )
 
     manifest = rebuild_manifest(tmp_path)
     assert [s["name"] for s in manifest["shards"]] == ["train-000000.tar"]  # shard 1 not blessed
@@ -162,6 +179,7 @@ def test_verify_names_an_undecodable_member_even_when_the_sha256_was_blessed(tmp
 
 
 # ------------------------------------------------------------- case 12: lost samples are re-planned
+
 
 def test_half_a_shard_rebuilt_then_run_renders_what_was_lost(tmp_path, fake_render, capsys):
     # issue 19 case 12: was "done: 0 rendered", exit 0
@@ -211,14 +229,18 @@ def test_restaging_a_truncated_tar_keeps_its_whole_samples(tmp_path, fake_render
 
 # ---------------------------------------------------------------- case 13: a recipe that disagrees
 
+
 def test_rebuild_refuses_a_recipe_that_disagrees_with_the_samples(tmp_path, fake_render, capsys):
     # issue 19 case 13: was exit 0 with the manifest rewritten for 12 samples at 320x240
     pipeline.run(make_recipe(samples=8, samples_per_shard=2), tmp_path)
     shutil.rmtree(tmp_path / STATE)
     (tmp_path / "manifest.json").unlink()
     wrong = tmp_path / "wrong.yaml"
-    wrong.write_text(yaml.safe_dump({**RECIPE, "samples": 12, "samples_per_shard": 3,
-                                     "render": {"width": 320, "height": 240, "samples": 1}}))
+    wrong.write_text(
+        yaml.safe_dump(
+            {**RECIPE, "samples": 12, "samples_per_shard": 3, "render": {"width": 320, "height": 240, "samples": 1}}
+        )
+    )
     assert main(["verify", str(tmp_path), "--rebuild-manifest", "--recipe", str(wrong)]) == 2
     err = capsys.readouterr().err
     assert "does not match the data" in err and "width" in err and "Traceback" not in err
@@ -237,6 +259,7 @@ def test_rebuild_refuses_a_recipe_that_disagrees_with_the_samples(tmp_path, fake
 
 
 # ------------------------------------------------------------- case 14: damaged staging is re-rendered
+
 
 def test_damaged_staged_samples_are_rendered_again_not_packed(tmp_path, fake_render):
     # issue 19 case 14: was "3 resumed, 0 failed" and the damage packed into the shard
@@ -276,6 +299,7 @@ def test_staging_samples_discards_a_sample_damaged_after_the_check(tmp_path):
 
 
 # ------------------------------------------------------------------- case 15: path traversal from data
+
 
 def evil_tar(path: Path, key: str, recipe) -> None:
     stream = io.BytesIO()
@@ -340,13 +364,17 @@ def test_meta_paths_are_resolved_under_the_dataset(tmp_path):
 
 # ------------------------------------------------------------ case 16: storage and manifest errors
 
+
 def test_truncated_manifest_is_one_line_exit_2(tmp_path, fake_render, capsys):
     # issue 19 case 16: was a JSONDecodeError traceback in info / verify
     pipeline.run(make_recipe(samples=3), tmp_path)
     path = tmp_path / "manifest.json"
     path.write_bytes(path.read_bytes()[:100])
-    for command in (["info", str(tmp_path)], ["verify", str(tmp_path)],
-                    ["export", str(tmp_path), "--format", "transcg", str(tmp_path / "x")]):
+    for command in (
+        ["info", str(tmp_path)],
+        ["verify", str(tmp_path)],
+        ["export", str(tmp_path), "--format", "transcg", str(tmp_path / "x")],
+    ):
         assert main(command) == 2, command
         err = capsys.readouterr().err
         assert str(path) in err.replace("\n", "") and "not valid JSON" in err and "Traceback" not in err
@@ -407,12 +435,21 @@ def test_add_on_a_full_disk_is_one_line_exit_3(synthetic, tmp_path, monkeypatch,
 
 # ----------------------------------------------------------------- real renders: cases 11, 12 and 15
 
+
 @pytest.mark.render
 def test_rendered_dataset_flipped_png_rebuilt_and_rerendered(tmp_path):
     # issue 19 cases 11 and 12 on a real Cycles dataset: the damaged sample is re-rendered
-    recipe = recipe_from_dict({"name": "tiny-hostile", "seed": 11, "samples": 2, "samples_per_shard": 2,
-                               "render": {"width": 32, "height": 24, "samples": 2},
-                               "transparent": {"count": [1, 1]}, "distractors": {"count": 0}})
+    recipe = recipe_from_dict(
+        {
+            "name": "tiny-hostile",
+            "seed": 11,
+            "samples": 2,
+            "samples_per_shard": 2,
+            "render": {"width": 32, "height": 24, "samples": 2},
+            "transparent": {"count": [1, 1]},
+            "distractors": {"count": 0},
+        }
+    )
     pipeline.run(recipe, tmp_path)
     flip_in_sample(shard(tmp_path, 0), "s0000001_v000", "transparent.png")
     manifest = rebuild_manifest(tmp_path)

@@ -9,14 +9,13 @@ import time
 import numpy as np
 import pytest
 import trimesh
-
 from conftest import tiny_recipe
-from generator.scene import meshes
-from generator.scene import placement
+
 from generator.cli import main
 from generator.dataset.encode import encode_sample
-from generator.scene.assets import NamingStore
 from generator.recipe import RecipeError, load_recipe, recipe_from_dict
+from generator.scene import meshes, placement
+from generator.scene.assets import NamingStore
 from generator.scene.sampling import describe, sample_scene
 
 
@@ -34,16 +33,22 @@ def _validate(tmp_path, text: str | bytes, capsys) -> tuple[int, str]:
 
 
 # -- case 1: NaN / inf -------------------------------------------------------------------------
-@pytest.mark.parametrize("data, field", [
-    ({"camera": {"distance": float("nan")}}, "camera.distance.0"),
-    ({"camera": {"focal_mm": float("inf")}}, "camera.focal_mm.0"),
-    ({"environment": {"strength": [float("nan"), 1]}}, "environment.strength.0"),
-    ({"camera": {"distortion": {"model": "opencv", "coeffs": [float("nan"), 0, 0, 0]}}}, "camera.distortion.coeffs.0"),
-    ({"transparent": {"height": float("nan")}}, "transparent.height.0"),
-    ({"opaque_target": {"color": [0.5, float("nan"), 0.5]}}, "opaque_target.color.1"),
-    ({"transparent": {"decorations": {"cap": float("inf")}}}, "transparent.decorations.cap"),
-    ({"sensor_depth": {"stereo": {"projector_strength": float("inf")}}}, "sensor_depth.stereo.projector_strength"),
-])
+@pytest.mark.parametrize(
+    "data, field",
+    [
+        ({"camera": {"distance": float("nan")}}, "camera.distance.0"),
+        ({"camera": {"focal_mm": float("inf")}}, "camera.focal_mm.0"),
+        ({"environment": {"strength": [float("nan"), 1]}}, "environment.strength.0"),
+        (
+            {"camera": {"distortion": {"model": "opencv", "coeffs": [float("nan"), 0, 0, 0]}}},
+            "camera.distortion.coeffs.0",
+        ),
+        ({"transparent": {"height": float("nan")}}, "transparent.height.0"),
+        ({"opaque_target": {"color": [0.5, float("nan"), 0.5]}}, "opaque_target.color.1"),
+        ({"transparent": {"decorations": {"cap": float("inf")}}}, "transparent.decorations.cap"),
+        ({"sensor_depth": {"stereo": {"projector_strength": float("inf")}}}, "sensor_depth.stereo.projector_strength"),
+    ],
+)
 def test_nan_and_inf_are_rejected_with_the_field_named(data, field):  # issue 19 case 1
     problems = _problems(data)
     assert field in problems, problems
@@ -69,8 +74,14 @@ def test_meta_json_is_strict_json():  # issue 19 case 1
     desc = describe(recipe, sample_scene(recipe, 0, NamingStore()), 0)
     h, w = recipe.render.height, recipe.render.width
     zeros = np.zeros((h, w), np.float32)
-    raw = RawRender(transparent=np.zeros((h, w, 3), np.float32), opaque=None, depth=zeros + 1e10,
-                    normal_world=np.zeros((h, w, 3), np.float32), object_index=zeros, material_index=zeros)
+    raw = RawRender(
+        transparent=np.zeros((h, w, 3), np.float32),
+        opaque=None,
+        depth=zeros + 1e10,
+        normal_world=np.zeros((h, w, 3), np.float32),
+        object_index=zeros,
+        material_index=zeros,
+    )
     members = encode_sample(recipe, desc, raw, {"render_s": 1.0}, {})
     json.loads(members["meta.json"])
     with pytest.raises(ValueError, match="JSON compliant"):
@@ -122,8 +133,11 @@ def test_yaml_alias_bomb_is_refused_quickly(tmp_path, capsys):  # issue 19 case 
 
 
 def test_recursive_alias_deep_nesting_and_huge_files_are_refused(tmp_path):  # issue 19 case 3
-    for text, words in [("a: &x [1, *x]\n", "recursive"), ("name: " + "[" * 3000 + "]" * 3000 + "\n", "nested"),
-                        ("# pad\n" * 200_000, "bytes")]:
+    for text, words in [
+        ("a: &x [1, *x]\n", "recursive"),
+        ("name: " + "[" * 3000 + "]" * 3000 + "\n", "nested"),
+        ("# pad\n" * 200_000, "bytes"),
+    ]:
         path = tmp_path / "r.yaml"
         path.write_text(text)
         with pytest.raises(RecipeError, match=words):
@@ -152,13 +166,16 @@ def test_rich_markup_in_values_is_printed_verbatim(tmp_path, capsys):  # issue 1
 HOOK_RECIPE = "markers: {{enabled: true}}\noutputs: [transparent, mask_obj, augmented]\naugment: {{inpainter: '{}'}}\n"
 
 
-@pytest.mark.parametrize("hook, words", [
-    ("this:s", "standard-library"),  # importing `this` prints the Zen of Python
-    ("os:system", "standard-library"),
-    ("numpy:add", "not a Python function"),
-    ("generator.cli:main", "cannot be called as function(image, mask)"),
-    ("not_installed.diffusion:inpaint", "no module named 'not_installed'"),
-])
+@pytest.mark.parametrize(
+    "hook, words",
+    [
+        ("this:s", "standard-library"),  # importing `this` prints the Zen of Python
+        ("os:system", "standard-library"),
+        ("numpy:add", "not a Python function"),
+        ("generator.cli:main", "cannot be called as function(image, mask)"),
+        ("not_installed.diffusion:inpaint", "no module named 'not_installed'"),
+    ],
+)
 def test_validate_checks_the_hook_as_run_does(tmp_path, capsys, hook, words):  # issue 19 case 5
     code, err = _validate(tmp_path, HOOK_RECIPE.format(hook), capsys)
     assert code == 2 and "augment.inpainter" in err and words in err, err
@@ -181,9 +198,13 @@ NON_MANIFOLD_OBJ = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 -1 0\nv 0 0 1\nf 1 2 3\nf 1 2
 
 
 def _mesh_recipe(folder):
-    return recipe_from_dict({"seed": 3, "transparent": {"count": [3, 3], "mesh_folders": [str(folder)],
-                                                        "user_mesh_probability": 1.0, "kinds": []},
-                             "distractors": {"count": 0}})
+    return recipe_from_dict(
+        {
+            "seed": 3,
+            "transparent": {"count": [3, 3], "mesh_folders": [str(folder)], "user_mesh_probability": 1.0, "kinds": []},
+            "distractors": {"count": 0},
+        }
+    )
 
 
 def _sample_all(recipe, scenes=3):

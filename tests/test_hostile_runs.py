@@ -17,6 +17,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from generator.cli import main
+from generator.dataset import lock
 from generator.dataset.layout import STATE
 from generator.dataset.manifest import read_manifest, recipe_fingerprint, write_recipe_state
 from generator.dataset.plan import ShardPlan
@@ -24,15 +26,11 @@ from generator.dataset.reader import read_samples
 from generator.dataset.shards import read_tar_samples, sample_digest, tar_bytes
 from generator.dataset.staging import Staging
 from generator.dataset.verify import verify
-from generator.dataset import lock
-from generator.run import pipeline
-from generator.run import output
-from generator.cli import main
 from generator.recipe import recipe_from_dict
+from generator.run import output, pipeline
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 import bench_kill  # noqa: E402 - the kill harness: Run, descendants, process_start, campaign
-
 from test_faults import fake_dataset, fake_recipe  # noqa: E402
 
 TINY = {
@@ -57,8 +55,11 @@ def keys_of(n: int) -> list[str]:
 
 
 def run_cli(*args, env=None, cwd=None) -> bench_kill.Run:
-    return bench_kill.Run([sys.executable, "-m", "generator.cli", "run", *map(str, args), "--progress", "jsonl"],
-                          {**os.environ, **(env or {})}, cwd)
+    return bench_kill.Run(
+        [sys.executable, "-m", "generator.cli", "run", *map(str, args), "--progress", "jsonl"],
+        {**os.environ, **(env or {})},
+        cwd,
+    )
 
 
 def wait_until(predicate, timeout=240.0) -> bool:
@@ -72,11 +73,14 @@ def wait_until(predicate, timeout=240.0) -> bool:
 
 # ------------------------------------------------------------------ case 9: one writer per folder
 
+
 def hold_lock(root: Path, *extra: str) -> subprocess.Popen:
     """Another process holding the folder's lock (as a running `opacify run` does) until killed."""
-    code = ("import sys, time; from generator.dataset.lock import DatasetLock; "
-            f"l = DatasetLock({str(root)!r}, 'opacify run', *[int(a) for a in sys.argv[1:]]).__enter__(); "
-            "print('held', flush=True); time.sleep(600)")
+    code = (
+        "import sys, time; from generator.dataset.lock import DatasetLock; "
+        f"l = DatasetLock({str(root)!r}, 'opacify run', *[int(a) for a in sys.argv[1:]]).__enter__(); "
+        "print('held', flush=True); time.sleep(600)"
+    )
     proc = subprocess.Popen([sys.executable, "-c", code, *extra], stdout=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == "held"
     return proc
@@ -149,6 +153,7 @@ def test_lock_file_without_flock_is_stale_when_its_pid_is_dead(tmp_path, monkeyp
 
 # ----------------------------------------------- case 7: killed jobs are no crashes; failures retried
 
+
 def test_staging_forgets_earlier_runs():
     # issue 19 case 7: a new run drops earlier runs' in-flight markers (not crashes) and, unless
     # --keep-failed, their failures and crash records
@@ -200,7 +205,7 @@ def test_three_killed_jobs_are_no_crashes(tmp_path):
 
     for attempt in range(3):
         run = run_cli(recipe, "--out", out)
-        assert wait_until(lambda: rendering_it(run) or not run.alive()), run.finish()
+        assert wait_until(lambda run=run: rendering_it(run) or not run.alive()), run.finish()
         assert run.alive(), f"run {attempt} ended before the kill: {run.finish()}"
         os.kill(run.pid, signal.SIGKILL)
         assert run.finish()[0] == -signal.SIGKILL
@@ -237,6 +242,7 @@ def test_rerun_retries_failed_samples_unless_keep_failed(tmp_path, capsys):
 
 # ------------------------------------------------------------ case 8 (+9): workers die with the parent
 
+
 @pytest.mark.render
 def test_killed_parent_takes_its_workers_along(tmp_path, capsys):
     # issue 19 case 8: kill -9 of the parent of --workers 2: every child process is gone within
@@ -257,8 +263,11 @@ def test_killed_parent_takes_its_workers_along(tmp_path, capsys):
     run.finish()
     assert wait_until(lambda: not bench_kill.still_running(family), timeout=10), bench_kill.still_running(family)
     time.sleep(2)  # an orphan used to publish its shard seconds later
-    late = [p.name for p in (out / "shards").glob("*.tar") if p.stat().st_mtime > killed_at + 0.5] \
-        if (out / "shards").exists() else []
+    late = (
+        [p.name for p in (out / "shards").glob("*.tar") if p.stat().st_mtime > killed_at + 0.5]
+        if (out / "shards").exists()
+        else []
+    )
     assert late == []
 
     code, err = run_cli(recipe, "--out", out, "--workers", 2).finish()
@@ -268,6 +277,7 @@ def test_killed_parent_takes_its_workers_along(tmp_path, capsys):
 
 
 # -------------------------------------------------- case 10: readers see only what the manifest lists
+
 
 def test_read_samples_yields_only_manifest_keys(tmp_path):
     # issue 19 case 10: a tar rewritten with more samples than its manifest entry lists (a run
@@ -284,8 +294,9 @@ def test_read_samples_yields_only_manifest_keys(tmp_path):
 def test_manifest_tells_the_truth_while_a_run_grows_the_dataset(tmp_path):
     # issue 19 case 10: while a run grows a dataset, manifest.json (atomically rewritten at the start
     # and after each shard) says it is being written, `info` says so, and verify / read_samples agree
-    from generator.cli import _print_info, dataset_info
     from rich.console import Console
+
+    from generator.cli import _print_info, dataset_info
 
     recipe, out = recipe_from_dict({**TINY, "samples": 3}), tmp_path / "out"
     assert pipeline.run(recipe, out).rendered == 3
@@ -316,6 +327,7 @@ def test_manifest_tells_the_truth_while_a_run_grows_the_dataset(tmp_path):
 
 
 # --------------------------------------------------- case 17: run after add; the rate of a resume
+
 
 def test_run_accepts_the_outputs_opacify_add_added(tmp_path):
     # issue 19 case 17: `opacify add` extends .opacify/recipe.json; the original recipe resumes it
@@ -381,6 +393,7 @@ def test_rate_leaves_resumed_samples_out():
 
 
 # ------------------------------------------------------------------------------- the kill harness
+
 
 @pytest.mark.render
 def test_kill_harness_three_kills(tmp_path):

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import tiny_recipe
+
 from generator.labels import inpaint
 from generator.recipe import RecipeError
 
@@ -34,11 +34,12 @@ def _scene():
 @pytest.mark.parametrize("name", ["telea", "ns", "test_inpaint:flat_grey"])
 def test_two_step_augmentation_keeps_objects_and_removes_the_plate(name):
     image, ids = _scene()
-    out = inpaint.augment(image, ids, remove_ids=[2], keep_ids=[1], inpainter=inpaint.load_inpainter(name, 3.0),
-                          grow_px=1, feather_px=0.0)
+    out = inpaint.augment(
+        image, ids, remove_ids=[2], keep_ids=[1], inpainter=inpaint.load_inpainter(name, 3.0), grow_px=1, feather_px=0.0
+    )
     np.testing.assert_array_equal(out[ids == 1], image[ids == 1])  # the object, untouched
     np.testing.assert_array_equal(out[0:6, 0:6], image[0:6, 0:6])  # the table far from the hole
-    plate = (ids == 2)
+    plate = ids == 2
     gray = lambda a: a[plate].astype(float).mean(-1)  # noqa: E731
     assert gray(out).std() < 0.2 * gray(image).std()  # the black/white checker is gone
     # step 1 filled the object's pixels too: no red leaks into the inpainted plate area
@@ -63,8 +64,11 @@ def test_feathered_edges_blend_and_hooks_are_checked():
 def test_a_hook_that_does_not_import_fails_before_any_render(tmp_path):
     from generator.run.pipeline import run
 
-    recipe = tiny_recipe(markers={"enabled": True}, outputs=["transparent", "mask_obj", "augmented"],
-                         augment={"inpainter": "not_installed.diffusion:inpaint"})
+    recipe = tiny_recipe(
+        markers={"enabled": True},
+        outputs=["transparent", "mask_obj", "augmented"],
+        augment={"inpainter": "not_installed.diffusion:inpaint"},
+    )
     with pytest.raises(RecipeError) as err:
         run(recipe, tmp_path / "out")
     assert err.value.problems[0][0] == "augment.inpainter" and "not_installed" in str(err.value)

@@ -17,10 +17,20 @@ def srgb_ref(x: float) -> float:
 
 # ------------------------------------------------------------------------------------------- srgb8
 
-@pytest.mark.parametrize("linear, expected", [
-    (0.0, 0), (1.0, 255), (0.0031308, round(0.0031308 * 12.92 * 255)), (0.5, 188),
-    (0.18, 118), (0.001, 3), (0.214, 127), (0.2158605, 128),
-])
+
+@pytest.mark.parametrize(
+    "linear, expected",
+    [
+        (0.0, 0),
+        (1.0, 255),
+        (0.0031308, round(0.0031308 * 12.92 * 255)),
+        (0.5, 188),
+        (0.18, 118),
+        (0.001, 3),
+        (0.214, 127),
+        (0.2158605, 128),
+    ],
+)
 def test_srgb8_known_points(linear, expected):
     out = labels.srgb8(np.array([linear]))
     assert out.dtype == np.uint8
@@ -54,6 +64,7 @@ def test_srgb8_keeps_shape():
 
 # ------------------------------------------------------------------------------------------- masks
 
+
 def test_object_mask():
     raw = np.array([[0.0, 1.0, 2.0000001], [2.9999, np.nan, -3.0], [70000.0, 65535.0, 12.4]], np.float32)
     m = labels.object_mask(raw)
@@ -82,6 +93,7 @@ def test_transparent_mask_nan_and_rounding():
 
 # ------------------------------------------------------------------------------------------- depth
 
+
 def test_clean_depth():
     depth = np.array([[1.5, np.inf, np.nan, 1e10], [-1.0, 0.0, 2.25, 3.0]], np.float32)
     mask = np.array([[1, 1, 1, 1], [1, 1, 2, 0]], np.uint16)
@@ -105,6 +117,7 @@ def test_clean_depth_zero_outside_mask():
 
 
 # ----------------------------------------------------------------------------------------- normals
+
 
 def test_camera_normals_level_camera():
     # camera at -Y looking along +Y: OpenCV x = +X, y = -Z (down), z = +Y

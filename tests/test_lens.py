@@ -6,15 +6,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import decode, render_fixture, tiny_recipe
+from raycast import intersect
+
 from generator.dataset.reader import read_samples
+from generator.recipe import RecipeError
 from generator.scene import lens
 from generator.scene.camera import is_distorted, project
-from generator.scene.meshes import load_ply
-from generator.recipe import RecipeError
 from generator.scene.description import Camera, Distortion
-from raycast import intersect
+from generator.scene.meshes import load_ply
 
 OPENCV = {"model": "opencv", "coeffs": [-0.32, 0.12, 0.002, -0.0015, -0.02]}
 FISHEYE = {"model": "fisheye", "coeffs": [0.08, -0.03, 0.01, -0.002]}
@@ -22,8 +22,15 @@ FISHEYE = {"model": "fisheye", "coeffs": [0.08, -0.03, 0.01, -0.002]}
 
 def _camera(distortion, w=96, h=72, f=90.0):
     K = [[f, 0, w / 2 - 0.5], [0, f, h / 2 - 0.5], [0, 0, 1]]
-    return Camera(width=w, height=h, focal_mm=35, sensor_width_mm=35.0 * w / f,
-                  K=K, cam_to_world=np.eye(4).tolist(), distortion=Distortion(**distortion))
+    return Camera(
+        width=w,
+        height=h,
+        focal_mm=35,
+        sensor_width_mm=35.0 * w / f,
+        K=K,
+        cam_to_world=np.eye(4).tolist(),
+        distortion=Distortion(**distortion),
+    )
 
 
 def _newton_rays(K, distortion, w, h, iterations=30):
@@ -90,10 +97,10 @@ def test_warp_moves_a_point_where_opencv_projects_it():
             continue
         img = np.zeros((rc.height, rc.width), np.float32)
         ur, vr = (rc.K @ p)[:2]
-        yy, xx = np.mgrid[:rc.height, :rc.width]
-        img[:] = np.exp(-((xx - ur) ** 2 + (yy - vr) ** 2) / (2 * 1.5 ** 2))
+        yy, xx = np.mgrid[: rc.height, : rc.width]
+        img[:] = np.exp(-((xx - ur) ** 2 + (yy - vr) ** 2) / (2 * 1.5**2))
         out = lens.warp(img, rc, nearest=False)
-        yy, xx = np.mgrid[:cam.height, :cam.width]
+        yy, xx = np.mgrid[: cam.height, : cam.width]
         win = (np.abs(xx - u) < 6) & (np.abs(yy - v) < 6)
         w = out * win
         centroid = np.array([(w * xx).sum(), (w * yy).sum()]) / w.sum()
@@ -105,8 +112,12 @@ def test_warp_moves_a_point_where_opencv_projects_it():
 def distorted(request, tmp_path_factory):
     from generator.run.pipeline import run
 
-    recipe = tiny_recipe(samples=1, views_per_scene=1, camera={"distortion": request.param, "focal_mm": [24, 24]},
-                         outputs=["transparent", "mask_obj", "mask_tr", "depth", "normal"])
+    recipe = tiny_recipe(
+        samples=1,
+        views_per_scene=1,
+        camera={"distortion": request.param, "focal_mm": [24, 24]},
+        outputs=["transparent", "mask_obj", "mask_tr", "depth", "normal"],
+    )
     out = tmp_path_factory.mktemp("lens")
     summary = run(recipe, out)
     assert summary.failed == 0, summary.failures

@@ -5,18 +5,26 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-
 from conftest import decode, render_fixture, tiny_recipe
+
 from generator.dataset.reader import read_samples
-from generator.scene.camera import project
+from generator.recipe import Markers, RecipeError
 from generator.scene import markers
 from generator.scene.assets import NamingStore
-from generator.recipe import Markers, RecipeError
-from generator.scene.sampling import describe, sample_scene
+from generator.scene.camera import project
 from generator.scene.description import Distortion
+from generator.scene.sampling import describe, sample_scene
 
-PLATE = {"enabled": True, "dictionary": "DICT_4X4_50", "rows": 4, "cols": 4, "size_m": 0.05,
-         "spacing_m": 0.012, "margin_m": 0.012, "pixels_per_bit": 10}
+PLATE = {
+    "enabled": True,
+    "dictionary": "DICT_4X4_50",
+    "rows": 4,
+    "cols": 4,
+    "size_m": 0.05,
+    "spacing_m": 0.012,
+    "margin_m": 0.012,
+    "pixels_per_bit": 10,
+}
 
 
 def test_plate_texture_decodes_to_its_ids_and_corners():
@@ -29,7 +37,7 @@ def test_plate_texture_decodes_to_its_ids_and_corners():
     corners, ids, _ = detector.detectMarkers(image)
     assert sorted(ids.ravel().tolist()) == list(range(12))  # 4x4 border ring
     ppm = (image.shape[1] - 40) / plate.size[0]
-    for c, i in zip(corners, ids.ravel()):
+    for c, i in zip(corners, ids.ravel(), strict=True):
         rec = np.array(next(k for k in plate.markers if k["id"] == i)["corners_plate"])
         px = np.column_stack([(rec[:, 0] + plate.size[0] / 2) * ppm + 20, (plate.size[1] / 2 - rec[:, 1]) * ppm + 20])
         # detector corners sit on the outer black border's pixel edges (within a pixel)
@@ -70,13 +78,22 @@ def _render(tmp_path_factory, name, **camera):
     from generator.run.pipeline import run
 
     recipe = tiny_recipe(
-        samples=2, views_per_scene=2, markers=PLATE,
+        samples=2,
+        views_per_scene=2,
+        markers=PLATE,
         render={"width": 320, "height": 240, "samples": 16},
-        camera={"distance": [0.45, 0.5], "elevation_deg": [62, 75], "focal_mm": [30, 30], "look_at_jitter": 0.0,
-                **camera},
+        camera={
+            "distance": [0.45, 0.5],
+            "elevation_deg": [62, 75],
+            "focal_mm": [30, 30],
+            "look_at_jitter": 0.0,
+            **camera,
+        },
         transparent={"count": [1, 1], "height": [0.05, 0.07], "decorations": {}},
-        distractors={"count": [0, 0]}, environment={"strength": [1.0, 1.2]},
-        outputs=["transparent", "mask_obj", "depth"])
+        distractors={"count": [0, 0]},
+        environment={"strength": [1.0, 1.2]},
+        outputs=["transparent", "mask_obj", "depth"],
+    )
     out = tmp_path_factory.mktemp(name)
     summary = run(recipe, out)
     assert summary.failed == 0, summary.failures
@@ -91,7 +108,9 @@ def plate_renders(tmp_path_factory):
 
 @render_fixture(scope="module")
 def distorted_plate_renders(tmp_path_factory):
-    return _render(tmp_path_factory, "plate_lens", distortion={"model": "opencv", "coeffs": [-0.25, 0.08, 0.001, -0.001, 0.0]})
+    return _render(
+        tmp_path_factory, "plate_lens", distortion={"model": "opencv", "coeffs": [-0.25, 0.08, 0.001, -0.001, 0.0]}
+    )
 
 
 def _detect(sample):
@@ -102,7 +121,7 @@ def _detect(sample):
     w2c = np.linalg.inv(np.array(meta["cam_to_world"]))
     dist = Distortion(**meta["distortion"])
     errors, found = [], []
-    for c, i in zip(corners, np.ravel(ids) if ids is not None else []):
+    for c, i in zip(corners, np.ravel(ids) if ids is not None else [], strict=True):
         assert int(i) in recorded, f"detected id {i} not on the plate"
         pc = recorded[int(i)] @ w2c[:3, :3].T + w2c[:3, 3]
         expect = project(pc, meta["K"], dist)
@@ -117,7 +136,7 @@ def signed(sample):
     found, _, recorded, corners, ids = _detect(sample)
     w2c = np.linalg.inv(np.array(meta["cam_to_world"]))
     out = []
-    for c, i in zip(corners, np.ravel(ids)):
+    for c, i in zip(corners, np.ravel(ids), strict=True):
         pc = recorded[int(i)] @ w2c[:3, :3].T + w2c[:3, 3]
         out.append(c.reshape(4, 2) - project(pc, meta["K"], Distortion(**meta["distortion"])))
     return np.concatenate(out)
@@ -167,7 +186,9 @@ def test_pnp_recovers_the_camera_pose(distorted_plate_renders):
         angle = np.degrees(np.arccos(np.clip((np.trace(R.T @ w2c[:3, :3]) - 1) / 2, -1, 1)))
         eye = -R.T @ tvec.ravel()
         true_eye = np.array(meta["cam_to_world"])[:3, 3]
-        rel = np.linalg.norm(eye - true_eye) / np.linalg.norm(true_eye - np.array(meta["markers"]["plate_to_world"])[:3, 3])
+        rel = np.linalg.norm(eye - true_eye) / np.linalg.norm(
+            true_eye - np.array(meta["markers"]["plate_to_world"])[:3, 3]
+        )
         print(f"PnP: rotation error {angle:.3f} deg, translation error {100 * rel:.3f} % of distance")
         # 320x240 with ~1 px detector bias; the issue's < 0.5 % target is for 640x480
         assert angle < 0.5 and rel < 0.015

@@ -8,8 +8,7 @@ from generator.scene.vessels import make_vessel
 
 @pytest.fixture(scope="module")
 def vessel():
-    return make_vessel("bottle", np.random.default_rng(1), 0.2, 0.002,
-                       {"cap": 1.0, "label": 1.0, "block": 1.0})
+    return make_vessel("bottle", np.random.default_rng(1), 0.2, 0.002, {"cap": 1.0, "label": 1.0, "block": 1.0})
 
 
 def test_ply_round_trip_exact(tmp_path, vessel):

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from generator.report import metrics as M
 from generator.labels import sensor_depth as sd
 from generator.recipe import SensorDepth
+from generator.report import metrics as M
 
 
 def test_hand_computed_values():
@@ -114,10 +114,23 @@ def test_simulated_raw_depth_fails_on_glass_only(tiny_dataset):
     for s in tiny_dataset[2]:
         meta = s["meta"]
         behind = np.where(s["depth"] > 0, s["depth"] + 0.1, 0)  # whatever is behind, 10 cm further
-        raw = sd.simulate_raw_depth(s["depth"], behind, s["mask_obj"], s["mask_tr"], meta["objects"], meta["K"],
-                                    sd.sensor_rng(meta["seed"], meta["index"]), settings)
-        ev.add(sd.raw_to_metres(raw), s["depth"], mask_tr=s["mask_tr"], mask_obj=s["mask_obj"],
-               object_ids=M.object_ids_without_table(meta))
+        raw = sd.simulate_raw_depth(
+            s["depth"],
+            behind,
+            s["mask_obj"],
+            s["mask_tr"],
+            meta["objects"],
+            meta["K"],
+            sd.sensor_rng(meta["seed"], meta["index"]),
+            settings,
+        )
+        ev.add(
+            sd.raw_to_metres(raw),
+            s["depth"],
+            mask_tr=s["mask_tr"],
+            mask_obj=s["mask_obj"],
+            object_ids=M.object_ids_without_table(meta),
+        )
     r = ev.result("image")
     assert r["tr"]["delta_1.05"] < 0.2 and r["tr"]["rmse"] > 0.08
     assert r["non_tr"]["delta_1.05"] > 0.8 and r["non_tr"]["rmse"] < 0.5 * r["tr"]["rmse"]

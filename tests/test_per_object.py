@@ -4,10 +4,10 @@ each object rendered alone, composed back into the scene."""
 from __future__ import annotations
 
 import numpy as np
-
 from conftest import decode, render_fixture, tiny_recipe
-from generator.labels import per_object as compose
+
 from generator.dataset.reader import read_samples
+from generator.labels import per_object as compose
 
 
 def test_compose_pure():
@@ -25,8 +25,9 @@ def test_compose_pure():
 def per_object(tmp_path_factory):
     from generator.run.pipeline import run
 
-    recipe = tiny_recipe(samples=2, views_per_scene=2,
-                         outputs=["transparent", "mask_obj", "mask_tr", "depth", "per_object"])
+    recipe = tiny_recipe(
+        samples=2, views_per_scene=2, outputs=["transparent", "mask_obj", "mask_tr", "depth", "per_object"]
+    )
     out = tmp_path_factory.mktemp("per_object")
     summary = run(recipe, out)
     assert summary.failed == 0, summary.failures
@@ -44,6 +45,7 @@ def test_composition_equals_the_full_scene(per_object):
         D, M, S = compose.compose(depths, ids)
         # away from silhouettes (the passes differ there only by pixel-filter jitter)
         from scipy.ndimage import binary_erosion
+
         interior = np.zeros_like(M)
         for i in np.unique(s["mask_obj"]):
             interior |= binary_erosion(s["mask_obj"] == i, iterations=1)

@@ -8,19 +8,18 @@ import shutil
 import numpy as np
 import pytest
 import trimesh
+from conftest import decode, render_fixture, tiny_recipe
 
+from generator.codecs import read_exr_bytes, write_exr
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
 from generator.dataset.verify import verify
-from generator.scene import environments
-from generator.render.mitsuba import scene_dict as mitsuba_scene
 from generator.labels import polarization
+from generator.render.mitsuba import scene_dict as mitsuba_scene
+from generator.scene import environments
 from generator.scene.camera import intrinsics, look_at, opencv_to_mitsuba
-from generator.codecs import read_exr_bytes, write_exr
-from generator.scene.meshes import save_ply
 from generator.scene.description import Camera, EnvironmentMap, Material, RenderParams, SceneDescription, SceneObject
-
-from conftest import decode, render_fixture, tiny_recipe
+from generator.scene.meshes import save_ply
 
 # -- pure -------------------------------------------------------------------------------------
 
@@ -119,7 +118,9 @@ def polarized(tmp_path_factory):
     from generator.run.pipeline import run
 
     recipe = tiny_recipe(
-        name="polar", samples=2, views_per_scene=1,
+        name="polar",
+        samples=2,
+        views_per_scene=1,
         outputs=["transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "stokes", "plane_distance"],
         render={"linear_exr": True},
         camera={"elevation_deg": [10, 16], "distance": [0.5, 0.6]},
@@ -250,15 +251,36 @@ def test_fresnel_sphere(tmp_path):
     c2w = look_at([0.0, -0.6, 0.25], [0, 0, 0.1])
     black = Material(name="black_plastic", transparent=False, base_color=[0, 0, 0], roughness=0.0, ior=ior)
     desc = SceneDescription(
-        key="sphere", index=0, scene_index=0, view_index=0, seed=0,
-        objects=[SceneObject(id=1, name="sphere", category="sphere", transparent=False, mesh=mesh,
-                             object_to_world=np.eye(4).tolist(), parts=["body"], materials=[black])],
+        key="sphere",
+        index=0,
+        scene_index=0,
+        view_index=0,
+        seed=0,
+        objects=[
+            SceneObject(
+                id=1,
+                name="sphere",
+                category="sphere",
+                transparent=False,
+                mesh=mesh,
+                object_to_world=np.eye(4).tolist(),
+                parts=["body"],
+                materials=[black],
+            )
+        ],
         camera=Camera(width=w, height=h, focal_mm=50, sensor_width_mm=36, K=K.tolist(), cam_to_world=c2w.tolist()),
-        environment=EnvironmentMap(source="folder", name="white", path="white.exr",  # under the dataset dir
-                                   rotation_deg=0, strength=1.0),
-        render=RenderParams(samples=1, denoise=False, max_bounces=4, transmission_bounces=4, caustics=False,
-                            device="cpu", seed=0),
-        opaque_target=Material(name="opaque_target", transparent=False, metallic=1.0))
+        environment=EnvironmentMap(
+            source="folder",
+            name="white",
+            path="white.exr",  # under the dataset dir
+            rotation_deg=0,
+            strength=1.0,
+        ),
+        render=RenderParams(
+            samples=1, denoise=False, max_bounces=4, transmission_bounces=4, caustics=False, device="cpu", seed=0
+        ),
+        opaque_target=Material(name="opaque_target", transparent=False, metallic=1.0),
+    )
     renderer = MitsubaRenderer(tmp_path, spp=32, max_depth=4)
     out = renderer.render(desc)
     renderer.close()
@@ -306,10 +328,11 @@ def test_loader_reads_polarization_members(polarized):
     from generator.train.loader import iter_samples
 
     _, root, raw = polarized
-    samples = list(iter_samples(root, modalities=["transparent", "stokes", "polarizers", "dolp", "aolp",
-                                                  "plane_distance"]))
+    samples = list(
+        iter_samples(root, modalities=["transparent", "stokes", "polarizers", "dolp", "aolp", "plane_distance"])
+    )
     assert len(samples) == len(raw)
-    for s, r in zip(samples, raw):
+    for s, r in zip(samples, raw, strict=True):
         h, w = s["transparent"].shape[:2]
         assert s["stokes"].shape == (h, w, 4) and s["stokes"].dtype == np.float32
         np.testing.assert_array_equal(s["stokes"][..., 0], read_exr_bytes(r["stokes.exr"])["S0"])

@@ -11,17 +11,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import render_fixture, tiny_recipe
 
+from generator.codecs import read_exr_bytes, write_exr
 from generator.dataset.reader import read_samples
 from generator.dataset.verify import verify
-from generator.scene.assets import asset_path
-from generator.scene import environments
-from generator.scene import sampling
-from generator.scene.assets import DatasetStore, NamingStore
-from generator.codecs import read_exr_bytes, write_exr
+from generator.scene import environments, sampling
+from generator.scene.assets import DatasetStore, NamingStore, asset_path
 from generator.scene.description import EnvironmentMap, SceneDescription
-
-from conftest import render_fixture, tiny_recipe
 
 SUNSET = "blender:studiolights/world/sunset.exr"
 
@@ -59,6 +56,7 @@ def assert_no_machine_paths(meta: dict) -> None:
 
 # -- pure ---------------------------------------------------------------------------------------
 
+
 def test_studio_light_is_a_catalog_name_with_its_hash():  # issue 19 case 18
     requires_studio_lights()
     recipe = tiny_recipe(environment={"blender_weight": 1.0, "procedural_weight": 0.0})
@@ -88,8 +86,14 @@ def test_meta_json_names_no_path_of_this_machine(tmp_path):  # issue 19 case 18
     from generator.dataset.encode import sample_meta
 
     requires_studio_lights()
-    recipe = tiny_recipe(environment={"blender_weight": 1.0, "folder_weight": 1.0, "procedural_weight": 1.0,
-                                      "folders": [str(hdr_folder(tmp_path))]})
+    recipe = tiny_recipe(
+        environment={
+            "blender_weight": 1.0,
+            "folder_weight": 1.0,
+            "procedural_weight": 1.0,
+            "folders": [str(hdr_folder(tmp_path))],
+        }
+    )
     store, sources = DatasetStore(tmp_path / "ds"), set()
     for scene in range(12):
         desc = sampling.describe(recipe, sampling.sample_scene(recipe, scene, store), 0)
@@ -100,8 +104,7 @@ def test_meta_json_names_no_path_of_this_machine(tmp_path):  # issue 19 case 18
 
 
 def env_map(path: str, source: str = "blender", sha256: str = "") -> EnvironmentMap:
-    return EnvironmentMap(source=source, name=Path(path).name, path=path, rotation_deg=0.0, strength=1.0,
-                          sha256=sha256)
+    return EnvironmentMap(source=source, name=Path(path).name, path=path, rotation_deg=0.0, strength=1.0, sha256=sha256)
 
 
 def test_missing_catalog_asset_names_the_reference(monkeypatch, tmp_path):  # issue 19 case 18
@@ -146,6 +149,7 @@ def test_absolute_studio_light_of_an_older_dataset_maps_to_the_catalog():
 
 # -- real: render, move, re-render ------------------------------------------------------------------
 
+
 @render_fixture(scope="module")
 def moved(tmp_path_factory):
     """A 32x24 dataset lit by a studio light and a user HDRI, moved to another folder, the HDRI folder deleted."""
@@ -154,11 +158,16 @@ def moved(tmp_path_factory):
     requires_studio_lights()
     base = tmp_path_factory.mktemp("portable")
     folder = hdr_folder(base)
-    recipe = tiny_recipe(name="portable", seed=3, samples=2, views_per_scene=1, samples_per_shard=2,
-                         render={"width": 32, "height": 24, "samples": 2, "linear_exr": True},
-                         environment={"blender_weight": 1.0, "folder_weight": 1.0, "procedural_weight": 0.0,
-                                      "folders": [str(folder)]},
-                         polarization={"samples": 4})
+    recipe = tiny_recipe(
+        name="portable",
+        seed=3,
+        samples=2,
+        views_per_scene=1,
+        samples_per_shard=2,
+        render={"width": 32, "height": 24, "samples": 2, "linear_exr": True},
+        environment={"blender_weight": 1.0, "folder_weight": 1.0, "procedural_weight": 0.0, "folders": [str(folder)]},
+        polarization={"samples": 4},
+    )
     sources = {sampling.sample_scene(recipe, i, NamingStore()).environment.source for i in range(2)}
     assert sources == {"blender", "folder"}, "the test needs one sample of each (pick another seed)"
     summary = run(recipe, base / "made")
@@ -186,8 +195,8 @@ def test_moved_dataset_re_renders_its_scenes(moved):  # issue 19 case 18
 
 def test_moved_dataset_takes_opacify_add(moved, tmp_path, monkeypatch):  # issue 19 case 18
     pytest.importorskip("mitsuba")
-    from generator.run.add import add_outputs
     from generator.cli import main
+    from generator.run.add import add_outputs
 
     copy = tmp_path / "copy"
     shutil.copytree(moved, copy)

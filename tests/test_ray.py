@@ -9,13 +9,12 @@ import sys
 import numpy as np
 import pytest
 
-from generator.codecs import decode_png
+from generator.codecs import decode_png, read_exr_bytes
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
 from generator.dataset.verify import verify
-from generator.codecs import read_exr_bytes
-from generator.run.pipeline import run
 from generator.recipe import recipe_from_dict
+from generator.run.pipeline import run
 
 RECIPE = {
     "name": "ray",
@@ -30,8 +29,10 @@ VOLATILE_META = ("timings", "versions")
 
 
 def test_import_generator_does_not_import_ray():
-    code = ("import sys, generator, generator.run.pipeline, generator.dataset.shards, generator.cli; "
-            "assert 'ray' not in sys.modules, 'ray imported'")
+    code = (
+        "import sys, generator, generator.run.pipeline, generator.dataset.shards, generator.cli; "
+        "assert 'ray' not in sys.modules, 'ray imported'"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
@@ -53,8 +54,16 @@ def test_ray_backend_equals_process_backend(tmp_path):
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:  # the actors publish to an fsspec URL and recycle their renderer after every sample
         events = []
-        summary = run(recipe, f"file://{ray_out}", workers=2, backend="ray", progress=events.append,
-                      staging=tmp_path / "staging", recycle_after=1, ray_options={"num_cpus_per_worker": 1})
+        summary = run(
+            recipe,
+            f"file://{ray_out}",
+            workers=2,
+            backend="ray",
+            progress=events.append,
+            staging=tmp_path / "staging",
+            recycle_after=1,
+            ray_options={"num_cpus_per_worker": 1},
+        )
     finally:
         ray.shutdown()
     assert not list((tmp_path / "staging").glob("shards/*.tar"))  # published, then removed locally
@@ -65,7 +74,7 @@ def test_ray_backend_equals_process_backend(tmp_path):
     a, b = list(read_samples(proc_out)), list(read_samples(ray_out))
     assert [s["__key__"] for s in a] == [s["__key__"] for s in b] == [f"s{i:07d}_v000" for i in range(4)]
     identical = 0
-    for sa, sb in zip(a, b):
+    for sa, sb in zip(a, b, strict=True):
         (meta_a, px_a), (meta_b, px_b) = comparable(sa), comparable(sb)
         assert meta_a == meta_b  # scene descriptions, K, poses, seeds, render settings
         assert sorted(px_a) == sorted(px_b)

@@ -4,12 +4,23 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pydantic
 import pytest
 import yaml
 
 from generator import cli
-from generator.recipe import DEFAULT_OUTPUTS, OPAQUE_PARTS, VESSEL_KINDS, CameraSettings, Recipe, RecipeError, RenderSettings, TransparentClass, load_recipe, recipe_from_dict
-
+from generator.recipe import (
+    DEFAULT_OUTPUTS,
+    OPAQUE_PARTS,
+    VESSEL_KINDS,
+    CameraSettings,
+    Recipe,
+    RecipeError,
+    RenderSettings,
+    TransparentClass,
+    load_recipe,
+    recipe_from_dict,
+)
 
 RECIPES = sorted((Path(__file__).resolve().parents[1] / "recipes").glob("*.yaml"))
 
@@ -35,6 +46,7 @@ def problem_at(problems, field: str):
 
 # ------------------------------------------------------------------------------------- good recipes
 
+
 def test_empty_mapping_gives_defaults(tmp_path):
     recipe = load_recipe(write(tmp_path, {}))
     assert recipe == Recipe()
@@ -42,17 +54,25 @@ def test_empty_mapping_gives_defaults(tmp_path):
 
 
 def test_valid_recipe_fields_are_read(tmp_path):
-    recipe = load_recipe(write(tmp_path, {"name": "x1", "seed": 5, "samples": 12,
-                                          "render": {"width": 64, "height": 48},
-                                          "camera": {"distance": [0.5, 0.7]}}))
+    recipe = load_recipe(
+        write(
+            tmp_path,
+            {
+                "name": "x1",
+                "seed": 5,
+                "samples": 12,
+                "render": {"width": 64, "height": 48},
+                "camera": {"distance": [0.5, 0.7]},
+            },
+        )
+    )
     assert (recipe.name, recipe.seed, recipe.samples) == ("x1", 5, 12)
     assert (recipe.render.width, recipe.render.height) == (64, 48)
     assert recipe.camera.distance == (0.5, 0.7)
 
 
 def test_bare_number_is_a_fixed_range(tmp_path):
-    recipe = load_recipe(write(tmp_path, {"camera": {"distance": 0.8, "focal_mm": 50},
-                                          "transparent": {"count": 2}}))
+    recipe = load_recipe(write(tmp_path, {"camera": {"distance": 0.8, "focal_mm": 50}, "transparent": {"count": 2}}))
     assert recipe.camera.distance == (0.8, 0.8)
     assert recipe.camera.focal_mm == (50, 50)
     assert recipe.transparent.count == (2, 2)
@@ -84,6 +104,7 @@ def test_quickstart_is_shipped():
 
 
 # -------------------------------------------------------------------------------------- bad recipes
+
 
 def test_unknown_top_level_key_lists_allowed_fields(tmp_path):
     field, value, allowed = problem_at(problems_of(write(tmp_path, {"sampels": 3})), "sampels")
@@ -140,16 +161,19 @@ def test_out_of_range_value(tmp_path):
     assert "1" in allowed
 
 
-@pytest.mark.parametrize("data, field", [
-    ({"camera": {"elevation_deg": [10, 95]}}, "camera.elevation_deg"),
-    ({"camera": {"distance": [0, 1]}}, "camera.distance"),
-    ({"transparent": {"classes": {"glass": {"ior": [0.5, 1.5]}}}}, "transparent.classes.glass.ior"),
-    ({"transparent": {"count": [0, 33]}}, "transparent.count"),
-    ({"seed": -1}, "seed"),
-    ({"name": "has space"}, "name"),
-    ({"outputs": ["depth", "thermal"]}, "outputs.1"),
-    ({"environment": {"blender_weight": 0, "procedural_weight": 0}}, "environment"),
-])
+@pytest.mark.parametrize(
+    "data, field",
+    [
+        ({"camera": {"elevation_deg": [10, 95]}}, "camera.elevation_deg"),
+        ({"camera": {"distance": [0, 1]}}, "camera.distance"),
+        ({"transparent": {"classes": {"glass": {"ior": [0.5, 1.5]}}}}, "transparent.classes.glass.ior"),
+        ({"transparent": {"count": [0, 33]}}, "transparent.count"),
+        ({"seed": -1}, "seed"),
+        ({"name": "has space"}, "name"),
+        ({"outputs": ["depth", "thermal"]}, "outputs.1"),
+        ({"environment": {"blender_weight": 0, "procedural_weight": 0}}, "environment"),
+    ],
+)
 def test_other_constraints(tmp_path, data, field):
     problem_at(problems_of(write(tmp_path, data)), field)
 
@@ -246,13 +270,14 @@ def test_recipe_from_dict_rejects_non_mapping():
 
 def test_recipe_is_frozen():
     recipe = Recipe()
-    with pytest.raises(Exception):
+    with pytest.raises(pydantic.ValidationError, match="frozen"):
         recipe.samples = 5  # type: ignore[misc]
-    with pytest.raises(Exception):
+    with pytest.raises(pydantic.ValidationError, match="frozen"):
         CameraSettings(distance=(1, 2)).look_at_jitter = 3  # type: ignore[misc]
 
 
 # --------------------------------------------------------------------------------------- overrides
+
 
 def test_with_overrides():
     base = recipe_from_dict({"seed": 4, "render": {"width": 64}})

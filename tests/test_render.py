@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
-
-from raycast import cast as ray_cast, world_to_pixels
+from raycast import cast as ray_cast
+from raycast import world_to_pixels
 
 pytestmark = pytest.mark.render
 
@@ -152,8 +151,12 @@ def test_intrinsics_match_blender_projection():
     scene.collection.objects.link(cam)
     rng = np.random.default_rng(0)
     try:
-        for w, h, fit, shift in [(96, 72, "AUTO", (0, 0)), (60, 100, "AUTO", (0.1, -0.05)),
-                                 (80, 80, "HORIZONTAL", (0.0, 0.2)), (120, 64, "VERTICAL", (-0.1, 0))]:
+        for w, h, fit, shift in [
+            (96, 72, "AUTO", (0, 0)),
+            (60, 100, "AUTO", (0.1, -0.05)),
+            (80, 80, "HORIZONTAL", (0.0, 0.2)),
+            (120, 64, "VERTICAL", (-0.1, 0)),
+        ]:
             scene.render.resolution_x, scene.render.resolution_y = w, h
             scene.render.resolution_percentage = 100
             data = cam.data
@@ -165,7 +168,7 @@ def test_intrinsics_match_blender_projection():
             K = intrinsics(w, h, 30.0, 36.0, 24.0, fit, *shift)
             points = rng.uniform(-0.1, 0.1, (20, 3)) + [0, 0, 0.05]
             uv, z = world_to_pixels(K, c2w, points)
-            for p, (u, v), zz in zip(points, uv, z):
+            for p, (u, v), zz in zip(points, uv, z, strict=True):
                 ndc = world_to_camera_view(scene, cam, Vector(p))
                 assert ndc.z == pytest.approx(zz, rel=1e-5)
                 # Blender's normalized frame: (0,0) bottom-left corner; OpenCV: pixel centres at integers

@@ -38,8 +38,10 @@ def fakes(monkeypatch):
 
 
 def test_importing_the_registry_loads_no_engine():
-    code = ("import sys, generator.render.base as b, generator.run.worker; "
-            "assert not {'bpy', 'mitsuba', 'drjit'} & set(sys.modules), sorted(sys.modules)")
+    code = (
+        "import sys, generator.render.base as b, generator.run.worker; "
+        "assert not {'bpy', 'mitsuba', 'drjit'} & set(sys.modules), sorted(sys.modules)"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
@@ -60,13 +62,16 @@ def test_unknown_renderer_names_the_allowed_ones():
         base.create("eevee", ".")
 
 
-@pytest.mark.parametrize("outputs, sensor, expected", [
-    (["transparent", "mask_obj"], "rule", {base.LABELS}),
-    (["transparent", "opaque"], "rule", {base.LABELS, base.RGB_PAIR}),
-    (["transparent", "depth_raw"], "rule", {base.LABELS, base.DEPTH_BEHIND}),
-    (["transparent", "depth_raw"], "stereo", {base.LABELS, base.IR_PAIR}),
-    (["transparent", "opaque", "stokes"], "rule", {base.LABELS, base.RGB_PAIR, base.STOKES}),
-])
+@pytest.mark.parametrize(
+    "outputs, sensor, expected",
+    [
+        (["transparent", "mask_obj"], "rule", {base.LABELS}),
+        (["transparent", "opaque"], "rule", {base.LABELS, base.RGB_PAIR}),
+        (["transparent", "depth_raw"], "rule", {base.LABELS, base.DEPTH_BEHIND}),
+        (["transparent", "depth_raw"], "stereo", {base.LABELS, base.IR_PAIR}),
+        (["transparent", "opaque", "stokes"], "rule", {base.LABELS, base.RGB_PAIR, base.STOKES}),
+    ],
+)
 def test_needs_of_recipe(outputs, sensor, expected):
     recipe = tiny_recipe(outputs=outputs, sensor_depth={"model": sensor})
     assert base.needs_of(recipe) == frozenset(expected)
@@ -88,7 +93,9 @@ def test_missing_capability_names_it_and_what_asks_for_it(fakes):
 
 def test_cycles_and_mitsuba_declare_what_the_recipes_need():
     """Every capability a recipe can ask for is declared by Cycles or Mitsuba (as the Worker configures them)."""
-    code = ("from generator.render import base; "
-            "base.check_capabilities(base.CAPABILITIES, ['cycles', 'mitsuba']); "
-            "assert base.STOKES not in base.renderer_class('cycles').capabilities")
+    code = (
+        "from generator.render import base; "
+        "base.check_capabilities(base.CAPABILITIES, ['cycles', 'mitsuba']); "
+        "assert base.STOKES not in base.renderer_class('cycles').capabilities"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -12,11 +12,11 @@ from pathlib import Path
 import pytest
 import yaml
 
+from generator.cli import main
 from generator.dataset.layout import STATE
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
 from generator.dataset.verify import verify
-from generator.cli import main
 
 pytestmark = pytest.mark.render
 
@@ -32,8 +32,12 @@ RECIPE = {
 
 
 def opacify(*args) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "generator.cli", *map(str, args)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "generator.cli", *map(str, args)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def wait_for(predicate, timeout=180.0):
@@ -71,8 +75,12 @@ def test_killed_run_resumes_exactly(tmp_path):
     with tarfile.open(finals[0]) as tar:
         assert len({m.name.split(".")[0] for m in tar}) == 2
 
-    rerun = subprocess.run([sys.executable, "-m", "generator.cli", "run", str(recipe_path), "--out", str(out)],
-                           capture_output=True, text=True, timeout=600)
+    rerun = subprocess.run(
+        [sys.executable, "-m", "generator.cli", "run", str(recipe_path), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert rerun.returncode == 0, rerun.stderr
     assert "1 resumed" in rerun.stderr or "2 resumed" in rerun.stderr, rerun.stderr  # staged work was kept
 

@@ -13,8 +13,14 @@ def test_every_stream_id_is_distinct():
 
 def test_shipped_stream_ids_are_unchanged():
     # changing an id changes every dataset drawn from it; WATER moved off SENSOR's 3 in issue 16
-    assert {s.name: int(s) for s in Stream} == {"SCENE": 0, "VIEW": 1, "RENDER": 2, "SENSOR": 3, "WATER": 4,
-                                                 "PATTERN": 31}
+    assert {s.name: int(s) for s in Stream} == {
+        "SCENE": 0,
+        "VIEW": 1,
+        "RENDER": 2,
+        "SENSOR": 3,
+        "WATER": 4,
+        "PATTERN": 31,
+    }
 
 
 def test_water_and_sensor_draws_differ():

@@ -7,16 +7,15 @@ import re
 import cv2
 import numpy as np
 import pytest
+from raycast import world_to_pixels
 
-from generator.scene import environments
-from generator.scene import sampling
-from generator.scene.assets import DatasetStore, NamingStore
-from generator.scene.meshes import load_ply
 from generator.recipe import recipe_from_dict
 from generator.rng import rng_for
+from generator.scene import environments, sampling
+from generator.scene.assets import DatasetStore, NamingStore
 from generator.scene.description import sample_key
+from generator.scene.meshes import load_ply
 from generator.scene.vessels import VESSEL_KINDS
-from raycast import world_to_pixels
 
 BUSY = {"transparent": {"count": [3, 6]}, "distractors": {"count": [3, 6]}}
 
@@ -33,6 +32,7 @@ def desc_json(r, scene, view=0, store=None):
 
 
 # ------------------------------------------------------------------------------------- determinism
+
 
 def test_same_seed_and_index_give_identical_description():
     r = recipe(seed=3, **BUSY)
@@ -86,6 +86,7 @@ def test_camera_stream_independent_of_scene_stream():
 
 
 # ------------------------------------------------------------------------------------- views / plan
+
 
 def test_views_share_scene_but_differ_in_camera():
     r = recipe(seed=6, views_per_scene=3, **BUSY)
@@ -280,8 +281,13 @@ def test_ior_within_class_range(placed):
 
 
 def test_custom_material_classes():
-    r = recipe(seed=2, transparent={"count": [4, 4], "classes": {
-        "water": {"ior": 1.33, "weight": 1}, "crystal": {"ior": [2.0, 2.2], "weight": 1}}})
+    r = recipe(
+        seed=2,
+        transparent={
+            "count": [4, 4],
+            "classes": {"water": {"ior": 1.33, "weight": 1}, "crystal": {"ior": [2.0, 2.2], "weight": 1}},
+        },
+    )
     seen = set()
     for i in range(10):
         for o in sampling.sample_scene(r, i, NamingStore()).objects:
@@ -311,6 +317,7 @@ def test_kinds_restrict_categories():
 
 # --------------------------------------------------------------------------------------- camera
 
+
 def test_fixed_camera_distance_and_centred_target():
     r = recipe(seed=3, camera={"distance": 0.8, "look_at_jitter": 0, "elevation_deg": [30, 50]}, **BUSY)
     for i in range(5):
@@ -328,6 +335,7 @@ def test_fixed_camera_distance_and_centred_target():
 
 
 # ----------------------------------------------------------------------------------- environment
+
 
 def test_procedural_environment_only():
     r = recipe(seed=1, environment={"blender_weight": 0, "procedural_weight": 1})

@@ -52,13 +52,22 @@ def test_behind_stand_in_is_behind_the_glass(with_behind):
 
 
 def test_transparent_pixels_get_zero_or_behind_depth(with_behind):
-    settings = SensorDepth(profile="ideal", transparent={"missing": 0.5, "behind": 0.5, "object_uniform": 0.0,
-                                                            "region_px": 6})
+    settings = SensorDepth(
+        profile="ideal", transparent={"missing": 0.5, "behind": 0.5, "object_uniform": 0.0, "region_px": 6}
+    )
     seen = {"zero": 0, "behind": 0}
     for s, behind in with_behind:
         meta = s["meta"]
-        raw = sd.simulate_raw_depth(s["depth"], behind, s["mask_obj"], s["mask_tr"], meta["objects"], meta["K"],
-                                    sd.sensor_rng(meta["seed"], meta["index"]), settings)
+        raw = sd.simulate_raw_depth(
+            s["depth"],
+            behind,
+            s["mask_obj"],
+            s["mask_tr"],
+            meta["objects"],
+            meta["K"],
+            sd.sensor_rng(meta["seed"], meta["index"]),
+            settings,
+        )
         assert raw.dtype == np.uint16 and raw.shape == s["depth"].shape
         raw = raw.astype(np.int64)
         tr = (s["mask_tr"] > 0) & (s["depth"] > 0)
@@ -74,8 +83,9 @@ def test_transparent_pixels_get_zero_or_behind_depth(with_behind):
 def test_no_behind_pass_means_glass_returns_nothing(tiny_dataset):
     for s in tiny_dataset[2]:
         meta = s["meta"]
-        raw = sd.simulate_raw_depth(s["depth"], None, s["mask_obj"], s["mask_tr"], meta["objects"], meta["K"],
-                                    np.random.default_rng(0))
+        raw = sd.simulate_raw_depth(
+            s["depth"], None, s["mask_obj"], s["mask_tr"], meta["objects"], meta["K"], np.random.default_rng(0)
+        )
         assert raw.dtype == np.uint16
         assert np.all(raw[s["mask_tr"] > 0] == 0)
         assert (raw[(s["mask_tr"] == 0) & (s["depth"] > 0)] > 0).mean() > 0.6
@@ -87,8 +97,16 @@ def test_opaque_pixels_are_gt_plus_noise_within_3_sigma(with_behind):
     errs, sigmas = [], []
     for s, behind in with_behind:
         meta = s["meta"]
-        raw = sd.simulate_raw_depth(s["depth"], behind, s["mask_obj"], s["mask_tr"], meta["objects"], meta["K"],
-                                    sd.sensor_rng(meta["seed"], meta["index"]), settings)
+        raw = sd.simulate_raw_depth(
+            s["depth"],
+            behind,
+            s["mask_obj"],
+            s["mask_tr"],
+            meta["objects"],
+            meta["K"],
+            sd.sensor_rng(meta["seed"], meta["index"]),
+            settings,
+        )
         z = s["depth"].astype(np.float64)
         opaque = (s["mask_tr"] == 0) & (z > 0)
         returned = opaque & (raw > 0)
@@ -100,7 +118,7 @@ def test_opaque_pixels_are_gt_plus_noise_within_3_sigma(with_behind):
         sigmas.append(p.sigma(z[returned]))
     err, sigma = np.concatenate(errs), np.concatenate(sigmas)
     # the noise is really there and has the profile's size (σ² + mm rounding²/12)
-    expected = np.sqrt(np.mean(sigma ** 2) + 0.001 ** 2 / 12)
+    expected = np.sqrt(np.mean(sigma**2) + 0.001**2 / 12)
     assert 0.6 * expected < err.std() < 1.6 * expected
 
 
@@ -124,8 +142,16 @@ def test_deterministic_per_seed(synthetic):
     behind = np.where(s["depth"] > 0, s["depth"] + 0.05, 0)
 
     def run(seed):
-        return sd.simulate(s["depth"], behind, s["mask_obj"], s["mask_tr"], meta["objects"], meta["K"],
-                           sd.sensor_rng(meta["seed"], seed), settings)
+        return sd.simulate(
+            s["depth"],
+            behind,
+            s["mask_obj"],
+            s["mask_tr"],
+            meta["objects"],
+            meta["K"],
+            sd.sensor_rng(meta["seed"], seed),
+            settings,
+        )
 
     a, b, c = run(meta["index"]), run(meta["index"]), run(meta["index"] + 100)
     np.testing.assert_array_equal(a.raw_mm, b.raw_mm)
@@ -138,8 +164,9 @@ def test_deterministic_per_seed(synthetic):
 def test_edge_dropout_only_near_discontinuities():
     depth = np.full((40, 60), 0.6, np.float32)
     depth[:, 30:] = 1.2  # one vertical step edge at column 30
-    profile = SENSOR_PROFILES["realsense_d435"].model_copy(update={"hole_density": 0.0, "edge_dropout": 1.0,
-                                                               "edge_width_px": 2})
+    profile = SENSOR_PROFILES["realsense_d435"].model_copy(
+        update={"hole_density": 0.0, "edge_dropout": 1.0, "edge_width_px": 2}
+    )
     raw = sd.apply_profile(depth, profile, 60.0, np.random.default_rng(3))
     cols = np.nonzero((raw == 0).any(axis=0))[0]
     assert cols.min() >= 27 and cols.max() <= 32  # the 1-px edge pixels dilated by 2

@@ -40,9 +40,14 @@ def run_soak(recipe: Path, tmp_path: Path, prelude: str = "") -> subprocess.Comp
     soak = tmp_path / recipe.name
     soak.write_text(yaml.safe_dump(soak_recipe(recipe)))
     code = f"{prelude}\nimport sys\nfrom generator.cli import main\nsys.exit(main(sys.argv[1:]))"
-    return subprocess.run([sys.executable, "-c", code, "run", str(soak), "--out", str(tmp_path / "out"),
-                           "--progress", "jsonl"], capture_output=True, text=True, timeout=1200,
-                          cwd=Path(__file__).parent.parent, env={**os.environ, "PYTHONFAULTHANDLER": "1"})
+    return subprocess.run(
+        [sys.executable, "-c", code, "run", str(soak), "--out", str(tmp_path / "out"), "--progress", "jsonl"],
+        capture_output=True,
+        text=True,
+        timeout=1200,
+        cwd=Path(__file__).parent.parent,
+        env={**os.environ, "PYTHONFAULTHANDLER": "1"},
+    )
 
 
 @pytest.mark.render
@@ -61,8 +66,14 @@ def test_every_shipped_recipe_survives_many_views(recipe, tmp_path):
 
 
 def test_soak_covers_every_recipe_with_several_views_per_scene():
-    assert {p.stem for p in RECIPES} >= {"quickstart", "tabletop", "polarization_bottles", "depth_completion",
-                                         "marker_plate", "underwater_markers"}
+    assert {p.stem for p in RECIPES} >= {
+        "quickstart",
+        "tabletop",
+        "polarization_bottles",
+        "depth_completion",
+        "marker_plate",
+        "underwater_markers",
+    }
     for path in RECIPES:
         data = soak_recipe(path)
         assert data["samples"] >= 50 and data["views_per_scene"] >= 3

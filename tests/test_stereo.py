@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import tiny_recipe
 
 pytestmark = pytest.mark.render
@@ -31,11 +30,11 @@ def _scene_state(renderer):
 @pytest.fixture(scope="module")
 def stereo(tmp_path_factory):
     from generator.labels import sensor_depth as sd
-    from generator.recipe import SensorDepth
-    from generator.scene.assets import DatasetStore
     from generator.labels.masks import make_labels
+    from generator.recipe import SensorDepth
     from generator.render.cycles.session import CyclesRenderer
     from generator.render.cycles.stereo_ir import render_ir_pair
+    from generator.scene.assets import DatasetStore
     from generator.scene.sampling import describe, sample_scene
 
     root = tmp_path_factory.mktemp("stereo")
@@ -57,8 +56,18 @@ def stereo(tmp_path_factory):
     table_id = next(o.id for o in desc.objects if o.category == "table")
     raw = sd.stereo_raw_depth(left, right, np.array(desc.camera.K), settings)
     print(f"\nIR pair 96x72, {settings.stereo.samples} spp: {timings}")
-    yield dict(renderer=renderer, desc=desc, settings=settings, left=left, right=right, labels=labels, table=labels["mask_obj"] == table_id,
-                state=(state, state_after), renders=(before, after), raw_m=raw.astype(np.float64) / 1000.0)
+    yield dict(
+        renderer=renderer,
+        desc=desc,
+        settings=settings,
+        left=left,
+        right=right,
+        labels=labels,
+        table=labels["mask_obj"] == table_id,
+        state=(state, state_after),
+        renders=(before, after),
+        raw_m=raw.astype(np.float64) / 1000.0,
+    )
     renderer.close()
 
 
@@ -77,7 +86,7 @@ def test_ir_pair_shape_and_dots(stereo):
     import cv2
 
     mean = cv2.blur(left.astype(np.float64), (5, 5))
-    std = np.sqrt(np.maximum(cv2.blur(left.astype(np.float64) ** 2, (5, 5)) - mean ** 2, 0))
+    std = np.sqrt(np.maximum(cv2.blur(left.astype(np.float64) ** 2, (5, 5)) - mean**2, 0))
     contrast = np.median((std / np.maximum(mean, 1e-9))[table & (mean > 0)])
     print(f"median local contrast on the table: {contrast:.2f}")
     assert contrast > 0.4
@@ -109,10 +118,14 @@ def test_right_is_left_shifted_by_disparity(stereo):
     ys, xs = np.nonzero(_erode(stereo["table"], 4) & (u - disparity >= 20) & (u < w - 4))
     pick = rng.choice(len(ys), size=min(40, len(ys)), replace=False)
     hits = 0
-    for y, x in zip(ys[pick], xs[pick]):
-        patch = left[y - 3:y + 4, x - 3:x + 4].ravel()
-        best = max(range(0, 17), key=lambda d: np.corrcoef(patch, right[y - 3:y + 4, x - d - 3:x - d + 4].ravel())[0, 1]
-                   if x - d - 3 >= 0 else -2)
+    for y, x in zip(ys[pick], xs[pick], strict=True):
+        patch = left[y - 3 : y + 4, x - 3 : x + 4].ravel()
+        best = max(
+            range(0, 17),
+            key=lambda d: (
+                np.corrcoef(patch, right[y - 3 : y + 4, x - d - 3 : x - d + 4].ravel())[0, 1] if x - d - 3 >= 0 else -2
+            ),
+        )
         hits += abs(best - disparity[y, x]) <= 1.0
     print(f"best-shift == GT disparity (±1 px) at {hits}/{len(pick)} table pixels")
     assert hits >= 0.7 * len(pick)
@@ -121,10 +134,13 @@ def test_right_is_left_shifted_by_disparity(stereo):
 def _score(raw, gt, mask):
     valid = mask & (raw > 0)
     rel = np.abs(raw - gt) / np.maximum(gt, 1e-6)
-    return {"pixels": int(mask.sum()), "valid": float(valid.sum() / max(mask.sum(), 1)),
-            "good": float((valid & (rel < 0.05)).sum() / max(mask.sum(), 1)),
-            "good_of_valid": float((valid & (rel < 0.05)).sum() / max(valid.sum(), 1)),
-            "median_rel": float(np.median(rel[valid])) if valid.any() else float("nan")}
+    return {
+        "pixels": int(mask.sum()),
+        "valid": float(valid.sum() / max(mask.sum(), 1)),
+        "good": float((valid & (rel < 0.05)).sum() / max(mask.sum(), 1)),
+        "good_of_valid": float((valid & (rel < 0.05)).sum() / max(valid.sum(), 1)),
+        "median_rel": float(np.median(rel[valid])) if valid.any() else float("nan"),
+    }
 
 
 def test_sgbm_recovers_table_and_fails_on_glass(stereo):

@@ -18,21 +18,20 @@ from pathlib import Path
 import fsspec
 import pytest
 import yaml
+from conftest import tiny_recipe
 from fsspec.implementations.memory import MemoryFileSystem
 
+from generator.cli import main
 from generator.dataset.layout import STATE
 from generator.dataset.manifest import read_manifest
 from generator.dataset.plan import plan_keys, shard_plans
 from generator.dataset.reader import read_samples
+from generator.dataset.target import Target, _asset_paths, default_staging, is_url
 from generator.dataset.verify import verify
-from generator.scene.assets import StorageError
 from generator.run import output
 from generator.run import worker as worker_mod
-from generator.dataset.target import Target, _asset_paths, default_staging, is_url
-from generator.cli import main
 from generator.run.pipeline import run
-
-from conftest import tiny_recipe
+from generator.scene.assets import StorageError
 
 VOLATILE_META = ("timings", "versions")
 
@@ -62,12 +61,13 @@ def url_samples(url: str) -> list[dict]:
 def assert_same_dataset(local: Path, url: str) -> None:
     """Same shards, keys, members, scene descriptions and pixels as the local-path run."""
     ml, mu = read_manifest(local), read_manifest(url)
-    assert [(s["name"], s["keys"], s["count"]) for s in ml["shards"]] == \
-        [(s["name"], s["keys"], s["count"]) for s in mu["shards"]]
+    assert [(s["name"], s["keys"], s["count"]) for s in ml["shards"]] == [
+        (s["name"], s["keys"], s["count"]) for s in mu["shards"]
+    ]
     assert (ml["members"], ml["complete"], ml["failures"]) == (mu["members"], mu["complete"], mu["failures"])
     a, b = list(read_samples(local)), url_samples(url)
     assert [s["__key__"] for s in a] == [s["__key__"] for s in b]
-    for sa, sb in zip(a, b):
+    for sa, sb in zip(a, b, strict=True):
         assert comparable(sa) == comparable(sb), sa["__key__"]
     target = Target(url)
     for rel in _asset_paths(b):  # every mesh / HDR the samples name is at the target
@@ -86,6 +86,7 @@ def write_recipe(tmp_path: Path, recipe) -> Path:
 
 
 # ------------------------------------------------------------------------------------ fsspec targets
+
 
 @pytest.mark.render
 def test_memory_target_equals_local_run(rendered, tmp_path, capsys):
@@ -129,8 +130,13 @@ def test_memory_target_equals_local_run(rendered, tmp_path, capsys):
 @pytest.mark.render
 def test_marker_plate_texture_is_published(tmp_path):
     """Every asset a sample names goes to the target, the pose plate's textures/ PNG included."""
-    recipe = tiny_recipe(samples=1, views_per_scene=1, markers={"enabled": True},
-                         render={"width": 32, "height": 24, "samples": 1}, outputs=["transparent"])
+    recipe = tiny_recipe(
+        samples=1,
+        views_per_scene=1,
+        markers={"enabled": True},
+        render={"width": 32, "height": 24, "samples": 1},
+        outputs=["transparent"],
+    )
     url = f"memory://opacify-test/{uuid.uuid4().hex}/plate"
     assert run(recipe, url, staging=tmp_path / "staging").failed == 0
     samples = url_samples(url)
@@ -294,6 +300,7 @@ def test_url_detection_and_staging_folder(tmp_path, capsys):
 
 # ------------------------------------------------------------------------------------ worker recycling
 
+
 @pytest.mark.render
 def test_recycle_after_keeps_outputs(rendered, tmp_path, monkeypatch):
     """A fresh renderer after every render (N=1) gives the same samples as one long-lived renderer."""
@@ -305,7 +312,7 @@ def test_recycle_after_keeps_outputs(rendered, tmp_path, monkeypatch):
     assert summary.rendered == 3 and len(made) == 3  # the first renderer, then one per later sample
     a, b = list(read_samples(local)), list(read_samples(tmp_path / "out"))
     assert [s["__key__"] for s in a] == [s["__key__"] for s in b]
-    for sa, sb in zip(a, b):
+    for sa, sb in zip(a, b, strict=True):
         assert comparable(sa) == comparable(sb), sa["__key__"]  # bit-identical pixels, same scenes
 
     from generator.run.ray_backend import ShardActor  # a Ray actor's Worker gets the same setting (Ray not needed)
@@ -316,6 +323,7 @@ def test_recycle_after_keeps_outputs(rendered, tmp_path, monkeypatch):
 
 
 # ------------------------------------------------------------------------------------ Ctrl-C, --workers 2
+
 
 def in_flight_keys(out: Path) -> set[str]:
     keys = set()
@@ -333,11 +341,29 @@ class TerminalRun:
 
     def __init__(self, recipe_path: Path, out: Path):
         self.events: list[dict] = []
-        self.proc = subprocess.Popen([sys.executable, "-m", "generator.cli", "run", str(recipe_path), "--out", str(out),
-                                      "--workers", "2", "--progress", "jsonl"], stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True, start_new_session=True)
-        self.reader = threading.Thread(target=lambda: self.events.extend(
-            json.loads(line) for line in self.proc.stdout if line.startswith("{")), daemon=True)
+        self.proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "generator.cli",
+                "run",
+                str(recipe_path),
+                "--out",
+                str(out),
+                "--workers",
+                "2",
+                "--progress",
+                "jsonl",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
+        self.reader = threading.Thread(
+            target=lambda: self.events.extend(json.loads(line) for line in self.proc.stdout if line.startswith("{")),
+            daemon=True,
+        )
         self.reader.start()
 
     def wait_for(self, event: str, count: int = 1) -> None:

@@ -64,8 +64,11 @@ def test_triplets_on_renders(tiny_dataset):
     _, _, samples = tiny_dataset
     count = 0
     for s in samples:
-        expected = [o["id"] for o in s["meta"]["objects"] if o["transparent"] and o["visible_pixels"] > 0
-                    and ((s["mask_obj"] == o["id"]) & (s["mask_tr"] > 0)).any()]
+        expected = [
+            o["id"]
+            for o in s["meta"]["objects"]
+            if o["transparent"] and o["visible_pixels"] > 0 and ((s["mask_obj"] == o["id"]) & (s["mask_tr"] > 0)).any()
+        ]
         ts = triplets.sample_triplets(s, size=128, margin=0.1)
         assert [t.object_id for t in ts] == expected
         for t in ts:
@@ -78,10 +81,11 @@ def test_triplets_on_renders(tiny_dataset):
             x0, y0, x1, y1 = triplets.bbox(m_obj)
             tr = t.transform
             assert tr.left <= x0 and tr.top <= y0 and x1 <= tr.left + tr.side and y1 <= tr.top + tr.side
-            assert t.mask_obj.sum() == pytest.approx(m_obj.sum() * tr.scale ** 2, rel=0.25, abs=30)
+            assert t.mask_obj.sum() == pytest.approx(m_obj.sum() * tr.scale**2, rel=0.25, abs=30)
             assert (t.mask <= t.mask_obj).all()  # M_tr is inside M_obj after the crop too
             # Ĩ_tr = I_tr ⊙ M_tr: nothing of the image survives away from M_tr
             import cv2
+
             # bilinear taps reach 1 px (8-neighbourhood), also into the zero padding outside the image
             near = cv2.dilate(triplets._window(m_tr.astype(np.uint8), tr), np.ones((3, 3), np.uint8))
             far = cv2.resize(near, (128, 128), interpolation=cv2.INTER_NEAREST_EXACT) == 0
@@ -103,7 +107,9 @@ def test_crop_then_paste_reproduces_pixels(tiny_dataset):
         img = s["transparent"].astype(float)
         h, w = img.shape[:2]
         pad = np.pad(img, ((1, 1), (1, 1), (0, 0)))  # zeros: a window reaching past the image pads with zeros
-        neighbours = sum(np.abs(pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] - img) for dy in (-1, 0, 1) for dx in (-1, 0, 1))
+        neighbours = sum(
+            np.abs(pad[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] - img) for dy in (-1, 0, 1) for dx in (-1, 0, 1)
+        )
         for t in triplets.sample_triplets(s, size=512, margin=0.1):
             tr = t.transform
             assert tr.scale > 1
@@ -131,6 +137,7 @@ def test_crop_then_paste_reproduces_pixels(tiny_dataset):
 
 # --------------------------------------------------------------------------- mask augmentation
 
+
 def _object_masks(dataset):
     _, _, samples = dataset
     out = []
@@ -156,8 +163,11 @@ def test_mask_augmentation_model():
 
 def test_strength_zero_is_identity(tiny_dataset):
     for m_tr, m_obj in _object_masks(tiny_dataset):
-        for params in (MaskAugmentation(strength=0), MaskAugmentation(morph_px=0, elastic_px=0, holes=0, islands=0),
-                       MaskAugmentation(probability=0)):
+        for params in (
+            MaskAugmentation(strength=0),
+            MaskAugmentation(morph_px=0, elastic_px=0, holes=0, islands=0),
+            MaskAugmentation(probability=0),
+        ):
             out = augment_mask(m_tr, m_obj, params, np.random.default_rng(1))
             assert (out == m_tr).all()
 
@@ -175,6 +185,7 @@ def test_augmentation_is_seeded_and_bounded(tiny_dataset):
         # added pixels lie near the original mask: morph 2 + elastic 2 + island band 4 + island radius 2 (+1);
         # removed pixels (erosion, holes) are inside it by definition
         from scipy.ndimage import distance_transform_edt
+
         assert distance_transform_edt(~m_tr)[a & ~m_tr].max(initial=0) <= 2 + 2 + 4 + 2 + 1
         if m_tr.sum() > 1000:  # big masks keep their shape
             iou = (a & m_tr).sum() / max((a | m_tr).sum(), 1)
@@ -186,8 +197,13 @@ def test_augmentation_is_seeded_and_bounded(tiny_dataset):
 def test_each_perturbation_is_bounded_by_its_amplitude(tiny_dataset, kind):
     from scipy.ndimage import distance_transform_edt
 
-    params = MaskAugmentation(morph_px=3 if kind == "morph" else 0, elastic_px=3 if kind == "elastic" else 0,
-                              holes=0, islands=0, contain_px=10)
+    params = MaskAugmentation(
+        morph_px=3 if kind == "morph" else 0,
+        elastic_px=3 if kind == "elastic" else 0,
+        holes=0,
+        islands=0,
+        contain_px=10,
+    )
     total_changed = 0
     for m_tr, m_obj in _object_masks(tiny_dataset):
         dist_in, dist_out = distance_transform_edt(m_tr), distance_transform_edt(~m_tr)
@@ -207,6 +223,6 @@ def test_augmented_triplets_are_deterministic(tiny_dataset):
     b = triplets.sample_triplets(samples[0], size=64, augmentation=params, seed=3)
     clean = triplets.sample_triplets(samples[0], size=64)
     assert [t.object_id for t in a] == [t.object_id for t in clean]
-    assert all((x.mask == y.mask).all() and (x.masked_input == y.masked_input).all() for x, y in zip(a, b))
-    assert any((x.mask != y.mask).any() for x, y in zip(a, clean))
-    assert all((x.target == y.target).all() for x, y in zip(a, clean))  # the target stays clean
+    assert all((x.mask == y.mask).all() and (x.masked_input == y.masked_input).all() for x, y in zip(a, b, strict=True))
+    assert any((x.mask != y.mask).any() for x, y in zip(a, clean, strict=True))
+    assert all((x.target == y.target).all() for x, y in zip(a, clean, strict=True))  # the target stays clean

@@ -6,23 +6,30 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-
 from conftest import decode, render_fixture, tiny_recipe
-from generator.labels import per_object as compose
-from generator.codecs import decode_png
-from generator.dataset.reader import read_samples
-from generator.scene import lens
-from generator.scene.camera import pixel_rays, project
-from generator.scene import markers
-from generator.scene.assets import NamingStore
-from generator.recipe import RecipeError
-from generator.scene.sampling import describe, sample_scene
-from generator.scene.description import Camera, Distortion, Housing
 from test_lens import _cast_rays
 
+from generator.codecs import decode_png
+from generator.dataset.reader import read_samples
+from generator.labels import per_object as compose
+from generator.recipe import RecipeError
+from generator.scene import lens, markers
+from generator.scene.assets import NamingStore
+from generator.scene.camera import pixel_rays, project
+from generator.scene.description import Camera, Distortion, Housing
+from generator.scene.sampling import describe, sample_scene
+
 N_WATER = 1.333
-PLATE = {"enabled": True, "dictionary": "DICT_4X4_50", "rows": 4, "cols": 4, "size_m": 0.05,
-         "spacing_m": 0.012, "margin_m": 0.012, "pixels_per_bit": 10}
+PLATE = {
+    "enabled": True,
+    "dictionary": "DICT_4X4_50",
+    "rows": 4,
+    "cols": 4,
+    "size_m": 0.05,
+    "spacing_m": 0.012,
+    "margin_m": 0.012,
+    "pixels_per_bit": 10,
+}
 CLEAR = {"pool": {"absorption": [0.35, 0.06, 0.03], "scattering": [0.02, 0.02, 0.025], "turbidity": [1, 1]}}
 
 
@@ -38,8 +45,16 @@ def snell_rays(air_xy: np.ndarray, n: float) -> np.ndarray:
 
 def _camera(w=96, h=72, f=80.0, distortion=None):
     K = [[f, 0, w / 2 - 0.5], [0, f, h / 2 - 0.5], [0, 0, 1]]
-    return Camera(width=w, height=h, focal_mm=35, sensor_width_mm=35.0 * w / f, K=K, cam_to_world=np.eye(4).tolist(),
-                  distortion=distortion or Distortion(), housing=Housing(ior=N_WATER))
+    return Camera(
+        width=w,
+        height=h,
+        focal_mm=35,
+        sensor_width_mm=35.0 * w / f,
+        K=K,
+        cam_to_world=np.eye(4).tolist(),
+        distortion=distortion or Distortion(),
+        housing=Housing(ior=N_WATER),
+    )
 
 
 # -- pure ------------------------------------------------------------------------------------
@@ -60,9 +75,15 @@ def test_port_rays_follow_snells_law_and_project_back():
     assert np.isnan(project(np.array([[2.0, 0.0, 1.0]]), cam.K, None, cam.housing)).all()
 
 
-@pytest.mark.parametrize("distortion", [None, Distortion(model="opencv", coeffs=[-0.08, 0.01, 0.0005, -0.0005, 0.0]),
-                                        Distortion(model="fisheye", coeffs=[0.02, -0.01, 0.0, 0.0])],
-                         ids=["pinhole", "opencv", "fisheye"])
+@pytest.mark.parametrize(
+    "distortion",
+    [
+        None,
+        Distortion(model="opencv", coeffs=[-0.08, 0.01, 0.0005, -0.0005, 0.0]),
+        Distortion(model="fisheye", coeffs=[0.02, -0.01, 0.0, 0.0]),
+    ],
+    ids=["pinhole", "opencv", "fisheye"],
+)
 def test_water_calibration_approximates_the_port(distortion):
     """The in-water calibration (K with f x n, the lens's model refitted) reprojects like the exact
     port model, to a fraction of a pixel at a moderate field of view (~50 degrees across here)."""
@@ -156,8 +177,19 @@ def test_water_volume_absorbs_each_channel():
     box = bpy.context.object
     box.scale = (30, 30, length + 1.0)
     water = bpy.data.materials.new("water")
-    water_volume(compat.node_tree(water), Water(name="t", ior=1.333, absorption=list(sigma), scattering=[0, 0, 0],
-                                                 turbidity=0, anisotropy=0, box_min=[0] * 3, box_max=[1] * 3))
+    water_volume(
+        compat.node_tree(water),
+        Water(
+            name="t",
+            ior=1.333,
+            absorption=list(sigma),
+            scattering=[0, 0, 0],
+            turbidity=0,
+            anisotropy=0,
+            box_min=[0] * 3,
+            box_max=[1] * 3,
+        ),
+    )
     box.data.materials.append(water)
     np.testing.assert_allclose(mean_rgb() / air, np.exp(-sigma * length), rtol=0.03)
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -165,10 +197,16 @@ def test_water_volume_absorbs_each_channel():
 
 # -- real renders ----------------------------------------------------------------------------
 def _recipe(**over):
-    base = dict(samples=1, views_per_scene=1, markers=PLATE, render={"width": 128, "height": 96, "samples": 16},
-                camera={"distance": [0.45, 0.5], "elevation_deg": [55, 65], "focal_mm": [24, 24], "look_at_jitter": 0.0},
-                transparent={"count": [1, 2], "height": [0.05, 0.07]}, distractors={"count": [0, 0]},
-                outputs=["transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "per_object", "augmented"])
+    base = dict(
+        samples=1,
+        views_per_scene=1,
+        markers=PLATE,
+        render={"width": 128, "height": 96, "samples": 16},
+        camera={"distance": [0.45, 0.5], "elevation_deg": [55, 65], "focal_mm": [24, 24], "look_at_jitter": 0.0},
+        transparent={"count": [1, 2], "height": [0.05, 0.07]},
+        distractors={"count": [0, 0]},
+        outputs=["transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "per_object", "augmented"],
+    )
     base.update(over)
     return tiny_recipe(**base)
 
@@ -182,8 +220,13 @@ def underwater(tmp_path_factory):
         "air": _recipe(),
         # a fixed light, whatever the water stream draws: 12 cm cells, and dim enough that its lines
         # do not saturate the 8-bit image
-        "caustics": _recipe(underwater={"enabled": True, "waters": CLEAR, "caustics": {
-            "probability": 1.0, "power_w": 300.0, "cell_m": 0.12, "sharpness": 12.0}}),
+        "caustics": _recipe(
+            underwater={
+                "enabled": True,
+                "waters": CLEAR,
+                "caustics": {"probability": 1.0, "power_w": 300.0, "cell_m": 0.12, "sharpness": 12.0},
+            }
+        ),
         "plain": _recipe(underwater={"enabled": True, "waters": CLEAR, "caustics": {"probability": 0.0}}),
     }
     out = {}
@@ -293,17 +336,31 @@ def pnp_errors(sample) -> tuple[float, float, int]:
 
 
 def pnp_recipe(turbidity: float = 1.0, samples: int = 2, spp: int = 8):
-    water = {"pool": {"absorption": [0.35, 0.06, 0.03], "scattering": [0.02, 0.02, 0.025],
-                      "turbidity": [turbidity, turbidity]}}
+    water = {
+        "pool": {
+            "absorption": [0.35, 0.06, 0.03],
+            "scattering": [0.02, 0.02, 0.025],
+            "turbidity": [turbidity, turbidity],
+        }
+    }
     return tiny_recipe(
-        samples=samples, views_per_scene=samples, markers=PLATE,
+        samples=samples,
+        views_per_scene=samples,
+        markers=PLATE,
         render={"width": 640, "height": 480, "samples": spp},
-        camera={"distance": [0.5, 0.6], "elevation_deg": [60, 75], "focal_mm": [20, 20], "look_at_jitter": 0.0,
-                "distortion": {"model": "opencv", "coeffs": [-0.08, 0.01, 0.0005, -0.0005, 0.0]}},
+        camera={
+            "distance": [0.5, 0.6],
+            "elevation_deg": [60, 75],
+            "focal_mm": [20, 20],
+            "look_at_jitter": 0.0,
+            "distortion": {"model": "opencv", "coeffs": [-0.08, 0.01, 0.0005, -0.0005, 0.0]},
+        },
         transparent={"count": [1, 1], "height": [0.05, 0.07], "decorations": {}},
-        distractors={"count": [0, 0]}, environment={"strength": [1.0, 1.2]},
+        distractors={"count": [0, 0]},
+        environment={"strength": [1.0, 1.2]},
         underwater={"enabled": True, "waters": water, "caustics": {"probability": 0.0}},
-        outputs=["transparent", "mask_obj"])
+        outputs=["transparent", "mask_obj"],
+    )
 
 
 @pytest.mark.render

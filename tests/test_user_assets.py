@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
+from generator.codecs import write_exr
+from generator.recipe import recipe_from_dict
 from generator.scene import environments
 from generator.scene.assets import DatasetStore
-from generator.codecs import write_exr
 from generator.scene.meshes import load_ply
-from generator.recipe import recipe_from_dict
 from generator.scene.sampling import describe, sample_scene
 
 
@@ -24,8 +24,12 @@ def user_recipe(tmp_path, extra=None):
     write_exr(hdrs / "sky.exr", {"RGB": np.full((8, 16, 3), 0.5, np.float32)})
     data = {
         "seed": 5,
-        "transparent": {"count": [3, 4], "mesh_folders": [str(meshes)], "user_mesh_probability": 1.0,
-                        "height": [0.05, 0.1]},
+        "transparent": {
+            "count": [3, 4],
+            "mesh_folders": [str(meshes)],
+            "user_mesh_probability": 1.0,
+            "height": [0.05, 0.1],
+        },
         "distractors": {"count": 0},
         "environment": {"blender_weight": 0, "procedural_weight": 0, "folders": [str(hdrs)]},
         **(extra or {}),
@@ -86,7 +90,9 @@ def test_bpy_loads_after_user_mesh_cleaning(tmp_path):
     import sys
 
     trimesh.creation.box().export(tmp_path / "box.stl")
-    code = ("from pathlib import Path; from generator.scene.meshes import load_user_mesh; "
-            f"load_user_mesh(Path({str(tmp_path / 'box.stl')!r}), 0.1); import bpy; print(bpy.app.version_string)")
+    code = (
+        "from pathlib import Path; from generator.scene.meshes import load_user_mesh; "
+        f"load_user_mesh(Path({str(tmp_path / 'box.stl')!r}), 0.1); import bpy; print(bpy.app.version_string)"
+    )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr

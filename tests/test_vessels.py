@@ -80,8 +80,7 @@ def test_deterministic(kind):
     assert a.mesh.vertices.tobytes() == b.mesh.vertices.tobytes()
     assert a.mesh.faces.tobytes() == b.mesh.faces.tobytes()
     assert a.face_part.tobytes() == b.face_part.tobytes() and a.params == b.params
-    assert a.mesh.vertices.shape != c.mesh.vertices.shape or not np.array_equal(
-        a.mesh.vertices, c.mesh.vertices)
+    assert a.mesh.vertices.shape != c.mesh.vertices.shape or not np.array_equal(a.mesh.vertices, c.mesh.vertices)
 
 
 @pytest.mark.parametrize("kind", VESSEL_KINDS)
@@ -127,8 +126,7 @@ def test_no_cap_without_neck(kind):
 
 def test_label_and_block_are_partial():
     for seed in range(5):
-        v = make_vessel("bottle", np.random.default_rng(seed), 0.25, 0.002,
-                        {"label": 1.0, "block": 1.0})
+        v = make_vessel("bottle", np.random.default_rng(seed), 0.25, 0.002, {"label": 1.0, "block": 1.0})
         for part in ("label", "block"):
             if part in v.parts:
                 n = (v.face_part == v.parts.index(part)).sum()

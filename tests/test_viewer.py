@@ -13,9 +13,9 @@ import urllib.request
 import numpy as np
 import pytest
 
+from generator.codecs import decode_png
 from generator.report import html as report
 from generator.report import viewer
-from generator.codecs import decode_png
 
 
 def test_view_cli_writes_sheet(tiny_dataset, tmp_path):
@@ -27,12 +27,16 @@ def test_view_cli_writes_sheet(tiny_dataset, tmp_path):
     sheet = decode_png(out.read_bytes())
     n, cols, th = len(decoded), len(viewer.BASE_COLUMNS), 72
     tw = round(recipe.render.width * th / recipe.render.height)
-    assert sheet.shape == (viewer.GAP + n * (th + viewer.LABEL_H + viewer.GAP), viewer.GAP + cols * (tw + viewer.GAP), 3)
+    assert sheet.shape == (
+        viewer.GAP + n * (th + viewer.LABEL_H + viewer.GAP),
+        viewer.GAP + cols * (tw + viewer.GAP),
+        3,
+    )
     assert sheet.std() > 20
     # each tile shows what it should: row 0, column 0 is the transparent image scaled 1:1 (tile = render height)
     y, x = viewer.GAP + viewer.LABEL_H, viewer.GAP
-    np.testing.assert_array_equal(sheet[y:y + th, x:x + tw], decoded[0]["transparent"])
-    depth_tile = sheet[y:y + th, x + 4 * (tw + viewer.GAP):x + 4 * (tw + viewer.GAP) + tw]
+    np.testing.assert_array_equal(sheet[y : y + th, x : x + tw], decoded[0]["transparent"])
+    depth_tile = sheet[y : y + th, x + 4 * (tw + viewer.GAP) : x + 4 * (tw + viewer.GAP) + tw]
     assert ((depth_tile.max(-1) == 0) == (decoded[0]["depth"] == 0)).all()  # black exactly where no surface
     assert main(["view", str(tmp_path / "missing"), "--out", str(tmp_path / "x.png")]) == 2
 
@@ -43,8 +47,17 @@ def test_colour_maps():
     assert rgb[0, 0, 0] > 200 and rgb[0, 1, 2] > 150  # hue 0 = red, hue pi/2 = cyan-ish
     dolp = viewer.colorize_dolp(np.array([[0.0, 1.0]], np.float32))
     assert not (dolp[0, 0] == dolp[0, 1]).all()
-    assert viewer.tiles({"__key__": "k", "dolp": np.zeros((2, 2), np.float32), "aolp": np.zeros((2, 2), np.float32),
-                         "meta": {"objects": []}})[0][0] == "DoLP"
+    assert (
+        viewer.tiles(
+            {
+                "__key__": "k",
+                "dolp": np.zeros((2, 2), np.float32),
+                "aolp": np.zeros((2, 2), np.float32),
+                "meta": {"objects": []},
+            }
+        )[0][0]
+        == "DoLP"
+    )
 
 
 def test_report_collects_statistics(tiny_dataset, tmp_path):
@@ -64,6 +77,7 @@ def test_report_collects_statistics(tiny_dataset, tmp_path):
 
 
 # --------------------------------------------------------------------------- headless Chromium
+
 
 def _chromium() -> str | None:
     for name in ("chromium", "chromium-browser", "google-chrome"):
@@ -111,10 +125,24 @@ def test_report_in_headless_chromium(synthetic, tmp_path):
     report.report(folder, page)
     profile = tmp_path / "profile"
     proc = subprocess.Popen(
-        [browser, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking",
-         "--disable-component-update", "--disable-sync", "--disable-extensions", f"--user-data-dir={profile}",
-         "--remote-debugging-port=0", "--window-size=1400,1000", "about:blank"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        [
+            browser,
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--disable-extensions",
+            f"--user-data-dir={profile}",
+            "--remote-debugging-port=0",
+            "--window-size=1400,1000",
+            "about:blank",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     try:
         port_file = profile / "DevToolsActivePort"
         for _ in range(300):
@@ -131,19 +159,31 @@ def test_report_in_headless_chromium(synthetic, tmp_path):
         cdp.call("Page.navigate", url=page.as_uri())
         cdp.wait_for("Page.loadEventFired")
         time.sleep(0.3)  # let late console messages arrive
-        result = cdp.call("Runtime.evaluate", returnByValue=True, expression="""JSON.stringify({
+        result = cdp.call(
+            "Runtime.evaluate",
+            returnByValue=True,
+            expression="""JSON.stringify({
             images: Array.from(document.images).map(i => [i.alt, i.complete, i.naturalWidth, i.naturalHeight]),
-            title: document.title, height: document.documentElement.scrollHeight})""")
+            title: document.title, height: document.documentElement.scrollHeight})""",
+        )
         info = json.loads(result["result"]["value"])
         cdp.call("Runtime.evaluate", expression="1")  # flush pending events
-        errors = [e for e in cdp.events if
-                  (e.get("method") == "Runtime.consoleAPICalled" and e["params"]["type"] in ("error", "assert"))
-                  or e.get("method") == "Runtime.exceptionThrown"
-                  or (e.get("method") == "Log.entryAdded" and e["params"]["entry"]["level"] == "error")
-                  or e.get("method") == "Network.loadingFailed"]
+        errors = [
+            e
+            for e in cdp.events
+            if (e.get("method") == "Runtime.consoleAPICalled" and e["params"]["type"] in ("error", "assert"))
+            or e.get("method") == "Runtime.exceptionThrown"
+            or (e.get("method") == "Log.entryAdded" and e["params"]["entry"]["level"] == "error")
+            or e.get("method") == "Network.loadingFailed"
+        ]
         requests = [e["params"]["request"]["url"] for e in cdp.events if e.get("method") == "Network.requestWillBeSent"]
-        cdp.call("Emulation.setDeviceMetricsOverride", width=1400, height=min(info["height"], 8000),
-                 deviceScaleFactor=1, mobile=False)
+        cdp.call(
+            "Emulation.setDeviceMetricsOverride",
+            width=1400,
+            height=min(info["height"], 8000),
+            deviceScaleFactor=1,
+            mobile=False,
+        )
         shot = cdp.call("Page.captureScreenshot", format="png", captureBeyondViewport=True)
         artifact = tmp_path / "report_screenshot.png"
         artifact.write_bytes(base64.b64decode(shot["data"]))

@@ -10,19 +10,25 @@ import time
 
 import numpy as np
 
-from generator.codecs import encode_png
+from generator.codecs import encode_png, exr_bytes
 from generator.dataset.manifest import software_versions
 from generator.dataset.members import member_names
 from generator.labels import masks as labels
-from generator.codecs import exr_bytes
 from generator.labels.per_object import per_object_outputs
 from generator.recipe import Recipe
 from generator.scene.lens import camera_meta
 
-
-CYCLES_MEMBERS = {"transparent.png", "opaque.png", "mask_obj.png", "mask_tr.png", "depth.exr", "normal.exr",
-                  "transparent.exr", "opaque.exr", "plane_distance.exr"}
-
+CYCLES_MEMBERS = {
+    "transparent.png",
+    "opaque.png",
+    "mask_obj.png",
+    "mask_tr.png",
+    "depth.exr",
+    "normal.exr",
+    "transparent.exr",
+    "opaque.exr",
+    "plane_distance.exr",
+}
 
 
 def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict, polar=None) -> dict[str, bytes]:
@@ -46,8 +52,9 @@ def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict,
     meta = sample_meta(desc, visible, timings, renderer_info)
     meta.update(camera_meta(desc.camera))
     if desc.water is not None:
-        meta["water"] = desc.water.model_dump(include={"name", "ior", "absorption", "scattering", "turbidity",
-                                                       "anisotropy"}) | {"caustics": desc.water.caustics is not None}
+        meta["water"] = desc.water.model_dump(
+            include={"name", "ior", "absorption", "scattering", "turbidity", "anisotropy"}
+        ) | {"caustics": desc.water.caustics is not None}
     if desc.markers is not None:
         meta["markers"] = desc.markers
     if "per_object" in recipe.outputs:
@@ -72,8 +79,15 @@ def augmented_member(recipe: Recipe, desc, raw, lab) -> tuple[bytes, dict]:
 
     a = recipe.augment
     remove, keep = inpaint.plate_and_objects(desc.objects)
-    image = inpaint.augment(labels.srgb8(raw.transparent), lab["mask_obj"], remove, keep,
-                            inpaint.load_inpainter(a.inpainter, a.radius_px), a.grow_px, a.feather_px)
+    image = inpaint.augment(
+        labels.srgb8(raw.transparent),
+        lab["mask_obj"],
+        remove,
+        keep,
+        inpaint.load_inpainter(a.inpainter, a.radius_px),
+        a.grow_px,
+        a.feather_px,
+    )
     return encode_png(image), {"inpainter": a.inpainter, "removed_ids": remove, "kept_ids": keep}
 
 
@@ -87,8 +101,16 @@ def raw_depth_member(recipe: Recipe, desc, raw, lab) -> tuple[bytes, dict]:
             raise RuntimeError("sensor_depth.model 'stereo' needs the IR pair render")
         result = sd.stereo_raw_depth(*raw.ir_pair, desc.camera.K, settings)
         return encode_png(result), sd.sensor_meta(settings)
-    result = sd.simulate(lab["depth"], raw.depth_behind, lab["mask_obj"], lab["mask_tr"], desc.objects,
-                         desc.camera.K, sd.sensor_rng(recipe.seed, desc.index), settings)
+    result = sd.simulate(
+        lab["depth"],
+        raw.depth_behind,
+        lab["mask_obj"],
+        lab["mask_tr"],
+        desc.objects,
+        desc.camera.K,
+        sd.sensor_rng(recipe.seed, desc.index),
+        settings,
+    )
     return encode_png(result.raw_mm), sd.sensor_meta(settings, result, lab["mask_tr"])
 
 
@@ -124,9 +146,14 @@ def stokes_members(recipe: Recipe, polar) -> tuple[dict[str, bytes], dict]:
     if recipe.polarization.mosaic:
         members["pol_raw.exr"] = exr_bytes(channels({"raw": pol.mosaic(polarizers)}))
     meta = {
-        "renderer": "mitsuba", "variant": polar.variant, "spectral": recipe.polarization.spectral,
-        "samples": recipe.polarization.samples, "max_depth": recipe.polarization.max_depth,
-        "aolp_convention": pol.AOLP_CONVENTION, "fallbacks": polar.fallbacks, "seconds": polar.seconds,
+        "renderer": "mitsuba",
+        "variant": polar.variant,
+        "spectral": recipe.polarization.spectral,
+        "samples": recipe.polarization.samples,
+        "max_depth": recipe.polarization.max_depth,
+        "aolp_convention": pol.AOLP_CONVENTION,
+        "fallbacks": polar.fallbacks,
+        "seconds": polar.seconds,
     }
     return members, meta
 
@@ -135,19 +162,30 @@ def sample_meta(desc, visible: dict[int, int], timings: dict, renderer_info: dic
     c = desc.camera
     objects = []
     for o in desc.objects:
-        entry = o.model_dump(mode="json", include={"id", "name", "category", "transparent", "mesh",
-                                                   "object_to_world", "parts", "materials"})
+        entry = o.model_dump(
+            mode="json",
+            include={"id", "name", "category", "transparent", "mesh", "object_to_world", "parts", "materials"},
+        )
         entry["material"] = entry["materials"][0]
         entry["visible_pixels"] = visible[o.id]
         entry["fully_occluded"] = visible[o.id] == 0
         objects.append(entry)
     return {
-        "key": desc.key, "index": desc.index, "scene_index": desc.scene_index, "view_index": desc.view_index,
-        "seed": desc.seed, "render_seed": desc.render.seed,
-        "width": c.width, "height": c.height, "K": c.K, "cam_to_world": c.cam_to_world,
+        "key": desc.key,
+        "index": desc.index,
+        "scene_index": desc.scene_index,
+        "view_index": desc.view_index,
+        "seed": desc.seed,
+        "render_seed": desc.render.seed,
+        "width": c.width,
+        "height": c.height,
+        "K": c.K,
+        "cam_to_world": c.cam_to_world,
         "camera_convention": "OpenCV (x right, y down, z forward); world Z up; metres",
-        "objects": objects, "environment": desc.environment.model_dump(mode="json"),
+        "objects": objects,
+        "environment": desc.environment.model_dump(mode="json"),
         "render": {**desc.render.model_dump(mode="json"), **renderer_info},
-        "versions": software_versions(), "timings": timings,
+        "versions": software_versions(),
+        "timings": timings,
         "scene": desc.model_dump(mode="json"),
     }

@@ -33,6 +33,7 @@ def check_key(key, where: str) -> str:
 
 def strict_json(data: bytes):
     """Parse UTF-8 JSON, refusing NaN / Infinity (meta.json is strict JSON)."""
+
     def reject(constant):
         raise ValueError(f"non-standard JSON constant {constant}")
 
@@ -98,6 +99,8 @@ def inside(out, *parts) -> Path:
     land outside OUT (an absolute or '..' part, a key like /abs/path/EVIL)."""
     path = Path(out).joinpath(*map(str, parts))
     if not path.resolve().is_relative_to(Path(out).resolve()):
-        raise DatasetError(f"refusing to write {path}: it is outside the output folder {out} "
-                           "(a sample key or id in the dataset is not a safe file name)")
+        raise DatasetError(
+            f"refusing to write {path}: it is outside the output folder {out} "
+            "(a sample key or id in the dataset is not a safe file name)"
+        )
     return path

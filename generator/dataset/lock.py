@@ -8,7 +8,8 @@ side while a run of the whole plan (or `opacify add`) excludes them all.
 
 Where the filesystem has no flock (ENOLCK: some NFS mounts without a lock daemon, FUSE), the lock
 file itself is the lock (DIR/.opacify/lock.pid, created with O_EXCL) and is stale when its holder's
-pid is dead on this host; the jobs of an array then hold only their own lock-I-of-N.pid. Only the local folder is locked: with an fsspec URL --out that is the staging folder, so two
+pid is dead on this host; the jobs of an array then hold only their own lock-I-of-N.pid. Only the
+local folder is locked: with an fsspec URL --out that is the staging folder, so two
 machines writing one URL through different staging folders are not kept apart.
 """
 
@@ -20,7 +21,7 @@ import json
 import os
 import socket
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 LOCK = "lock"  # in DIR/.opacify/
@@ -33,15 +34,19 @@ class DatasetLocked(RuntimeError):
 
     def __init__(self, root, holder: dict | None):
         self.holder = holder
-        super().__init__(f"{root} is being written by another opacify process ({describe(holder)}); wait for it "
-                         "to finish or stop it, then run again - two writers would render the same samples twice")
+        super().__init__(
+            f"{root} is being written by another opacify process ({describe(holder)}); wait for it "
+            "to finish or stop it, then run again - two writers would render the same samples twice"
+        )
 
 
 def describe(holder: dict | None) -> str:
     if not holder:
         return "holder unknown"
-    return (f"{holder.get('command', 'opacify')}, pid {holder.get('pid')} on {holder.get('host')}, "
-            f"started {holder.get('started')}")
+    return (
+        f"{holder.get('command', 'opacify')}, pid {holder.get('pid')} on {holder.get('host')}, "
+        f"started {holder.get('started')}"
+    )
 
 
 def process_start(pid: int) -> str | None:
@@ -69,8 +74,13 @@ def _pid_exists(pid: int) -> bool:
 
 def this_process(command: str = "opacify") -> dict:
     """Who holds a lock: also the run id written into in-flight markers (generator.dataset.staging.Staging)."""
-    return {"pid": os.getpid(), "host": socket.gethostname(), "start": process_start(os.getpid()),
-            "started": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"), "command": command}
+    return {
+        "pid": os.getpid(),
+        "host": socket.gethostname(),
+        "start": process_start(os.getpid()),
+        "started": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "command": command,
+    }
 
 
 def same_process(a: dict | None, b: dict | None) -> bool:
@@ -97,7 +107,7 @@ class DatasetLock:
         self.wanted = [(LOCK, fcntl.LOCK_EX)] if part is None else [(LOCK, fcntl.LOCK_SH), (part, fcntl.LOCK_EX)]
         self._held: list = []  # open files (flock) or paths (O_EXCL fallback)
 
-    def __enter__(self) -> "DatasetLock":
+    def __enter__(self) -> DatasetLock:
         self.state.mkdir(parents=True, exist_ok=True)
         try:
             for name, mode in self.wanted:
@@ -221,4 +231,3 @@ def _locked(path: Path, probe: int) -> bool:
     except OSError:
         return False
     return False
-

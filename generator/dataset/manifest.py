@@ -55,8 +55,9 @@ def _software_versions() -> tuple[tuple[str, str | None], ...]:
     return tuple(out)
 
 
-def build_manifest(recipe: Recipe, plans: list[ShardPlan], records: list[dict | None],
-                   extra: dict | None = None) -> dict:
+def build_manifest(
+    recipe: Recipe, plans: list[ShardPlan], records: list[dict | None], extra: dict | None = None
+) -> dict:
     """The manifest of `plans` from their shard records (one per plan, None = not done)."""
     done = [r for r in records if r is not None]
     return {
@@ -76,8 +77,13 @@ def build_manifest(recipe: Recipe, plans: list[ShardPlan], records: list[dict | 
     }
 
 
-def write_manifest(root: Path, recipe: Recipe, plans: list[ShardPlan], extra: dict | None = None,
-                   records: list[dict | None] | None = None) -> dict:
+def write_manifest(
+    root: Path,
+    recipe: Recipe,
+    plans: list[ShardPlan],
+    extra: dict | None = None,
+    records: list[dict | None] | None = None,
+) -> dict:
     """DIR/manifest.json from the shard records (those in DIR, or `records`: one per plan, None = not done)."""
     records = Target(root).records(plans) if records is None else records
     manifest = build_manifest(recipe, plans, records, extra)
@@ -85,14 +91,13 @@ def write_manifest(root: Path, recipe: Recipe, plans: list[ShardPlan], extra: di
     return manifest
 
 
-def read_manifest(out: "str | Path | Target") -> dict:
+def read_manifest(out: str | Path | Target) -> dict:
     """The manifest of the dataset at `out` (a folder, a URL or a Target), checked (parse_manifest)."""
     target = Target.of(out)
     try:
         data = target.read_bytes("manifest.json")
     except (FileNotFoundError, IsADirectoryError, NotADirectoryError):
-        raise FileNotFoundError(f"no dataset at {target.name}: {target.location('manifest.json')} is missing") \
-            from None
+        raise FileNotFoundError(f"no dataset at {target.name}: {target.location('manifest.json')} is missing") from None
     return parse_manifest(data, target.location("manifest.json"))
 
 
@@ -103,16 +108,19 @@ def parse_manifest(data: bytes, where) -> dict:
     try:
         manifest = integrity.strict_json(data)
     except ValueError as err:
-        raise DatasetError(f"{where} is not valid JSON ({type(err).__name__}: {str(err)[:120]}); {hint}") \
-            from None
+        raise DatasetError(f"{where} is not valid JSON ({type(err).__name__}: {str(err)[:120]}); {hint}") from None
     if not isinstance(manifest, dict) or any(f not in manifest for f in MANIFEST_FIELDS):
         missing = [f for f in MANIFEST_FIELDS if not isinstance(manifest, dict) or f not in manifest]
         raise DatasetError(f"{where} lacks the fields {missing}; {hint}")
     for shard in manifest["shards"]:
-        if not isinstance(shard, dict) or not SHARD_NAME.fullmatch(str(shard.get("name"))) \
-                or shard.get("path") != f"shards/{shard.get('name')}":
-            raise DatasetError(f"{where}: shard entry {str(shard)[:120]} is not "
-                                         "{name: <split>-<n>.tar, path: shards/<name>, ...}")
+        if (
+            not isinstance(shard, dict)
+            or not SHARD_NAME.fullmatch(str(shard.get("name")))
+            or shard.get("path") != f"shards/{shard.get('name')}"
+        ):
+            raise DatasetError(
+                f"{where}: shard entry {str(shard)[:120]} is not {{name: <split>-<n>.tar, path: shards/<name>, ...}}"
+            )
         for key in shard.get("keys", []):
             integrity.check_key(key, f"{where}: shard {shard['name']}")
     return manifest

@@ -5,8 +5,12 @@ from __future__ import annotations
 from generator.recipe import Recipe
 
 OUTPUT_MEMBERS = {
-    "transparent": ["transparent.png"], "opaque": ["opaque.png"], "mask_obj": ["mask_obj.png"],
-    "mask_tr": ["mask_tr.png"], "depth": ["depth.exr"], "normal": ["normal.exr"],
+    "transparent": ["transparent.png"],
+    "opaque": ["opaque.png"],
+    "mask_obj": ["mask_obj.png"],
+    "mask_tr": ["mask_tr.png"],
+    "depth": ["depth.exr"],
+    "normal": ["normal.exr"],
     "stokes": ["stokes.exr", "polarizers.exr", "dolp.exr", "aolp.exr"],
     "plane_distance": ["plane_distance.exr"],
     "depth_raw": ["depth_raw.png"],

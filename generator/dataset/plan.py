@@ -24,8 +24,10 @@ class ShardPlan:
 def shard_plans(recipe: Recipe, samples: int | None = None) -> list[ShardPlan]:
     n = recipe.samples if samples is None else samples
     k = recipe.samples_per_shard
-    return [ShardPlan(recipe.split, s, tuple(range(s * k, min(n, (s + 1) * k))), recipe.views_per_scene)
-            for s in range((n + k - 1) // k)]
+    return [
+        ShardPlan(recipe.split, s, tuple(range(s * k, min(n, (s + 1) * k))), recipe.views_per_scene)
+        for s in range((n + k - 1) // k)
+    ]
 
 
 def select_shards(plans: list[ShardPlan], shard: int | None, num_shards: int | None) -> list[ShardPlan]:

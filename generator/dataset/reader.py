@@ -37,7 +37,9 @@ def read_samples(root: Path, on_error: str = "raise", check_sha256: bool = False
             continue
         shards.append(s)
     urls = [str(Path(root) / s["path"]) for s in shards]
-    listed = {url: set(s["keys"]) for url, s in zip(urls, shards)}  # only what the manifest lists (issue 19 #10)
+    listed = {
+        url: set(s["keys"]) for url, s in zip(urls, shards, strict=True)
+    }  # only what the manifest lists (issue 19 #10)
     handler = wds.reraise_exception if on_error == "raise" else wds.warn_and_continue
     stream = wds.WebDataset(urls, shardshuffle=False, handler=handler, empty_check=False)
 
@@ -49,8 +51,9 @@ def read_samples(root: Path, on_error: str = "raise", check_sha256: bool = False
             except StopIteration:
                 return
             except Exception as err:  # noqa: BLE001 - only reached with on_error="raise"
-                raise CorruptShardError(f"damaged shard while streaming {root} (after {url or 'the start'}): "
-                                        f"{type(err).__name__}: {err}") from err
+                raise CorruptShardError(
+                    f"damaged shard while streaming {root} (after {url or 'the start'}): {type(err).__name__}: {err}"
+                ) from err
             url = sample.get("__url__", url)
             problem = _streamed_problem(sample, expected)
             if problem:

@@ -16,7 +16,7 @@ from generator.recipe import Recipe
 from generator.scene.assets import DatasetError, StorageError
 
 
-def rebuild_manifest(out: "str | Path | Target", recipe: Recipe | None = None) -> dict:
+def rebuild_manifest(out: str | Path | Target, recipe: Recipe | None = None) -> dict:
     """Rebuild DIR/.opacify/shards/*.json and manifest.json from the shard tars alone.
 
     The recipe comes from `recipe` (it must agree with the samples' meta.json and the stored
@@ -85,16 +85,19 @@ def _rebuild_recipe(target: Target, recipe: Recipe | None) -> tuple[Recipe, bool
         stored_recipe = Recipe.model_validate(stored["recipe"]) if stored is not None else None
     except (ValueError, KeyError, TypeError) as err:
         if recipe is None:
-            raise DatasetError(f"{state} is unreadable ({type(err).__name__}: {str(err)[:160]}); "
-                                         "pass the recipe (--recipe FILE)") from None
+            raise DatasetError(
+                f"{state} is unreadable ({type(err).__name__}: {str(err)[:160]}); pass the recipe (--recipe FILE)"
+            ) from None
         stored = None
     if recipe is None:
         if stored is None:
             raise FileNotFoundError(f"no recipe for {target.name}: {state} is missing; pass the recipe (--recipe FILE)")
         return stored_recipe, False
     if stored is not None and stored.get("fingerprint") != recipe_fingerprint(recipe):
-        raise DatasetError(f"--recipe {recipe.name!r} differs from the recipe the dataset was made with "
-                                     f"({state}); rebuild without --recipe")
+        raise DatasetError(
+            f"--recipe {recipe.name!r} differs from the recipe the dataset was made with "
+            f"({state}); rebuild without --recipe"
+        )
     return recipe, True
 
 
@@ -108,9 +111,17 @@ def rebuild_record(recipe: Recipe, plan: ShardPlan, scan: TarScan, old: dict | N
     failures = [old_failures[k] for k in planned if k not in scan.members and k in old_failures]
     dropped = {d for k in keys for d in scan.metas.get(k, {}).get("scene", {}).get("dropped", [])}
     name = f"{plan.name}.tar"
-    return {"name": name, "path": f"shards/{name}", "count": len(keys), "sha256": scan.sha256,
-            "bytes": scan.size, "keys": keys, "failures": failures, "dropped": sorted(dropped),
-            "sample_sha256": {k: scan.digests[k] for k in keys}}
+    return {
+        "name": name,
+        "path": f"shards/{name}",
+        "count": len(keys),
+        "sha256": scan.sha256,
+        "bytes": scan.size,
+        "keys": keys,
+        "failures": failures,
+        "dropped": sorted(dropped),
+        "sample_sha256": {k: scan.digests[k] for k in keys},
+    }
 
 
 def mark_changed(scan: TarScan, old: dict | None) -> None:
@@ -127,13 +138,17 @@ def judge_scans(recipe: Recipe, plans: list[ShardPlan], scans: dict, expected: s
     meta.json has another key, index, seed or size, whole samples without the recipe's members.
     Marks each disagreeing sample damaged in its scan (a stored recipe: they are re-rendered)."""
     planned = {f"{p.name}.tar" for p in plans}
-    problems = [f"shards/{t} is not in the recipe's plan ({len(plans)} shards for {recipe.samples} samples, "
-                f"{recipe.samples_per_shard} per shard)" for t in tars if t not in planned]
+    problems = [
+        f"shards/{t} is not in the recipe's plan ({len(plans)} shards for {recipe.samples} samples, "
+        f"{recipe.samples_per_shard} per shard)"
+        for t in tars
+        if t not in planned
+    ]
     for plan in plans:
         scan = scans.get(plan.name)
         if scan is None:
             continue
-        index_of = dict(zip(plan_keys(plan), plan.indices))
+        index_of = dict(zip(plan_keys(plan), plan.indices, strict=True))
         for key, names in scan.members.items():
             where = f"{plan.name}.tar/{key}"
             if key not in index_of:
@@ -152,13 +167,25 @@ def judge_scans(recipe: Recipe, plans: list[ShardPlan], scans: dict, expected: s
 def meta_disagreements(meta: dict, recipe: Recipe, key: str, index: int) -> list[str]:
     """Fields of a sample's meta.json that contradict `recipe` for the planned sample (key, index)."""
     scene, view = divmod(index, recipe.views_per_scene)
-    wanted = {"key": key, "index": index, "scene_index": scene, "view_index": view, "seed": recipe.seed,
-              "width": recipe.render.width, "height": recipe.render.height}
-    return [f"meta.json {name} is {meta[name]!r}, the recipe gives {value!r}"
-            for name, value in wanted.items() if name in meta and meta[name] != value]
+    wanted = {
+        "key": key,
+        "index": index,
+        "scene_index": scene,
+        "view_index": view,
+        "seed": recipe.seed,
+        "width": recipe.render.width,
+        "height": recipe.render.height,
+    }
+    return [
+        f"meta.json {name} is {meta[name]!r}, the recipe gives {value!r}"
+        for name, value in wanted.items()
+        if name in meta and meta[name] != value
+    ]
 
 
 def _disagreement(recipe: Recipe, problems: list[str]) -> str:
     more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
-    return (f"the recipe {recipe.name!r} does not match the data: {'; '.join(problems[:3])}{more}; "
-            "nothing was rewritten - pass the recipe the dataset was rendered with")
+    return (
+        f"the recipe {recipe.name!r} does not match the data: {'; '.join(problems[:3])}{more}; "
+        "nothing was rewritten - pass the recipe the dataset was rendered with"
+    )

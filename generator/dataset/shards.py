@@ -48,11 +48,20 @@ def write_shard(root: Path, plan: ShardPlan, samples: list[dict], failures: list
         raise StorageError(tmp, f"could not write shard {plan.name}", err) from err
     digest = layout.sha256_file(tmp)
     os.replace(tmp, final)
-    dropped = sorted({d for s in samples if "meta.json" in s
-                      for d in json.loads(s["meta.json"]).get("scene", {}).get("dropped", [])})
-    record = {"name": final.name, "path": f"shards/{final.name}", "count": len(samples), "sha256": digest,
-              "bytes": final.stat().st_size, "keys": [s["__key__"] for s in samples], "failures": failures,
-              "dropped": dropped, "sample_sha256": {s["__key__"]: sample_digest(s) for s in samples}}
+    dropped = sorted(
+        {d for s in samples if "meta.json" in s for d in json.loads(s["meta.json"]).get("scene", {}).get("dropped", [])}
+    )
+    record = {
+        "name": final.name,
+        "path": f"shards/{final.name}",
+        "count": len(samples),
+        "sha256": digest,
+        "bytes": final.stat().st_size,
+        "keys": [s["__key__"] for s in samples],
+        "failures": failures,
+        "dropped": dropped,
+        "sample_sha256": {s["__key__"]: sample_digest(s) for s in samples},
+    }
     record_path = Path(root) / layout.record_rel(plan.name)
     try:
         layout.write_json_atomic(record_path, record)
@@ -96,8 +105,9 @@ def read_tar_samples(path: Path) -> list[dict]:
                     raise EOFError(f"member {info.name} truncated")
                 samples.setdefault(key, {"__key__": key})[member] = data
     except (tarfile.TarError, EOFError) as err:
-        raise CorruptShardError(f"{path}: damaged shard ({type(err).__name__}: {err}); "
-                                "see opacify verify / --rebuild-manifest") from err
+        raise CorruptShardError(
+            f"{path}: damaged shard ({type(err).__name__}: {err}); see opacify verify / --rebuild-manifest"
+        ) from err
     return list(samples.values())
 
 

@@ -71,8 +71,9 @@ class Staging:
     # run drops it (forget_earlier_runs).
     def begin(self, key: str, attempt: int, run: dict | None = None) -> None:
         self.dir.mkdir(parents=True, exist_ok=True)
-        layout.write_json_atomic(self.dir / f"{key}.inflight.json",
-                                 {"key": key, "pid": os.getpid(), "attempt": attempt, "run": run})
+        layout.write_json_atomic(
+            self.dir / f"{key}.inflight.json", {"key": key, "pid": os.getpid(), "attempt": attempt, "run": run}
+        )
 
     def end(self, key: str) -> None:
         (self.dir / f"{key}.inflight.json").unlink(missing_ok=True)
@@ -95,8 +96,9 @@ class Staging:
         process itself, e.g. SIGTERM), is dropped: no attempt used; returns False."""
         crashed = why is not None and lock.same_process(marker.get("run"), run_id)
         if crashed:
-            layout.write_json_atomic(self.dir / f"{marker['key']}.crashes.json",
-                                     [*self.crashes(marker["key"]), {"error": why}])
+            layout.write_json_atomic(
+                self.dir / f"{marker['key']}.crashes.json", [*self.crashes(marker["key"]), {"error": why}]
+            )
         self.end(marker["key"])
         return crashed
 
@@ -125,8 +127,9 @@ class Staging:
                 continue
             problem = self.damage(key)
             if problem is not None:
-                warnings.warn(f"staged sample {folder} is damaged ({problem}): discarded, it is rendered again",
-                              stacklevel=2)
+                warnings.warn(
+                    f"staged sample {folder} is damaged ({problem}): discarded, it is rendered again", stacklevel=2
+                )
                 shutil.rmtree(folder, ignore_errors=True)
                 continue
             sample = {"__key__": key}
@@ -156,8 +159,11 @@ class Staging:
             return f"unreadable ({type(err).__name__}: {err})"
 
     def failures(self, keys: list[str]) -> list[dict]:
-        return [json.loads((self.dir / f"{k}.failed.json").read_text())
-                for k in keys if (self.dir / f"{k}.failed.json").exists()]
+        return [
+            json.loads((self.dir / f"{k}.failed.json").read_text())
+            for k in keys
+            if (self.dir / f"{k}.failed.json").exists()
+        ]
 
     def remove(self) -> None:
         shutil.rmtree(self.dir, ignore_errors=True)

@@ -71,7 +71,7 @@ class Target:
         self._assets: set[str] = set()  # content-named assets known to be there
 
     @classmethod
-    def of(cls, out: "str | Path | Target") -> "Target":
+    def of(cls, out: str | Path | Target) -> Target:
         return out if isinstance(out, Target) else cls(out)
 
     @property

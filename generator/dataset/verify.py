@@ -11,7 +11,7 @@ from generator.dataset.shards import scan_tar
 from generator.dataset.target import Target
 
 
-def verify(out: "str | Path | Target") -> list[str]:
+def verify(out: str | Path | Target) -> list[str]:
     """Every problem found re-checking the shards against the manifest (empty list = good). A URL's
     shards are downloaded one at a time to a temporary file and checked there."""
     target = Target.of(out)
@@ -23,8 +23,9 @@ def verify(out: "str | Path | Target") -> list[str]:
                 problems.append(f"{shard['name']}: missing file {target.location(shard['path'])}")
                 continue
             record = shard["name"].removesuffix(".tar")
-            problems += verify_shard(shard, path, expected,
-                                     lambda: (target.read_record(record) or {}).get("sample_sha256", {}))
+            problems += verify_shard(
+                shard, path, expected, lambda record=record: (target.read_record(record) or {}).get("sample_sha256", {})
+            )
     return problems
 
 
@@ -40,18 +41,24 @@ def verify_shard(shard: dict, path: Path, expected: set[str], known_digests) -> 
     members, digests = scan.members, scan.digests
     if scan.error is not None:
         last = list(members)[-1] if members else None
-        problems.append(f"{shard['name']}: unreadable tar ({scan.error})"
-                        + (f"; last sample read: {last}" if last else "; no sample readable"))
+        problems.append(
+            f"{shard['name']}: unreadable tar ({scan.error})"
+            + (f"; last sample read: {last}" if last else "; no sample readable")
+        )
     for name in scan.unsafe[:5]:
-        problems.append(f"{shard['name']}: entry {name[:120]!r} is not <key>.<member> with a sample key "
-                        f"({integrity.KEY_RULE}); readers refuse this tar")
+        problems.append(
+            f"{shard['name']}: entry {name[:120]!r} is not <key>.<member> with a sample key "
+            f"({integrity.KEY_RULE}); readers refuse this tar"
+        )
     if sorted(members) != sorted(shard["keys"]):
         missing = [k for k in shard["keys"] if k not in members]
         extra = sorted(set(members) - set(shard["keys"]))
-        problems.append(f"{shard['name']}: keys differ from the manifest "
-                        f"({len(members)} in the tar, {shard['count']} listed)"
-                        + (f"; missing {', '.join(missing)}" if missing else "")
-                        + (f"; not listed {', '.join(extra)}" if extra else ""))
+        problems.append(
+            f"{shard['name']}: keys differ from the manifest "
+            f"({len(members)} in the tar, {shard['count']} listed)"
+            + (f"; missing {', '.join(missing)}" if missing else "")
+            + (f"; not listed {', '.join(extra)}" if extra else "")
+        )
     for key, names in members.items():
         if names != expected:
             problems.append(f"{shard['name']}/{key}: members {sorted(names)} != expected {sorted(expected)}")

@@ -29,12 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
-from generator.dataset.manifest import read_manifest
-from generator.dataset.reader import read_samples
-
-from generator.scene.assets import asset_path
 from generator.codecs import decode_png, read_exr_bytes
 from generator.dataset.integrity import inside
+from generator.dataset.manifest import read_manifest
+from generator.dataset.reader import read_samples
+from generator.scene.assets import asset_path
 from generator.scene.meshes import load_ply
 
 NOT_TARGETS = ("table", "marker_plate")
@@ -73,15 +72,26 @@ def _write_model(src: Path, dst: Path) -> dict:
     mesh = trimesh.Trimesh(mm, faces, process=False)
     mesh.export(dst, file_type="ply", encoding="ascii")
     hull = mesh.convex_hull.vertices if len(mm) > 3 else mm
-    d = np.sqrt(((hull[:, None] - hull[None]) ** 2).sum(-1)).max() if len(hull) < 4000 else float(
-        np.linalg.norm(mm.max(0) - mm.min(0)))
+    d = (
+        np.sqrt(((hull[:, None] - hull[None]) ** 2).sum(-1)).max()
+        if len(hull) < 4000
+        else float(np.linalg.norm(mm.max(0) - mm.min(0)))
+    )
     lo, hi = mm.min(0), mm.max(0)
-    return {"diameter": float(d), "min_x": float(lo[0]), "min_y": float(lo[1]), "min_z": float(lo[2]),
-            "size_x": float(hi[0] - lo[0]), "size_y": float(hi[1] - lo[1]), "size_z": float(hi[2] - lo[2])}
+    return {
+        "diameter": float(d),
+        "min_x": float(lo[0]),
+        "min_y": float(lo[1]),
+        "min_z": float(lo[2]),
+        "size_x": float(hi[0] - lo[0]),
+        "size_y": float(hi[1] - lo[1]),
+        "size_z": float(hi[2] - lo[2]),
+    }
 
 
-def export_bop(root: Path, out: Path, progress=None, *, overwrite: bool = False, split: str | None = None,
-               **_ignored) -> dict:
+def export_bop(
+    root: Path, out: Path, progress=None, *, overwrite: bool = False, split: str | None = None, **_ignored
+) -> dict:
     import cv2
 
     from generator.scene.description import Distortion
@@ -106,8 +116,15 @@ def export_bop(root: Path, out: Path, progress=None, *, overwrite: bool = False,
         dist = Distortion(**meta.get("distortion", {"model": "none", "coeffs": []}))
         if dist.model != "none" and "distortion" not in " ".join(warnings):
             warnings.append(f"distortion {dist.model} {dist.coeffs}: BOP has no lens model; cam_K is the pinhole K")
-        camera = camera or {"cx": K[0, 2], "cy": K[1, 2], "fx": K[0, 0], "fy": K[1, 1], "width": w, "height": h,
-                            "depth_scale": DEPTH_SCALE}
+        camera = camera or {
+            "cx": K[0, 2],
+            "cy": K[1, 2],
+            "fx": K[0, 0],
+            "fy": K[1, 1],
+            "width": w,
+            "height": h,
+            "depth_scale": DEPTH_SCALE,
+        }
         sid, im = int(meta["scene_index"]), int(meta["view_index"])
         folder = inside(out, split, f"{sid:06d}")
         for sub in ("rgb", "depth", "mask", "mask_visib"):
@@ -123,9 +140,12 @@ def export_bop(root: Path, out: Path, progress=None, *, overwrite: bool = False,
             per_object = {int(k): v > 0 for k, v in read_exr_bytes(sample["per_object_depth.exr"]).items()}
         c2w = np.array(meta["cam_to_world"], float)
         w2c = np.linalg.inv(c2w)
-        scene["scene_camera"][str(im)] = {"cam_K": K.ravel().tolist(), "depth_scale": DEPTH_SCALE,
-                                          "cam_R_w2c": w2c[:3, :3].ravel().tolist(),
-                                          "cam_t_w2c": (w2c[:3, 3] * 1000).tolist()}
+        scene["scene_camera"][str(im)] = {
+            "cam_K": K.ravel().tolist(),
+            "depth_scale": DEPTH_SCALE,
+            "cam_R_w2c": w2c[:3, :3].ravel().tolist(),
+            "cam_t_w2c": (w2c[:3, 3] * 1000).tolist(),
+        }
         gts, infos = [], []
         for obj in meta["objects"]:
             if obj["category"] in NOT_TARGETS:
@@ -133,11 +153,17 @@ def export_bop(root: Path, out: Path, progress=None, *, overwrite: bool = False,
             if obj["mesh"] not in obj_ids:
                 obj_ids[obj["mesh"]] = len(obj_ids) + 1
                 oid = obj_ids[obj["mesh"]]
-                models_info[str(oid)] = _write_model(asset_path(root, obj["mesh"]),
-                                                     out / "models" / f"obj_{oid:06d}.ply")
+                models_info[str(oid)] = _write_model(
+                    asset_path(root, obj["mesh"]), out / "models" / f"obj_{oid:06d}.ply"
+                )
             m2c = w2c @ np.array(obj["object_to_world"], float)
-            gts.append({"cam_R_m2c": m2c[:3, :3].ravel().tolist(), "cam_t_m2c": (m2c[:3, 3] * 1000).tolist(),
-                        "obj_id": obj_ids[obj["mesh"]]})
+            gts.append(
+                {
+                    "cam_R_m2c": m2c[:3, :3].ravel().tolist(),
+                    "cam_t_m2c": (m2c[:3, 3] * 1000).tolist(),
+                    "obj_id": obj_ids[obj["mesh"]],
+                }
+            )
             if obj["id"] in per_object:
                 amodal = per_object[obj["id"]]
                 amodal_source.add("per_object passes")
@@ -151,9 +177,16 @@ def export_bop(root: Path, out: Path, progress=None, *, overwrite: bool = False,
             cv2.imwrite(str(folder / "mask" / f"{im:06d}_{gt:06d}.png"), amodal.astype(np.uint8) * 255)
             cv2.imwrite(str(folder / "mask_visib" / f"{im:06d}_{gt:06d}.png"), visib.astype(np.uint8) * 255)
             n_all, n_visib = int(amodal.sum()), int(visib.sum())
-            infos.append({"bbox_obj": _bbox(amodal), "bbox_visib": _bbox(visib), "px_count_all": n_all,
-                          "px_count_valid": int(np.sum(amodal & (depth > 0))), "px_count_visib": n_visib,
-                          "visib_fract": float(n_visib / n_all) if n_all else 0.0})
+            infos.append(
+                {
+                    "bbox_obj": _bbox(amodal),
+                    "bbox_visib": _bbox(visib),
+                    "px_count_all": n_all,
+                    "px_count_valid": int(np.sum(amodal & (depth > 0))),
+                    "px_count_visib": n_visib,
+                    "visib_fract": float(n_visib / n_all) if n_all else 0.0,
+                }
+            )
         scene["scene_gt"][str(im)], scene["scene_gt_info"][str(im)] = gts, infos
         if progress:
             progress({"event": "sample", "key": meta["key"]})
@@ -163,6 +196,12 @@ def export_bop(root: Path, out: Path, progress=None, *, overwrite: bool = False,
             (out / split / f"{sid:06d}" / f"{name}.json").write_text(json.dumps(data, indent=1))
     (out / "models" / "models_info.json").write_text(json.dumps(models_info, indent=1))
     (out / "camera.json").write_text(json.dumps(camera or {}, indent=1))
-    return {"format": "bop", "split": split, "scenes": len(scenes), "objects": len(obj_ids),
-            "images": sum(len(s["scene_gt"]) for s in scenes.values()),
-            "amodal_masks": sorted(amodal_source), "warnings": warnings}
+    return {
+        "format": "bop",
+        "split": split,
+        "scenes": len(scenes),
+        "objects": len(obj_ids),
+        "images": sum(len(s["scene_gt"]) for s in scenes.values()),
+        "amodal_masks": sorted(amodal_source),
+        "warnings": warnings,
+    }

@@ -19,21 +19,27 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
+from generator.codecs import decode_png, encode_png, write_exr
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
-from generator.scene.camera import to_blender_camera
-from generator.codecs import decode_png, encode_png, write_exr
 from generator.export.transcg import _prepare, decode_sample, transparent_object_mask
+from generator.scene.camera import to_blender_camera
 
 LAYOUT_VERSION = "ClearGrasp synthetic dataset v1.0 (cleargrasp-dataset-train/<object>/ folders)"
 REQUIRED = ("transparent.png", "depth.exr", "normal.exr", "mask_obj.png", "mask_tr.png", "meta.json")
-FOLDERS = ("rgb-imgs", "depth-imgs-rectified", "camera-normals", "camera-normals/rgb-visualizations",
-           "segmentation-masks", "json-files")
+FOLDERS = (
+    "rgb-imgs",
+    "depth-imgs-rectified",
+    "camera-normals",
+    "camera-normals/rgb-visualizations",
+    "segmentation-masks",
+    "json-files",
+)
 # OpenCV camera (x right, y down, z forward) -> ClearGrasp/Blender camera (x right, y up, z backward)
 OPENCV_TO_CLEARGRASP = np.diag([1.0, -1.0, -1.0])
 
@@ -55,8 +61,11 @@ def _quaternion_wxyz(R: np.ndarray) -> list[float]:
 
 def _pose(matrix: np.ndarray) -> dict:
     M = np.asarray(matrix, float)
-    return {"matrix_4x4": M.tolist(), "location": M[:3, 3].tolist(),
-            "rotation": {"quaternion": _quaternion_wxyz(M[:3, :3])}}
+    return {
+        "matrix_4x4": M.tolist(),
+        "location": M[:3, 3].tolist(),
+        "rotation": {"quaternion": _quaternion_wxyz(M[:3, :3])},
+    }
 
 
 def masks_json(meta: dict) -> dict:
@@ -64,23 +73,46 @@ def masks_json(meta: dict) -> dict:
     and each transparent object keyed by its value in the segmentation mask."""
     K, w, h = np.asarray(meta["K"], float), meta["width"], meta["height"]
     cam_blender = to_blender_camera(np.asarray(meta["cam_to_world"], float))
-    objects = {str(o["id"]): {"object_name": o["name"], "category": o["category"],
-                              "world_pose": _pose(o["object_to_world"]), "mesh": o["mesh"]}
-               for o in meta["objects"] if o["transparent"]}
+    objects = {
+        str(o["id"]): {
+            "object_name": o["name"],
+            "category": o["category"],
+            "world_pose": _pose(o["object_to_world"]),
+            "mesh": o["mesh"],
+        }
+        for o in meta["objects"]
+        if o["transparent"]
+    }
     return {
-        "camera": {"world_pose": _pose(cam_blender),
-                   "field_of_view": {"x_axis_rads": 2 * math.atan(w / (2 * K[0, 0])),
-                                     "y_axis_rads": 2 * math.atan(h / (2 * K[1, 1]))}},
+        "camera": {
+            "world_pose": _pose(cam_blender),
+            "field_of_view": {
+                "x_axis_rads": 2 * math.atan(w / (2 * K[0, 0])),
+                "y_axis_rads": 2 * math.atan(h / (2 * K[1, 1])),
+            },
+        },
         "image": {"width_px": w, "height_px": h},
         "variants": {"masks_and_poses_by_pixel_value": objects},
-        "opacify": {"key": meta["key"], "K": K.tolist(), "cam_to_world_opencv": meta["cam_to_world"],
-                    "depth": "z-depth in metres (rectified), 0 = no surface",
-                    "normals": "camera frame x right, y up, z towards the camera"},
+        "opacify": {
+            "key": meta["key"],
+            "K": K.tolist(),
+            "cam_to_world_opencv": meta["cam_to_world"],
+            "depth": "z-depth in metres (rectified), 0 = no surface",
+            "normals": "camera frame x right, y up, z towards the camera",
+        },
     }
 
 
-def export_cleargrasp(root: Path, out: Path, progress: Callable[[dict], None] | None = None, *,
-                      rgb: str = "jpg", mask: str = "object", overwrite: bool = False, **_ignored) -> dict:
+def export_cleargrasp(
+    root: Path,
+    out: Path,
+    progress: Callable[[dict], None] | None = None,
+    *,
+    rgb: str = "jpg",
+    mask: str = "object",
+    overwrite: bool = False,
+    **_ignored,
+) -> dict:
     """Write the dataset at `root` in ClearGrasp's synthetic layout under `out`; returns a summary."""
     import cv2
 
@@ -120,7 +152,17 @@ def export_cleargrasp(root: Path, out: Path, progress: Callable[[dict], None] | 
             progress({"event": "sample", "key": s["key"]})
     if not keys:
         raise ValueError(f"{root} holds no samples to export")
-    (out / "opacify-export.json").write_text(json.dumps(
-        {"format": "cleargrasp", "layout": LAYOUT_VERSION, "source": str(root.resolve()), "keys": keys,
-         "rgb": rgb, "mask": mask}, indent=1))
+    (out / "opacify-export.json").write_text(
+        json.dumps(
+            {
+                "format": "cleargrasp",
+                "layout": LAYOUT_VERSION,
+                "source": str(root.resolve()),
+                "keys": keys,
+                "rgb": rgb,
+                "mask": mask,
+            },
+            indent=1,
+        )
+    )
     return {"format": "cleargrasp", "out": str(out), "samples": len(keys)}

@@ -21,15 +21,15 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
-from generator.train.loader import iter_samples
 from generator.codecs import encode_png
-from generator.dataset.manifest import read_manifest
 from generator.dataset.integrity import inside
+from generator.dataset.manifest import read_manifest
+from generator.train.loader import iter_samples
 from generator.train.mask_noise import MaskAugmentation
 from generator.train.triplets import sample_triplets
 
@@ -41,11 +41,20 @@ def prompt_for(template: str, trigger: str, category: str) -> str:
     return template.format(trigger=trigger, category=category.replace("_", " ") or "object")
 
 
-def export_controlnet(root: str | Path, out: str | Path, size: int = 512, margin: float = 0.1,
-                      prompt: str = DEFAULT_PROMPT, trigger: str = DEFAULT_TRIGGER,
-                      augmentation: MaskAugmentation | None = None, seed: int = 0, split: str = "train",
-                      min_pixels: int = 16, overwrite: bool = False,
-                      progress: Callable[[dict], None] | None = None) -> dict:
+def export_controlnet(
+    root: str | Path,
+    out: str | Path,
+    size: int = 512,
+    margin: float = 0.1,
+    prompt: str = DEFAULT_PROMPT,
+    trigger: str = DEFAULT_TRIGGER,
+    augmentation: MaskAugmentation | None = None,
+    seed: int = 0,
+    split: str = "train",
+    min_pixels: int = 16,
+    overwrite: bool = False,
+    progress: Callable[[dict], None] | None = None,
+) -> dict:
     """Write every transparent object's triplet of dataset ``root`` into ``out``. Returns a summary."""
     root, out = Path(root), Path(out)
     manifest = read_manifest(root)
@@ -60,31 +69,51 @@ def export_controlnet(root: str | Path, out: str | Path, size: int = 512, margin
     rows, samples = [], 0
     modalities = ("transparent", "opaque", "mask_obj", "mask_tr", "meta")
     for sample in iter_samples(root, modalities):
-        for t in sample_triplets(sample, size=size, margin=margin, augmentation=augmentation, seed=seed,
-                                 min_pixels=min_pixels):
+        for t in sample_triplets(
+            sample, size=size, margin=margin, augmentation=augmentation, seed=seed, min_pixels=min_pixels
+        ):
             name = f"{t.key}_o{t.object_id}.png"  # from the data: checked to stay inside OUT
             inside(split_dir / "image", name).write_bytes(encode_png(t.target))
             inside(split_dir / "conditioning", name).write_bytes(encode_png(t.masked_input))
             inside(split_dir / "mask", name).write_bytes(encode_png((t.mask > 0).astype(np.uint8) * 255))
             tr = t.transform
-            rows.append({
-                "file_name": f"image/{name}", "conditioning_image_file_name": f"conditioning/{name}",
-                "mask_file_name": f"mask/{name}", "text": prompt_for(prompt, trigger, t.category),
-                "key": t.key, "object_id": t.object_id, "category": t.category,
-                "crop": [tr.left, tr.top, tr.side, tr.size],
-            })
+            rows.append(
+                {
+                    "file_name": f"image/{name}",
+                    "conditioning_image_file_name": f"conditioning/{name}",
+                    "mask_file_name": f"mask/{name}",
+                    "text": prompt_for(prompt, trigger, t.category),
+                    "key": t.key,
+                    "object_id": t.object_id,
+                    "category": t.category,
+                    "crop": [tr.left, tr.top, tr.side, tr.size],
+                }
+            )
         samples += 1
         _emit(progress, {"event": "sample", "key": sample["__key__"]})
     tmp = split_dir / "metadata.jsonl.tmp"
     tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
     os.replace(tmp, split_dir / "metadata.jsonl")
     summary = {
-        "format": "controlnet", "source": str(root.resolve()), "source_name": manifest["recipe"]["name"],
-        "samples": samples, "triplets": len(rows), "split": split, "size": size, "margin": margin,
-        "prompt": prompt, "trigger": trigger, "seed": seed, "min_pixels": min_pixels,
+        "format": "controlnet",
+        "source": str(root.resolve()),
+        "source_name": manifest["recipe"]["name"],
+        "samples": samples,
+        "triplets": len(rows),
+        "split": split,
+        "size": size,
+        "margin": margin,
+        "prompt": prompt,
+        "trigger": trigger,
+        "seed": seed,
+        "min_pixels": min_pixels,
         "augmentation": augmentation.model_dump() if augmentation is not None else None,
-        "columns": {"image": "Ī_op target", "conditioning_image": "Ī_tr masked input", "mask": "M̄_tr",
-                    "text": "prompt"},
+        "columns": {
+            "image": "Ī_op target",
+            "conditioning_image": "Ī_tr masked input",
+            "mask": "M̄_tr",
+            "text": "prompt",
+        },
     }
     (out / "export.json").write_text(json.dumps(summary, indent=1))
     return summary

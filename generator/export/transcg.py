@@ -24,20 +24,24 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
-from generator.dataset.manifest import read_manifest
-from generator.dataset.reader import read_samples
 from generator.codecs import decode_png, encode_png, read_exr_bytes
 from generator.dataset.integrity import inside
+from generator.dataset.manifest import read_manifest
+from generator.dataset.reader import read_samples
 from generator.labels.sensor_depth import sensor_rng, simulate_raw_depth
 from generator.recipe import SensorDepth
 
-INTRINSICS_FILES = ("1-camIntrinsics-D435.npy", "2-camIntrinsics-L515.npy", "camIntrinsics-D435.npy",
-                    "camIntrinsics-L515.npy")
+INTRINSICS_FILES = (
+    "1-camIntrinsics-D435.npy",
+    "2-camIntrinsics-L515.npy",
+    "camIntrinsics-D435.npy",
+    "camIntrinsics-L515.npy",
+)
 
 
 LAYOUT_VERSION = "TransCG v1 release layout (Galaxies99/TransCG README + datasets/transcg.py loader)"
@@ -48,8 +52,10 @@ def decode_sample(sample: dict, required=REQUIRED) -> dict:
     """Raw webdataset sample -> arrays (rgb bytes kept as is) and parsed meta; checks members."""
     missing = [m for m in required if m not in sample]
     if missing:
-        raise ValueError(f"sample {sample.get('__key__')} lacks {missing}: the export needs {list(required)} "
-                         "(render with those outputs)")
+        raise ValueError(
+            f"sample {sample.get('__key__')} lacks {missing}: the export needs {list(required)} "
+            "(render with those outputs)"
+        )
     out = {"key": sample["__key__"], "meta": json.loads(sample["meta.json"]), "raw": sample}
     if "depth.exr" in sample:
         out["depth"] = read_exr_bytes(sample["depth.exr"])["Z"]
@@ -62,7 +68,9 @@ def decode_sample(sample: dict, required=REQUIRED) -> dict:
     if "depth_raw.png" in sample:
         raw = decode_png(sample["depth_raw.png"])
         if raw.dtype != np.uint16 or raw.ndim != 2:
-            raise ValueError(f"sample {out['key']}: depth_raw.png must be a uint16 HxW PNG, got {raw.dtype} {raw.shape}")
+            raise ValueError(
+                f"sample {out['key']}: depth_raw.png must be a uint16 HxW PNG, got {raw.dtype} {raw.shape}"
+            )
         out["depth_raw"] = raw
     return out
 
@@ -94,8 +102,16 @@ def raw_depth_mm(s: dict, settings: SensorDepth | None) -> tuple[np.ndarray, str
     if "depth_raw" in s:
         return s["depth_raw"], "depth_raw.png"
     meta = s["meta"]
-    raw = simulate_raw_depth(s["depth"], None, s["mask_obj"], s["mask_tr"], meta["objects"], np.asarray(meta["K"]),
-                             sensor_rng(meta["seed"], meta["index"]), settings)
+    raw = simulate_raw_depth(
+        s["depth"],
+        None,
+        s["mask_obj"],
+        s["mask_tr"],
+        meta["objects"],
+        np.asarray(meta["K"]),
+        sensor_rng(meta["seed"], meta["index"]),
+        settings,
+    )
     return raw, "rule model from GT depth (no behind-glass depth: transparent regions -> 0)"
 
 
@@ -105,7 +121,9 @@ def _prepare(out: Path, overwrite: bool, marker: str) -> None:
         if not overwrite:
             raise FileExistsError(f"{out} is not empty; pass overwrite=True (--overwrite) to replace it")
         if not (out / marker).exists():
-            raise FileExistsError(f"{out} is not empty and not an earlier export ({marker} missing); refusing to delete it")
+            raise FileExistsError(
+                f"{out} is not empty and not an earlier export ({marker} missing); refusing to delete it"
+            )
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
 
@@ -114,9 +132,16 @@ def _write_png(path: Path, array: np.ndarray) -> None:
     path.write_bytes(encode_png(array))
 
 
-def export_transcg(root: Path, out: Path, progress: Callable[[dict], None] | None = None, *,
-                   sensor: SensorDepth | None = None, mask: str = "object", overwrite: bool = False,
-                   **_ignored) -> dict:
+def export_transcg(
+    root: Path,
+    out: Path,
+    progress: Callable[[dict], None] | None = None,
+    *,
+    sensor: SensorDepth | None = None,
+    mask: str = "object",
+    overwrite: bool = False,
+    **_ignored,
+) -> dict:
     """Write the dataset at `root` in the TransCG layout under `out`; returns a summary dict.
 
     sensor: the rule-model settings used when a sample has no ``depth_raw.png`` (default
@@ -154,8 +179,10 @@ def export_transcg(root: Path, out: Path, progress: Callable[[dict], None] | Non
         Ks.append(K)
         np.save(folder / "camIntrinsics.npy", K)  # Opacify extra: K of this view (focal may vary per sample)
         views.setdefault(number, []).append(view)
-        objects[number] = [{"id": o["id"], "name": o["name"], "category": o["category"],
-                            "transparent": o["transparent"]} for o in meta["objects"]]
+        objects[number] = [
+            {"id": o["id"], "name": o["name"], "category": o["category"], "transparent": o["transparent"]}
+            for o in meta["objects"]
+        ]
         keys.setdefault(number, {})[str(view)] = s["key"]
         if progress:
             progress({"event": "sample", "key": s["key"]})
@@ -170,8 +197,10 @@ def export_transcg(root: Path, out: Path, progress: Callable[[dict], None] | Non
     inverse = {v: k for k, v in scenes.items()}
     for number, vs in views.items():
         scene_meta = {
-            "type": "cluttered", "split": split,
-            "D435_valid_perspective_list": sorted(vs), "L515_valid_perspective_list": [],
+            "type": "cluttered",
+            "split": split,
+            "D435_valid_perspective_list": sorted(vs),
+            "L515_valid_perspective_list": [],
             "object_list": [o["id"] for o in objects[number]],
             "opacify": {"scene_index": inverse[number], "keys": keys[number], "objects": objects[number]},
         }
@@ -179,13 +208,21 @@ def export_transcg(root: Path, out: Path, progress: Callable[[dict], None] | Non
     ids = sorted(views)
     total = sum(len(v) for v in views.values())
     top = {
-        "total_scenes": len(ids), "perspective_num": max(len(v) for v in views.values()), "camera_num": 2,
-        "train": ids if split == "train" else [], "test": ids if split == "test" else [],
-        "train_samples": total if split == "train" else 0, "test_samples": total if split == "test" else 0,
+        "total_scenes": len(ids),
+        "perspective_num": max(len(v) for v in views.values()),
+        "camera_num": 2,
+        "train": ids if split == "train" else [],
+        "test": ids if split == "test" else [],
+        "train_samples": total if split == "train" else 0,
+        "test_samples": total if split == "test" else 0,
         "opacify": {
-            "layout": LAYOUT_VERSION, "source": str(root.resolve()), "split": split,
-            "depth_unit": "millimetre (uint16), 0 = invalid", "raw_depth": sorted(sources),
-            "mask": mask, "intrinsics_uniform": uniform,
+            "layout": LAYOUT_VERSION,
+            "source": str(root.resolve()),
+            "split": split,
+            "depth_unit": "millimetre (uint16), 0 = invalid",
+            "raw_depth": sorted(sources),
+            "mask": mask,
+            "intrinsics_uniform": uniform,
             "camera_convention": "OpenCV (x right, y down, z forward)",
             "sensor": (sensor or SensorDepth()).model_dump(mode="json"),
         },
@@ -193,5 +230,11 @@ def export_transcg(root: Path, out: Path, progress: Callable[[dict], None] | Non
     if split not in ("train", "test"):
         top[split], top[f"{split}_samples"] = ids, total
     (out / "metadata.json").write_text(json.dumps(top, indent=1))
-    return {"format": "transcg", "out": str(out), "scenes": len(ids), "samples": total,
-            "intrinsics_uniform": uniform, "raw_depth": sorted(sources)}
+    return {
+        "format": "transcg",
+        "out": str(out),
+        "scenes": len(ids),
+        "samples": total,
+        "intrinsics_uniform": uniform,
+        "raw_depth": sorted(sources),
+    }

@@ -15,7 +15,7 @@ import importlib
 import importlib.util
 import inspect
 import sys
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -62,12 +62,20 @@ def _check_hook_function(name: str, fn) -> None:
     try:
         inspect.signature(fn).bind(None, None)
     except TypeError:
-        raise ValueError(f"augment.inpainter {name!r}: signature {inspect.signature(fn)} cannot be called "
-                         "as function(image, mask)") from None
+        raise ValueError(
+            f"augment.inpainter {name!r}: signature {inspect.signature(fn)} cannot be called as function(image, mask)"
+        ) from None
 
 
-def augment(image: np.ndarray, mask_obj: np.ndarray, remove_ids, keep_ids, inpainter: Inpainter,
-            grow_px: int = 2, feather_px: float = 1.0) -> np.ndarray:
+def augment(
+    image: np.ndarray,
+    mask_obj: np.ndarray,
+    remove_ids,
+    keep_ids,
+    inpainter: Inpainter,
+    grow_px: int = 2,
+    feather_px: float = 1.0,
+) -> np.ndarray:
     """The image (H,W,3 uint8) with the objects `remove_ids` (the plate) replaced by background and
     the objects `keep_ids` kept. `grow_px` widens the hole over anti-aliased silhouettes."""
     import cv2

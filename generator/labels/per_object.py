@@ -55,8 +55,9 @@ def per_object_members(ids, depths: np.ndarray) -> dict[str, bytes]:
     depths = np.asarray(depths, np.float32)
     return {
         "per_object_depth.exr": exr_bytes({channel_name(i): depths[k] for k, i in enumerate(ids)}),
-        "per_object_mask.exr": exr_bytes({channel_name(i): (depths[k] > 0).astype(np.float32)
-                                          for k, i in enumerate(ids)}),
+        "per_object_mask.exr": exr_bytes(
+            {channel_name(i): (depths[k] > 0).astype(np.float32) for k, i in enumerate(ids)}
+        ),
     }
 
 
@@ -76,7 +77,8 @@ def per_object_outputs(raw) -> tuple[dict[str, bytes], dict]:
         raise RuntimeError("outputs has per_object but the renderer gave no per-object passes")
     ids = list(raw.per_object_ids)
     meta = {
-        "channels": [channel_name(i) for i in ids], "ids": ids,
+        "channels": [channel_name(i) for i in ids],
+        "ids": ids,
         "pixels": {channel_name(i): int(np.sum(depths[k] > 0)) for k, i in enumerate(ids)},
         "depth": "z-depth (m) of each object rendered alone, first surface (glass included), 0 = not hit",
     }

@@ -18,8 +18,10 @@ class PolarizationUnavailable(RuntimeError):
     """No polarized Mitsuba variant can load here; the message names the fix."""
 
 
-AOLP_CONVENTION = ("radians in [0, pi); from image +x (right), counter-clockwise as displayed "
-                   "(towards image up); S1 = I0 - I90, S2 = I45 - I135")
+AOLP_CONVENTION = (
+    "radians in [0, pi); from image +x (right), counter-clockwise as displayed "
+    "(towards image up); S1 = I0 - I90, S2 = I45 - I135"
+)
 
 
 def polarizer_images(s0, s1, s2) -> dict[str, np.ndarray]:

@@ -23,10 +23,12 @@ depth PNGs. ``depth.exr`` (ground truth) stays the first-surface depth.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
+
 from generator.recipe import SENSOR_PROFILES, SensorDepth, SensorProfile, TransparentResponse
 from generator.rng import Stream, rng_for
 
@@ -49,11 +51,13 @@ class SensorResult:
     def stats(self, mask_tr: np.ndarray) -> dict:
         tr = np.asarray(mask_tr) > 0
         n = max(int(tr.sum()), 1)
-        return {"transparent_px": int(tr.sum()),
-                "transparent_missing": float((self.outcome[tr] == MISSING).sum() / n),
-                "transparent_behind": float((self.outcome[tr] == BEHIND).sum() / n),
-                "transparent_surface": float((self.outcome[tr] == SURFACE).sum() / n),
-                "valid_fraction": float((self.raw_mm > 0).mean())}
+        return {
+            "transparent_px": int(tr.sum()),
+            "transparent_missing": float((self.outcome[tr] == MISSING).sum() / n),
+            "transparent_behind": float((self.outcome[tr] == BEHIND).sum() / n),
+            "transparent_surface": float((self.outcome[tr] == SURFACE).sum() / n),
+            "valid_fraction": float((self.raw_mm > 0).mean()),
+        }
 
 
 def _obj_fields(o: Any) -> tuple[int, bool]:
@@ -74,8 +78,9 @@ def _regions(pixels: np.ndarray, region_px: int, rng: np.random.Generator) -> np
     return cKDTree(seeds).query(pixels)[1]
 
 
-def transparent_outcomes(mask_obj: np.ndarray, mask_tr: np.ndarray, objects: Iterable, rule: TransparentResponse,
-                         rng: np.random.Generator) -> np.ndarray:
+def transparent_outcomes(
+    mask_obj: np.ndarray, mask_tr: np.ndarray, objects: Iterable, rule: TransparentResponse, rng: np.random.Generator
+) -> np.ndarray:
     """uint8 outcome per pixel: MISSING / BEHIND / SURFACE on M_tr, OPAQUE elsewhere.
 
     Drawn per transparent object (sorted by id; M_tr pixels of other ids form one extra group) and
@@ -107,8 +112,10 @@ def discontinuities(depth: np.ndarray, threshold: float) -> np.ndarray:
     """Pixels whose 4-neighbour has a relative depth jump > threshold (both depths > 0)."""
     z = np.asarray(depth, float)
     edge = np.zeros(z.shape, bool)
-    for a, b in (((slice(None), slice(1, None)), (slice(None), slice(None, -1))),
-                 ((slice(1, None), slice(None)), (slice(None, -1), slice(None)))):
+    for a, b in (
+        ((slice(None), slice(1, None)), (slice(None), slice(None, -1))),
+        ((slice(1, None), slice(None)), (slice(None, -1), slice(None))),
+    ):
         za, zb = z[a], z[b]
         jump = (za > 0) & (zb > 0) & (np.abs(za - zb) > threshold * np.minimum(za, zb))
         edge[a] |= jump
@@ -155,9 +162,16 @@ def apply_profile(depth_m: np.ndarray, profile: SensorProfile, fx: float, rng: n
     return np.clip(counts, 0, 65535).astype(np.uint16)
 
 
-def simulate(depth: np.ndarray, depth_behind: np.ndarray | None, mask_obj: np.ndarray, mask_tr: np.ndarray,
-             objects: Iterable, K: np.ndarray, rng: np.random.Generator,
-             settings: SensorDepth | None = None) -> SensorResult:
+def simulate(
+    depth: np.ndarray,
+    depth_behind: np.ndarray | None,
+    mask_obj: np.ndarray,
+    mask_tr: np.ndarray,
+    objects: Iterable,
+    K: np.ndarray,
+    rng: np.random.Generator,
+    settings: SensorDepth | None = None,
+) -> SensorResult:
     """Rule-model raw depth of one sample, with the per-pixel outcome (see :func:`simulate_raw_depth`)."""
     settings = settings or SensorDepth()
     depth = np.asarray(depth, np.float64)
@@ -171,9 +185,16 @@ def simulate(depth: np.ndarray, depth_behind: np.ndarray | None, mask_obj: np.nd
     return SensorResult(raw_mm=raw, outcome=outcome, composite_m=composite.astype(np.float32))
 
 
-def simulate_raw_depth(depth: np.ndarray, depth_behind: np.ndarray | None, mask_obj: np.ndarray,
-                       mask_tr: np.ndarray, objects: Iterable, K: np.ndarray, rng: np.random.Generator,
-                       settings: SensorDepth | None = None) -> np.ndarray:
+def simulate_raw_depth(
+    depth: np.ndarray,
+    depth_behind: np.ndarray | None,
+    mask_obj: np.ndarray,
+    mask_tr: np.ndarray,
+    objects: Iterable,
+    K: np.ndarray,
+    rng: np.random.Generator,
+    settings: SensorDepth | None = None,
+) -> np.ndarray:
     """Raw sensor depth, uint16 (profile units, millimetres for every shipped profile), 0 = invalid.
 
     depth         float32 HxW metres, GT first-surface z-depth (``labels.clean_depth``), 0 = no surface
@@ -196,17 +217,23 @@ def raw_to_metres(raw: np.ndarray, profile: SensorProfile | str = "realsense_d43
 
 def sensor_meta(settings: SensorDepth, result: SensorResult | None = None, mask_tr=None) -> dict:
     """The meta.json entry ``depth_raw`` for a sample."""
-    entry = {"model": settings.model, "profile": settings.profile, "unit_m": settings.sensor.depth_unit_m,
-             "invalid": 0, "settings": settings.model_dump(mode="json"),
-             "profile_params": settings.sensor.model_dump(mode="json")}
+    entry = {
+        "model": settings.model,
+        "profile": settings.profile,
+        "unit_m": settings.sensor.depth_unit_m,
+        "invalid": 0,
+        "settings": settings.model_dump(mode="json"),
+        "profile_params": settings.sensor.model_dump(mode="json"),
+    }
     if result is not None and mask_tr is not None:
         entry["stats"] = result.stats(mask_tr)
     return entry
 
 
 # -- active stereo helpers -------------------------------------------------------------------------
-def dot_pattern(width: int, height: int, rng: np.random.Generator, density: float = 0.12,
-                dot_px: float = 1.0) -> np.ndarray:
+def dot_pattern(
+    width: int, height: int, rng: np.random.Generator, density: float = 0.12, dot_px: float = 1.0
+) -> np.ndarray:
     """float32 HxW in [0, 1]: a pseudo-random dot pattern for the IR projector's texture.
 
     Dots sit on a jittered random set of pixel centres (``density`` of the pixels), drawn as
@@ -249,9 +276,19 @@ def ir_to_uint8(ir: np.ndarray, percentile: float = 99.5) -> np.ndarray:
     return np.clip(x / (top if top > 0 else 1.0) * 255.0, 0, 255).astype(np.uint8)
 
 
-def stereo_depth(left_ir: np.ndarray, right_ir: np.ndarray, fx: float, baseline_m: float, *,
-                 min_depth_m: float = 0.2, max_depth_m: float = 10.0, block_size: int = 5,
-                 uniqueness: int = 10, speckle_window: int = 100, speckle_range: int = 2) -> np.ndarray:
+def stereo_depth(
+    left_ir: np.ndarray,
+    right_ir: np.ndarray,
+    fx: float,
+    baseline_m: float,
+    *,
+    min_depth_m: float = 0.2,
+    max_depth_m: float = 10.0,
+    block_size: int = 5,
+    uniqueness: int = 10,
+    speckle_window: int = 100,
+    speckle_range: int = 2,
+) -> np.ndarray:
     """Depth (float32 metres, 0 = invalid) of the left view of a rectified IR pair via StereoSGBM.
 
     left_ir / right_ir: HxW (or HxWx3) images, uint8 or linear float (scaled with ``ir_to_uint8``).
@@ -268,10 +305,18 @@ def stereo_depth(left_ir: np.ndarray, right_ir: np.ndarray, fx: float, baseline_
     num = max(16, int(np.ceil((d_max - d_min + 1) / 16.0)) * 16)
     num = min(num, max(16, (left.shape[1] // 16) * 16))
     channels = 1
-    sgbm = cv2.StereoSGBM_create(minDisparity=d_min, numDisparities=num, blockSize=block_size,
-                                 P1=8 * channels * block_size ** 2, P2=32 * channels * block_size ** 2,
-                                 disp12MaxDiff=1, uniquenessRatio=uniqueness, speckleWindowSize=speckle_window,
-                                 speckleRange=speckle_range, mode=cv2.STEREO_SGBM_MODE_SGBM)
+    sgbm = cv2.StereoSGBM_create(
+        minDisparity=d_min,
+        numDisparities=num,
+        blockSize=block_size,
+        P1=8 * channels * block_size**2,
+        P2=32 * channels * block_size**2,
+        disp12MaxDiff=1,
+        uniquenessRatio=uniqueness,
+        speckleWindowSize=speckle_window,
+        speckleRange=speckle_range,
+        mode=cv2.STEREO_SGBM_MODE_SGBM,
+    )
     disp = sgbm.compute(np.ascontiguousarray(left), np.ascontiguousarray(right)).astype(np.float32) / 16.0
     ok = disp > max(d_min, 0) - 1e-6
     ok &= disp > 0
@@ -281,13 +326,23 @@ def stereo_depth(left_ir: np.ndarray, right_ir: np.ndarray, fx: float, baseline_
     return depth.astype(np.float32)
 
 
-def stereo_raw_depth(left_ir: np.ndarray, right_ir: np.ndarray, K: np.ndarray,
-                     settings: SensorDepth | None = None) -> np.ndarray:
+def stereo_raw_depth(
+    left_ir: np.ndarray, right_ir: np.ndarray, K: np.ndarray, settings: SensorDepth | None = None
+) -> np.ndarray:
     """Stereo-model raw depth: SGBM on the rendered IR pair -> uint16 profile units (mm), 0 = invalid."""
     settings = settings or SensorDepth(model="stereo")
     p, s = settings.sensor, settings.stereo
     baseline = s.baseline_m or p.baseline_m or 0.050
-    z = stereo_depth(left_ir, right_ir, float(np.asarray(K)[0][0]), baseline, min_depth_m=max(p.min_depth_m, 1e-3),
-                     max_depth_m=p.max_depth_m, block_size=s.block_size, uniqueness=s.uniqueness,
-                     speckle_window=s.speckle_window, speckle_range=s.speckle_range)
+    z = stereo_depth(
+        left_ir,
+        right_ir,
+        float(np.asarray(K)[0][0]),
+        baseline,
+        min_depth_m=max(p.min_depth_m, 1e-3),
+        max_depth_m=p.max_depth_m,
+        block_size=s.block_size,
+        uniqueness=s.uniqueness,
+        speckle_window=s.speckle_window,
+        speckle_range=s.speckle_range,
+    )
     return np.clip(np.rint(z / p.depth_unit_m), 0, 65535).astype(np.uint16)

@@ -109,5 +109,8 @@ def check_capabilities(needs: Iterable[str], names: Iterable[str]) -> None:
     order = {c: i for i, c in enumerate(CAPABILITIES)}
     missing = sorted(set(needs) - have, key=lambda c: (order.get(c, len(order)), c))
     if missing:
-        raise ValueError("the recipe needs " + "; ".join(f"{c} ({WHY.get(c, 'asked for')})" for c in missing)
-                         + f", which no configured renderer ({', '.join(names)}) can render")
+        raise ValueError(
+            "the recipe needs "
+            + "; ".join(f"{c} ({WHY.get(c, 'asked for')})" for c in missing)
+            + f", which no configured renderer ({', '.join(names)}) can render"
+        )

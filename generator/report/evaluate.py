@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+from generator.codecs import decode_png, read_exr, read_exr_bytes
 from generator.dataset.reader import read_samples
 from generator.report import metrics
-from generator.codecs import decode_png, read_exr, read_exr_bytes
 
 REGIONS = ("tr", "obj", "all", "non_tr")
 
@@ -34,8 +34,7 @@ def load_prediction(pred_dir: Path, key: str) -> np.ndarray | None:
     return None
 
 
-def evaluate(pred_dir: Path, root: Path, *, align: str | None = None, aggregate: str = "image",
-             progress=None) -> dict:
+def evaluate(pred_dir: Path, root: Path, *, align: str | None = None, aggregate: str = "image", progress=None) -> dict:
     """Metrics per region over every sample that has a prediction; lists the samples without one."""
     evaluator = metrics.Evaluator(align_method=align)
     missing, used = [], 0
@@ -49,13 +48,22 @@ def evaluate(pred_dir: Path, root: Path, *, align: str | None = None, aggregate:
         gt = read_exr_bytes(sample["depth.exr"])["Z"]
         if pred.shape != gt.shape:
             raise ValueError(f"prediction for {key} has shape {pred.shape}, ground truth {gt.shape}")
-        evaluator.add(pred, gt, mask_tr=decode_png(sample["mask_tr.png"]),
-                      mask_obj=decode_png(sample["mask_obj.png"]),
-                      object_ids=metrics.object_ids_without_table(meta))
+        evaluator.add(
+            pred,
+            gt,
+            mask_tr=decode_png(sample["mask_tr.png"]),
+            mask_obj=decode_png(sample["mask_obj.png"]),
+            object_ids=metrics.object_ids_without_table(meta),
+        )
         used += 1
         if progress:
             progress({"event": "sample", "key": key})
     if not used:
         raise FileNotFoundError(f"no predictions for any sample of {root} in {pred_dir}")
-    return {"samples": used, "missing": missing, "align": align, "aggregate": aggregate,
-            "regions": evaluator.result(aggregate)}
+    return {
+        "samples": used,
+        "missing": missing,
+        "align": align,
+        "aggregate": aggregate,
+        "regions": evaluator.result(aggregate),
+    }

@@ -14,26 +14,47 @@ from __future__ import annotations
 import base64
 import html
 import json
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
-from generator.train.loader import MODALITIES, iter_samples
 from generator.codecs import encode_png
 from generator.dataset.manifest import read_manifest
 from generator.report.viewer import contact_sheet, dataset_modalities
+from generator.train.loader import MODALITIES, iter_samples
 
-STAT_MODALITIES = ("transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "transparent_linear",
-                   "opaque_linear", "stokes", "polarizers", "dolp", "aolp", "pol_raw", "plane_distance")
+STAT_MODALITIES = (
+    "transparent",
+    "opaque",
+    "mask_obj",
+    "mask_tr",
+    "depth",
+    "normal",
+    "transparent_linear",
+    "opaque_linear",
+    "stokes",
+    "polarizers",
+    "dolp",
+    "aolp",
+    "pol_raw",
+    "plane_distance",
+)
 
 
 def data_uri(data: bytes, mime: str) -> str:
     return f"data:{mime};base64," + base64.b64encode(data).decode("ascii")
 
 
-def svg_histogram(values, title: str, xlabel: str, bins: int = 30, width: int = 420, height: int = 220,
-                  value_range: tuple[float, float] | None = None) -> str:
+def svg_histogram(
+    values,
+    title: str,
+    xlabel: str,
+    bins: int = 30,
+    width: int = 420,
+    height: int = 220,
+    value_range: tuple[float, float] | None = None,
+) -> str:
     """A bar chart of ``values`` as a standalone SVG document."""
     values = np.asarray(values, float).ravel()
     values = values[np.isfinite(values)]
@@ -51,8 +72,10 @@ def svg_histogram(values, title: str, xlabel: str, bins: int = 30, width: int = 
         bw = pw / bins
         for i, c in enumerate(counts):
             h = ph * c / top
-            body.append(f'<rect x="{pad_l + i * bw:.2f}" y="{pad_t + ph - h:.2f}" width="{max(bw - 1, 0.5):.2f}" '
-                        f'height="{h:.2f}" fill="#3b7dd8"/>')
+            body.append(
+                f'<rect x="{pad_l + i * bw:.2f}" y="{pad_t + ph - h:.2f}" width="{max(bw - 1, 0.5):.2f}" '
+                f'height="{h:.2f}" fill="#3b7dd8"/>'
+            )
         axis_y = pad_t + ph
         body += [
             f'<line x1="{pad_l}" y1="{axis_y}" x2="{pad_l + pw}" y2="{axis_y}" stroke="#333"/>',
@@ -60,17 +83,21 @@ def svg_histogram(values, title: str, xlabel: str, bins: int = 30, width: int = 
             f'<text x="{pad_l}" y="{axis_y + 14}" font-size="11">{lo:.3g}</text>',
             f'<text x="{pad_l + pw}" y="{axis_y + 14}" font-size="11" text-anchor="end">{hi:.3g}</text>',
             f'<text x="{pad_l + pw / 2}" y="{height - 4}" font-size="11" text-anchor="middle">'
-            f'{html.escape(xlabel)}</text>',
+            f"{html.escape(xlabel)}</text>",
             f'<text x="{pad_l - 4}" y="{pad_t + 8}" font-size="11" text-anchor="end">{top}</text>',
             f'<text x="{pad_l - 4}" y="{axis_y}" font-size="11" text-anchor="end">0</text>',
         ]
-    return (f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
-            f'viewBox="0 0 {width} {height}" font-family="sans-serif"><rect width="100%" height="100%" fill="white"/>'
-            + "".join(body) + "</svg>")
+    return (
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
+        f'viewBox="0 0 {width} {height}" font-family="sans-serif"><rect width="100%" height="100%" fill="white"/>'
+        + "".join(body)
+        + "</svg>"
+    )
 
 
-def svg_bars(labels: list[str], series: dict[str, list[float]], title: str, ylabel: str,
-             width: int = 640, height: int = 240) -> str:
+def svg_bars(
+    labels: list[str], series: dict[str, list[float]], title: str, ylabel: str, width: int = 640, height: int = 240
+) -> str:
     """Stacked bars, one per label (e.g. per-sample timings stacked by stage)."""
     colours = ["#3b7dd8", "#e07b39", "#4caf50", "#9c27b0", "#f2c12e", "#00acc1", "#8d6e63", "#ef5350"]
     pad_l, pad_b, pad_t, pad_r = 48, 30, 24, 130
@@ -85,21 +112,30 @@ def svg_bars(labels: list[str], series: dict[str, list[float]], title: str, ylab
         for i, v in enumerate(vals):
             h = ph * float(v) / top
             y = pad_t + ph - ph * base[i] / top - h
-            body.append(f'<rect x="{pad_l + i * bw:.2f}" y="{y:.2f}" width="{max(bw - 1, 0.5):.2f}" '
-                        f'height="{h:.2f}" fill="{c}"/>')
+            body.append(
+                f'<rect x="{pad_l + i * bw:.2f}" y="{y:.2f}" width="{max(bw - 1, 0.5):.2f}" '
+                f'height="{h:.2f}" fill="{c}"/>'
+            )
         base += np.asarray(vals, float)
-        body.append(f'<rect x="{pad_l + pw + 10}" y="{pad_t + 16 * k}" width="10" height="10" fill="{c}"/>'
-                    f'<text x="{pad_l + pw + 24}" y="{pad_t + 16 * k + 9}" font-size="11">{html.escape(name)}</text>')
+        body.append(
+            f'<rect x="{pad_l + pw + 10}" y="{pad_t + 16 * k}" width="10" height="10" fill="{c}"/>'
+            f'<text x="{pad_l + pw + 24}" y="{pad_t + 16 * k + 9}" font-size="11">{html.escape(name)}</text>'
+        )
     axis_y = pad_t + ph
-    body += [f'<line x1="{pad_l}" y1="{axis_y}" x2="{pad_l + pw}" y2="{axis_y}" stroke="#333"/>',
-             f'<line x1="{pad_l}" y1="{pad_t}" x2="{pad_l}" y2="{axis_y}" stroke="#333"/>',
-             f'<text x="{pad_l - 4}" y="{pad_t + 8}" font-size="11" text-anchor="end">{top:.3g}</text>',
-             f'<text x="{pad_l - 4}" y="{axis_y}" font-size="11" text-anchor="end">0</text>',
-             f'<text x="{pad_l + pw / 2}" y="{height - 6}" font-size="11" text-anchor="middle">'
-             f'sample (0..{max(len(labels) - 1, 0)}); {html.escape(ylabel)}</text>']
-    return (f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
-            f'viewBox="0 0 {width} {height}" font-family="sans-serif"><rect width="100%" height="100%" fill="white"/>'
-            + "".join(body) + "</svg>")
+    body += [
+        f'<line x1="{pad_l}" y1="{axis_y}" x2="{pad_l + pw}" y2="{axis_y}" stroke="#333"/>',
+        f'<line x1="{pad_l}" y1="{pad_t}" x2="{pad_l}" y2="{axis_y}" stroke="#333"/>',
+        f'<text x="{pad_l - 4}" y="{pad_t + 8}" font-size="11" text-anchor="end">{top:.3g}</text>',
+        f'<text x="{pad_l - 4}" y="{axis_y}" font-size="11" text-anchor="end">0</text>',
+        f'<text x="{pad_l + pw / 2}" y="{height - 6}" font-size="11" text-anchor="middle">'
+        f"sample (0..{max(len(labels) - 1, 0)}); {html.escape(ylabel)}</text>",
+    ]
+    return (
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
+        f'viewBox="0 0 {width} {height}" font-family="sans-serif"><rect width="100%" height="100%" fill="white"/>'
+        + "".join(body)
+        + "</svg>"
+    )
 
 
 class _Running:
@@ -118,8 +154,14 @@ class _Running:
         self.lo, self.hi = min(self.lo, float(f.min())), max(self.hi, float(f.max()))
 
     def row(self) -> dict:
-        return {"samples": self.n, "dtype": self.dtype, "shape": self.shape, "min": self.lo,
-                "mean": self.total / max(self.count, 1), "max": self.hi}
+        return {
+            "samples": self.n,
+            "dtype": self.dtype,
+            "shape": self.shape,
+            "min": self.lo,
+            "mean": self.total / max(self.count, 1),
+            "max": self.hi,
+        }
 
 
 def collect(root: str | Path, progress: Callable[[dict], None] | None = None) -> dict:
@@ -152,10 +194,14 @@ def collect(root: str | Path, progress: Callable[[dict], None] | None = None) ->
         if progress is not None:
             progress({"event": "sample", "key": sample["__key__"]})
     return {
-        "manifest": manifest, "keys": keys, "modalities": {m: r.row() for m, r in running.items()},
+        "manifest": manifest,
+        "keys": keys,
+        "modalities": {m: r.row() for m, r in running.items()},
         "depth_values": np.concatenate(depth_values) if depth_values else np.zeros(0),
-        "depth_ranges": depth_ranges, "transparent_fraction": tr_fraction,
-        "ior": [v for v in ior if v is not None], "roughness": [v for v in rough if v is not None],
+        "depth_ranges": depth_ranges,
+        "transparent_fraction": tr_fraction,
+        "ior": [v for v in ior if v is not None],
+        "roughness": [v for v in rough if v is not None],
         "timings": timings,
     }
 
@@ -193,62 +239,78 @@ def render_html(root: str | Path, stats: dict, sheets: list[bytes]) -> str:
     m = stats["manifest"]
     recipe = m["recipe"]
     summary = [
-        {"field": "dataset", "value": str(Path(root).resolve())}, {"field": "name", "value": recipe["name"]},
+        {"field": "dataset", "value": str(Path(root).resolve())},
+        {"field": "name", "value": recipe["name"]},
         {"field": "samples", "value": f"{m['samples']} of {m['planned_samples']} planned"},
-        {"field": "shards", "value": len(m["shards"])}, {"field": "members", "value": ", ".join(m["members"])},
+        {"field": "shards", "value": len(m["shards"])},
+        {"field": "members", "value": ", ".join(m["members"])},
         {"field": "resolution", "value": f"{recipe['render']['width']}x{recipe['render']['height']}"},
         {"field": "failures", "value": len(m.get("failures", []))},
         {"field": "versions", "value": ", ".join(f"{k} {v}" for k, v in m.get("versions", {}).items())},
     ]
     mod_rows = [{"modality": k, **v} for k, v in stats["modalities"].items()]
     stages = sorted({k for t in stats["timings"] for k in t})
-    timing_series = {k: [t.get(k, 0.0) for t in stats["timings"]] for k in stages
-                     if k not in ("render_s",)}  # render_s is the sum of the stage timings; keep the stages
-    timing_rows = [{"key": key, **{k: t.get(k, float("nan")) for k in stages}}
-                   for key, t in zip(stats["keys"], stats["timings"], strict=True)]
+    timing_series = {
+        k: [t.get(k, 0.0) for t in stats["timings"]] for k in stages if k not in ("render_s",)
+    }  # render_s is the sum of the stage timings; keep the stages
+    timing_rows = [
+        {"key": key, **{k: t.get(k, float("nan")) for k in stages}}
+        for key, t in zip(stats["keys"], stats["timings"], strict=True)
+    ]
     tr = np.asarray(stats["transparent_fraction"])
     ranges = np.asarray(stats["depth_ranges"]) if stats["depth_ranges"] else np.zeros((0, 2))
     charts = [
         _svg_img(svg_histogram(stats["depth_values"], "depth of valid pixels", "metres"), "depth histogram"),
         _svg_img(svg_histogram(ranges[:, 0], "per-sample nearest depth", "metres", bins=20), "min depth histogram"),
         _svg_img(svg_histogram(ranges[:, 1], "per-sample farthest depth", "metres", bins=20), "max depth histogram"),
-        _svg_img(svg_histogram(tr, "transparent-area fraction per sample", "mask_tr pixels / image pixels",
-                               bins=20), "transparent fraction histogram"),
+        _svg_img(
+            svg_histogram(tr, "transparent-area fraction per sample", "mask_tr pixels / image pixels", bins=20),
+            "transparent fraction histogram",
+        ),
         _svg_img(svg_histogram(stats["ior"], "IOR of transparent materials", "IOR", bins=20), "IOR histogram"),
-        _svg_img(svg_histogram(stats["roughness"], "roughness of transparent materials", "roughness", bins=20),
-                 "roughness histogram"),
+        _svg_img(
+            svg_histogram(stats["roughness"], "roughness of transparent materials", "roughness", bins=20),
+            "roughness histogram",
+        ),
     ]
     timing_chart = _svg_img(svg_bars(stats["keys"], timing_series, "per-sample timings", "seconds"), "timings")
-    sheets_html = "".join(_img(data_uri(png, "image/png"), f"contact sheet {i + 1}", "sheet") + "<br>"
-                          for i, png in enumerate(sheets))
+    sheets_html = "".join(
+        _img(data_uri(png, "image/png"), f"contact sheet {i + 1}", "sheet") + "<br>" for i, png in enumerate(sheets)
+    )
     means = {k: float(np.mean([t.get(k, 0.0) for t in stats["timings"]])) for k in stages} if stages else {}
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
 <meta http-equiv="Content-Security-Policy" content="default-src 'none'; img-src data:; style-src 'unsafe-inline'">
-<title>Opacify report: {html.escape(recipe['name'])}</title><style>{CSS}</style></head>
+<title>Opacify report: {html.escape(recipe["name"])}</title><style>{CSS}</style></head>
 <body>
-<h1>Opacify dataset report: {html.escape(recipe['name'])}</h1>
-<h2>Summary</h2>{_table(summary, ['field', 'value'])}
+<h1>Opacify dataset report: {html.escape(recipe["name"])}</h1>
+<h2>Summary</h2>{_table(summary, ["field", "value"])}
 <h2>Contact sheets</h2>
 <p>Per sample: transparent, opaque, instance ids, transparent region (cyan) / opaque parts of transparent
 objects (orange), depth (turbo, near = red), normals ((n+1)/2), DoLP / AoLP when present.</p>
 {sheets_html}
-<h2>Per-modality statistics</h2>{_table(mod_rows, ['modality', 'samples', 'dtype', 'shape', 'min', 'mean', 'max'])}
+<h2>Per-modality statistics</h2>{_table(mod_rows, ["modality", "samples", "dtype", "shape", "min", "mean", "max"])}
 <h2>Distributions</h2>
-<p>Transparent-area fraction: mean {tr.mean() if tr.size else float('nan'):.4f}, min {tr.min() if tr.size else float('nan'):.4f},
-max {tr.max() if tr.size else float('nan'):.4f}. Depth of valid pixels: {len(stats['depth_values'])} pixels sampled.</p>
-<div class="charts">{''.join(charts)}</div>
+<p>Transparent-area fraction: mean {tr.mean() if tr.size else float("nan"):.4f}, min {tr.min() if tr.size else float("nan"):.4f},
+max {tr.max() if tr.size else float("nan"):.4f}. Depth of valid pixels: {len(stats["depth_values"])} pixels sampled.</p>
+<div class="charts">{"".join(charts)}</div>
 <h2>Timings</h2>
-<p>Mean seconds per sample: {html.escape(', '.join(f'{k} {v:.3f}' for k, v in means.items()))}</p>
+<p>Mean seconds per sample: {html.escape(", ".join(f"{k} {v:.3f}" for k, v in means.items()))}</p>
 {timing_chart}
-{_table(timing_rows, ['key'] + stages)}
+{_table(timing_rows, ["key"] + stages)}
 <h2>Recipe</h2><pre>{html.escape(json.dumps(recipe, indent=2))}</pre>
 </body></html>
 """
 
 
-def report(root: str | Path, out: str | Path, max_samples: int = 64, sheet_rows: int = 16, tile_height: int = 96,
-           progress: Callable[[dict], None] | None = None) -> dict:
+def report(
+    root: str | Path,
+    out: str | Path,
+    max_samples: int = 64,
+    sheet_rows: int = 16,
+    tile_height: int = 96,
+    progress: Callable[[dict], None] | None = None,
+) -> dict:
     """Write the HTML report of dataset ``root`` to ``out``; returns the collected statistics."""
     stats = collect(root, progress)
     sheets, chunk = [], []

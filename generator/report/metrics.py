@@ -45,8 +45,9 @@ minimising |s*y + t - y^|^2).
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Iterable, Literal
+from typing import Literal
 
 import numpy as np
 
@@ -69,8 +70,12 @@ def _clean_pred(pred: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(pred) & (pred > 0), pred, 0.0)
 
 
-def region_masks(gt: np.ndarray, mask_tr: np.ndarray | None = None, mask_obj: np.ndarray | None = None,
-                 object_ids: Iterable[int] | None = None) -> dict[str, np.ndarray]:
+def region_masks(
+    gt: np.ndarray,
+    mask_tr: np.ndarray | None = None,
+    mask_obj: np.ndarray | None = None,
+    object_ids: Iterable[int] | None = None,
+) -> dict[str, np.ndarray]:
     """The evaluation masks Ω (all, tr, non_tr, obj), each already restricted to valid GT.
 
     ``mask_obj`` + ``object_ids`` define ``obj`` (e.g. every id of meta.json's objects except the
@@ -126,7 +131,7 @@ class Sums:
     rel: float = 0.0
     within: dict = field(default_factory=lambda: {t: 0 for t in THRESHOLDS})
 
-    def __iadd__(self, other: "Sums") -> "Sums":
+    def __iadd__(self, other: Sums) -> Sums:
         self.n += other.n
         self.sq += other.sq
         self.abs += other.abs
@@ -143,8 +148,9 @@ class Sums:
         return out
 
 
-def image_sums(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None, *,
-               ignore_invalid_pred: bool = False) -> Sums:
+def image_sums(
+    pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None, *, ignore_invalid_pred: bool = False
+) -> Sums:
     """Sums over Ω = mask & valid GT (& valid prediction if ``ignore_invalid_pred``)."""
     pred = _clean_pred(pred)
     gt = np.asarray(gt, np.float64)
@@ -157,13 +163,23 @@ def image_sums(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None,
     err = y - y_gt
     safe = np.where(y > 0, y, 1.0)
     ratio = np.where(y > 0, np.maximum(safe / y_gt, y_gt / safe), np.inf)  # a 0 prediction fails every δ
-    return Sums(n=int(omega.sum()), sq=float(err @ err), abs=float(np.abs(err).sum()),
-                rel=float((np.abs(err) / y_gt).sum()),
-                within={t: int((ratio < t).sum()) for t in THRESHOLDS})
+    return Sums(
+        n=int(omega.sum()),
+        sq=float(err @ err),
+        abs=float(np.abs(err).sum()),
+        rel=float((np.abs(err) / y_gt).sum()),
+        within={t: int((ratio < t).sum()) for t in THRESHOLDS},
+    )
 
 
-def depth_metrics(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None, *, align_method: Align = None,
-                  ignore_invalid_pred: bool = False) -> dict[str, float]:
+def depth_metrics(
+    pred: np.ndarray,
+    gt: np.ndarray,
+    mask: np.ndarray | None = None,
+    *,
+    align_method: Align = None,
+    ignore_invalid_pred: bool = False,
+) -> dict[str, float]:
     """The six metrics of one image over Ω = mask & valid GT, plus ``n`` = |Ω|.
 
     ``pred`` and ``gt`` in the same unit (metres for RMSE/MAE in metres). NaN metrics when Ω is
@@ -226,7 +242,13 @@ def format_table(result: dict[str, dict[str, float]], title: str = "depth metric
     for col in ("region", "RMSE (m)", "REL", "MAE (m)", "δ<1.05 %", "δ<1.10 %", "δ<1.25 %", "pixels", "images"):
         table.add_column(col, justify="right" if col != "region" else "left")
     for region, m in result.items():
-        table.add_row(region, f"{m['rmse']:.4f}", f"{m['rel']:.4f}", f"{m['mae']:.4f}",
-                      *(f"{100 * m[f'delta_{t:.2f}']:.2f}" for t in THRESHOLDS),
-                      str(m["n"]), str(m.get("images", "")))
+        table.add_row(
+            region,
+            f"{m['rmse']:.4f}",
+            f"{m['rel']:.4f}",
+            f"{m['mae']:.4f}",
+            *(f"{100 * m[f'delta_{t:.2f}']:.2f}" for t in THRESHOLDS),
+            str(m["n"]),
+            str(m.get("images", "")),
+        )
     return table

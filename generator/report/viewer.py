@@ -11,15 +11,15 @@ AoLP over [0, π), brightness = DoLP). Each tile is the sample scaled to ``tile_
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Callable, Iterable
 
 import cv2
 import numpy as np
 
-from generator.train.loader import MODALITIES, iter_samples
 from generator.codecs import encode_png
 from generator.dataset.manifest import read_manifest
+from generator.train.loader import MODALITIES, iter_samples
 
 GAP = 4
 LABEL_H = 16
@@ -64,8 +64,13 @@ def colorize_dolp(dolp: np.ndarray) -> np.ndarray:
 
 def colorize_aolp(aolp: np.ndarray, dolp: np.ndarray | None = None) -> np.ndarray:
     hue = (np.mod(np.nan_to_num(_mono(aolp)), np.pi) / np.pi * 180).astype(np.uint8)
-    value = np.full(hue.shape, 255, np.uint8) if dolp is None else (
-        np.clip(np.nan_to_num(_mono(dolp)) / max(float(np.percentile(_mono(dolp), 99)), 1e-6), 0, 1) * 255).astype(np.uint8)
+    value = (
+        np.full(hue.shape, 255, np.uint8)
+        if dolp is None
+        else (
+            np.clip(np.nan_to_num(_mono(dolp)) / max(float(np.percentile(_mono(dolp), 99)), 1e-6), 0, 1) * 255
+        ).astype(np.uint8)
+    )
     return cv2.cvtColor(np.stack([hue, np.full_like(hue, 255), value], -1), cv2.COLOR_HSV2RGB)
 
 
@@ -115,8 +120,9 @@ def _caption(text: str, width: int) -> np.ndarray:
     return band
 
 
-def contact_sheet(samples: Iterable[dict], tile_height: int = 128,
-                  progress: Callable[[dict], None] | None = None) -> np.ndarray:
+def contact_sheet(
+    samples: Iterable[dict], tile_height: int = 128, progress: Callable[[dict], None] | None = None
+) -> np.ndarray:
     """RGB uint8 sheet: one row per sample, one tile per column (see the module docstring)."""
     rows = []
     for sample in samples:
@@ -126,7 +132,9 @@ def contact_sheet(samples: Iterable[dict], tile_height: int = 128,
             tw = max(1, int(round(w * tile_height / h)))
             interp = cv2.INTER_NEAREST if tile_height >= h else cv2.INTER_AREA
             scaled = cv2.resize(image, (tw, tile_height), interpolation=interp)
-            label = sample["__key__"] if not row else caption  # the first column (transparent) is captioned with the key
+            label = (
+                sample["__key__"] if not row else caption
+            )  # the first column (transparent) is captioned with the key
             row.append(np.concatenate([_caption(label, tw), scaled], 0))
         rows.append(row)
         if progress is not None:
@@ -140,7 +148,7 @@ def contact_sheet(samples: Iterable[dict], tile_height: int = 128,
     for i, row in enumerate(rows):
         for j, tile in enumerate(row):
             y, x = GAP + i * (th + GAP), GAP + j * (tw + GAP)
-            sheet[y:y + tile.shape[0], x:x + tile.shape[1]] = tile
+            sheet[y : y + tile.shape[0], x : x + tile.shape[1]] = tile
     return sheet
 
 
@@ -150,8 +158,13 @@ def dataset_modalities(root: str | Path) -> list[str]:
     return [m for m in BASE_COLUMNS + POL_COLUMNS if MODALITIES[m][0] in members] + ["meta"]
 
 
-def view(root: str | Path, out: str | Path | None = None, samples: int = 16, tile_height: int = 128,
-         progress: Callable[[dict], None] | None = None) -> np.ndarray:
+def view(
+    root: str | Path,
+    out: str | Path | None = None,
+    samples: int = 16,
+    tile_height: int = 128,
+    progress: Callable[[dict], None] | None = None,
+) -> np.ndarray:
     """Contact sheet of the first ``samples`` samples of a dataset; written as PNG to ``out`` if given."""
     stream = iter_samples(root, dataset_modalities(root))
     chosen = (s for _, s in zip(range(samples), stream, strict=False))  # the first `samples`

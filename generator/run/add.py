@@ -9,24 +9,22 @@ resumes: shards that already have the new members are skipped.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
-from generator.dataset.layout import STATE
 
-from generator.dataset.manifest import read_manifest, write_manifest, write_recipe_state
-from generator.dataset.members import member_names
-
-from generator.dataset.plan import ShardPlan, shard_plans
-from generator.dataset.shards import read_tar_samples, write_shard
-
-from generator.scene.assets import DatasetError, StorageError
-from generator.scene import environments
 from generator.codecs import read_exr_bytes
 from generator.dataset.integrity import strict_json
+from generator.dataset.layout import STATE
 from generator.dataset.lock import DatasetLock
+from generator.dataset.manifest import read_manifest, write_manifest, write_recipe_state
+from generator.dataset.members import member_names
+from generator.dataset.plan import ShardPlan, shard_plans
+from generator.dataset.shards import read_tar_samples, write_shard
 from generator.recipe import OUTPUTS, Recipe, RecipeError
+from generator.scene import environments
+from generator.scene.assets import DatasetError, StorageError
 from generator.scene.description import SceneDescription
 
 ADDABLE = ("stokes", "plane_distance")
@@ -48,8 +46,8 @@ def _add_outputs_locked(root: Path, outputs: list[str], progress) -> dict:
     recipe = Recipe.model_validate(manifest["recipe"])
     new_outputs = [o for o in OUTPUTS if o in recipe.outputs or o in outputs]
     recipe = recipe.model_copy(update={"outputs": new_outputs})
-    from generator.run.worker import check_polarization, make_polarizer
     from generator.dataset.encode import plane_distance_member, stokes_members
+    from generator.run.worker import check_polarization, make_polarizer
 
     check_polarization(recipe)
     polarizer = make_polarizer(recipe, root) if "stokes" in outputs else None
@@ -109,9 +107,11 @@ def _stored_scene(root: Path, shard: dict, sample: dict) -> tuple[dict, SceneDes
         return meta, SceneDescription.model_validate(meta["scene"])
     except (KeyError, TypeError, ValueError, ValidationError) as err:  # UnicodeDecodeError, JSONDecodeError
         reason = " ".join(f"{type(err).__name__}: {err}".split())[:200]
-        raise DatasetError(f"{shard['name']}/{sample['__key__']}: meta.json is damaged ({reason}); "
-                           f"`opacify verify {root} --rebuild-manifest` quarantines it, then `opacify run` "
-                           "renders it again") from None
+        raise DatasetError(
+            f"{shard['name']}/{sample['__key__']}: meta.json is damaged ({reason}); "
+            f"`opacify verify {root} --rebuild-manifest` quarantines it, then `opacify run` "
+            "renders it again"
+        ) from None
 
 
 def _environment_of(root: Path, key: str, desc: SceneDescription) -> Path:

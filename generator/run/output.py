@@ -1,11 +1,9 @@
-"""Where a run writes, and whether it may: --overwrite, resume of the same recipe, refusal of another.
-"""
+"""Where a run writes, and whether it may: --overwrite, resume of the same recipe, refusal of another."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
-
 
 from generator.dataset import layout
 from generator.dataset.manifest import recipe_fingerprint, write_recipe_state
@@ -17,7 +15,7 @@ class DatasetExistsError(RuntimeError):
     pass
 
 
-def prepare_output(recipe: Recipe, out: "Path | str | Target", overwrite: bool, staging: Path | None = None) -> Recipe:
+def prepare_output(recipe: Recipe, out: Path | str | Target, overwrite: bool, staging: Path | None = None) -> Recipe:
     """Refuse to mix a different recipe into an existing dataset; resume the same one. Returns the
     recipe to resume with: `recipe`, plus the outputs `opacify add` gave the dataset since. The
     target's .opacify/recipe.json decides, then (for a URL) that of its local `staging` folder."""
@@ -46,8 +44,8 @@ def stored_recipe_state(target: Target) -> dict | None:
 def with_added_outputs(recipe: Recipe, state: dict | None) -> Recipe:
     """`recipe` with the outputs `opacify add` added to the stored dataset, when those are all it
     lacks (the samples a resume renders then get them too); else `recipe` as it is."""
-    from generator.run.add import ADDABLE
     from generator.recipe import OUTPUTS
+    from generator.run.add import ADDABLE
 
     if state is None:
         return recipe
@@ -61,11 +59,15 @@ def with_added_outputs(recipe: Recipe, state: dict | None) -> Recipe:
 def _refuse_other_recipe(where, state: dict | None, has_manifest: bool, recipe: Recipe) -> None:
     if state is not None:
         if state["fingerprint"] != recipe_fingerprint(recipe):
-            raise DatasetExistsError(f"{where} holds a dataset made from a different recipe "
-                                     f"({_recipe_differences(state['recipe'], recipe)}); {_advice(where, state, recipe)}")
+            raise DatasetExistsError(
+                f"{where} holds a dataset made from a different recipe "
+                f"({_recipe_differences(state['recipe'], recipe)}); {_advice(where, state, recipe)}"
+            )
     elif has_manifest:
-        raise DatasetExistsError(f"{where} holds a dataset without resume state (.opacify/recipe.json); choose "
-                                 "another --out, or pass --overwrite to delete it and start over")
+        raise DatasetExistsError(
+            f"{where} holds a dataset without resume state (.opacify/recipe.json); choose "
+            "another --out, or pass --overwrite to delete it and start over"
+        )
 
 
 def _advice(where, state: dict, recipe: Recipe) -> str:
@@ -76,22 +78,30 @@ def _advice(where, state: dict, recipe: Recipe) -> str:
     new = [o for o in recipe.outputs if o not in stored_outputs]
     without_new = recipe.model_copy(update={"outputs": [o for o in recipe.outputs if o not in new]})
     if new and set(new) <= set(ADDABLE) and recipe_fingerprint(without_new) == state["fingerprint"]:
-        return (f"to give its samples {', '.join(new)}, run `opacify add {where} --outputs {' '.join(new)}` "
-                "(then this run resumes it), or choose another --out")
-    return ("resume it with the recipe it was made with, choose another --out, or pass --overwrite to delete it "
-            "and start over")
+        return (
+            f"to give its samples {', '.join(new)}, run `opacify add {where} --outputs {' '.join(new)}` "
+            "(then this run resumes it), or choose another --out"
+        )
+    return (
+        "resume it with the recipe it was made with, choose another --out, or pass --overwrite to delete it "
+        "and start over"
+    )
 
 
 def _recipe_differences(stored: dict, recipe: Recipe, limit: int = 4) -> str:
     """The first recipe fields that differ, as `path: stored -> new`."""
+
     def flat(value, prefix=""):
         if isinstance(value, dict):
             return {k: v for key, item in value.items() for k, v in flat(item, f"{prefix}{key}.").items()}
         return {prefix.rstrip("."): value}
 
     old, new = flat({**stored, "samples": None}), flat({**recipe.model_dump(mode="json"), "samples": None})
-    diffs = [f"{k}: {old.get(k, '(unset)')!r} -> {new.get(k, '(unset)')!r}"
-             for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
+    diffs = [
+        f"{k}: {old.get(k, '(unset)')!r} -> {new.get(k, '(unset)')!r}"
+        for k in sorted(set(old) | set(new))
+        if old.get(k) != new.get(k)
+    ]
     more = f", and {len(diffs) - limit} more" if len(diffs) > limit else ""
     return "differs in " + ", ".join(diffs[:limit]) + more if diffs else "other settings"
 

@@ -12,7 +12,6 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
-
 from generator.dataset import lock
 from generator.dataset.manifest import write_manifest
 from generator.dataset.plan import ShardPlan, select_shards, shard_plans
@@ -21,6 +20,7 @@ from generator.dataset.target import Target
 from generator.recipe import Recipe
 from generator.run.output import _output, prepare_output, stored_recipe_state, with_added_outputs
 from generator.run.worker import ORPHAN_EXIT, Progress, Worker, _emit, check_inpainter, check_polarization
+
 
 class StopRequested(KeyboardInterrupt):
     """Stop after the current sample (the CLI's first Ctrl-C); a plain KeyboardInterrupt stops at once."""
@@ -46,8 +46,18 @@ _PARENT_PID: int | None = None
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
-def _init_worker(recipe_json: str, root: str, renderer: str, threads: int, queue, stop, publish: str | None,
-                 recycle_after: int, run_id: dict | None = None, parent_pid: int | None = None) -> None:
+def _init_worker(
+    recipe_json: str,
+    root: str,
+    renderer: str,
+    threads: int,
+    queue,
+    stop,
+    publish: str | None,
+    recycle_after: int,
+    run_id: dict | None = None,
+    parent_pid: int | None = None,
+) -> None:
     global _WORKER, _QUEUE, _STOP
     import signal
     import sys
@@ -60,9 +70,16 @@ def _init_worker(recipe_json: str, root: str, renderer: str, threads: int, queue
     # there `import bpy` would find the pure-Python bpy package instead of the bpy module.
     sys.path[:] = [p for p in sys.path if not ("/bpy/" in p.replace(os.sep, "/") and "/scripts" in p)]
     _QUEUE, _STOP = queue, stop
-    _WORKER = Worker(Recipe.model_validate_json(recipe_json), Path(root), renderer, threads, publish=publish,
-                     recycle_after=recycle_after, run_id=run_id,
-                     alive=None if parent_pid is None else _parent_alive)
+    _WORKER = Worker(
+        Recipe.model_validate_json(recipe_json),
+        Path(root),
+        renderer,
+        threads,
+        publish=publish,
+        recycle_after=recycle_after,
+        run_id=run_id,
+        alive=None if parent_pid is None else _parent_alive,
+    )
     queue.put({"event": "worker", "pid": os.getpid()})
 
 
@@ -144,15 +161,31 @@ def run(
     with lock.DatasetLock(root, "opacify run", shard, num_shards) as held:
         recipe = prepare_output(recipe, target, overwrite, staging=root)
         summary = RunSummary(out=target.folder or target.url, planned=0)
-        _run_locked(recipe, root, target, summary, held.me, keep_failed, progress,
-                    dict(workers=workers, shard=shard, num_shards=num_shards, renderer=renderer, backend=backend,
-                         ray_options=ray_options, recycle_after=recycle_after))
+        _run_locked(
+            recipe,
+            root,
+            target,
+            summary,
+            held.me,
+            keep_failed,
+            progress,
+            dict(
+                workers=workers,
+                shard=shard,
+                num_shards=num_shards,
+                renderer=renderer,
+                backend=backend,
+                ray_options=ray_options,
+                recycle_after=recycle_after,
+            ),
+        )
     summary.seconds = time.perf_counter() - t0
     return summary
 
 
-def _run_locked(recipe, root, target, summary: RunSummary, run_id: dict, keep_failed: bool, progress,
-                how: dict) -> None:
+def _run_locked(
+    recipe, root, target, summary: RunSummary, run_id: dict, keep_failed: bool, progress, how: dict
+) -> None:
     plans = shard_plans(recipe)
     mine = select_shards(plans, how["shard"], how["num_shards"])
     for p in mine:  # no earlier run lives (we hold the lock): its markers are no crashes
@@ -163,8 +196,10 @@ def _run_locked(recipe, root, target, summary: RunSummary, run_id: dict, keep_fa
         manifest.records[p.name] = None
     manifest.publish(writing=True)
     summary.planned = sum(len(p.indices) for p in mine)
-    _emit(progress, {"event": "start", "planned": summary.planned,
-                     "done": summary.planned - sum(len(p.indices) for p in todo)})
+    _emit(
+        progress,
+        {"event": "start", "planned": summary.planned, "done": summary.planned - sum(len(p.indices) for p in todo)},
+    )
 
     seen: set[str] = set()
 
@@ -225,7 +260,7 @@ class _LiveManifest:
 
     def _read(self, plans) -> dict[str, dict | None]:
         found = self.target.records(plans)
-        return {p.name: r for p, r in zip(plans, found)}
+        return {p.name: r for p, r in zip(plans, found, strict=True)}
 
     def shard_done(self, tar_name: str) -> None:
         plan = next((p for p in self.plans if f"{p.name}.tar" == tar_name), None)
@@ -237,8 +272,9 @@ class _LiveManifest:
         if reread:  # the final manifest: every shard's record as it is now (other SLURM jobs' too)
             self.records = self._read(self.plans)
         extra = {"writing": True, "writer": self.run_id} if writing else None
-        manifest = write_manifest(self.root, self.recipe, self.plans, extra,
-                                  records=[self.records[p.name] for p in self.plans])
+        manifest = write_manifest(
+            self.root, self.recipe, self.plans, extra, records=[self.records[p.name] for p in self.plans]
+        )
         self.target.publish(self.root, "manifest.json")
         return manifest
 
@@ -264,8 +300,18 @@ def _run_pool(recipe, out, renderer, workers, todo, on_event, options: dict) -> 
     manager.start(_die_with_parent, (os.getpid(),))  # the queue's server process dies with the run too
     queue, stop = manager.Queue(), manager.Event()
     threads = recipe.render.threads or max(1, (os.cpu_count() or 1) // workers)
-    initargs = (recipe.model_dump_json(), str(out), renderer, threads, queue, stop, options["publish"],
-                options["recycle_after"], options["run_id"], os.getpid())
+    initargs = (
+        recipe.model_dump_json(),
+        str(out),
+        renderer,
+        threads,
+        queue,
+        stop,
+        options["publish"],
+        options["recycle_after"],
+        options["run_id"],
+        os.getpid(),
+    )
     remaining = {p.name: p for p in todo}
     idle = 0
     progress = {"n": 0}
@@ -281,12 +327,20 @@ def _run_pool(recipe, out, renderer, workers, todo, on_event, options: dict) -> 
             if exitcodes is None:
                 return
             crashed = _account_crashes(out, remaining.values(), exitcodes, options["run_id"])
-            on_event({"event": "workers_lost", "exitcodes": exitcodes, "crashed_samples": crashed,
-                      "resubmitting": sorted(remaining)})
+            on_event(
+                {
+                    "event": "workers_lost",
+                    "exitcodes": exitcodes,
+                    "crashed_samples": crashed,
+                    "resubmitting": sorted(remaining),
+                }
+            )
             idle = 0 if progress["n"] > before or crashed else idle + 1
             if idle >= MAX_IDLE_RESTARTS:
-                raise RuntimeError(f"worker processes died {idle} times in a row without rendering a sample "
-                                   f"(exit codes {exitcodes}); see the worker output above")
+                raise RuntimeError(
+                    f"worker processes died {idle} times in a row without rendering a sample "
+                    f"(exit codes {exitcodes}); see the worker output above"
+                )
     finally:
         manager.shutdown()
 
@@ -367,10 +421,19 @@ def _account_crashes(out, plans, exitcodes: dict, run_id: dict) -> list[str]:
         staging = Staging(out, plan)
         for marker in staging.inflight():
             code = exitcodes.get(marker["pid"])
-            how = (f"signal {signal.Signals(-code).name}" if code is not None and code < 0 and -code in
-                   signal.valid_signals() else f"exit code {code}")
-            why = None if code == -signal.SIGTERM else (f"renderer process {marker['pid']} died with {how} while "
-                                                         f"rendering (attempt {marker['attempt'] + 1})")
+            how = (
+                f"signal {signal.Signals(-code).name}"
+                if code is not None and code < 0 and -code in signal.valid_signals()
+                else f"exit code {code}"
+            )
+            why = (
+                None
+                if code == -signal.SIGTERM
+                else (
+                    f"renderer process {marker['pid']} died with {how} while "
+                    f"rendering (attempt {marker['attempt'] + 1})"
+                )
+            )
             if staging.charge_crash(marker, why, run_id):
                 charged.append(marker["key"])
     return charged

@@ -7,7 +7,8 @@ shards and collects progress. An actor that dies (node lost, SIGKILL, Blender ab
 call with RayActorError: the sample it was rendering is charged one attempt (its in-flight
 marker carries the actor's pid and the driver's run id; the driver lives, so it is a crash), a
 fresh actor replaces it and the shard is resubmitted; staged samples are reused. When the driver
-itself dies, Ray ends its actors, and the next run drops their markers (no crash). Ray is optional: nothing else in `generator` imports this module.
+itself dies, Ray ends its actors, and the next run drops their markers (no crash). Ray is optional:
+nothing else in `generator` imports this module.
 """
 
 from __future__ import annotations
@@ -16,9 +17,9 @@ import os
 import time
 from pathlib import Path
 
-from generator.run import worker as worker_mod
 from generator.dataset.staging import Staging
 from generator.recipe import Recipe
+from generator.run import worker as worker_mod
 
 MAX_IDLE_REPLACEMENTS = 3  # actors lost in a row, without any sample rendered, before giving up
 
@@ -26,11 +27,27 @@ MAX_IDLE_REPLACEMENTS = 3  # actors lost in a row, without any sample rendered, 
 class ShardActor:
     """One renderer per actor; `run_shard` renders a whole shard and returns its record."""
 
-    def __init__(self, recipe_json: str, root: str, renderer: str, threads: int, queue, publish: str | None = None,
-                 recycle_after: int = 0, run_id: dict | None = None):
+    def __init__(
+        self,
+        recipe_json: str,
+        root: str,
+        renderer: str,
+        threads: int,
+        queue,
+        publish: str | None = None,
+        recycle_after: int = 0,
+        run_id: dict | None = None,
+    ):
         self.queue = queue
-        self.worker = worker_mod.Worker(Recipe.model_validate_json(recipe_json), Path(root), renderer, threads,
-                                      publish=publish, recycle_after=recycle_after, run_id=run_id)
+        self.worker = worker_mod.Worker(
+            Recipe.model_validate_json(recipe_json),
+            Path(root),
+            renderer,
+            threads,
+            publish=publish,
+            recycle_after=recycle_after,
+            run_id=run_id,
+        )
 
     def pid(self) -> int:
         return os.getpid()
@@ -39,10 +56,21 @@ class ShardActor:
         return self.worker.run_shard(shard, self.queue.put)
 
 
-def run_ray(recipe: Recipe, out: Path, renderer: str, workers: int, todo, on_event, *,
-            address: str | None = None, num_cpus_per_worker: float | None = None,
-            num_gpus_per_worker: float | None = None, publish: str | None = None, recycle_after: int = 0,
-            run_id: dict | None = None) -> None:
+def run_ray(
+    recipe: Recipe,
+    out: Path,
+    renderer: str,
+    workers: int,
+    todo,
+    on_event,
+    *,
+    address: str | None = None,
+    num_cpus_per_worker: float | None = None,
+    num_gpus_per_worker: float | None = None,
+    publish: str | None = None,
+    recycle_after: int = 0,
+    run_id: dict | None = None,
+) -> None:
     """`out`: the dataset (or staging) folder, at the same path on every node; `publish`: an fsspec URL
     each actor uploads its finished shards to; `recycle_after`: renders before an actor re-creates
     its renderer (0 = never); `run_id`: the driver's identity, in the actors' in-flight markers."""
@@ -54,18 +82,39 @@ def run_ray(recipe: Recipe, out: Path, renderer: str, workers: int, todo, on_eve
 
     started = not ray.is_initialized()
     if started:  # else: the caller's ray.init() (tests, notebooks) is used as it is
-        ray.init(address=address or os.environ.get("RAY_ADDRESS"), include_dashboard=False,
-                 log_to_driver=True)
+        ray.init(address=address or os.environ.get("RAY_ADDRESS"), include_dashboard=False, log_to_driver=True)
     try:
-        _run_actors(ray, Queue, recipe, out, renderer, workers, todo, on_event, num_cpus_per_worker,
-                    num_gpus_per_worker, (publish, recycle_after, run_id))
+        _run_actors(
+            ray,
+            Queue,
+            recipe,
+            out,
+            renderer,
+            workers,
+            todo,
+            on_event,
+            num_cpus_per_worker,
+            num_gpus_per_worker,
+            (publish, recycle_after, run_id),
+        )
     finally:
         if started:
             ray.shutdown()
 
 
-def _run_actors(ray, Queue, recipe, out, renderer, workers, todo, on_event, num_cpus_per_worker,
-                num_gpus_per_worker, worker_options: tuple) -> None:
+def _run_actors(
+    ray,
+    Queue,
+    recipe,
+    out,
+    renderer,
+    workers,
+    todo,
+    on_event,
+    num_cpus_per_worker,
+    num_gpus_per_worker,
+    worker_options: tuple,
+) -> None:
     cpus = num_cpus_per_worker or 1
     gpus = num_gpus_per_worker or 0
     if not workers:
@@ -74,8 +123,9 @@ def _run_actors(ray, Queue, recipe, out, renderer, workers, todo, on_event, num_
     threads = recipe.render.threads or max(1, int(cpus))
     env = {k: v for k, v in os.environ.items() if k == worker_mod.FAULT_ABORT_ENV}
     queue = Queue(actor_options={"num_cpus": 0})
-    remote = ray.remote(ShardActor).options(num_cpus=cpus, num_gpus=gpus, max_restarts=0, max_task_retries=0,
-                                            runtime_env={"env_vars": env} if env else None)
+    remote = ray.remote(ShardActor).options(
+        num_cpus=cpus, num_gpus=gpus, max_restarts=0, max_task_retries=0, runtime_env={"env_vars": env} if env else None
+    )
     args = (recipe.model_dump_json(), str(Path(out).resolve()), renderer, threads, queue, *worker_options)
 
     def new_actor():
@@ -112,11 +162,18 @@ def _run_actors(ray, Queue, recipe, out, renderer, workers, todo, on_event, num_
                     charged = _charge_crash(out, shard, pid_ref, err, worker_options[2])
                     drain()
                     idle_losses = 0 if charged or rendered["n"] > before else idle_losses + 1
-                    on_event({"event": "workers_lost", "exitcodes": {"ray actor": str(err).splitlines()[0]},
-                              "crashed_samples": charged, "resubmitting": [shard.name]})
+                    on_event(
+                        {
+                            "event": "workers_lost",
+                            "exitcodes": {"ray actor": str(err).splitlines()[0]},
+                            "crashed_samples": charged,
+                            "resubmitting": [shard.name],
+                        }
+                    )
                     if idle_losses >= MAX_IDLE_REPLACEMENTS:
-                        raise RuntimeError(f"Ray actors died {idle_losses} times in a row without rendering "
-                                           f"a sample: {err}") from err
+                        raise RuntimeError(
+                            f"Ray actors died {idle_losses} times in a row without rendering a sample: {err}"
+                        ) from err
                     backlog.insert(0, shard)
                     free.append(new_actor())
                     continue
@@ -146,8 +203,10 @@ def _charge_crash(out: Path, shard, pid_ref, err, run_id: dict) -> list[str]:
     for marker in staging.inflight():
         if pid is not None and marker["pid"] != pid:  # another actor's sample: that actor lives
             continue
-        why = (f"Ray actor (pid {marker['pid']}) died while rendering (attempt {marker['attempt'] + 1}): "
-               f"{str(err).splitlines()[0]}")
+        why = (
+            f"Ray actor (pid {marker['pid']}) died while rendering (attempt {marker['attempt'] + 1}): "
+            f"{str(err).splitlines()[0]}"
+        )
         if staging.charge_crash(marker, why, run_id):
             charged.append(marker["key"])
     return charged

@@ -22,20 +22,33 @@ from generator.scene.description import Camera, SceneDescription
 SPLIT = "user"
 
 
-def opacify_scene(user_scene, out: str | Path, *, metal_color=(0.8, 0.8, 0.8), metal_roughness=0.25,
-                  samples: int = 64, seed: int = 0) -> str:
+def opacify_scene(
+    user_scene, out: str | Path, *, metal_color=(0.8, 0.8, 0.8), metal_roughness=0.25, samples: int = 64, seed: int = 0
+) -> str:
     """Render the open scene's pair + labels from its camera into the dataset at `out`; returns the key."""
     root = Path(out)
-    desc, raw = render_user_scene(user_scene, root, _next_index(root), metal_color=metal_color,
-                                  metal_roughness=metal_roughness, samples=samples, seed=seed)
+    desc, raw = render_user_scene(
+        user_scene,
+        root,
+        _next_index(root),
+        metal_color=metal_color,
+        metal_roughness=metal_roughness,
+        samples=samples,
+        seed=seed,
+    )
     _write_sample(root, user_recipe(desc.camera), desc, raw)
     return desc.key
 
 
 def user_recipe(camera: Camera) -> Recipe:
     """The recipe recorded for a dataset of user-scene samples (outputs and size; nothing sampled)."""
-    return Recipe(name="opacify_scene", split=SPLIT, samples_per_shard=1, outputs=list(DEFAULT_OUTPUTS),
-                  render={"width": camera.width, "height": camera.height})
+    return Recipe(
+        name="opacify_scene",
+        split=SPLIT,
+        samples_per_shard=1,
+        outputs=list(DEFAULT_OUTPUTS),
+        render={"width": camera.width, "height": camera.height},
+    )
 
 
 def _next_index(root: Path) -> int:
@@ -47,6 +60,5 @@ def _write_sample(root: Path, recipe: Recipe, desc: SceneDescription, raw: RawRe
     members = encode_sample(recipe, desc, raw, dict(raw.timings), {"renderer": "cycles", "origin": "user_scene"})
     write_shard(root, ShardPlan(SPLIT, desc.index, (desc.index,), 1), [{"__key__": desc.key, **members}], [])
     plans = [ShardPlan(SPLIT, i, (i,), 1) for i in range(desc.index + 1)]
-    write_manifest(root, recipe.model_copy(update={"samples": len(plans)}), plans,
-                   {"origin": "opacify this scene"})
+    write_manifest(root, recipe.model_copy(update={"samples": len(plans)}), plans, {"origin": "opacify this scene"})
     write_recipe_state(root, recipe)

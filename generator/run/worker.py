@@ -9,11 +9,11 @@ from __future__ import annotations
 import os
 import time
 import traceback
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
-
 
 from generator.dataset import shards
+from generator.dataset.encode import encode_sample
 from generator.dataset.plan import ShardPlan, plan_keys
 from generator.dataset.staging import Staging, restage_existing
 from generator.dataset.target import Target
@@ -22,7 +22,6 @@ from generator.render import base as render_base
 from generator.render.base import STOKES, Renderer
 from generator.scene.assets import DISK_ERRNOS, DatasetStore
 from generator.scene.sampling import SceneBuild, describe, sample_scene
-from generator.dataset.encode import encode_sample
 
 Progress = Callable[[dict], None]
 
@@ -31,15 +30,23 @@ POLARIZER = "mitsuba"  # the registered renderer that renders `stokes` next to t
 
 def make_renderer(name: str, root: Path, recipe: Recipe, threads: int) -> Renderer:
     """The main renderer (`name` in the registry) with the recipe's device and sensor settings."""
-    return render_base.create(name, root, threads=threads, device=recipe.render.device,
-                              sensor_depth=recipe.sensor_depth)
+    return render_base.create(
+        name, root, threads=threads, device=recipe.render.device, sensor_depth=recipe.sensor_depth
+    )
 
 
 def make_polarizer(recipe: Recipe, root: Path) -> Renderer:
     """The Mitsuba adapter for `stokes` (imported only when asked for)."""
     p = recipe.polarization
-    return render_base.create(POLARIZER, root, spectral=p.spectral, spp=p.samples, max_depth=p.max_depth,
-                              device=recipe.render.device, preference=p.variant)
+    return render_base.create(
+        POLARIZER,
+        root,
+        spectral=p.spectral,
+        spp=p.samples,
+        max_depth=p.max_depth,
+        device=recipe.render.device,
+        preference=p.variant,
+    )
 
 
 def check_polarization(recipe: Recipe) -> str | None:
@@ -68,9 +75,18 @@ class Worker:
     """Renders shards in one long-lived process: the renderer is created once (and again every
     `recycle_after` renders, when set). With `publish` (an fsspec URL) each finished shard goes there."""
 
-    def __init__(self, recipe: Recipe, root: Path, renderer: str = "cycles", threads: int = 0, *,
-                 publish: str | None = None, recycle_after: int = 0, run_id: dict | None = None,
-                 alive: Callable[[], bool] | None = None):
+    def __init__(
+        self,
+        recipe: Recipe,
+        root: Path,
+        renderer: str = "cycles",
+        threads: int = 0,
+        *,
+        publish: str | None = None,
+        recycle_after: int = 0,
+        run_id: dict | None = None,
+        alive: Callable[[], bool] | None = None,
+    ):
         self.recipe, self.root = recipe, Path(root)
         self.run_id = run_id  # the run this worker renders for, in its in-flight markers (Staging.begin)
         self.alive = alive  # a pool worker's check that its parent still lives (see _die_with_parent)
@@ -122,7 +138,7 @@ class Worker:
             self.target.fetch_shard(self.root, shard)
         restage_existing(self.root, shard, staging)
         keys = plan_keys(shard)
-        for index, key in zip(shard.indices, keys):
+        for index, key in zip(shard.indices, keys, strict=True):
             scene_index, view_index = divmod(index, self.recipe.views_per_scene)
             if staging.done(key):
                 _emit(progress, {"event": "sample", "key": key, "resumed": True})
@@ -143,8 +159,12 @@ class Worker:
         failed. Markers of earlier runs were dropped when this run started (no crash: the job died)."""
         for marker in staging.inflight():
             if marker["key"] == key:  # a lost worker: of this run (e.g. Ray) a crash, of an earlier run none
-                staging.charge_crash(marker, f"renderer process {marker['pid']} died while rendering (killed, "
-                                             f"crashed or aborted; attempt {marker['attempt'] + 1})", self.run_id)
+                staging.charge_crash(
+                    marker,
+                    f"renderer process {marker['pid']} died while rendering (killed, "
+                    f"crashed or aborted; attempt {marker['attempt'] + 1})",
+                    self.run_id,
+                )
         errors = [c["error"] for c in staging.crashes(key)]
         last = "(no Python traceback: the renderer process died)"
         for attempt in range(len(errors), self.recipe.retries + 1):
@@ -170,8 +190,17 @@ class Worker:
             _emit(progress, {"event": "sample", "key": key})
             return
         self._exit_if_orphaned()
-        staging.fail(key, {"key": key, "index": index, "seed": self.recipe.seed, "attempts": len(errors),
-                           "errors": errors, "traceback": last})
+        staging.fail(
+            key,
+            {
+                "key": key,
+                "index": index,
+                "seed": self.recipe.seed,
+                "attempts": len(errors),
+                "errors": errors,
+                "traceback": last,
+            },
+        )
         _emit(progress, {"event": "sample", "key": key, "failed": True, "error": errors[-1]})
 
     def _exit_if_orphaned(self) -> None:
@@ -202,5 +231,3 @@ def _fault_hook(key: str) -> None:
     keys = os.environ.get(FAULT_ABORT_ENV)
     if keys and key in keys.split(","):
         os.abort()
-
-

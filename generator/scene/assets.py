@@ -34,9 +34,11 @@ class StorageError(OSError):
 
     def __init__(self, path, what: str, cause: OSError):
         self.path = str(path)
-        super().__init__(getattr(cause, "errno", None) or 0,
-                         f"{what}: writing {path} failed: {cause.strerror or cause}; finished samples are kept "
-                         "- free space (or fix the target) and run the same command again to resume")
+        super().__init__(
+            getattr(cause, "errno", None) or 0,
+            f"{what}: writing {path} failed: {cause.strerror or cause}; finished samples are kept "
+            "- free space (or fix the target) and run the same command again to resume",
+        )
 
     def __reduce__(self):  # picklable across process pools and Ray
         return (_storage_error, (self.errno, self.strerror, self.path))
@@ -56,8 +58,9 @@ def asset_path(root, rel) -> Path:
     text = str(rel)
     posix = PurePosixPath(text.replace("\\", "/"))
     if not text or posix.is_absolute() or PureWindowsPath(text).drive or ".." in posix.parts:
-        raise DatasetError(f"{text!r} is not a dataset path: allowed are relative paths inside the dataset "
-                         "folder, without '..'")
+        raise DatasetError(
+            f"{text!r} is not a dataset path: allowed are relative paths inside the dataset folder, without '..'"
+        )
     path = Path(root) / posix
     if not path.resolve().is_relative_to(Path(root).resolve()):
         raise DatasetError(f"{text!r} is not a dataset path: it leaves the dataset folder through a symlink")
@@ -88,8 +91,9 @@ class DatasetStore:
         except OSError as err:
             if err.errno not in DISK_ERRNOS:
                 raise
-            raise StorageError(folder / user_copy_name(path), f"could not copy the HDRI {Path(path).name}",
-                               err) from err
+            raise StorageError(
+                folder / user_copy_name(path), f"could not copy the HDRI {Path(path).name}", err
+            ) from err
 
 
 @contextlib.contextmanager

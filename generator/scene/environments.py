@@ -36,8 +36,9 @@ def blender_datafiles() -> tuple[Path, ...]:
     spec = importlib.util.find_spec("bpy")
     if spec is None or not spec.submodule_search_locations:
         return ()
-    return tuple(sorted(d for root in spec.submodule_search_locations for d in Path(root).glob("*/datafiles")
-                        if d.is_dir()))
+    return tuple(
+        sorted(d for root in spec.submodule_search_locations for d in Path(root).glob("*/datafiles") if d.is_dir())
+    )
 
 
 @lru_cache(maxsize=1)
@@ -94,14 +95,17 @@ def resolve_environment(env, root: Path) -> Path:
     Raises EnvironmentAssetError naming the reference when it cannot be honoured."""
     ref = env.path
     if env.source == "scene":
-        raise EnvironmentAssetError(f"environment {env.name!r}: source 'scene' is the user's own Blender world, "
-                                    "it has no file to render from")
+        raise EnvironmentAssetError(
+            f"environment {env.name!r}: source 'scene' is the user's own Blender world, it has no file to render from"
+        )
     if Path(ref).is_absolute() and _LEGACY_CATALOG + "studiolights/" in ref:  # a bpy path from an older dataset
         ref = CATALOG + ref.split(_LEGACY_CATALOG, 1)[1]
     path = _catalog_file(ref) if ref.startswith(CATALOG) else _dataset_file(root, ref)
     if env.sha256 and file_sha256(path) != env.sha256:
-        raise EnvironmentAssetError(f"environment {ref}: {path} has different content (sha256 "
-                                    f"{file_sha256(path)[:16]}..., the dataset expects {env.sha256[:16]}...)")
+        raise EnvironmentAssetError(
+            f"environment {ref}: {path} has different content (sha256 "
+            f"{file_sha256(path)[:16]}..., the dataset expects {env.sha256[:16]}...)"
+        )
     return path
 
 
@@ -110,9 +114,11 @@ def _catalog_file(ref: str) -> Path:
 
     roots = blender_datafiles()
     if not roots:
-        raise EnvironmentAssetError(f"environment {ref}: the bpy package is not installed on this machine, "
-                                    "so its datafiles folder cannot be found (pip install bpy)")
-    rel = ref[len(CATALOG):]
+        raise EnvironmentAssetError(
+            f"environment {ref}: the bpy package is not installed on this machine, "
+            "so its datafiles folder cannot be found (pip install bpy)"
+        )
+    rel = ref[len(CATALOG) :]
     for root in roots:
         try:
             path = asset_path(root, rel)
@@ -120,8 +126,9 @@ def _catalog_file(ref: str) -> Path:
             raise EnvironmentAssetError(f"environment {ref}: {err}") from None
         if path.is_file():
             return path
-    raise EnvironmentAssetError(f"environment {ref}: {rel} is not in the bpy package's datafiles "
-                                f"({', '.join(map(str, roots))})")
+    raise EnvironmentAssetError(
+        f"environment {ref}: {rel} is not in the bpy package's datafiles ({', '.join(map(str, roots))})"
+    )
 
 
 def _dataset_file(root: Path, ref: str) -> Path:
@@ -132,8 +139,9 @@ def _dataset_file(root: Path, ref: str) -> Path:
     except ValueError as err:
         raise EnvironmentAssetError(f"environment {ref}: {err}") from None
     if not path.is_file():
-        raise EnvironmentAssetError(f"environment {ref}: {path} is missing (copy the dataset with its "
-                                    "environments/ folder)")
+        raise EnvironmentAssetError(
+            f"environment {ref}: {path} is missing (copy the dataset with its environments/ folder)"
+        )
     return path
 
 
@@ -150,7 +158,9 @@ def sample_procedural_params(rng: np.random.Generator) -> dict:
     return {
         "zenith": list(colorsys.hsv_to_rgb(hue, float(rng.uniform(0.2, 0.7)), float(rng.uniform(0.3, 1.0)))),
         "horizon": list(colorsys.hsv_to_rgb(hue, float(rng.uniform(0.0, 0.3)), float(rng.uniform(0.6, 1.2)))),
-        "ground": list(colorsys.hsv_to_rgb(float(rng.uniform(0, 1)), float(rng.uniform(0, 0.4)), float(rng.uniform(0.1, 0.5)))),
+        "ground": list(
+            colorsys.hsv_to_rgb(float(rng.uniform(0, 1)), float(rng.uniform(0, 0.4)), float(rng.uniform(0.1, 0.5)))
+        ),
         "sun_azimuth": float(rng.uniform(0, 2 * np.pi)),
         "sun_elevation": float(rng.uniform(0.15, 1.3)),
         "sun_intensity": float(rng.uniform(0, 300)),

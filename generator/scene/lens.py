@@ -85,8 +85,9 @@ def warp(image: np.ndarray, rc: RenderCamera, nearest: bool) -> np.ndarray:
     if a.ndim == 2 or a.shape[2] <= 4:
         out = cv2.remap(a, rc.map_x, rc.map_y, **kw)
         return out.reshape(rc.map_x.shape + a.shape[2:])
-    return np.stack([cv2.remap(np.ascontiguousarray(a[..., i]), rc.map_x, rc.map_y, **kw)
-                     for i in range(a.shape[2])], axis=-1)
+    return np.stack(
+        [cv2.remap(np.ascontiguousarray(a[..., i]), rc.map_x, rc.map_y, **kw) for i in range(a.shape[2])], axis=-1
+    )
 
 
 def warp_passes(passes: dict[str, np.ndarray], rc: RenderCamera, index: str = "IndexOB.V") -> dict[str, np.ndarray]:
@@ -110,8 +111,11 @@ def camera_meta(camera) -> dict:
     """The meta.json lens entries of a camera: `distortion` (always); behind a flat port also the
     `housing` and its `water_calibration`."""
     d = camera.distortion
-    entry = {"distortion": {"model": "none", "coeffs": []} if d is None else
-             {"model": d.model, "coeffs": [float(c) for c in d.coeffs]}}
+    entry = {
+        "distortion": {"model": "none", "coeffs": []}
+        if d is None
+        else {"model": d.model, "coeffs": [float(c) for c in d.coeffs]}
+    }
     if camera.housing is not None:
         entry["housing"] = camera.housing.model_dump()
         entry["water_calibration"] = water_calibration(camera)
@@ -155,5 +159,9 @@ def water_calibration(camera, grid: int = 64) -> dict:
         coeffs = np.linalg.lstsq(np.vstack([ax, ay]), b, rcond=None)[0]
         model = Distortion(model="opencv", coeffs=coeffs.tolist())  # k1, k2, p1, p2, k3
     residual = np.linalg.norm(project(np.column_stack([xy, np.ones(len(xy))]), K_w, model) - uv, axis=1)
-    return {"K": K_w.tolist(), "distortion": model.model_dump(), "rms_px": float(np.sqrt(np.mean(residual**2))),
-            "max_px": float(residual.max())}
+    return {
+        "K": K_w.tolist(),
+        "distortion": model.model_dump(),
+        "rms_px": float(np.sqrt(np.mean(residual**2))),
+        "max_px": float(residual.max()),
+    }

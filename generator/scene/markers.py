@@ -59,9 +59,9 @@ def make_plate(m) -> Plate:
     height_px = 2 * margin_px + m.rows * marker_px + (m.rows - 1) * (pitch_px - marker_px)
     layout = cells(m.rows, m.cols, m.layout)
     if m.count is not None:
-        layout = layout[:m.count]
+        layout = layout[: m.count]
     ids = list(m.ids) if m.ids else list(range(len(layout)))
-    layout = layout[:len(ids)]
+    layout = layout[: len(ids)]
     if max(ids) >= n_dict:
         raise ValueError(f"marker id {max(ids)} is not in {m.dictionary} ({n_dict} markers)")
     image = np.full((height_px, width_px), 255, np.uint8)
@@ -69,11 +69,14 @@ def make_plate(m) -> Plate:
     markers = []
     for marker_id, (r, c) in zip(ids, layout, strict=False):  # `count` may leave fewer cells than ids
         x0, y0 = margin_px + c * pitch_px, margin_px + r * pitch_px  # texture pixel of the top-left corner
-        image[y0:y0 + marker_px, x0:x0 + marker_px] = cv2.aruco.generateImageMarker(dictionary, marker_id, marker_px, 1)
+        image[y0 : y0 + marker_px, x0 : x0 + marker_px] = cv2.aruco.generateImageMarker(
+            dictionary, marker_id, marker_px, 1
+        )
         px = np.array([[x0, y0], [x0 + marker_px, y0], [x0 + marker_px, y0 + marker_px], [x0, y0 + marker_px]], float)
         xy = np.column_stack([px[:, 0] / ppm - sx / 2, sy / 2 - px[:, 1] / ppm])
-        markers.append({"id": int(marker_id),
-                        "corners_plate": np.column_stack([xy, np.full(4, m.thickness_m)]).tolist()})
+        markers.append(
+            {"id": int(marker_id), "corners_plate": np.column_stack([xy, np.full(4, m.thickness_m)]).tolist()}
+        )
     ok, png = cv2.imencode(".png", image)
     assert ok
     if m.layout == "border" and m.rows > 2 and m.cols > 2:
@@ -112,10 +115,16 @@ def plate_meta(dictionary: str, plate: Plate, plate_to_world: np.ndarray, object
     for marker in plate.markers:
         c = np.asarray(marker["corners_plate"])
         out.append({"id": marker["id"], "corners_world": (c @ m[:3, :3].T + m[:3, 3]).tolist()})
-    return {"dictionary": dictionary, "plate_to_world": m.tolist(), "plate_object_id": object_id,
-            "plate_size_m": list(plate.size), "thickness_m": plate.thickness, "texture": texture,
-            "corner_order": "top-left, top-right, bottom-right, bottom-left of the marker image (cv2.aruco)",
-            "markers": out}
+    return {
+        "dictionary": dictionary,
+        "plate_to_world": m.tolist(),
+        "plate_object_id": object_id,
+        "plate_size_m": list(plate.size),
+        "thickness_m": plate.thickness,
+        "texture": texture,
+        "corner_order": "top-left, top-right, bottom-right, bottom-left of the marker image (cv2.aruco)",
+        "markers": out,
+    }
 
 
 def detect(image_rgb: np.ndarray, dictionary: str) -> list[tuple[int, np.ndarray]]:

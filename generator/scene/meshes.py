@@ -62,6 +62,7 @@ class MeshError(Exception):
 # ---------------------------------------------------------------------------------------------
 # PLY
 
+
 def ply_bytes(vertices: np.ndarray, faces: np.ndarray, face_part: np.ndarray) -> bytes:
     """Serialize to our binary PLY layout (deterministic: same arrays -> same bytes)."""
     vertices, faces = np.asarray(vertices), np.asarray(faces)
@@ -125,9 +126,12 @@ def part_ply(path: Path, part: int, folder: Path) -> Path | None:
         vert["n" + c] = shaded.vertex_normals[used, i]
     face = np.empty(len(sub), np.dtype([("n", "u1"), ("v", "<i4", (3,))]))
     face["n"], face["v"] = 3, inverse.reshape(-1, 3)
-    header = ("ply\nformat binary_little_endian 1.0\n"
-              f"element vertex {len(vert)}\n" + "".join(f"property float {c}\n" for c in vert.dtype.names)
-              + f"element face {len(face)}\nproperty list uchar int vertex_indices\nend_header\n")
+    header = (
+        "ply\nformat binary_little_endian 1.0\n"
+        f"element vertex {len(vert)}\n"
+        + "".join(f"property float {c}\n" for c in vert.dtype.names)
+        + f"element face {len(face)}\nproperty list uchar int vertex_indices\nend_header\n"
+    )
     data = header.encode() + vert.tobytes() + face.tobytes()
     out = Path(folder) / (hashlib.sha256(data).hexdigest()[:16] + ".ply")
     if not out.exists():
@@ -181,6 +185,7 @@ def _load_ply_generic(path: Path):
 # ---------------------------------------------------------------------------------------------
 # user meshes
 
+
 def list_mesh_files(folder: Path) -> list[Path]:
     """All mesh files under `folder` (recursive, sorted); MeshError if missing or empty."""
     folder = Path(folder)
@@ -220,8 +225,11 @@ def _clean(path: Path, mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
 
 def _clean_with(pymeshlab, path: Path, mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
     ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(mesh.vertices, np.float64),
-                               face_matrix=np.asarray(mesh.faces, np.int32)))
+    ms.add_mesh(
+        pymeshlab.Mesh(
+            vertex_matrix=np.asarray(mesh.vertices, np.float64), face_matrix=np.asarray(mesh.faces, np.int32)
+        )
+    )
     diag = float(np.linalg.norm(mesh.extents)) or 1.0
     ms.meshing_remove_duplicate_vertices()
     ms.meshing_merge_close_vertices(threshold=pymeshlab.PureValue(diag * 1e-6))  # float noise only
@@ -241,8 +249,9 @@ def load_user_mesh(path: Path, size: float) -> trimesh.Trimesh:
     path = Path(path)
     loaded = _read_any(path)
     if len(loaded.faces) > MAX_USER_MESH_FACES:  # before cleaning, the slow part
-        raise MeshError(path, f"{len(loaded.faces)} faces, more than the limit of {MAX_USER_MESH_FACES} "
-                              "(decimate the mesh first)")
+        raise MeshError(
+            path, f"{len(loaded.faces)} faces, more than the limit of {MAX_USER_MESH_FACES} (decimate the mesh first)"
+        )
     v, f = _clean(path, loaded)
     mesh = trimesh.Trimesh(vertices=v, faces=f, process=False)
     if mesh.is_watertight and mesh.volume < 0:  # closed but inside-out: flip to outward

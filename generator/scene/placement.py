@@ -64,8 +64,9 @@ def _stable_poses(key: int, vertices_bytes: bytes, faces_bytes: bytes):
             com = hull.center_mass
         if not _inside(com, hull):  # flat: nothing to rest on
             return none
-        transforms, probs = trimesh.poses.compute_stable_poses(hull, center_mass=com, n_samples=1,
-                                                               threshold=POSE_THRESHOLD)
+        transforms, probs = trimesh.poses.compute_stable_poses(
+            hull, center_mass=com, n_samples=1, threshold=POSE_THRESHOLD
+        )
     if len(probs) == 0:
         return none
     return transforms[:, :3, :3], probs / probs.sum()
@@ -78,10 +79,10 @@ def _coarse_hull(vertices: np.ndarray) -> trimesh.Trimesh:
 
     # QJ (joggled input): qhull without it can run for minutes on many co-circular points (a
     # finely tessellated glass rim); thinning bounds the time on huge meshes
-    points = vertices[::max(1, len(vertices) // MAX_HULL_POINTS)]
+    points = vertices[:: max(1, len(vertices) // MAX_HULL_POINTS)]
     points = points[ConvexHull(points, qhull_options="QJ").vertices]
     if len(points) > MAX_HULL_FACES // 2:  # a hull of V points has about 2V faces
-        points = points[::int(np.ceil(len(points) / (MAX_HULL_FACES // 2)))]
+        points = points[:: int(np.ceil(len(points) / (MAX_HULL_FACES // 2)))]
     return trimesh.convex.convex_hull(points, qhull_options="QJ")
 
 
@@ -100,8 +101,9 @@ def stable_rotation(mesh: trimesh.Trimesh, rng: np.random.Generator) -> np.ndarr
     return rotations[rng.choice(len(probs), p=probs)]
 
 
-def place_footprints(radii: list[float], rng: np.random.Generator, table_half: float,
-                     margin: float = 0.005, attempts: int = 200) -> list[np.ndarray | None]:
+def place_footprints(
+    radii: list[float], rng: np.random.Generator, table_half: float, margin: float = 0.005, attempts: int = 200
+) -> list[np.ndarray | None]:
     """Rejection-sample disjoint circle centres in a disc sized to the objects, each circle wholly
     on the square table top of half-side `table_half` (None = no room)."""
     region = max(0.12, 1.6 * float(np.sqrt(np.sum(np.square(radii)))))

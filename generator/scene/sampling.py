@@ -15,16 +15,27 @@ from typing import Protocol
 import numpy as np
 import trimesh
 
-from generator.scene import environments
-from generator.scene import markers
-from generator.scene import placement
-from generator.scene.camera import intrinsics, look_at
-from generator.scene.meshes import MeshError, list_mesh_files, load_user_mesh
 from generator.recipe import Recipe
 from generator.rng import Stream, render_seed, rng_for
-from generator.scene.description import Camera, Caustics, Distortion, Housing, EnvironmentMap, ImageTexture, Material, RenderParams, SceneDescription, SceneObject, Texture, Water, sample_key
+from generator.scene import environments, markers, placement
+from generator.scene.camera import intrinsics, look_at
+from generator.scene.description import (
+    Camera,
+    Caustics,
+    Distortion,
+    EnvironmentMap,
+    Housing,
+    ImageTexture,
+    Material,
+    RenderParams,
+    SceneDescription,
+    SceneObject,
+    Texture,
+    Water,
+    sample_key,
+)
+from generator.scene.meshes import MeshError, list_mesh_files, load_user_mesh
 from generator.scene.vessels import VESSEL_KINDS, make_vessel
-
 
 LYING_KINDS = ("bottle", "beaker", "vase", "jar", "flask")  # kinds that plausibly rest on their side
 
@@ -77,22 +88,39 @@ def transparent_material(recipe: Recipe, rng) -> Material:
     c = classes[name]
     tint = colorsys.hsv_to_rgb(float(rng.uniform()), _u(rng, c.tint_saturation), 1.0)
     return Material(
-        name=f"{name}", transparent=True, material_class=name, base_color=list(tint),
-        ior=_u(rng, c.ior), transmission=_u(rng, c.transmission), roughness=_u(rng, c.roughness),
+        name=f"{name}",
+        transparent=True,
+        material_class=name,
+        base_color=list(tint),
+        ior=_u(rng, c.ior),
+        transmission=_u(rng, c.transmission),
+        roughness=_u(rng, c.roughness),
         absorption_density=_u(rng, c.absorption_density),
     )
 
 
 def part_material(part: str, rng) -> Material:
     """Opaque parts of a mixed-material object: caps, labels, bases, blocks."""
-    return Material(name=part, transparent=False, material_class="painted", base_color=_colour(rng),
-                    roughness=float(rng.uniform(0.2, 0.8)), metallic=0.0)
+    return Material(
+        name=part,
+        transparent=False,
+        material_class="painted",
+        base_color=_colour(rng),
+        roughness=float(rng.uniform(0.2, 0.8)),
+        metallic=0.0,
+    )
 
 
 def opaque_target(recipe: Recipe) -> Material:
     t = recipe.opaque_target
-    return Material(name="opaque_target", transparent=False, material_class="metal",
-                    base_color=list(t.color), metallic=1.0, roughness=t.roughness)
+    return Material(
+        name="opaque_target",
+        transparent=False,
+        material_class="metal",
+        base_color=list(t.color),
+        metallic=1.0,
+        roughness=t.roughness,
+    )
 
 
 def _user_mesh_unit(path: str) -> trimesh.Trimesh:
@@ -132,8 +160,9 @@ def _transparent_object(recipe: Recipe, rng, user_files: list[Path]):
         mesh.apply_scale(size)
         return mesh, np.zeros(len(mesh.faces), np.uint8), ["body"], "user", {"path": str(path), "size": size}
     kind = _pick(rng, t.kinds)
-    vessel = make_vessel(kind, rng, height=size, wall_thickness=_u(rng, t.wall_thickness),
-                         decorations=dict(t.decorations))
+    vessel = make_vessel(
+        kind, rng, height=size, wall_thickness=_u(rng, t.wall_thickness), decorations=dict(t.decorations)
+    )
     return vessel.mesh, vessel.face_part, vessel.parts, kind, vessel.params
 
 
@@ -152,13 +181,19 @@ def _distractor(recipe: Recipe, rng):
     elif shape == "cone":
         mesh = trimesh.creation.cone(radius=size * rng.uniform(0.25, 0.5), height=size, sections=48)
     else:
-        mesh = trimesh.creation.torus(major_radius=size * 0.35, minor_radius=size * 0.12,
-                                      major_sections=48, minor_sections=24)
+        mesh = trimesh.creation.torus(
+            major_radius=size * 0.35, minor_radius=size * 0.12, major_sections=48, minor_sections=24
+        )
     mesh.apply_translation([0, 0, -mesh.bounds[0, 2]])
     metallic = bool(rng.uniform() < d.metallic_probability)
-    material = Material(name=f"distractor_{shape}", transparent=False,
-                        material_class="metal" if metallic else "diffuse_glossy",
-                        base_color=_colour(rng), metallic=float(metallic), roughness=_u(rng, d.roughness))
+    material = Material(
+        name=f"distractor_{shape}",
+        transparent=False,
+        material_class="metal" if metallic else "diffuse_glossy",
+        base_color=_colour(rng),
+        metallic=float(metallic),
+        roughness=_u(rng, d.roughness),
+    )
     return mesh, shape, material
 
 
@@ -166,11 +201,21 @@ def _table(recipe: Recipe, rng) -> tuple[trimesh.Trimesh, Material]:
     side = _u(rng, recipe.table.size)
     mesh = trimesh.creation.box(extents=[side, side, 0.03])
     mesh.apply_translation([0, 0, -0.015])  # top face at z = 0
-    texture = Texture(pattern=_pick(rng, recipe.table.textures), color_a=_colour(rng, (0, 0.6)),
-                      color_b=_colour(rng, (0, 0.6)), scale=float(rng.uniform(2, 30)),
-                      distortion=float(rng.uniform(0, 5)))
-    return mesh, Material(name="table", transparent=False, material_class="table",
-                          base_color=texture.color_a, roughness=_u(rng, recipe.table.roughness), texture=texture)
+    texture = Texture(
+        pattern=_pick(rng, recipe.table.textures),
+        color_a=_colour(rng, (0, 0.6)),
+        color_b=_colour(rng, (0, 0.6)),
+        scale=float(rng.uniform(2, 30)),
+        distortion=float(rng.uniform(0, 5)),
+    )
+    return mesh, Material(
+        name="table",
+        transparent=False,
+        material_class="table",
+        base_color=texture.color_a,
+        roughness=_u(rng, recipe.table.roughness),
+        texture=texture,
+    )
 
 
 def _environment(recipe: Recipe, rng, store: AssetStore) -> EnvironmentMap:
@@ -188,13 +233,20 @@ def _environment(recipe: Recipe, rng, store: AssetStore) -> EnvironmentMap:
     if source == "procedural":
         params = environments.sample_procedural_params(rng)
         path = store.environment(params)
-        return EnvironmentMap(source=source, name=Path(path).stem, path=path, rotation_deg=rotation,
-                              strength=strength, params=params)
+        return EnvironmentMap(
+            source=source, name=Path(path).stem, path=path, rotation_deg=rotation, strength=strength, params=params
+        )
     path = _pick(rng, pools[source][1])
     # stored portably (issue 19 case 18): bpy's maps by catalog name, a user's map as the dataset's own copy
     ref = environments.catalog_reference(path) if source == "blender" else store.environment_file(path)
-    return EnvironmentMap(source=source, name=path.name, path=ref, rotation_deg=rotation, strength=strength,
-                          sha256=environments.file_sha256(path))
+    return EnvironmentMap(
+        source=source,
+        name=path.name,
+        path=ref,
+        rotation_deg=rotation,
+        strength=strength,
+        sha256=environments.file_sha256(path),
+    )
 
 
 def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBuild:
@@ -219,8 +271,10 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
         rotation = placement.lying() if shape == "cylinder" and rng.uniform() < 0.3 else np.eye(3)
         candidates.append((mesh, np.zeros(len(mesh.faces), np.uint8), ["body"], shape, {}, [material], rotation))
 
-    posed = [placement.pose_footprint(np.asarray(c[0].vertices), placement.yaw(rng.uniform(0, 2 * np.pi)) @ c[6])
-             for c in candidates]
+    posed = [
+        placement.pose_footprint(np.asarray(c[0].vertices), placement.yaw(rng.uniform(0, 2 * np.pi)) @ c[6])
+        for c in candidates
+    ]
     table_mesh, table_material = _table(recipe, rng)
     table_half = float(table_mesh.extents[0]) / 2
     plate = None
@@ -232,35 +286,67 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
         table_half = plate.free_half
     spots = placement.place_footprints([p.radius for p in posed], rng, table_half)
     objects, corners = [], []
-    for (mesh, face_part, parts, category, source, materials, _), pose, xy in zip(candidates, posed, spots, strict=True):
+    for (mesh, face_part, parts, category, source, materials, _), pose, xy in zip(
+        candidates, posed, spots, strict=True
+    ):
         if xy is None:
             dropped.append(f"scene {scene_index}: {category}: no free spot on the table")
             continue
         m = placement.object_to_world(pose, xy)
         if plate is not None:
             m = on_plate @ m
-        objects.append(SceneObject(
-            id=len(objects) + 1, name=f"{category}_{len(objects) + 1}", category=category,
-            transparent=any(mat.transparent for mat in materials), mesh=store.mesh(mesh, face_part),
-            object_to_world=m.tolist(), parts=parts, materials=materials, source=source))
+        objects.append(
+            SceneObject(
+                id=len(objects) + 1,
+                name=f"{category}_{len(objects) + 1}",
+                category=category,
+                transparent=any(mat.transparent for mat in materials),
+                mesh=store.mesh(mesh, face_part),
+                object_to_world=m.tolist(),
+                parts=parts,
+                materials=materials,
+                source=source,
+            )
+        )
         corners.append(trimesh.transform_points(mesh.vertices, m))
     marker_meta = None
     if plate is not None:
         texture = markers.store_texture(store, plate.png)
         mesh = markers.plate_mesh(plate)
         sx, sy = plate.size
-        material = Material(name="marker_plate", transparent=False, material_class="marker_plate",
-                            base_color=[1.0, 1.0, 1.0], roughness=0.6,
-                            image=ImageTexture(path=texture, extent=[-sx / 2, -sy / 2, sx / 2, sy / 2]))
-        objects.append(SceneObject(
-            id=len(objects) + 1, name="marker_plate", category="marker_plate", transparent=False,
-            mesh=store.mesh(mesh, np.zeros(len(mesh.faces), np.uint8)), object_to_world=plate_to_world.tolist(),
-            parts=["body"], materials=[material]))
+        material = Material(
+            name="marker_plate",
+            transparent=False,
+            material_class="marker_plate",
+            base_color=[1.0, 1.0, 1.0],
+            roughness=0.6,
+            image=ImageTexture(path=texture, extent=[-sx / 2, -sy / 2, sx / 2, sy / 2]),
+        )
+        objects.append(
+            SceneObject(
+                id=len(objects) + 1,
+                name="marker_plate",
+                category="marker_plate",
+                transparent=False,
+                mesh=store.mesh(mesh, np.zeros(len(mesh.faces), np.uint8)),
+                object_to_world=plate_to_world.tolist(),
+                parts=["body"],
+                materials=[material],
+            )
+        )
         marker_meta = markers.plate_meta(recipe.markers.dictionary, plate, plate_to_world, len(objects), texture)
-    objects.append(SceneObject(
-        id=len(objects) + 1, name="table", category="table", transparent=False,
-        mesh=store.mesh(table_mesh, np.zeros(len(table_mesh.faces), np.uint8)),
-        object_to_world=np.eye(4).tolist(), parts=["body"], materials=[table_material]))
+    objects.append(
+        SceneObject(
+            id=len(objects) + 1,
+            name="table",
+            category="table",
+            transparent=False,
+            mesh=store.mesh(table_mesh, np.zeros(len(table_mesh.faces), np.uint8)),
+            object_to_world=np.eye(4).tolist(),
+            parts=["body"],
+            materials=[table_material],
+        )
+    )
     bounds = np.array([[-0.05, -0.05, 0], [0.05, 0.05, 0.1]]) if not corners else np.concatenate(corners)
     bounds = np.stack([bounds.min(0), bounds.max(0)])
     water = sample_water(recipe, scene_index, bounds) if recipe.underwater.enabled else None
@@ -285,14 +371,24 @@ def sample_water(recipe: Recipe, scene_index: int, bounds: np.ndarray) -> Water:
     if rng.uniform() < u.caustics.probability:
         c = u.caustics
         height = top - 0.05
-        caustics = Caustics(position=[float(centre[0]), float(centre[1]), float(height)],
-                            power_w=_u(rng, c.power_w), scale=float(height / _u(rng, c.cell_m)),
-                            sharpness=_u(rng, c.sharpness),
-                            offset=rng.uniform(0, 100, 3).tolist())
-    return Water(name=name, ior=u.ior, absorption=list(w.absorption),
-                 scattering=[s * turbidity for s in w.scattering], turbidity=turbidity, anisotropy=w.anisotropy,
-                 box_min=[float(centre[0] - half), float(centre[1] - half), float(-half)],
-                 box_max=[float(centre[0] + half), float(centre[1] + half), float(top)], caustics=caustics)
+        caustics = Caustics(
+            position=[float(centre[0]), float(centre[1]), float(height)],
+            power_w=_u(rng, c.power_w),
+            scale=float(height / _u(rng, c.cell_m)),
+            sharpness=_u(rng, c.sharpness),
+            offset=rng.uniform(0, 100, 3).tolist(),
+        )
+    return Water(
+        name=name,
+        ior=u.ior,
+        absorption=list(w.absorption),
+        scattering=[s * turbidity for s in w.scattering],
+        turbidity=turbidity,
+        anisotropy=w.anisotropy,
+        box_min=[float(centre[0] - half), float(centre[1] - half), float(-half)],
+        box_max=[float(centre[0] + half), float(centre[1] + half), float(top)],
+        caustics=caustics,
+    )
 
 
 @lru_cache(maxsize=8)
@@ -312,10 +408,16 @@ def sample_camera(recipe: Recipe, build: SceneBuild, view_index: int) -> Camera:
     eye = target + distance * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
     focal = _u(rng, c.focal_mm)
     K = intrinsics(r.width, r.height, focal, c.sensor_width_mm)
-    return Camera(width=r.width, height=r.height, focal_mm=focal, sensor_width_mm=c.sensor_width_mm,
-                  K=K.tolist(), cam_to_world=look_at(eye, target).tolist(),
-                  distortion=Distortion(model=c.distortion.model, coeffs=list(c.distortion.coeffs)),
-                  housing=_housing(recipe))
+    return Camera(
+        width=r.width,
+        height=r.height,
+        focal_mm=focal,
+        sensor_width_mm=c.sensor_width_mm,
+        K=K.tolist(),
+        cam_to_world=look_at(eye, target).tolist(),
+        distortion=Distortion(model=c.distortion.model, coeffs=list(c.distortion.coeffs)),
+        housing=_housing(recipe),
+    )
 
 
 def _housing(recipe: Recipe) -> Housing | None:
@@ -327,15 +429,29 @@ def describe(recipe: Recipe, build: SceneBuild, view_index: int) -> SceneDescrip
     index = build.scene_index * recipe.views_per_scene + view_index
     r = recipe.render
     return SceneDescription(
-        key=sample_key(build.scene_index, view_index), index=index, scene_index=build.scene_index,
-        view_index=view_index, seed=recipe.seed, objects=build.objects,
-        camera=sample_camera(recipe, build, view_index), environment=build.environment,
-        render=RenderParams(samples=r.samples, denoise=r.denoise, max_bounces=r.max_bounces,
-                            transmission_bounces=r.transmission_bounces, caustics=r.caustics,
-                            device=r.device, seed=render_seed(recipe.seed, index),
-                            per_object="per_object" in recipe.outputs),
-        opaque_target=opaque_target(recipe), dropped=build.dropped, markers=build.markers,
-        water=build.water)
+        key=sample_key(build.scene_index, view_index),
+        index=index,
+        scene_index=build.scene_index,
+        view_index=view_index,
+        seed=recipe.seed,
+        objects=build.objects,
+        camera=sample_camera(recipe, build, view_index),
+        environment=build.environment,
+        render=RenderParams(
+            samples=r.samples,
+            denoise=r.denoise,
+            max_bounces=r.max_bounces,
+            transmission_bounces=r.transmission_bounces,
+            caustics=r.caustics,
+            device=r.device,
+            seed=render_seed(recipe.seed, index),
+            per_object="per_object" in recipe.outputs,
+        ),
+        opaque_target=opaque_target(recipe),
+        dropped=build.dropped,
+        markers=build.markers,
+        water=build.water,
+    )
 
 
 def plan(recipe: Recipe, samples: int | None = None) -> list[tuple[int, int]]:

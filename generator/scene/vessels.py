@@ -10,13 +10,14 @@ No bpy, no global random state: every draw comes from the passed np.random.Gener
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import trimesh
 
 from generator.recipe import OPAQUE_PARTS, VESSEL_KINDS
+
 CAP_KINDS = ("bottle", "jar", "flask")  # kinds with a neck a cap can sit on
 
 _MIN_WALL = 3e-4  # thinner walls are not manufacturable and break the erosion sampling
@@ -38,6 +39,7 @@ class Vessel:
 
 # ---------------------------------------------------------------------------------------------
 # 1-D curve helpers
+
 
 def _ease(t: np.ndarray, mode: str) -> np.ndarray:
     """Easing from 0 to 1; 'ell' starts horizontal (dr/dz inf) and ends vertical (dr/dz 0)."""
@@ -109,14 +111,15 @@ def _erode(r_of_z, height: float, wall: float, z: np.ndarray) -> np.ndarray:
     b = _resample(dense, step, np.inf)  # arc-length samples also cover near-horizontal parts
     out = np.empty_like(z)
     for lo in range(0, len(z), 512):  # chunked to bound memory
-        dz = b[None, :, 1] - z[lo:lo + 512, None]
+        dz = b[None, :, 1] - z[lo : lo + 512, None]
         val = b[None, :, 0] - np.sqrt(np.clip(wall * wall - dz * dz, 0.0, None))
-        out[lo:lo + 512] = np.where(np.abs(dz) < wall, val, np.inf).min(axis=1)
+        out[lo : lo + 512] = np.where(np.abs(dz) < wall, val, np.inf).min(axis=1)
     return out
 
 
 # ---------------------------------------------------------------------------------------------
 # kind profiles: each returns r(z) plus the numbers the builder and decorations need
+
 
 def _neck_lip(rng, height):
     """Height and radial size of the small bead at the top of a neck."""
@@ -131,11 +134,13 @@ def _bottle(rng, h):
     lip_h, lip = _neck_lip(rng, h)
     taper = rng.uniform(0.96, 1.0)
     c = R * rng.uniform(0.1, 0.3)
-    f = _knot_curve([0, z_sh, z_sh + l_sh, h - lip_h, h - 0.4 * lip_h, h],
-                    [R, R * taper, rn, rn, rn + lip, rn + lip], ["lin", "cos", "lin", "cos", "lin"])
+    f = _knot_curve(
+        [0, z_sh, z_sh + l_sh, h - lip_h, h - 0.4 * lip_h, h],
+        [R, R * taper, rn, rn, rn + lip, rn + lip],
+        ["lin", "cos", "lin", "cos", "lin"],
+    )
     p = dict(body_radius=R, neck_radius=rn, shoulder_z=z_sh, shoulder_len=l_sh, lip=lip, corner=c)
-    return dict(r=_round_bottom(f, c), base=h * rng.uniform(0.02, 0.05), neck_len=h - z_sh - l_sh,
-                params=p)
+    return dict(r=_round_bottom(f, c), base=h * rng.uniform(0.02, 0.05), neck_len=h - z_sh - l_sh, params=p)
 
 
 def _cup(rng, h):
@@ -156,11 +161,17 @@ def _wine_glass(rng, h):
     tm = rng.uniform(0.35, 0.6)  # where the bowl is widest (fraction of bowl height)
     r_rim = Rb * rng.uniform(0.75, 0.95)
     zm = z_b + tm * (h - z_b)
-    f = _knot_curve([0, tf, tf + d, z_b, zm, h], [Rf, Rf, rs, rs, Rb, r_rim],
-                    ["lin", "cos", "lin", "ell", "cos"])
+    f = _knot_curve([0, tf, tf + d, z_b, zm, h], [Rf, Rf, rs, rs, Rb, r_rim], ["lin", "cos", "lin", "ell", "cos"])
     c = min(0.45 * tf, 1.5e-3)
-    p = dict(bowl_radius=Rb, rim_radius=r_rim, bowl_widest=tm, foot_radius=Rf, foot_thickness=tf,
-             stem_radius=rs, stem_top=z_b)
+    p = dict(
+        bowl_radius=Rb,
+        rim_radius=r_rim,
+        bowl_widest=tm,
+        foot_radius=Rf,
+        foot_thickness=tf,
+        stem_radius=rs,
+        stem_top=z_b,
+    )
     # the stem is solid: the cavity floor sits above the stem top
     return dict(r=_round_bottom(f, c), base=tf, floor_z=z_b, base_h=tf + 0.5 * d, params=p)
 
@@ -181,19 +192,18 @@ def _flask(rng, h):
         rn = max(Rb * rng.uniform(0.18, 0.28), 0.008)
         z_n = h * rng.uniform(0.6, 0.72)
         c = rng.uniform(2e-3, 5e-3)
-        f = _knot_curve([0, z_n, h - lip_h, h - 0.4 * lip_h, h], [Rb, rn, rn, rn + lip, rn + lip],
-                        ["lin", "lin", "cos", "lin"])
+        f = _knot_curve(
+            [0, z_n, h - lip_h, h - 0.4 * lip_h, h], [Rb, rn, rn, rn + lip, rn + lip], ["lin", "lin", "cos", "lin"]
+        )
         p = dict(style="conical", base_radius=Rb, neck_radius=rn, neck_z=z_n, lip=lip, corner=c)
-        return dict(r=_round_bottom(f, c), base=h * rng.uniform(0.02, 0.04), neck_len=h - z_n,
-                    params=p)
+        return dict(r=_round_bottom(f, c), base=h * rng.uniform(0.02, 0.04), neck_len=h - z_n, params=p)
     # round-bottom flask cut flat at z = 0 so it stands
     Rs = h * rng.uniform(0.28, 0.34)
     rb = Rs * rng.uniform(0.4, 0.6)
     zc = np.sqrt(Rs * Rs - rb * rb)
     rn = max(Rs * rng.uniform(0.2, 0.3), 0.008)
     z_j = zc + np.sqrt(Rs * Rs - rn * rn)
-    neck = _knot_curve([0, h - lip_h, h - 0.4 * lip_h, h], [rn, rn, rn + lip, rn + lip],
-                       ["lin", "cos", "lin"])
+    neck = _knot_curve([0, h - lip_h, h - 0.4 * lip_h, h], [rn, rn, rn + lip, rn + lip], ["lin", "cos", "lin"])
 
     def f(z):
         z = np.asarray(z, float)
@@ -225,8 +235,7 @@ def _vase(rng, h):
     z1, z2 = h * rng.uniform(0.25, 0.45), h * rng.uniform(0.7, 0.85)
     c = min(0.3 * rb, rng.uniform(2e-3, 6e-3))
     f = _knot_curve([0, z1, z2, h], [rb, R, rn, rr], ["cos", "cos", "cos"])
-    p = dict(base_radius=rb, belly_radius=R, belly_z=z1, neck_radius=rn, neck_z=z2, rim_radius=rr,
-             corner=c)
+    p = dict(base_radius=rb, belly_radius=R, belly_z=z1, neck_radius=rn, neck_z=z2, rim_radius=rr, corner=c)
     return dict(r=_round_bottom(f, c), base=h * rng.uniform(0.03, 0.06), params=p)
 
 
@@ -237,18 +246,24 @@ def _jar(rng, h):
     c = R * rng.uniform(0.05, 0.15)
     f = _knot_curve([0, z_sh, z_sh + l_sh, h], [R, R, rn, rn], ["lin", "cos", "lin"])
     p = dict(body_radius=R, neck_radius=rn, shoulder_z=z_sh, shoulder_len=l_sh, corner=c)
-    return dict(r=_round_bottom(f, c), base=h * rng.uniform(0.03, 0.05), neck_len=h - z_sh - l_sh,
-                params=p)
+    return dict(r=_round_bottom(f, c), base=h * rng.uniform(0.03, 0.05), neck_len=h - z_sh - l_sh, params=p)
 
 
 _PROFILES = {
-    "bottle": _bottle, "cup": _cup, "wine_glass": _wine_glass, "beaker": _beaker,
-    "flask": _flask, "bowl": _bowl, "vase": _vase, "jar": _jar,
+    "bottle": _bottle,
+    "cup": _cup,
+    "wine_glass": _wine_glass,
+    "beaker": _beaker,
+    "flask": _flask,
+    "bowl": _bowl,
+    "vase": _vase,
+    "jar": _jar,
 }
 
 
 # ---------------------------------------------------------------------------------------------
 # revolve
+
 
 def revolve(profile: np.ndarray, segments: int):
     """Revolve a closed (r, z) loop that starts and ends on the axis (r == 0) and runs
@@ -273,15 +288,24 @@ def revolve(profile: np.ndarray, segments: int):
         a, b = rings[i], rings[i + 1]
         a1, b1 = np.roll(a, -1), np.roll(b, -1)
         if profile[i, 0] != 0:  # triangle (a_k, a_k+1, b_k); vanishes when a is a pole
-            faces.append(np.stack([a, a1, b], axis=1)); fseg.append(np.full(segments, i)); fk.append(k)
+            faces.append(np.stack([a, a1, b], axis=1))
+            fseg.append(np.full(segments, i))
+            fk.append(k)
         if profile[i + 1, 0] != 0:  # triangle (a_k+1, b_k+1, b_k); vanishes when b is a pole
-            faces.append(np.stack([a1, b1, b], axis=1)); fseg.append(np.full(segments, i)); fk.append(k)
-    return (np.concatenate(verts).astype(np.float64), np.concatenate(faces).astype(np.int64),
-            np.concatenate(fseg), np.concatenate(fk))
+            faces.append(np.stack([a1, b1, b], axis=1))
+            fseg.append(np.full(segments, i))
+            fk.append(k)
+    return (
+        np.concatenate(verts).astype(np.float64),
+        np.concatenate(faces).astype(np.int64),
+        np.concatenate(fseg),
+        np.concatenate(fk),
+    )
 
 
 # ---------------------------------------------------------------------------------------------
 # body construction
+
 
 def _body_profile(prof: dict, height: float, wall: float):
     """Closed (r, z) loop, per-point labels and the clamped wall / floor for one kind."""
@@ -302,8 +326,7 @@ def _body_profile(prof: dict, height: float, wall: float):
     inner = _resample(np.stack([ri[j0:], zi[j0:]], axis=1)[::-1], ds)
     z_lo = float(zi[j0])
     loop = np.concatenate([[[0.0, 0.0]], outer, inner, [[0.0, z_lo]]])
-    labels = np.concatenate([[_AXIS_BOTTOM], np.full(len(outer), _OUTER),
-                             np.full(len(inner), _INNER), [_AXIS_TOP]])
+    labels = np.concatenate([[_AXIS_BOTTOM], np.full(len(outer), _OUTER), np.full(len(inner), _INNER), [_AXIS_TOP]])
     return loop, labels, wall, z_lo
 
 
@@ -325,14 +348,14 @@ def _cap_mesh(rng, prof, r_of_z, height, wall, segments):
     t = max(1.2e-3, 1.5 * wall) * rng.uniform(1.0, 1.6)
     top = float(rng.uniform(1.5e-3, 4e-3))
     z0, z1 = height + _CAP_GAP, height + _CAP_GAP + top
-    loop = np.array([[0, z0], [rn, z0], [rn, height - skirt], [rn + t, height - skirt],
-                     [rn + t, z1], [0, z1]], float)
+    loop = np.array([[0, z0], [rn, z0], [rn, height - skirt], [rn + t, height - skirt], [rn + t, z1], [0, z1]], float)
     v, f, _, _ = revolve(loop, segments)
     return v, f, dict(skirt=skirt, inner_radius=rn, thickness=t, top_thickness=top)
 
 
 # ---------------------------------------------------------------------------------------------
 # decorations (tag existing faces)
+
 
 def _label_mask(rng, zc, fk, outer, height, segments):
     z1 = height * rng.uniform(0.1, 0.5)
@@ -342,8 +365,7 @@ def _label_mask(rng, zc, fk, outer, height, segments):
     theta = (fk + 0.5) * 2 * np.pi / segments
     in_span = full | (((theta - start) % (2 * np.pi)) < span)
     mask = outer & (zc >= z1) & (zc <= z2) & in_span
-    info = dict(z_min=z1, z_max=z2, full_wrap=full, azimuth_start=start,
-                azimuth_span=2 * np.pi if full else span)
+    info = dict(z_min=z1, z_max=z2, full_wrap=full, azimuth_start=start, azimuth_span=2 * np.pi if full else span)
     return mask, info
 
 
@@ -360,8 +382,7 @@ def _block_mask(rng, s, theta, radius, outer, height):
         dx = ((theta - theta[c] + np.pi) % (2 * np.pi) - np.pi) * radius[c]
         dy = s - s[c]
         phi = np.arctan2(dy, dx)
-        edge = size * np.maximum(0.3, 1 + (amp[None] * np.cos(np.arange(1, 6)[None] * phi[:, None]
-                                                              + ph[None])).sum(1))
+        edge = size * np.maximum(0.3, 1 + (amp[None] * np.cos(np.arange(1, 6)[None] * phi[:, None] + ph[None])).sum(1))
         mask |= outer & (np.hypot(dx, dy) < edge)
         blobs.append(dict(s=float(s[c]), azimuth=float(theta[c]), size=float(size)))
     return mask, blobs
@@ -381,8 +402,14 @@ def _to_json(x):
     return x
 
 
-def make_vessel(kind: str, rng: np.random.Generator, height: float, wall_thickness: float,
-                decorations: dict[str, float] | None = None, segments: int = 64) -> Vessel:
+def make_vessel(
+    kind: str,
+    rng: np.random.Generator,
+    height: float,
+    wall_thickness: float,
+    decorations: dict[str, float] | None = None,
+    segments: int = 64,
+) -> Vessel:
     """Sample one vessel of `kind`; `decorations` maps OPAQUE_PARTS names to probabilities."""
     if kind not in _PROFILES:
         raise ValueError(f"unknown vessel kind {kind!r}; expected one of {VESSEL_KINDS}")
@@ -413,7 +440,8 @@ def make_vessel(kind: str, rng: np.random.Generator, height: float, wall_thickne
             if kind not in CAP_KINDS:
                 continue
             cv, cf, deco["cap"] = _cap_mesh(rng, prof, prof["r"], height, wall, segments)
-            extra_v.append(cv); extra_f.append(cf)
+            extra_v.append(cv)
+            extra_f.append(cf)
         elif name == "label":
             m, deco["label"] = _label_mask(rng, zc, fk, outer, height, segments)
             tag[m] = i
@@ -436,7 +464,14 @@ def make_vessel(kind: str, rng: np.random.Generator, height: float, wall_thickne
     remap = np.zeros(len(OPAQUE_PARTS) + 1, np.uint8)
     remap[present] = np.arange(len(present), dtype=np.uint8)
     mesh = trimesh.Trimesh(vertices=v, faces=f, process=False)
-    params = dict(kind=kind, height=height, radius=float(loop[:, 0].max()), wall=wall,
-                  floor_z=z_lo, segments=int(segments), profile=prof["params"],
-                  decorations=deco)
+    params = dict(
+        kind=kind,
+        height=height,
+        radius=float(loop[:, 0].max()),
+        wall=wall,
+        floor_z=z_lo,
+        segments=int(segments),
+        profile=prof["params"],
+        decorations=deco,
+    )
     return Vessel(mesh=mesh, face_part=remap[tag], parts=parts, params=_to_json(params))

@@ -28,8 +28,8 @@ from __future__ import annotations
 
 import json
 import random
+from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Iterable, Iterator
 
 import numpy as np
 import webdataset as wds
@@ -126,28 +126,41 @@ def _rename(modalities: tuple[str, ...]):
         for m in modalities:
             member = MODALITIES[m][0]
             if member not in sample:
-                raise KeyError(f"sample {sample['__key__']} in {sample.get('__url__')} has no {member} "
-                               f"(modality {m!r}); members: {sorted(k for k in sample if not k.startswith('__'))}")
+                raise KeyError(
+                    f"sample {sample['__key__']} in {sample.get('__url__')} has no {member} "
+                    f"(modality {m!r}); members: {sorted(k for k in sample if not k.startswith('__'))}"
+                )
             out[m] = sample[member]
         return out
+
     return rename
 
 
-def pipeline(root: str | Path, modalities: Iterable[str] = DEFAULT_MODALITIES, shuffle_shards: bool = False,
-             seed: int = 0, epoch: int = 0, shuffle_buffer: int = 0, urls: list[str] | None = None) -> wds.WebDataset:
+def pipeline(
+    root: str | Path,
+    modalities: Iterable[str] = DEFAULT_MODALITIES,
+    shuffle_shards: bool = False,
+    seed: int = 0,
+    epoch: int = 0,
+    shuffle_buffer: int = 0,
+    urls: list[str] | None = None,
+) -> wds.WebDataset:
     """The webdataset pipeline both loaders iterate (splits shards over torch workers when used in one)."""
     modalities = _check_modalities(modalities)
     if urls is None:
         manifest = read_manifest(root)
         missing = [m for m in modalities if MODALITIES[m][0] not in manifest["members"]]
         if missing:
-            raise KeyError(f"{root} has no {', '.join(missing)} (members: {', '.join(manifest['members'])}); "
-                           "`opacify add` can add stokes / plane_distance")
+            raise KeyError(
+                f"{root} has no {', '.join(missing)} (members: {', '.join(manifest['members'])}); "
+                "`opacify add` can add stokes / plane_distance"
+            )
         urls = [str(Path(root) / s["path"]) for s in manifest["shards"]]
     urls = order_shards(urls, shuffle_shards, seed, epoch)
     wanted = {MODALITIES[m][0] for m in modalities}
-    ds = wds.WebDataset(urls, shardshuffle=False, empty_check=False,
-                        select_files=lambda name: name.partition(".")[2] in wanted)
+    ds = wds.WebDataset(
+        urls, shardshuffle=False, empty_check=False, select_files=lambda name: name.partition(".")[2] in wanted
+    )
     if shuffle_buffer > 0:
         ds = ds.shuffle(shuffle_buffer, rng=random.Random(seed * 1_000_003 + epoch))
     return ds.decode(opacify_decoder).map(_rename(modalities))
@@ -191,8 +204,16 @@ def _make_torch_dataset():
         ``DataLoader(num_workers=N)`` (webdataset splits the shards over the workers). Call
         ``set_epoch(e)`` to draw a new shard order each epoch (with ``shuffle_shards``)."""
 
-        def __init__(self, root, modalities=DEFAULT_MODALITIES, shuffle_shards: bool = False, seed: int = 0,
-                     shuffle_buffer: int = 0, channels_first: bool = False, transform=None):
+        def __init__(
+            self,
+            root,
+            modalities=DEFAULT_MODALITIES,
+            shuffle_shards: bool = False,
+            seed: int = 0,
+            shuffle_buffer: int = 0,
+            channels_first: bool = False,
+            transform=None,
+        ):
             super().__init__()
             self.root, self.modalities = Path(root), _check_modalities(modalities)
             self.shuffle_shards, self.seed, self.shuffle_buffer = shuffle_shards, seed, shuffle_buffer
@@ -203,8 +224,15 @@ def _make_torch_dataset():
             self.epoch = epoch
 
         def __iter__(self):
-            for sample in pipeline(self.root, self.modalities, self.shuffle_shards, self.seed, self.epoch,
-                                   self.shuffle_buffer, urls=self.urls):
+            for sample in pipeline(
+                self.root,
+                self.modalities,
+                self.shuffle_shards,
+                self.seed,
+                self.epoch,
+                self.shuffle_buffer,
+                urls=self.urls,
+            ):
                 if self.transform is not None:
                     sample = self.transform(sample)
                 yield to_torch(sample, self.channels_first)

@@ -36,7 +36,9 @@ class MaskAugmentation(BaseModel):
     probability: float = Field(1.0, ge=0, le=1, description="chance that a mask is perturbed at all")
     morph_px: float = Field(2.0, ge=0, description="max radius of the random dilation (+) / erosion (-), pixels")
     elastic_px: float = Field(2.0, ge=0, description="max displacement of the elastic contour jitter, pixels")
-    elastic_sigma_px: float = Field(6.0, gt=0, description="smoothness (Gaussian sigma) of the displacement field, pixels")
+    elastic_sigma_px: float = Field(
+        6.0, gt=0, description="smoothness (Gaussian sigma) of the displacement field, pixels"
+    )
     holes: int = Field(2, ge=0, description="max number of holes cut into the mask")
     islands: int = Field(2, ge=0, description="max number of spurious islands next to the mask")
     blob_px: float = Field(2.0, ge=0, description="max radius of a hole / island, pixels")
@@ -44,8 +46,17 @@ class MaskAugmentation(BaseModel):
 
     def is_identity(self) -> bool:
         s = self.strength
-        return self.probability == 0 or s == 0 or not any(
-            (self.morph_px * s >= 0.5, self.elastic_px * s > 0, (self.holes or self.islands) and self.blob_px * s >= 0.5))
+        return (
+            self.probability == 0
+            or s == 0
+            or not any(
+                (
+                    self.morph_px * s >= 0.5,
+                    self.elastic_px * s > 0,
+                    (self.holes or self.islands) and self.blob_px * s >= 0.5,
+                )
+            )
+        )
 
 
 def _disc(radius: int) -> np.ndarray:
@@ -64,8 +75,9 @@ def erode(mask: np.ndarray, radius: int) -> np.ndarray:
     return cv2.erode(mask.astype(np.uint8), _disc(radius), borderType=cv2.BORDER_REPLICATE).astype(bool)
 
 
-def _blobs(mask: np.ndarray, where: np.ndarray, count: int, max_radius: float, value: bool,
-           rng: np.random.Generator) -> np.ndarray:
+def _blobs(
+    mask: np.ndarray, where: np.ndarray, count: int, max_radius: float, value: bool, rng: np.random.Generator
+) -> np.ndarray:
     ys, xs = np.nonzero(where)
     n = int(rng.integers(0, count + 1)) if count > 0 and ys.size else 0
     if n == 0 or max_radius < 0.5:
@@ -86,13 +98,19 @@ def elastic(mask: np.ndarray, amplitude: float, sigma: float, rng: np.random.Gen
     peak = np.abs(field).max()
     field *= amplitude / peak if peak > 0 else 0.0
     gy, gx = np.mgrid[0:h, 0:w].astype(np.float32)
-    warped = cv2.remap(mask.astype(np.uint8), gx + field[0].astype(np.float32), gy + field[1].astype(np.float32),
-                       interpolation=cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+    warped = cv2.remap(
+        mask.astype(np.uint8),
+        gx + field[0].astype(np.float32),
+        gy + field[1].astype(np.float32),
+        interpolation=cv2.INTER_NEAREST,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
     return warped.astype(bool)
 
 
-def augment_mask(mask_tr: np.ndarray, mask_obj: np.ndarray, params: MaskAugmentation,
-                 rng: np.random.Generator) -> np.ndarray:
+def augment_mask(
+    mask_tr: np.ndarray, mask_obj: np.ndarray, params: MaskAugmentation, rng: np.random.Generator
+) -> np.ndarray:
     """M̃_tr: a perturbed copy of ``mask_tr`` (bool), inside ``dilate(mask_obj, contain_px)``."""
     m = np.asarray(mask_tr).astype(bool)
     if params.is_identity() or not m.any() or rng.uniform() >= params.probability:

@@ -87,8 +87,9 @@ def _place(lo: int, hi: int, side: int, extent: int) -> int:
     return start  # larger than the image: centred, zero-padded outside
 
 
-def crop_window(mask_obj: np.ndarray, size: int = 512, margin: float = 0.1,
-                mask_tr: np.ndarray | None = None) -> CropTransform:
+def crop_window(
+    mask_obj: np.ndarray, size: int = 512, margin: float = 0.1, mask_tr: np.ndarray | None = None
+) -> CropTransform:
     """T_B for an object mask (see the module docstring for the exact convention)."""
     if size < 1 or margin < 0:
         raise ValueError(f"size must be >= 1 and margin >= 0, got {size}, {margin}")
@@ -96,8 +97,16 @@ def crop_window(mask_obj: np.ndarray, size: int = 512, margin: float = 0.1,
     x0, y0, x1, y1 = bbox(mask_obj)
     length = max(x1 - x0, y1 - y0)
     side = length + 2 * int(round(margin * length))
-    return CropTransform(_place(x0, x1, side, w), _place(y0, y1, side, h), side, size, h, w, (x0, y0, x1, y1),
-                         None if mask_tr is None else mask_tr.astype(bool))
+    return CropTransform(
+        _place(x0, x1, side, w),
+        _place(y0, y1, side, h),
+        side,
+        size,
+        h,
+        w,
+        (x0, y0, x1, y1),
+        None if mask_tr is None else mask_tr.astype(bool),
+    )
 
 
 def _window(image: np.ndarray, t: CropTransform) -> np.ndarray:
@@ -105,7 +114,7 @@ def _window(image: np.ndarray, t: CropTransform) -> np.ndarray:
     out = np.zeros((t.side, t.side) + image.shape[2:], image.dtype)
     ys, xs = max(t.top, 0), max(t.left, 0)
     ye, xe = min(t.top + t.side, t.image_height), min(t.left + t.side, t.image_width)
-    out[ys - t.top:ye - t.top, xs - t.left:xe - t.left] = image[ys:ye, xs:xe]
+    out[ys - t.top : ye - t.top, xs - t.left : xe - t.left] = image[ys:ye, xs:xe]
     return out
 
 
@@ -130,8 +139,13 @@ def apply(image: np.ndarray, t: CropTransform, nearest: bool = False) -> np.ndar
     return _resize(_window(image, t), t.size, nearest)
 
 
-def paste_back(edited_crop: np.ndarray, transform: CropTransform, full_image: np.ndarray,
-               mask: np.ndarray | None = None, interpolation: str = "linear") -> np.ndarray:
+def paste_back(
+    edited_crop: np.ndarray,
+    transform: CropTransform,
+    full_image: np.ndarray,
+    mask: np.ndarray | None = None,
+    interpolation: str = "linear",
+) -> np.ndarray:
     """T_B⁻¹: a copy of ``full_image`` with the edited crop written back inside M_tr only.
 
     ``mask`` is the full-resolution M_tr (default: the one stored in ``transform``). Full-image
@@ -146,15 +160,18 @@ def paste_back(edited_crop: np.ndarray, transform: CropTransform, full_image: np
     if edited_crop.shape[:2] != (t.size, t.size):
         raise ValueError(f"edited crop is {edited_crop.shape[:2]}, expected {(t.size, t.size)}")
     crop = np.asarray(edited_crop, full_image.dtype)
-    interp = {"linear": cv2.INTER_LINEAR, "area": cv2.INTER_AREA if t.size > t.side else cv2.INTER_LINEAR,
-              "nearest": cv2.INTER_NEAREST_EXACT}[interpolation]
+    interp = {
+        "linear": cv2.INTER_LINEAR,
+        "area": cv2.INTER_AREA if t.size > t.side else cv2.INTER_LINEAR,
+        "nearest": cv2.INTER_NEAREST_EXACT,
+    }[interpolation]
     back = cv2.resize(crop, (t.side, t.side), interpolation=interp)
     if back.ndim < crop.ndim:
         back = back[..., None]
     out = full_image.copy()
     ys, xs = max(t.top, 0), max(t.left, 0)
     ye, xe = min(t.top + t.side, t.image_height), min(t.left + t.side, t.image_width)
-    region = back[ys - t.top:ye - t.top, xs - t.left:xe - t.left]
+    region = back[ys - t.top : ye - t.top, xs - t.left : xe - t.left]
     m = mask[ys:ye, xs:xe]
     out[ys:ye, xs:xe][m] = region[m]
     return out
@@ -166,16 +183,20 @@ class Triplet:
 
     key: str
     object_id: int
-    masked_input: np.ndarray   # Ī_tr = T_B(I_tr ⊙ M_tr), uint8 (size, size, 3)
-    mask: np.ndarray           # M̄_tr, uint8 0/1 (size, size) — augmented when an augmentation is given
-    target: np.ndarray         # Ī_op = T_B(I_op), uint8 (size, size, 3)
-    mask_obj: np.ndarray       # T_B(M_obj), uint8 0/1 (size, size)
-    transform: CropTransform   # T_B; carries the full-res M_tr used for the input
+    masked_input: np.ndarray  # Ī_tr = T_B(I_tr ⊙ M_tr), uint8 (size, size, 3)
+    mask: np.ndarray  # M̄_tr, uint8 0/1 (size, size) — augmented when an augmentation is given
+    target: np.ndarray  # Ī_op = T_B(I_op), uint8 (size, size, 3)
+    mask_obj: np.ndarray  # T_B(M_obj), uint8 0/1 (size, size)
+    transform: CropTransform  # T_B; carries the full-res M_tr used for the input
     category: str = ""
 
     def meta(self) -> dict:
-        return {"key": self.key, "object_id": self.object_id, "category": self.category,
-                "transform": self.transform.to_dict()}
+        return {
+            "key": self.key,
+            "object_id": self.object_id,
+            "category": self.category,
+            "transform": self.transform.to_dict(),
+        }
 
 
 def object_seed(seed: int, key: str, object_id: int) -> np.random.Generator:
@@ -187,9 +208,15 @@ def transparent_objects(meta: dict, min_pixels: int = 1) -> list[dict]:
     return [o for o in meta["objects"] if o.get("transparent") and o.get("visible_pixels", 0) >= min_pixels]
 
 
-def sample_triplets(sample: dict, size: int = 512, margin: float = 0.1,
-                    augmentation: MaskAugmentation | None = None, seed: int = 0,
-                    min_pixels: int = 1, min_tr_pixels: int = 1) -> list[Triplet]:
+def sample_triplets(
+    sample: dict,
+    size: int = 512,
+    margin: float = 0.1,
+    augmentation: MaskAugmentation | None = None,
+    seed: int = 0,
+    min_pixels: int = 1,
+    min_tr_pixels: int = 1,
+) -> list[Triplet]:
     """Triplets of every transparent object of one decoded sample.
 
     ``sample`` has ``transparent``, ``opaque`` (H x W x 3 uint8), ``mask_obj`` (uint16),
@@ -213,9 +240,16 @@ def sample_triplets(sample: dict, size: int = 512, margin: float = 0.1,
             m_tr = augment_mask(m_tr, m_obj, augmentation, object_seed(seed, key, obj["id"]))
         t = crop_window(m_obj, size, margin, mask_tr=m_tr)
         masked = image_tr * m_tr[..., None].astype(image_tr.dtype)
-        out.append(Triplet(
-            key=key, object_id=int(obj["id"]), category=obj.get("category", ""),
-            masked_input=apply(masked, t), mask=apply(m_tr.astype(np.uint8), t, nearest=True),
-            target=apply(image_op, t), mask_obj=apply(m_obj.astype(np.uint8), t, nearest=True), transform=t,
-        ))
+        out.append(
+            Triplet(
+                key=key,
+                object_id=int(obj["id"]),
+                category=obj.get("category", ""),
+                masked_input=apply(masked, t),
+                mask=apply(m_tr.astype(np.uint8), t, nearest=True),
+                target=apply(image_op, t),
+                mask_obj=apply(m_obj.astype(np.uint8), t, nearest=True),
+                transform=t,
+            )
+        )
     return out

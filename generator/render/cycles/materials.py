@@ -24,8 +24,14 @@ def make_material(name: str, m: Material, outside_ior: float = 1.0):
     mat.pass_index = TRANSPARENT_PASS_INDEX if m.transparent else 0
     tree = compat.node_tree(mat)
     bsdf = tree.nodes.get("Principled BSDF") or tree.nodes.new("ShaderNodeBsdfPrincipled")
-    compat.set_principled(bsdf, base_color=m.base_color, metallic=m.metallic, roughness=m.roughness,
-                          ior=max(m.ior / outside_ior, 1.01), transmission=m.transmission)
+    compat.set_principled(
+        bsdf,
+        base_color=m.base_color,
+        metallic=m.metallic,
+        roughness=m.roughness,
+        ior=max(m.ior / outside_ior, 1.01),
+        transmission=m.transmission,
+    )
     if m.texture is not None:
         _add_texture(tree, bsdf, m)
     if m.transparent and m.absorption_density > 0:

@@ -21,8 +21,10 @@ import warnings
 from pathlib import Path
 
 if "embreex" in sys.modules:  # both ship libembree4.so.4; bpy needs its own, newer one loaded first
-    raise ImportError("bpy cannot load after embreex (trimesh's optional Embree backend): "
-                      "uninstall embreex (`pip uninstall embreex`) or import bpy before trimesh")
+    raise ImportError(
+        "bpy cannot load after embreex (trimesh's optional Embree backend): "
+        "uninstall embreex (`pip uninstall embreex`) or import bpy before trimesh"
+    )
 
 import bpy
 import numpy as np
@@ -48,8 +50,14 @@ class CyclesRenderer:
 
     capabilities = frozenset({LABELS, RGB_PAIR, DEPTH_BEHIND, IR_PAIR})
 
-    def __init__(self, dataset_dir: str | Path, threads: int = 0, device: str = "cpu", scene=None,
-                 sensor_depth: SensorDepth | None = None):
+    def __init__(
+        self,
+        dataset_dir: str | Path,
+        threads: int = 0,
+        device: str = "cpu",
+        scene=None,
+        sensor_depth: SensorDepth | None = None,
+    ):
         self.dataset_dir = Path(dataset_dir)
         self.device = device
         self.sensor_depth = sensor_depth
@@ -175,9 +183,13 @@ class CyclesRenderer:
             normal_world=np.stack([passes[f"Normal.{c}"] for c in "XYZ"], axis=-1),
             object_index=passes["IndexOB.V"],
             material_index=passes["IndexMA.V"],
-            timings={"build_s": t1 - t0, "render_transparent_s": t2 - t1, "render_opaque_s": t3 - t2,
-                     **({"render_behind_s": t4 - t3} if behind else {}),
-                     **({"render_per_object_s": time.perf_counter() - t4} if per_object is not None else {})},
+            timings={
+                "build_s": t1 - t0,
+                "render_transparent_s": t2 - t1,
+                "render_opaque_s": t3 - t2,
+                **({"render_behind_s": t4 - t3} if behind else {}),
+                **({"render_per_object_s": time.perf_counter() - t4} if per_object is not None else {}),
+            },
         )
         if IR_PAIR in needs:
             t5 = time.perf_counter()
@@ -322,8 +334,9 @@ class CyclesRenderer:
         self.scene.render.resolution_x, self.scene.render.resolution_y = c.width, c.height
         self._lens = None
         if lens.needs_warp(c):  # render a wider pinhole (in the water, behind a port), warp in _render_once
-            key = c.model_dump_json(include={"width", "height", "K", "distortion", "housing", "sensor_width_mm",
-                                             "sensor_height_mm"})
+            key = c.model_dump_json(
+                include={"width", "height", "K", "distortion", "housing", "sensor_width_mm", "sensor_height_mm"}
+            )
             if key != self._lens_key:
                 self._lens_rc, self._lens_key = lens.render_camera(c), key
             rc = self._lens = self._lens_rc
@@ -358,7 +371,8 @@ class CyclesRenderer:
 def has_volumes(desc: SceneDescription) -> bool:
     """Whether the scene has a volume shader: absorbing transparent materials or the water medium."""
     return desc.water is not None or any(
-        m.transparent and m.absorption_density > 0 for o in desc.objects for m in o.materials)
+        m.transparent and m.absorption_density > 0 for o in desc.objects for m in o.materials
+    )
 
 
 def _fast_tmp() -> str | None:

@@ -190,8 +190,15 @@ def _dim_ambient(scene, ambient: float, undo: list) -> None:
             obj.data.energy = obj.data.energy * ambient
 
 
-def render_ir_pair(renderer, desc, settings, *, ambient: float | None = None,
-                   projector_offset: float = 0.5, timings: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+def render_ir_pair(
+    renderer,
+    desc,
+    settings,
+    *,
+    ambient: float | None = None,
+    projector_offset: float = 0.5,
+    timings: dict | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Left and right linear IR images (float32 HxW) of `desc`'s active-stereo pair.
 
     renderer          a CyclesRenderer (``desc`` is built first; the build is cached per scene)
@@ -247,4 +254,3 @@ def render_ir_pair(renderer, desc, settings, *, ambient: float | None = None,
             bpy.data.images.remove(image, do_unlink=True)
         for target, name, value in reversed(saved):
             setattr(target, name, value)
-

@@ -43,8 +43,9 @@ def is_transparent(material) -> bool:
     tree = getattr(material, "node_tree", None)
     if material is None or tree is None:
         return False
-    outputs = [n for n in tree.nodes if n.type == "OUTPUT_MATERIAL" and n.is_active_output] or \
-              [n for n in tree.nodes if n.type == "OUTPUT_MATERIAL"]
+    outputs = [n for n in tree.nodes if n.type == "OUTPUT_MATERIAL" and n.is_active_output] or [
+        n for n in tree.nodes if n.type == "OUTPUT_MATERIAL"
+    ]
     seen, stack = set(), [link.from_node for o in outputs for link in o.inputs["Surface"].links]
     while stack:
         node = stack.pop()
@@ -67,11 +68,13 @@ def _principled_params(material) -> dict:
     node = next((n for n in tree.nodes if n.type == "BSDF_PRINCIPLED"), None) if tree else None
     if node is None:
         return {}
-    return {"base_color": list(node.inputs["Base Color"].default_value)[:3],
-            "roughness": float(node.inputs["Roughness"].default_value),
-            "ior": float(node.inputs["IOR"].default_value),
-            "metallic": float(node.inputs["Metallic"].default_value),
-            "transmission": float(node.inputs["Transmission Weight"].default_value)}
+    return {
+        "base_color": list(node.inputs["Base Color"].default_value)[:3],
+        "roughness": float(node.inputs["Roughness"].default_value),
+        "ior": float(node.inputs["IOR"].default_value),
+        "metallic": float(node.inputs["Metallic"].default_value),
+        "transmission": float(node.inputs["Transmission Weight"].default_value),
+    }
 
 
 def _describe_material(material) -> Material:
@@ -79,8 +82,9 @@ def _describe_material(material) -> Material:
     params = _principled_params(material)
     if transparent and not params.get("transmission"):
         params["transmission"] = 1.0
-    return Material(name=material.name if material else "none", transparent=transparent,
-                    material_class="user", **params)
+    return Material(
+        name=material.name if material else "none", transparent=transparent, material_class="user", **params
+    )
 
 
 def _metal_twin(color, roughness):
@@ -118,10 +122,20 @@ def _camera(scene) -> Camera:
     d = cam.data
     K = intrinsics(w, h, d.lens, d.sensor_width, d.sensor_height, d.sensor_fit, d.shift_x, d.shift_y)
     c2w = from_blender_camera(np.array(cam.matrix_world))
-    return Camera(width=w, height=h, focal_mm=d.lens, sensor_width_mm=d.sensor_width,
-                  sensor_height_mm=d.sensor_height, sensor_fit=d.sensor_fit, shift_x=d.shift_x,
-                  shift_y=d.shift_y, K=K.tolist(), cam_to_world=c2w.tolist(),
-                  clip_start=d.clip_start, clip_end=d.clip_end)
+    return Camera(
+        width=w,
+        height=h,
+        focal_mm=d.lens,
+        sensor_width_mm=d.sensor_width,
+        sensor_height_mm=d.sensor_height,
+        sensor_fit=d.sensor_fit,
+        shift_x=d.shift_x,
+        shift_y=d.shift_y,
+        K=K.tolist(),
+        cam_to_world=c2w.tolist(),
+        clip_start=d.clip_start,
+        clip_end=d.clip_end,
+    )
 
 
 def _export_mesh(obj, depsgraph, root: Path) -> str:
@@ -143,8 +157,16 @@ def _export_mesh(obj, depsgraph, root: Path) -> str:
     return "meshes/" + save_ply(tm, part.astype(np.uint8), root / "meshes")
 
 
-def render_user_scene(user_scene, root: Path, index: int, *, metal_color=(0.8, 0.8, 0.8),
-                      metal_roughness=0.25, samples: int = 64, seed: int = 0) -> tuple[SceneDescription, RawRender]:
+def render_user_scene(
+    user_scene,
+    root: Path,
+    index: int,
+    *,
+    metal_color=(0.8, 0.8, 0.8),
+    metal_roughness=0.25,
+    samples: int = 64,
+    seed: int = 0,
+) -> tuple[SceneDescription, RawRender]:
     """The open scene as sample `index` (scene and key): its description and its pair + label passes,
     rendered from its camera; the meshes are stored in the dataset at `root` (root/meshes)."""
     camera = _camera(user_scene)
@@ -176,10 +198,19 @@ def render_user_scene(user_scene, root: Path, index: int, *, metal_color=(0.8, 0
         scene_objects = []
         for i, obj in enumerate(objects, start=1):
             mats = [_describe_material(m) for m in slots[obj.name]] or [Material(name="none", transparent=False)]
-            scene_objects.append(SceneObject(
-                id=i, name=obj.name, category="user_scene", transparent=any(m.transparent for m in mats),
-                mesh=_export_mesh(obj, depsgraph, root), object_to_world=np.array(obj.matrix_world).tolist(),
-                parts=[m.name for m in mats], materials=mats, source={"blend": bpy.data.filepath}))
+            scene_objects.append(
+                SceneObject(
+                    id=i,
+                    name=obj.name,
+                    category="user_scene",
+                    transparent=any(m.transparent for m in mats),
+                    mesh=_export_mesh(obj, depsgraph, root),
+                    object_to_world=np.array(obj.matrix_world).tolist(),
+                    parts=[m.name for m in mats],
+                    materials=mats,
+                    source={"blend": bpy.data.filepath},
+                )
+            )
     finally:
         for obj in objects:
             for slot, mat in zip(obj.material_slots, slots[obj.name], strict=True):
@@ -193,17 +224,45 @@ def render_user_scene(user_scene, root: Path, index: int, *, metal_color=(0.8, 0
         shutil.rmtree(tmp_dir, ignore_errors=True)
 
     desc = SceneDescription(
-        key=sample_key(index, 0), index=index, scene_index=index, view_index=0, seed=seed,
-        objects=scene_objects, camera=camera,
-        environment=EnvironmentMap(source="scene", name=user_scene.world.name if user_scene.world else "none",
-                                   path="", rotation_deg=0.0, strength=1.0),
-        render=RenderParams(samples=samples, denoise=False, max_bounces=user_scene.cycles.max_bounces,
-                            transmission_bounces=user_scene.cycles.transmission_bounces, caustics=False,
-                            device="cpu", seed=seed),
-        opaque_target=Material(name="opaque_target", transparent=False, metallic=1.0,
-                               base_color=list(metal_color), roughness=metal_roughness, material_class="metal"))
-    raw = RawRender(transparent=passes["Image"][..., :3], opaque=opaque, depth=passes["Depth.V"],
-                    normal_world=np.stack([passes[f"Normal.{c}"] for c in "XYZ"], -1),
-                    object_index=passes["IndexOB.V"], material_index=passes["IndexMA.V"],
-                    timings={"render_transparent_s": t1 - t0, "render_opaque_s": t2 - t1})
+        key=sample_key(index, 0),
+        index=index,
+        scene_index=index,
+        view_index=0,
+        seed=seed,
+        objects=scene_objects,
+        camera=camera,
+        environment=EnvironmentMap(
+            source="scene",
+            name=user_scene.world.name if user_scene.world else "none",
+            path="",
+            rotation_deg=0.0,
+            strength=1.0,
+        ),
+        render=RenderParams(
+            samples=samples,
+            denoise=False,
+            max_bounces=user_scene.cycles.max_bounces,
+            transmission_bounces=user_scene.cycles.transmission_bounces,
+            caustics=False,
+            device="cpu",
+            seed=seed,
+        ),
+        opaque_target=Material(
+            name="opaque_target",
+            transparent=False,
+            metallic=1.0,
+            base_color=list(metal_color),
+            roughness=metal_roughness,
+            material_class="metal",
+        ),
+    )
+    raw = RawRender(
+        transparent=passes["Image"][..., :3],
+        opaque=opaque,
+        depth=passes["Depth.V"],
+        normal_world=np.stack([passes[f"Normal.{c}"] for c in "XYZ"], -1),
+        object_index=passes["IndexOB.V"],
+        material_index=passes["IndexMA.V"],
+        timings={"render_transparent_s": t1 - t0, "render_opaque_s": t2 - t1},
+    )
     return desc, raw

@@ -41,8 +41,12 @@ def _rgb(c) -> dict:
 
 
 def _plastic(m: Material) -> dict:
-    return {"type": "pplastic", "diffuse_reflectance": _rgb(m.base_color), "alpha": _alpha(m.roughness),
-            "int_ior": float(m.ior)}
+    return {
+        "type": "pplastic",
+        "diffuse_reflectance": _rgb(m.base_color),
+        "alpha": _alpha(m.roughness),
+        "int_ior": float(m.ior),
+    }
 
 
 def _conductor(m: Material) -> dict:
@@ -88,10 +92,14 @@ def sensor_dict(camera: Camera, spp: int, seed: int, transform: Callable = lambd
     """A perspective sensor with exactly the camera's K and pose."""
     K = np.asarray(camera.K)
     w, h = camera.width, camera.height
-    if abs(K[0, 0] - K[1, 1]) > 1e-9 * K[0, 0] or abs(K[0, 2] - (w / 2 - 0.5)) > 1e-6 \
-            or abs(K[1, 2] - (h / 2 - 0.5)) > 1e-6:
-        raise MappingError("Mitsuba adapter: only square pixels with a centred principal point "
-                           "(no lens shift) are supported")
+    if (
+        abs(K[0, 0] - K[1, 1]) > 1e-9 * K[0, 0]
+        or abs(K[0, 2] - (w / 2 - 0.5)) > 1e-6
+        or abs(K[1, 2] - (h / 2 - 0.5)) > 1e-6
+    ):
+        raise MappingError(
+            "Mitsuba adapter: only square pixels with a centred principal point (no lens shift) are supported"
+        )
     fov_x = math.degrees(2 * math.atan(w / (2 * K[0, 0])))
     return {
         "type": "perspective",
@@ -121,8 +129,12 @@ def environment_to_world(rotation_deg: float) -> np.ndarray:
 
 
 def environment_dict(env: EnvironmentMap, path: str, transform: Callable = lambda m: m) -> dict:
-    return {"type": "envmap", "filename": path, "scale": float(env.strength),
-            "to_world": transform(environment_to_world(env.rotation_deg).tolist())}
+    return {
+        "type": "envmap",
+        "filename": path,
+        "scale": float(env.strength),
+        "to_world": transform(environment_to_world(env.rotation_deg).tolist()),
+    }
 
 
 def scene_dict(
@@ -138,9 +150,14 @@ def scene_dict(
     faces (None if it has none)."""
     scene = {
         "type": "scene",
-        "integrator": {"type": "stokes", "integrator": {
-            "type": "aov", "aovs": "dd:depth,nn:sh_normal",
-            "integrator": {"type": "path", "max_depth": int(max_depth), "hide_emitters": False}}},
+        "integrator": {
+            "type": "stokes",
+            "integrator": {
+                "type": "aov",
+                "aovs": "dd:depth,nn:sh_normal",
+                "integrator": {"type": "path", "max_depth": int(max_depth), "hide_emitters": False},
+            },
+        },
         "sensor": sensor_dict(desc.camera, spp, desc.render.seed, transform),
         "environment": environment_dict(desc.environment, environment_path, transform),
     }
@@ -153,7 +170,10 @@ def scene_dict(
             bsdf, more = bsdf_for(material, obj.name)
             notes += more
             scene[f"{obj.name}_part{part}"] = {
-                "type": "ply", "filename": filename, "face_normals": False,
-                "to_world": transform(obj.object_to_world), "bsdf": bsdf,
+                "type": "ply",
+                "filename": filename,
+                "face_normals": False,
+                "to_world": transform(obj.object_to_world),
+                "bsdf": bsdf,
             }
     return scene, notes

@@ -86,7 +86,8 @@ def choose_variant(spectral: bool, device: str = "cpu", preference: str = "auto"
     raise PolarizationUnavailable(
         "no polarized Mitsuba variant can load here (" + "; ".join(errors) + "). Fix: `pip install mitsuba` "
         "(polarized variants ship in the wheel); for the fast LLVM variant install libLLVM >= 16 "
-        "(Debian: `apt-get install libllvm19`) or set DRJIT_LIBLLVM_PATH.")
+        "(Debian: `apt-get install libllvm19`) or set DRJIT_LIBLLVM_PATH."
+    )
 
 
 @dataclass
@@ -114,8 +115,15 @@ class MitsubaRenderer:
 
     capabilities = frozenset({STOKES})
 
-    def __init__(self, dataset_dir: str | Path, spectral: bool = False, spp: int = 64, max_depth: int = 12,
-                 device: str = "cpu", preference: str = "auto"):
+    def __init__(
+        self,
+        dataset_dir: str | Path,
+        spectral: bool = False,
+        spp: int = 64,
+        max_depth: int = 12,
+        device: str = "cpu",
+        preference: str = "auto",
+    ):
         self.dataset_dir = Path(dataset_dir)
         self.spectral, self.spp, self.max_depth = spectral, spp, max_depth
         self.variant = choose_variant(spectral, device, preference)
@@ -134,8 +142,14 @@ class MitsubaRenderer:
         mi.set_variant(self.variant)
         t0 = time.perf_counter()
         env = environments.resolve_environment(desc.environment, self.dataset_dir)
-        scene_data, notes = scene_dict(desc, self._part_mesh, str(env), spp=self.spp, max_depth=self.max_depth,
-                                       transform=lambda m: mi.ScalarTransform4f(np.asarray(m, dtype=np.float64)))
+        scene_data, notes = scene_dict(
+            desc,
+            self._part_mesh,
+            str(env),
+            spp=self.spp,
+            max_depth=self.max_depth,
+            transform=lambda m: mi.ScalarTransform4f(np.asarray(m, dtype=np.float64)),
+        )
         scene = mi.load_dict(scene_data)
         mi.render(scene)
         bitmap = scene.sensors()[0].film().bitmap()
@@ -148,7 +162,10 @@ class MitsubaRenderer:
             stokes=self._stokes(channels),
             depth=_z_depth(channels["dd.T"], desc),
             normal_world=np.stack([channels[f"nn.{c}"] for c in "XYZ"], -1).astype(np.float32),
-            variant=self.variant, fallbacks=notes, seconds=time.perf_counter() - t0)
+            variant=self.variant,
+            fallbacks=notes,
+            seconds=time.perf_counter() - t0,
+        )
 
     def _stokes(self, ch: dict) -> np.ndarray:
         rgb = np.stack([np.stack([ch[f"S{i}.{c}"] for c in "RGB"], -1) for i in range(4)], axis=2)
