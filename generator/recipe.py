@@ -2,7 +2,7 @@
 
 Every field is declared once here; docs/recipe-reference.md is generated from these models. This is
 the bottom layer: it imports nothing from `generator`, so the names the later stages build on (the
-vessel kinds, the sensor profiles) are declared here too. One module of ~760 lines on purpose: it is
+vessel kinds, the sensor profiles) are declared here too. One module of ~920 lines on purpose: it is
 declarations, one section model after another, which the generated reference mirrors field by field.
 """
 

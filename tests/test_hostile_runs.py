@@ -296,7 +296,7 @@ def test_manifest_tells_the_truth_while_a_run_grows_the_dataset(tmp_path):
     # and after each shard) says it is being written, `info` says so, and verify / read_samples agree
     from rich.console import Console
 
-    from generator.cli import _print_info, dataset_info
+    from generator.cli.commands import _print_info, dataset_info
 
     recipe, out = recipe_from_dict({**TINY, "samples": 3}), tmp_path / "out"
     assert pipeline.run(recipe, out).rendered == 3
@@ -375,7 +375,7 @@ def test_rate_leaves_resumed_samples_out():
     # at that rate (rich's own speed counts the resumed samples)
     from rich.progress import Progress
 
-    from generator.cli import RateColumn, RemainingColumn
+    from generator.cli.console import RateColumn, RemainingColumn
 
     clock = [0.0]
     progress = Progress(get_time=lambda: clock[0], disable=True)

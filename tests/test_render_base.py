@@ -99,3 +99,22 @@ def test_cycles_and_mitsuba_declare_what_the_recipes_need():
         "assert base.STOKES not in base.renderer_class('cycles').capabilities"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+class PickyPolarizer(FakePolarizer):
+    @staticmethod
+    def preflight(recipe):
+        if recipe.polarization.spectral:
+            raise RuntimeError("no spectral variant here")
+        return "fake_mono_polarized"
+
+
+def test_preflight_asks_the_renderer_class_before_any_render(monkeypatch):
+    monkeypatch.setitem(base.RENDERERS, "picky", f"{__name__}:PickyPolarizer")
+    monkeypatch.setitem(base.RENDERERS, "fake", f"{__name__}:FakeRenderer")
+    recipe = tiny_recipe()
+    assert base.preflight("picky", recipe) == "fake_mono_polarized"
+    assert base.preflight("fake", recipe) is None  # no check declared: nothing to say
+    spectral = recipe.model_copy(update={"polarization": recipe.polarization.model_copy(update={"spectral": True})})
+    with pytest.raises(RuntimeError, match="no spectral variant"):
+        base.preflight("picky", spectral)

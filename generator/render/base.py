@@ -79,6 +79,14 @@ def create(name: str, root: str | Path, **options) -> Renderer:
     return renderer_class(name)(root, **options)
 
 
+def preflight(name: str, recipe: Recipe) -> Any:
+    """Renderer `name`'s answer, before any render, to "can you render `recipe` on this machine?":
+    its class's `preflight(recipe)` (Mitsuba: the variant it will load), which raises when it cannot.
+    None for a renderer without such a check. Imports the engine."""
+    check = getattr(renderer_class(name), "preflight", None)
+    return None if check is None else check(recipe)
+
+
 # -- what a recipe needs --------------------------------------------------------------------------
 def needs_of(recipe: Recipe) -> frozenset[str]:
     """The capabilities the recipe's outputs need from its renderers."""

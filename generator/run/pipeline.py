@@ -1,6 +1,9 @@
 """Run a recipe into a dataset folder: plan -> workers (one long-lived renderer each) -> shards.
 
 The renderer is chosen by name and imported inside the worker, so this module stays bpy-free.
+About 440 lines on purpose: `run()`, the live manifest and the process pool that only `run()` drives;
+the worker (run/worker.py), the output guard (run/output.py) and the encoder (dataset/encode.py) live
+apart.
 """
 
 from __future__ import annotations
@@ -64,7 +67,7 @@ def _init_worker(
 
     _die_with_parent(parent_pid)
     # Ctrl-C in a terminal signals the whole process group: only the parent handles it (stop after
-    # the current sample, cli._StopOnSigint) and tells the workers through `stop`.
+    # the current sample, cli.console.StopOnSigint) and tells the workers through `stop`.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # A parent that already imported bpy has bpy's scripts/modules on sys.path (spawn copies it):
     # there `import bpy` would find the pure-Python bpy package instead of the bpy module.

@@ -53,9 +53,7 @@ def check_polarization(recipe: Recipe) -> str | None:
     """Fail before any render when `stokes` is asked for and no polarized variant loads."""
     if "stokes" not in recipe.outputs:
         return None
-    from generator.render.mitsuba.stokes import choose_variant
-
-    return choose_variant(recipe.polarization.spectral, recipe.render.device, recipe.polarization.variant)
+    return render_base.preflight(POLARIZER, recipe)
 
 
 def check_inpainter(recipe: Recipe) -> None:

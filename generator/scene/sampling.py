@@ -2,6 +2,8 @@
 
 Meshes and procedural HDRs are content-named files; the caller passes the `store` that
 writes them (into a dataset folder) or only names them (for dry runs and tests).
+About 460 lines on purpose: a scene's draws come from one stream in a fixed order, and one module
+read top to bottom is how that order (and so reproducibility) is reviewed.
 """
 
 from __future__ import annotations

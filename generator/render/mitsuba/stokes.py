@@ -115,6 +115,12 @@ class MitsubaRenderer:
 
     capabilities = frozenset({STOKES})
 
+    @staticmethod
+    def preflight(recipe) -> str:
+        """The variant a run of `recipe` will render with; PolarizationUnavailable when none loads."""
+        p = recipe.polarization
+        return choose_variant(p.spectral, recipe.render.device, p.variant)
+
     def __init__(
         self,
         dataset_dir: str | Path,

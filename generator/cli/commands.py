@@ -1,276 +1,20 @@
-"""`opacify` command line: run, validate, info, verify.
-
-Exit codes: 0 ok, 1 samples failed or verification found problems, 2 bad input (recipe, folder),
-3 storage error (disk full, unwritable output: free space and re-run to resume),
-130 interrupted (re-run the same command to resume).
-"""
+"""One function per `opacify` subcommand (`cmd_run`, `cmd_add`, ...), and the dataset summary they print."""
 
 from __future__ import annotations
 
-import argparse
 import json
-import signal
-import sys
 from pathlib import Path
 
 from rich.console import Console
 from rich.markup import escape
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    ProgressColumn,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 from rich.table import Table
-from rich.text import Text
 
+from generator.cli.console import StopOnSigint, console, progress_bar
 from generator.dataset import lock
-from generator.labels.polarization import PolarizationUnavailable
-from generator.recipe import RecipeError, load_recipe
-
-console = Console(stderr=True)
+from generator.recipe import Recipe, RecipeError, load_recipe
 
 
-def work_rate(task) -> float | None:
-    """Samples per second. `opacify run` sets the task fields `worked` (samples rendered or failed in
-    this run; resumed ones cost nothing and would inflate the rate) and `work_start`; other commands
-    use rich's own estimate."""
-    if "worked" not in task.fields:
-        return task.finished_speed or task.speed
-    seconds = task.get_time() - task.fields["work_start"]
-    return task.fields["worked"] / seconds if task.fields["worked"] and seconds > 0 else None
-
-
-class RateColumn(ProgressColumn):
-    """Samples per minute (work_rate)."""
-
-    def render(self, task) -> Text:
-        speed = work_rate(task)
-        return Text(f"{speed * 60:.1f} samples/min" if speed else "-- samples/min", style="cyan")
-
-
-class RemainingColumn(TimeRemainingColumn):
-    """The ETA at work_rate: resumed samples do not make the end look closer."""
-
-    def render(self, task) -> Text:
-        if "worked" not in task.fields or task.total is None or task.finished:
-            return super().render(task)
-        rate = work_rate(task)
-        if not rate:
-            return Text("-:--:--", style="progress.remaining")
-        minutes, seconds = divmod(int((task.total - task.completed) / rate), 60)
-        hours, minutes = divmod(minutes, 60)
-        return Text(f"{hours:d}:{minutes:02d}:{seconds:02d}", style="progress.remaining")
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="opacify", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-
-    run = sub.add_parser("run", help="render a recipe into a dataset folder (resumable)")
-    run.add_argument("recipe", type=Path)
-    run.add_argument(
-        "--out",
-        type=_path_or_url,
-        required=True,
-        help="dataset folder, or an fsspec URL (s3://bucket/prefix, gs://..., file:///abs/path)",
-    )
-    run.add_argument(
-        "--staging",
-        type=Path,
-        help="with a URL --out: the local folder samples and shards are staged "
-        "in before upload (default: a cache folder named after the URL)",
-    )
-    run.add_argument(
-        "--recycle-after",
-        type=int,
-        default=0,
-        metavar="N",
-        help="re-create each worker's Blender session after N renders, to bound its memory "
-        "(default 0: never); outputs are unchanged",
-    )
-    run.add_argument("--samples", type=int, help="override the recipe's sample count")
-    run.add_argument("--seed", type=int, help="override the recipe's seed")
-    run.add_argument(
-        "--workers",
-        type=int,
-        default=None,
-        help="parallel renderer processes (default 1), or Ray actors with --backend ray "
-        "(default: cluster CPUs // --num-cpus-per-worker)",
-    )
-    run.add_argument(
-        "--backend",
-        choices=["process", "ray"],
-        default="process",
-        help="process: a process pool on this machine; ray: Ray actors on a cluster (pip install .[ray])",
-    )
-    run.add_argument(
-        "--address",
-        help="Ray cluster to join: auto, HOST:PORT or ray://HOST:10001 "
-        "(default: $RAY_ADDRESS, else a local Ray instance)",
-    )
-    run.add_argument(
-        "--num-cpus-per-worker",
-        type=float,
-        default=None,
-        help="Ray: CPUs reserved per actor = its Cycles threads (default 1)",
-    )
-    run.add_argument(
-        "--num-gpus-per-worker",
-        type=float,
-        default=None,
-        help="Ray: GPUs reserved per actor (default 0; set with render.device gpu)",
-    )
-    run.add_argument("--shard", type=int, help="render only job SHARD of --num-shards (0-based)")
-    run.add_argument("--num-shards", type=int, help="number of jobs the shard plan is split over")
-    run.add_argument("--overwrite", action="store_true", help="replace an existing dataset in --out")
-    run.add_argument(
-        "--keep-failed",
-        action="store_true",
-        help="do not render again the samples that failed in earlier runs (default: retry them)",
-    )
-    run.add_argument("--resolution", metavar="WxH", help="override render.width x render.height")
-    run.add_argument(
-        "--device",
-        choices=["cpu", "gpu"],
-        help="override render.device: gpu renders Cycles on "
-        "OptiX/CUDA/HIP/oneAPI and Mitsuba on cuda when present, else the CPU with a warning",
-    )
-    run.add_argument("--render-samples", type=int, help="override render.samples (Cycles samples per pixel)")
-    run.add_argument(
-        "--progress",
-        choices=["bar", "jsonl"],
-        default="bar",
-        help="progress as a bar on stderr, or JSON lines on stdout (for the add-on and tools)",
-    )
-
-    validate = sub.add_parser("validate", help="check a recipe without rendering")
-    validate.add_argument("recipe", type=Path)
-    validate.add_argument(
-        "--dry-run", type=int, default=1, metavar="N", help="also sample the first N scene descriptions (no render)"
-    )
-
-    add = sub.add_parser("add", help="add modalities to an existing dataset from its stored scenes")
-    add.add_argument("dir", type=Path)
-    add.add_argument(
-        "--outputs", nargs="+", required=True, metavar="OUTPUT", help="modalities to add: stokes, plane_distance"
-    )
-
-    ev = sub.add_parser("eval", help="score depth predictions against a dataset's ground truth")
-    ev.add_argument("pred_dir", type=Path, help="one <key>.npy / .exr (metres) or .png (uint16 mm) per sample")
-    ev.add_argument("dir", type=Path, help="Opacify dataset folder")
-    ev.add_argument(
-        "--region",
-        choices=["tr", "obj", "all", "non_tr", "every"],
-        default="every",
-        help="report this region (tr = transparent M_tr, obj = objects, all = valid image)",
-    )
-    ev.add_argument(
-        "--align",
-        choices=["median", "scale", "scale_shift"],
-        default=None,
-        help="align relative-depth predictions before scoring",
-    )
-    ev.add_argument(
-        "--aggregate",
-        choices=["image", "pixel"],
-        default="image",
-        help="mean of per-image metrics (the papers') or pooled over all pixels",
-    )
-    ev.add_argument("--json", type=Path, help="write the metrics here (default PRED_DIR/metrics.json)")
-
-    info = sub.add_parser("info", help="summarize a dataset folder")
-    info.add_argument("dir", type=_path_or_url, help="dataset folder or fsspec URL")
-    info.add_argument("--json", action="store_true", help="print machine-readable JSON")
-
-    verify = sub.add_parser("verify", help="re-check every shard against the manifest")
-    verify.add_argument("dir", type=_path_or_url, help="dataset folder or fsspec URL")
-    verify.add_argument(
-        "--rebuild-manifest",
-        action="store_true",
-        help="first rebuild manifest.json and .opacify/shards/ from the shard tars alone",
-    )
-    verify.add_argument(
-        "--recipe", type=Path, help="with --rebuild-manifest: the recipe, when DIR/.opacify/recipe.json is gone"
-    )
-
-    export = sub.add_parser("export", help="write a dataset in another tool's layout (transcg, cleargrasp, ...)")
-    export.add_argument("dir", type=Path, help="Opacify dataset folder")
-    export.add_argument("--format", required=True, help="exporter name (generator.export.EXPORTERS)")
-    export.add_argument("out", type=Path, help="output folder")
-    export.add_argument("--overwrite", action="store_true", help="replace an earlier export in OUT")
-    cn = export.add_argument_group("controlnet (training triplets, see docs/training.md)")
-    cn.add_argument("--size", type=int, help="square crop size in pixels (default 512)")
-    cn.add_argument("--margin", type=float, help="context margin around BBox(M_obj), fraction of its long side (0.1)")
-    cn.add_argument("--prompt", help="prompt template with {trigger} and {category}")
-    cn.add_argument("--trigger", help="trigger token in the prompt (default opcfy)")
-    cn.add_argument("--mask-aug", type=Path, metavar="YAML", help="MaskAugmentation parameters (YAML/JSON file)")
-    cn.add_argument(
-        "--mask-aug-strength", type=float, help="perturb M_tr with default MaskAugmentation at this strength"
-    )
-    cn.add_argument("--seed", type=int, help="seed of the mask augmentation (default 0)")
-
-    view = sub.add_parser("view", help="contact sheet of a dataset (PNG)")
-    view.add_argument("dir", type=Path)
-    view.add_argument("--samples", type=int, default=16, help="rows (samples) in the sheet")
-    view.add_argument("--tile-height", type=int, default=128, help="tile height in pixels")
-    view.add_argument("--out", type=Path, required=True, help="PNG file to write")
-
-    report = sub.add_parser("report", help="static self-contained HTML report of a dataset")
-    report.add_argument("dir", type=Path)
-    report.add_argument("--out", type=Path, required=True, help="HTML file to write")
-    report.add_argument("--samples", type=int, default=64, help="samples shown in the contact sheets")
-    return parser
-
-
-def _path_or_url(text: str):
-    """A local folder (Path), or an fsspec URL kept as a string (Path would fold its "//")."""
-    from generator.dataset.target import Target, is_url
-
-    if not is_url(text):
-        return Path(text)
-    try:
-        Target(text)  # an unknown protocol, or its driver (s3fs, gcsfs, ...) not installed
-    except (ImportError, ValueError) as err:
-        raise argparse.ArgumentTypeError(f"{text}: {err}") from None
-    return text
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        commands = {
-            "run": cmd_run,
-            "validate": cmd_validate,
-            "add": cmd_add,
-            "info": cmd_info,
-            "verify": cmd_verify,
-            "export": cmd_export,
-            "view": cmd_view,
-            "report": cmd_report,
-            "eval": cmd_eval,
-        }
-        return commands[args.command](args)
-    except (RecipeError, PolarizationUnavailable) as err:  # user text: escaped, never read as rich markup
-        console.print(f"[red]{escape(str(err))}[/red]", highlight=False)
-        return 2
-    except lock.DatasetLocked as err:  # `opacify add` while another writer holds the folder (run catches its own)
-        console.print(f"[red]{escape(str(err))}[/red]", highlight=False, soft_wrap=True)
-        return 2
-    except KeyboardInterrupt:
-        console.print("[yellow]interrupted: finished samples are kept; re-run the same command to resume[/yellow]")
-        return 130
-    except OSError as err:  # dataset.StorageError: disk full, quota, read-only target
-        if args.command != "run":
-            raise
-        console.print(f"[red]storage error: {escape(str(err))}[/red]", highlight=False)
-        return 3
-
-
-def _load(args) -> Recipe:  # noqa: F821
+def _load(args) -> Recipe:
     recipe = load_recipe(args.recipe)
     overrides = {k: getattr(args, k, None) for k in ("samples", "seed")}
     render = {"samples": getattr(args, "render_samples", None), "device": getattr(args, "device", None)}
@@ -311,10 +55,10 @@ def cmd_run(args) -> int:
         raise RecipeError("<command line>", [("--recycle-after", args.recycle_after, "an integer >= 0 (0 = never)")])
     if args.staging is not None and isinstance(args.out, Path):
         raise RecipeError("<command line>", [("--staging", str(args.staging), "only with an fsspec URL --out")])
-    with _progress_bar("rendering") as bar:
+    with progress_bar("rendering") as bar:
         task = bar.add_task(f"rendering {recipe.name}", total=None)
 
-        stop = _StopOnSigint(bar.console)
+        stop = StopOnSigint(bar.console)
         worked = [0]  # samples rendered or failed in this run: the rate and ETA leave resumed ones out
 
         def on_event(event: dict) -> None:
@@ -365,49 +109,6 @@ def cmd_run(args) -> int:
     return 1 if summary.failures else 0
 
 
-class _StopOnSigint:
-    """Ctrl-C stops after the current sample; a second Ctrl-C stops at once.
-
-    Blender runs Python callbacks during a render and swallows exceptions raised in them, so a
-    KeyboardInterrupt raised there would be lost: the first SIGINT only sets a flag, checked between
-    samples (in the progress callback, our own code)."""
-
-    def __init__(self, out: Console):
-        self.out, self.requested, self.previous = out, False, None
-
-    def _handler(self, signum, frame):
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
-        self.out.print("[yellow]stopping after the current sample (Ctrl-C again to stop now)[/yellow]")
-
-    def install(self) -> None:
-        self.previous = signal.signal(signal.SIGINT, self._handler)
-
-    def uninstall(self) -> None:
-        if self.previous is not None:
-            signal.signal(signal.SIGINT, self.previous)
-
-    def check(self) -> None:
-        if self.requested:
-            from generator.run.pipeline import StopRequested  # workers of a pool finish their current sample too
-
-            raise StopRequested
-
-
-def _progress_bar(description: str):
-    columns = (
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        RateColumn(),
-        TimeElapsedColumn(),
-        TextColumn("ETA"),
-        RemainingColumn(),
-    )
-    return Progress(*columns, console=console, transient=False)
-
-
 def _dataset_command(cmd):
     """A command reading (or extending) a dataset: what the data or the disk did wrong is one line,
     exit 2 for bad input (missing, malformed, damaged or hostile dataset), 3 for a storage error
@@ -438,7 +139,7 @@ def _dataset_command(cmd):
 def cmd_add(args) -> int:
     from generator.run.add import add_outputs
 
-    with _progress_bar("adding") as bar:
+    with progress_bar("adding") as bar:
         task = bar.add_task(f"adding {', '.join(args.outputs)}", total=None)
 
         def on_event(event: dict) -> None:
@@ -581,7 +282,7 @@ def cmd_export(args) -> int:
     if args.format not in EXPORTERS:
         console.print(f"[red]unknown export format {args.format!r}; allowed: {', '.join(sorted(EXPORTERS))}[/red]")
         return 2
-    with _progress_bar("exporting") as bar:
+    with progress_bar("exporting") as bar:
         task = bar.add_task(f"exporting {args.format}", total=None)
 
         def on_event(event: dict) -> None:
@@ -632,7 +333,7 @@ def cmd_view(args) -> int:
     from generator.report.viewer import view
 
     total = read_manifest(args.dir)["samples"]
-    with _progress_bar("viewing") as bar:
+    with progress_bar("viewing") as bar:
         task = bar.add_task("contact sheet", total=min(args.samples, total))
         sheet = view(
             args.dir, args.out, samples=args.samples, tile_height=args.tile_height, progress=lambda e: bar.advance(task)
@@ -647,12 +348,8 @@ def cmd_report(args) -> int:
     from generator.report.html import report
 
     total = read_manifest(args.dir)["samples"]
-    with _progress_bar("report") as bar:
+    with progress_bar("report") as bar:
         task = bar.add_task("statistics + contact sheets", total=total + min(args.samples, total))
         report(args.dir, args.out, max_samples=args.samples, progress=lambda e: bar.advance(task))
     console.print(f"[green]done[/green]: {args.out}")
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

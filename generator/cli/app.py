@@ -1,0 +1,218 @@
+"""The `opacify` argument parser and `main`: parse, run one command, map errors to exit codes."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from rich.markup import escape
+
+from generator.cli import commands
+from generator.cli.console import console
+from generator.dataset import lock
+from generator.labels.polarization import PolarizationUnavailable
+from generator.recipe import RecipeError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="opacify", description="`opacify` command line: run, validate, info, verify.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="render a recipe into a dataset folder (resumable)")
+    run.add_argument("recipe", type=Path)
+    run.add_argument(
+        "--out",
+        type=_path_or_url,
+        required=True,
+        help="dataset folder, or an fsspec URL (s3://bucket/prefix, gs://..., file:///abs/path)",
+    )
+    run.add_argument(
+        "--staging",
+        type=Path,
+        help="with a URL --out: the local folder samples and shards are staged "
+        "in before upload (default: a cache folder named after the URL)",
+    )
+    run.add_argument(
+        "--recycle-after",
+        type=int,
+        default=0,
+        metavar="N",
+        help="re-create each worker's Blender session after N renders, to bound its memory "
+        "(default 0: never); outputs are unchanged",
+    )
+    run.add_argument("--samples", type=int, help="override the recipe's sample count")
+    run.add_argument("--seed", type=int, help="override the recipe's seed")
+    run.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="parallel renderer processes (default 1), or Ray actors with --backend ray "
+        "(default: cluster CPUs // --num-cpus-per-worker)",
+    )
+    run.add_argument(
+        "--backend",
+        choices=["process", "ray"],
+        default="process",
+        help="process: a process pool on this machine; ray: Ray actors on a cluster (pip install .[ray])",
+    )
+    run.add_argument(
+        "--address",
+        help="Ray cluster to join: auto, HOST:PORT or ray://HOST:10001 "
+        "(default: $RAY_ADDRESS, else a local Ray instance)",
+    )
+    run.add_argument(
+        "--num-cpus-per-worker",
+        type=float,
+        default=None,
+        help="Ray: CPUs reserved per actor = its Cycles threads (default 1)",
+    )
+    run.add_argument(
+        "--num-gpus-per-worker",
+        type=float,
+        default=None,
+        help="Ray: GPUs reserved per actor (default 0; set with render.device gpu)",
+    )
+    run.add_argument("--shard", type=int, help="render only job SHARD of --num-shards (0-based)")
+    run.add_argument("--num-shards", type=int, help="number of jobs the shard plan is split over")
+    run.add_argument("--overwrite", action="store_true", help="replace an existing dataset in --out")
+    run.add_argument(
+        "--keep-failed",
+        action="store_true",
+        help="do not render again the samples that failed in earlier runs (default: retry them)",
+    )
+    run.add_argument("--resolution", metavar="WxH", help="override render.width x render.height")
+    run.add_argument(
+        "--device",
+        choices=["cpu", "gpu"],
+        help="override render.device: gpu renders Cycles on "
+        "OptiX/CUDA/HIP/oneAPI and Mitsuba on cuda when present, else the CPU with a warning",
+    )
+    run.add_argument("--render-samples", type=int, help="override render.samples (Cycles samples per pixel)")
+    run.add_argument(
+        "--progress",
+        choices=["bar", "jsonl"],
+        default="bar",
+        help="progress as a bar on stderr, or JSON lines on stdout (for the add-on and tools)",
+    )
+
+    validate = sub.add_parser("validate", help="check a recipe without rendering")
+    validate.add_argument("recipe", type=Path)
+    validate.add_argument(
+        "--dry-run", type=int, default=1, metavar="N", help="also sample the first N scene descriptions (no render)"
+    )
+
+    add = sub.add_parser("add", help="add modalities to an existing dataset from its stored scenes")
+    add.add_argument("dir", type=Path)
+    add.add_argument(
+        "--outputs", nargs="+", required=True, metavar="OUTPUT", help="modalities to add: stokes, plane_distance"
+    )
+
+    ev = sub.add_parser("eval", help="score depth predictions against a dataset's ground truth")
+    ev.add_argument("pred_dir", type=Path, help="one <key>.npy / .exr (metres) or .png (uint16 mm) per sample")
+    ev.add_argument("dir", type=Path, help="Opacify dataset folder")
+    ev.add_argument(
+        "--region",
+        choices=["tr", "obj", "all", "non_tr", "every"],
+        default="every",
+        help="report this region (tr = transparent M_tr, obj = objects, all = valid image)",
+    )
+    ev.add_argument(
+        "--align",
+        choices=["median", "scale", "scale_shift"],
+        default=None,
+        help="align relative-depth predictions before scoring",
+    )
+    ev.add_argument(
+        "--aggregate",
+        choices=["image", "pixel"],
+        default="image",
+        help="mean of per-image metrics (the papers') or pooled over all pixels",
+    )
+    ev.add_argument("--json", type=Path, help="write the metrics here (default PRED_DIR/metrics.json)")
+
+    info = sub.add_parser("info", help="summarize a dataset folder")
+    info.add_argument("dir", type=_path_or_url, help="dataset folder or fsspec URL")
+    info.add_argument("--json", action="store_true", help="print machine-readable JSON")
+
+    verify = sub.add_parser("verify", help="re-check every shard against the manifest")
+    verify.add_argument("dir", type=_path_or_url, help="dataset folder or fsspec URL")
+    verify.add_argument(
+        "--rebuild-manifest",
+        action="store_true",
+        help="first rebuild manifest.json and .opacify/shards/ from the shard tars alone",
+    )
+    verify.add_argument(
+        "--recipe", type=Path, help="with --rebuild-manifest: the recipe, when DIR/.opacify/recipe.json is gone"
+    )
+
+    export = sub.add_parser("export", help="write a dataset in another tool's layout (transcg, cleargrasp, ...)")
+    export.add_argument("dir", type=Path, help="Opacify dataset folder")
+    export.add_argument("--format", required=True, help="exporter name (generator.export.EXPORTERS)")
+    export.add_argument("out", type=Path, help="output folder")
+    export.add_argument("--overwrite", action="store_true", help="replace an earlier export in OUT")
+    cn = export.add_argument_group("controlnet (training triplets, see docs/training.md)")
+    cn.add_argument("--size", type=int, help="square crop size in pixels (default 512)")
+    cn.add_argument("--margin", type=float, help="context margin around BBox(M_obj), fraction of its long side (0.1)")
+    cn.add_argument("--prompt", help="prompt template with {trigger} and {category}")
+    cn.add_argument("--trigger", help="trigger token in the prompt (default opcfy)")
+    cn.add_argument("--mask-aug", type=Path, metavar="YAML", help="MaskAugmentation parameters (YAML/JSON file)")
+    cn.add_argument(
+        "--mask-aug-strength", type=float, help="perturb M_tr with default MaskAugmentation at this strength"
+    )
+    cn.add_argument("--seed", type=int, help="seed of the mask augmentation (default 0)")
+
+    view = sub.add_parser("view", help="contact sheet of a dataset (PNG)")
+    view.add_argument("dir", type=Path)
+    view.add_argument("--samples", type=int, default=16, help="rows (samples) in the sheet")
+    view.add_argument("--tile-height", type=int, default=128, help="tile height in pixels")
+    view.add_argument("--out", type=Path, required=True, help="PNG file to write")
+
+    report = sub.add_parser("report", help="static self-contained HTML report of a dataset")
+    report.add_argument("dir", type=Path)
+    report.add_argument("--out", type=Path, required=True, help="HTML file to write")
+    report.add_argument("--samples", type=int, default=64, help="samples shown in the contact sheets")
+    return parser
+
+
+def _path_or_url(text: str):
+    """A local folder (Path), or an fsspec URL kept as a string (Path would fold its "//")."""
+    from generator.dataset.target import Target, is_url
+
+    if not is_url(text):
+        return Path(text)
+    try:
+        Target(text)  # an unknown protocol, or its driver (s3fs, gcsfs, ...) not installed
+    except (ImportError, ValueError) as err:
+        raise argparse.ArgumentTypeError(f"{text}: {err}") from None
+    return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        command = {
+            "run": commands.cmd_run,
+            "validate": commands.cmd_validate,
+            "add": commands.cmd_add,
+            "info": commands.cmd_info,
+            "verify": commands.cmd_verify,
+            "export": commands.cmd_export,
+            "view": commands.cmd_view,
+            "report": commands.cmd_report,
+            "eval": commands.cmd_eval,
+        }
+        return command[args.command](args)
+    except (RecipeError, PolarizationUnavailable) as err:  # user text: escaped, never read as rich markup
+        console.print(f"[red]{escape(str(err))}[/red]", highlight=False)
+        return 2
+    except lock.DatasetLocked as err:  # `opacify add` while another writer holds the folder (run catches its own)
+        console.print(f"[red]{escape(str(err))}[/red]", highlight=False, soft_wrap=True)
+        return 2
+    except KeyboardInterrupt:
+        console.print("[yellow]interrupted: finished samples are kept; re-run the same command to resume[/yellow]")
+        return 130
+    except OSError as err:  # dataset.StorageError: disk full, quota, read-only target
+        if args.command != "run":
+            raise
+        console.print(f"[red]storage error: {escape(str(err))}[/red]", highlight=False)
+        return 3
