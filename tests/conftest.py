@@ -11,6 +11,8 @@ renders in subprocesses (`opacify run`, worker pools) are not seen: mark those t
 from __future__ import annotations
 
 import json
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +20,18 @@ import pytest
 from generator.codecs import decode_png, read_exr_bytes
 from generator.dataset.reader import read_samples
 from generator.recipe import recipe_from_dict
+
+# tests/faults/sitecustomize.py: with OPACIFY_TEST_ABORT_KEYS set, processes that have this first on
+# PYTHONPATH abort right before rendering the named samples (a crashing Blender).
+FAULTS_PYTHONPATH = os.pathsep.join(
+    [str(Path(__file__).parent / "faults"), *filter(None, [os.environ.get("PYTHONPATH")])]
+)
+
+
+def abort_env(*keys: str) -> dict:
+    """Environment variables that make every renderer process of a run abort on `keys`."""
+    return {"PYTHONPATH": FAULTS_PYTHONPATH, "OPACIFY_TEST_ABORT_KEYS": ",".join(keys)}
+
 
 TINY = {
     "name": "tiny",

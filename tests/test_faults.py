@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import abort_env
 
 from generator.cli import main
 from generator.codecs import encode_png
@@ -127,11 +128,11 @@ def test_sigkill_worker_mid_shard(tmp_path):
 
 @pytest.mark.render
 def test_blender_abort_on_one_sample(tmp_path):
-    """OPACIFY_FAULT_ABORT_KEYS (a test hook) makes the worker os.abort() before rendering a sample,
+    """abort_env (tests/faults/sitecustomize.py) makes the worker os.abort() before rendering a sample,
     as a crashing Blender would: retried `retries` times in fresh workers, then recorded as failed
     with its seed and error; the other samples are all there; exit code 1 and the summary say so."""
     recipe, out = write_recipe(tmp_path, samples=4), tmp_path / "out"
-    run = Run(recipe, "--out", out, "--workers", 2, env={"OPACIFY_FAULT_ABORT_KEYS": "s0000002_v000"})
+    run = Run(recipe, "--out", out, "--workers", 2, env=abort_env("s0000002_v000"))
     code, err = run.finish()
     assert code == 1, err
     assert "1 failed" in err and "s0000002_v000" in err

@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import abort_env
 
 from generator.codecs import decode_png, read_exr_bytes
 from generator.dataset.manifest import read_manifest
@@ -102,7 +103,8 @@ def test_ray_actor_death_is_survived(tmp_path, monkeypatch):
     per crash and ends as failed; every other sample is rendered."""
     ray = pytest.importorskip("ray")
     recipe = recipe_from_dict({**RECIPE, "samples": 3, "retries": 1})
-    monkeypatch.setenv("OPACIFY_FAULT_ABORT_KEYS", "s0000001_v000")
+    for name, value in abort_env("s0000001_v000").items():  # inherited by the local Ray cluster's actors
+        monkeypatch.setenv(name, value)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         events = []

@@ -121,11 +121,8 @@ def _run_actors(
         workers = max(1, int(ray.cluster_resources().get("CPU", 1) // cpus))
     workers = min(workers, len(todo))
     threads = recipe.render.threads or max(1, int(cpus))
-    env = {k: v for k, v in os.environ.items() if k == worker_mod.FAULT_ABORT_ENV}
     queue = Queue(actor_options={"num_cpus": 0})
-    remote = ray.remote(ShardActor).options(
-        num_cpus=cpus, num_gpus=gpus, max_restarts=0, max_task_retries=0, runtime_env={"env_vars": env} if env else None
-    )
+    remote = ray.remote(ShardActor).options(num_cpus=cpus, num_gpus=gpus, max_restarts=0, max_task_retries=0)
     args = (recipe.model_dump_json(), str(Path(out).resolve()), renderer, threads, queue, *worker_options)
 
     def new_actor():

@@ -169,7 +169,6 @@ class Worker:
             self._exit_if_orphaned()
             staging.begin(key, attempt, self.run_id)
             try:
-                _fault_hook(key)
                 _, members = self.render_sample(scene_index, view_index)
             except Exception as err:  # noqa: BLE001 - recorded per sample, the run goes on
                 staging.end(key)
@@ -219,13 +218,4 @@ def _emit(progress: Progress | None, event: dict) -> None:
         progress(event)
 
 
-FAULT_ABORT_ENV = "OPACIFY_FAULT_ABORT_KEYS"
 ORPHAN_EXIT = 75  # a pool worker that found its parent gone
-
-
-def _fault_hook(key: str) -> None:
-    """Test hook: OPACIFY_FAULT_ABORT_KEYS="s0000002_v000,..." makes the worker call os.abort() right
-    before rendering those samples - the way a Blender crash (segfault, abort) looks to the pipeline."""
-    keys = os.environ.get(FAULT_ABORT_ENV)
-    if keys and key in keys.split(","):
-        os.abort()
