@@ -11,6 +11,7 @@ import shutil
 import cv2
 import numpy as np
 import pytest
+from conftest import decode, tiny_recipe
 
 from generator.cli import main
 from generator.codecs import encode_png, read_exr
@@ -19,7 +20,7 @@ from generator.dataset.reader import read_samples
 from generator.dataset.shards import tar_bytes
 from generator.export import EXPORTERS
 from generator.export.cleargrasp import export_cleargrasp
-from generator.export.transcg import export_transcg
+from generator.export.transcg import export_transcg, transcg_intrinsics
 
 
 def _read(path):
@@ -118,15 +119,20 @@ def test_transcg_files_match_the_spec(transcg):
             ids = [o["id"] for o in meta["objects"] if o["transparent"]]
             np.testing.assert_array_equal(mask > 0, np.isin(s["mask_obj"], ids))
             assert np.all(mask[s["mask_tr"] > 0] == 255)  # M_tr is inside the transparent-object mask
-            np.testing.assert_allclose(np.load(folder / "camIntrinsics.npy"), meta["K"])
+            expect_K = transcg_intrinsics(meta["K"], meta["width"], meta["height"])
+            np.testing.assert_allclose(np.load(folder / "camIntrinsics.npy"), expect_K)
             for o in meta["objects"]:
                 pose = np.load(folder / "pose" / f"{o['id']}.npy")
                 expect = np.linalg.inv(np.array(meta["cam_to_world"])) @ np.array(o["object_to_world"])
                 np.testing.assert_allclose(pose, expect, atol=1e-9)
     top = json.loads((out / "metadata.json").read_text())
     first = next(s for s in samples if s["__key__"] == samples[0]["__key__"])
-    np.testing.assert_allclose(np.load(out / "camera_intrinsics" / "1-camIntrinsics-D435.npy"), first["meta"]["K"])
-    assert top["opacify"]["intrinsics_uniform"] == all(np.allclose(s["meta"]["K"], first["meta"]["K"]) for s in samples)
+    m = first["meta"]
+    expect_K = transcg_intrinsics(m["K"], m["width"], m["height"])
+    np.testing.assert_allclose(np.load(out / "camera_intrinsics" / "1-camIntrinsics-D435.npy"), expect_K)
+    assert top["opacify"]["intrinsics_for_size"] == [1280, 720]
+    assert top["opacify"]["image_sizes"] == [[m["width"], m["height"]]]
+    assert top["opacify"]["intrinsics_uniform"] == all(np.allclose(s["meta"]["K"], m["K"]) for s in samples)
 
 
 def test_transcg_uses_depth_raw_member_when_present(synthetic, tmp_path):
@@ -226,3 +232,134 @@ def test_cli_export(synthetic, tmp_path):
     assert main(["export", str(root), "--format", "cleargrasp", str(tmp_path / "cg")]) == 0
     assert len(list((tmp_path / "cg" / "rgb-imgs").iterdir())) == len(samples)
     assert main(["export", str(root), "--format", "nope", str(tmp_path / "x")]) == 2
+
+
+# -- intrinsics as the loaders read them, checked through normals -------------------------------------
+#
+# TransCG (Galaxies99/TransCG, utils/functions.py): `get_xyz(depth, fx, fy, cx, cy, original_size=(1280,
+# 720))` documents the intrinsics as those of an image of `original_size` and rescales them to the depth
+# map's size (fx, cx by w / 1280; fy, cy by h / 720); `get_surface_normal_from_xyz` takes the normal as
+# the cross product of the xyz map's image-x and image-y gradients (forward differences). The dataset
+# class passes camera_intrinsics/1-camIntrinsics-D435.npy unchanged, the depth PNGs resized (nearest) to
+# its working `image_size`. LIDF (NVlabs/implicit_depth), the usual reader of the ClearGrasp layout,
+# builds K from the json's field of view and image size (cx = W / 2) and scales it by working / image size.
+
+RENDER_320 = {"width": 320, "height": 240, "samples": 2}  # not 1280x720, and not 16:9
+
+
+def _dataset_320(kind: str, tmp):
+    recipe = tiny_recipe(render=RENDER_320, samples=2, camera={"focal_mm": [32, 32]})
+    out = tmp.mktemp(f"{kind}_320")
+    if kind == "synthetic":
+        from synthetic import write_dataset
+
+        write_dataset(recipe, out)
+    else:
+        from generator.run.pipeline import run
+
+        summary = run(recipe, out)
+        assert summary.failed == 0, summary.failures
+    return recipe, out, [decode(s) for s in read_samples(out)]
+
+
+@pytest.fixture(scope="module", params=["synthetic", pytest.param("rendered", marks=pytest.mark.render)])
+def dataset_320(request, tmp_path_factory):
+    """A 320x240 dataset of fixed focal length: z-buffer pixels (fast tier) and a real render."""
+    return _dataset_320(request.param, tmp_path_factory)
+
+
+def _points(depth: np.ndarray, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    v, u = np.indices(depth.shape, dtype=np.float64)  # pixel centres at integer indices
+    return np.stack([(u - cx) * depth / fx, (v - cy) * depth / fy, depth], axis=-1)
+
+
+def _gradient_normals(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit cross product of the forward differences along image x and y, and where the three depths
+    are valid and continuous (< 2 % jumps: finite differences across an occlusion mean nothing)."""
+    dx, dy = np.zeros_like(points), np.zeros_like(points)
+    dx[:, :-1] = points[:, 1:] - points[:, :-1]
+    dy[:-1] = points[1:] - points[:-1]
+    n = np.cross(dx, dy)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True) + 1e-12
+    z = points[..., 2]
+    smooth = np.zeros(z.shape, bool)
+    here, right, below = z[:-1, :-1], z[:-1, 1:], z[1:, :-1]
+    jump = np.maximum(np.abs(right - here), np.abs(below - here)) / np.maximum(here, 1e-9)
+    smooth[:-1, :-1] = (here > 0) & (right > 0) & (below > 0) & (jump < 0.02)
+    return n, smooth
+
+
+def _median_angle_deg(normals: np.ndarray, reference: np.ndarray, where: np.ndarray) -> float:
+    cos = np.clip(np.sum(normals * reference, axis=-1), -1.0, 1.0)
+    return float(np.degrees(np.median(np.arccos(cos[where]))))
+
+
+def _resize_nearest(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    return cv2.resize(image, size, interpolation=cv2.INTER_NEAREST)
+
+
+def _transcg_normal_error(K_file: np.ndarray, depth: np.ndarray, normal: np.ndarray, size) -> float:
+    """Median angle between normal.exr and the normals TransCG's loader computes at working `size`."""
+    w, h = size
+    sx, sy = w / 1280, h / 720  # the loader's rescaling from its documented original size
+    fx, fy, cx, cy = K_file[0, 0] * sx, K_file[1, 1] * sy, K_file[0, 2] * sx, K_file[1, 2] * sy
+    n, smooth = _gradient_normals(_points(_resize_nearest(depth, size), fx, fy, cx, cy))
+    # the cross product of +x and +y gradients points away from the camera; normal.exr faces it
+    return _median_angle_deg(n, -_resize_nearest(normal, size), smooth)
+
+
+@pytest.mark.parametrize("scale", [1, 2], ids=["working_size_rendered", "working_size_halved"])
+def test_transcg_loader_normals_agree_with_normal_exr(dataset_320, tmp_path, scale):
+    """K read from the export, rescaled from 1280x720 to the loader's working size, depth -> points ->
+    normals: < 1 degree (median) from normal.exr on a 320x240 dataset; the rendered-size K that the
+    export used to write is 15+ degrees off."""
+    recipe, root, samples = dataset_320
+    out = tmp_path / "tcg"
+    export_transcg(root, out)
+    K_file = np.load(out / "camera_intrinsics" / "1-camIntrinsics-D435.npy")
+    size = (recipe.render.width // scale, recipe.render.height // scale)
+    by_key = _by_key(samples)
+    for scene_dir in sorted(out.glob("scene*")):
+        for view, key in json.loads((scene_dir / "metadata.json").read_text())["opacify"]["keys"].items():
+            s = by_key[key]
+            np.testing.assert_allclose(np.load(scene_dir / view / "camIntrinsics.npy"), K_file)
+            gt_mm = _read(scene_dir / view / "depth1-gt.png")
+            np.testing.assert_array_equal(gt_mm, np.rint(s["depth"].astype(np.float64) * 1000))
+            # normals from the metre depth that depth1-gt.png rounds: whole millimetres alone put
+            # forward-difference normals 5-9 degrees off at 320x240, whatever K is
+            depth = s["depth"].astype(np.float64)
+            assert _transcg_normal_error(K_file, depth, s["normal"], size) < 1.0, key
+            rendered_K = np.asarray(s["meta"]["K"])  # the old export: K of the rendered size
+            assert _transcg_normal_error(rendered_K, depth, s["normal"], size) > 5.0, key
+
+
+def test_transcg_intrinsics_round_trip_through_the_loader_scaling():
+    """At a working size equal to the rendered one the loader's rescaling gives back K exactly."""
+    K = np.array([[281.5, 0, 159.5], [0, 283.0, 119.5], [0, 0, 1]])
+    stored = transcg_intrinsics(K, 320, 240)
+    np.testing.assert_allclose(stored, [[1126.0, 0, 638.0], [0, 849.0, 358.5], [0, 0, 1]])
+    np.testing.assert_allclose(np.diag([320 / 1280, 240 / 720, 1]) @ stored, K)
+
+
+@pytest.mark.parametrize("scale", [1, 2], ids=["working_size_rendered", "working_size_halved"])
+def test_cleargrasp_json_intrinsics_give_the_stored_normals(dataset_320, tmp_path, scale):
+    """K built as LIDF builds it from json-files (fov, image size; cx = W / 2) and scaled to the working
+    size, depth -> points -> normals: < 1 degree (median) from camera-normals/*.exr (ClearGrasp frame)."""
+    recipe, root, samples = dataset_320
+    out = tmp_path / "cg"
+    export_cleargrasp(root, out, rgb="png")
+    size = (recipe.render.width // scale, recipe.render.height // scale)
+    for i in range(len(samples)):
+        stem = f"{i:09d}"
+        info = json.loads((out / "json-files" / f"{stem}-masks.json").read_text())
+        fov, image = info["camera"]["field_of_view"], info["image"]
+        img_w, img_h = image["width_px"], image["height_px"]
+        sx, sy = size[0] / img_w, size[1] / img_h
+        fx = img_w / 2 / math.tan(fov["x_axis_rads"] / 2) * sx
+        fy = img_h / 2 / math.tan(fov["y_axis_rads"] / 2) * sy
+        depth = read_exr(out / "depth-imgs-rectified" / f"{stem}-depth-rectified.exr")["RGB"][..., 0]
+        normal = read_exr(out / "camera-normals" / f"{stem}-cameraNormals.exr")["RGB"]
+        points = _points(_resize_nearest(depth.astype(np.float64), size), fx, fy, img_w / 2 * sx, img_h / 2 * sy)
+        n, smooth = _gradient_normals(points)  # OpenCV frame, pointing away from the camera
+        towards_camera_cleargrasp = n * np.array([-1.0, 1.0, 1.0])  # -(x, -y, -z)
+        assert _median_angle_deg(towards_camera_cleargrasp, _resize_nearest(normal, size), smooth) < 1.0, stem

@@ -306,6 +306,8 @@ def cmd_export(args) -> int:
         f"[green]done[/green]: {args.format} export of {args.dir} -> {args.out} "
         f"({', '.join(f'{k} {v}' for k, v in summary.items() if k in ('samples', 'scenes', 'triplets'))})"
     )
+    for warning in summary.get("warnings", []):
+        console.print(f"[yellow]warning[/yellow]: {escape(warning)}", highlight=False, soft_wrap=True)
     return 0
 
 

@@ -14,6 +14,7 @@ from generator.dataset.integrity import inside  # noqa: F401 - the exporters' ou
 from generator.export.bop import export_bop
 from generator.export.cleargrasp import export_cleargrasp
 from generator.export.controlnet import export_controlnet
+from generator.export.nerf import export_nerf
 from generator.export.transcg import export_transcg
 
 EXPORTERS = {}
@@ -21,3 +22,4 @@ EXPORTERS["controlnet"] = export_controlnet
 EXPORTERS["transcg"] = export_transcg
 EXPORTERS["cleargrasp"] = export_cleargrasp
 EXPORTERS["bop"] = export_bop
+EXPORTERS["nerf"] = export_nerf

@@ -12,7 +12,10 @@ as ClearGrasp's loaders (``Shreeyak/cleargrasp``, ``api/utils.py`` ``exr_loader`
     OUT/segmentation-masks/{i:09d}-segmentation-mask.png  instance ids of the transparent objects, 0 elsewhere
     OUT/json-files/{i:09d}-masks.json                     camera (fov, pose), image size, objects by mask value
 
-``i`` counts samples in dataset order from 0. Deviations are listed in docs/depth-completion.md.
+``i`` counts samples in dataset order from 0. The json's field of view and image size are those of
+the stored images, as in the ClearGrasp release and as LIDF (``NVlabs/implicit_depth``) turns them
+into K; TransCG's ClearGrasp reader instead takes that K as 1280x720's (see docs/depth-completion.md,
+with the other deviations).
 """
 
 from __future__ import annotations

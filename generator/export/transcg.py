@@ -5,7 +5,8 @@ Follows the layout of the TransCG release as its official loader (``Galaxies99/T
 
     OUT/metadata.json                          {total_scenes, perspective_num, camera_num, train, test,
                                                 train_samples, test_samples}
-    OUT/camera_intrinsics/1-camIntrinsics-D435.npy  3x3 float64 K of camera 1 (TransCG: RealSense D435)
+    OUT/camera_intrinsics/1-camIntrinsics-D435.npy  3x3 float64 K of camera 1 (TransCG: RealSense D435),
+                                                expressed for a 1280x720 image (see transcg_intrinsics)
     OUT/camera_intrinsics/2-camIntrinsics-L515.npy  camera 2 (TransCG: L515); the same K (no camera-2 views)
     (also camIntrinsics-D435.npy / camIntrinsics-L515.npy, the names of TransCG's first release)
     OUT/scene{N}/metadata.json                 {type, split, D435_valid_perspective_list,
@@ -43,6 +44,10 @@ INTRINSICS_FILES = (
     "camIntrinsics-L515.npy",
 )
 
+
+# TransCG's loader takes the stored K to belong to a 1280x720 image (its D435 frames) whatever the
+# size of the PNGs, and rescales it to its working size (utils/functions.py get_xyz, original_size).
+TRANSCG_SIZE = (1280, 720)
 
 LAYOUT_VERSION = "TransCG v1 release layout (Galaxies99/TransCG README + datasets/transcg.py loader)"
 REQUIRED = ("transparent.png", "depth.exr", "mask_obj.png", "mask_tr.png", "meta.json")
@@ -95,6 +100,15 @@ def transparent_object_mask(mask_obj: np.ndarray, mask_tr: np.ndarray, meta: dic
 
 def object_to_camera(meta: dict, obj: dict) -> np.ndarray:
     return np.linalg.inv(np.asarray(meta["cam_to_world"], float)) @ np.asarray(obj["object_to_world"], float)
+
+
+def transcg_intrinsics(K: np.ndarray, width: int, height: int) -> np.ndarray:
+    """K of a ``width`` x ``height`` image -> the K TransCG's loader expects: the same camera expressed
+    for 1280x720 (fx, cx scaled by 1280 / width; fy, cy by 720 / height), which the loader scales
+    back to its working size. Linear scaling, as the loader's, so a working size equal to the
+    rendered size gives back ``K`` exactly."""
+    sx, sy = TRANSCG_SIZE[0] / width, TRANSCG_SIZE[1] / height
+    return np.diag([sx, sy, 1.0]) @ np.asarray(K, np.float64)
 
 
 def raw_depth_mm(s: dict, settings: SensorDepth | None) -> tuple[np.ndarray, str]:
@@ -158,7 +172,7 @@ def export_transcg(
     views: dict[int, list[int]] = {}
     objects: dict[int, list] = {}
     keys: dict[int, dict] = {}
-    Ks, sources = [], set()
+    Ks, sources, sizes = [], set(), set()
     for sample in read_samples(root):
         s = decode_sample(sample)
         meta = s["meta"]
@@ -175,9 +189,10 @@ def export_transcg(
         _write_png(folder / "depth1-gt-mask.png", (m * 255).astype(np.uint8))
         for o in meta["objects"]:
             np.save(inside(folder / "pose", f"{o['id']}.npy"), object_to_camera(meta, o))
-        K = np.asarray(meta["K"], np.float64)
+        K = transcg_intrinsics(meta["K"], meta["width"], meta["height"])
         Ks.append(K)
-        np.save(folder / "camIntrinsics.npy", K)  # Opacify extra: K of this view (focal may vary per sample)
+        sizes.add((meta["width"], meta["height"]))
+        np.save(folder / "camIntrinsics.npy", K)  # Opacify extra: this view's K (focal may vary per sample)
         views.setdefault(number, []).append(view)
         objects[number] = [
             {"id": o["id"], "name": o["name"], "category": o["category"], "transparent": o["transparent"]}
@@ -223,6 +238,8 @@ def export_transcg(
             "raw_depth": sorted(sources),
             "mask": mask,
             "intrinsics_uniform": uniform,
+            "intrinsics_for_size": list(TRANSCG_SIZE),
+            "image_sizes": sorted(list(size) for size in sizes),
             "camera_convention": "OpenCV (x right, y down, z forward)",
             "sensor": (sensor or SensorDepth()).model_dump(mode="json"),
         },

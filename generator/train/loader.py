@@ -21,7 +21,8 @@ the members of the modalities asked for, and yield dicts keyed by modality name:
 
 plus ``__key__`` (the sample key) and ``__url__`` (the shard). Shard order is the manifest's, or a
 permutation drawn from ``(seed, epoch)`` with ``shuffle_shards=True``; ``shuffle_buffer > 0`` adds
-webdataset's seeded sample-level buffer shuffle.
+webdataset's seeded sample-level buffer shuffle. The member and channel tables live in
+``generator.train.decoders`` (shared with ``opacify_handler``, the handler for stock webdataset decoding).
 """
 
 from __future__ import annotations
@@ -34,49 +35,11 @@ from pathlib import Path
 import numpy as np
 import webdataset as wds
 
-from generator.codecs import decode_png, read_exr_bytes
+from generator.codecs import decode_png
 from generator.dataset.manifest import read_manifest
+from generator.train.decoders import MEMBER_TO_MODALITY, MODALITIES, decode_exr
 
-# modality -> (tar member, EXR channel order or None for non-EXR)
-MODALITIES: dict[str, tuple[str, tuple[str, ...] | None]] = {
-    "transparent": ("transparent.png", None),
-    "opaque": ("opaque.png", None),
-    "mask_obj": ("mask_obj.png", None),
-    "mask_tr": ("mask_tr.png", None),
-    "depth": ("depth.exr", ("Z",)),
-    "normal": ("normal.exr", ("X", "Y", "Z")),
-    "transparent_linear": ("transparent.exr", ("RGB",)),
-    "opaque_linear": ("opaque.exr", ("RGB",)),
-    "stokes": ("stokes.exr", ("S0", "S1", "S2", "S3")),
-    "polarizers": ("polarizers.exr", ("I0", "I45", "I90", "I135")),
-    "dolp": ("dolp.exr", ("DoLP",)),
-    "aolp": ("aolp.exr", ("AoLP",)),
-    "pol_raw": ("pol_raw.exr", ("raw",)),
-    "plane_distance": ("plane_distance.exr", ("D",)),
-    "depth_raw": ("depth_raw.png", None),
-    "meta": ("meta.json", None),
-}
-MEMBER_TO_MODALITY = {member: name for name, (member, _) in MODALITIES.items()}
 DEFAULT_MODALITIES = ("transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "meta")
-
-
-def decode_exr(data: bytes, channels: tuple[str, ...] | None = None) -> np.ndarray | dict:
-    """EXR bytes -> float32 array with ``channels`` stacked on the last axis (a lone channel stays
-    (H, W)); colour channels ``NAME.R/.G/.B`` give an extra trailing axis of 3. Without
-    ``channels``: the dict of all channels."""
-    ch = read_exr_bytes(data)
-    if channels is None:
-        return ch
-    planes = []
-    for name in channels:
-        if name in ch:
-            planes.append(ch[name])
-        elif all(f"{name}.{c}" in ch for c in "RGB"):
-            planes.append(np.stack([ch[f"{name}.{c}"] for c in "RGB"], axis=-1))
-        else:
-            raise KeyError(f"EXR has no channel {name!r} (has {sorted(ch)})")
-    out = planes[0] if len(planes) == 1 else np.stack(planes, axis=2)
-    return np.ascontiguousarray(out, dtype=np.float32)
 
 
 def decode_member(member: str, data: bytes):
