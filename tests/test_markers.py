@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
+import yaml
 from conftest import decode, render_fixture, tiny_recipe
 
 from generator.dataset.reader import read_samples
@@ -42,6 +45,9 @@ def test_plate_texture_decodes_to_its_ids_and_corners():
         px = np.column_stack([(rec[:, 0] + plate.size[0] / 2) * ppm + 20, (plate.size[1] / 2 - rec[:, 1]) * ppm + 20])
         # detector corners sit on the outer black border's pixel edges (within a pixel)
         assert np.abs(c.reshape(4, 2) - px).max() < 1.5
+    # print albedos, not 0 / 255: an albedo-1 white clips in the renders and erodes the black borders
+    paper, ink = (round(255 * markers.srgb_from_linear(a)) for a in (markers.PAPER_ALBEDO, markers.INK_ALBEDO))
+    assert set(np.unique(image[20:-20, 20:-20]).tolist()) == {ink, paper}
 
 
 def test_recipe_checks_ids():
@@ -142,7 +148,7 @@ def signed(sample):
     return np.concatenate(out)
 
 
-def _check(samples, label, median=1.2, worst=2.0):
+def _check(samples, label, median=0.7, worst=2.0):
     all_err, shifts = [], []
     for s in samples:
         found, err, recorded, _, _ = _detect(s)
@@ -152,8 +158,8 @@ def _check(samples, label, median=1.2, worst=2.0):
         shifts.append(signed(s))
     err = np.concatenate(all_err)
     print(f"{label}: {len(err) // 4} markers, corner error median {np.median(err):.3f} px, max {err.max():.3f} px")
-    # cv2.aruco's corners lie ~1 px inside the true corners of a blurred (anti-aliased) marker, the
-    # same inward bias for every marker: no shift (signed mean ~0), the corner error within 1-2 px
+    # cv2.aruco's corners lie ~0.5 px inside the true corners of an anti-aliased sRGB marker (1.0-1.3 px
+    # while the plate's white clipped, issue 15), the same inward bias for every marker: no shift
     assert np.median(err) < median and err.max() < worst, (np.median(err), err.max())
     shift = np.concatenate(shifts).mean(0)
     assert np.all(np.abs(shift) < 0.25), shift
@@ -166,7 +172,55 @@ def test_detected_markers_match_recorded_corners(plate_renders):
 
 def test_detected_markers_match_in_a_distorted_image(distorted_plate_renders):
     """cv2.projectPoints with the recorded K + distortion puts the corners where the detector finds them."""
-    _check(distorted_plate_renders, "opencv distortion", 1.5, 2.5)  # + the warp's bilinear blur
+    _check(distorted_plate_renders, "opencv distortion", 0.8, 2.2)  # + the warp's bilinear blur
+
+
+RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "marker_plate.yaml"
+
+
+@render_fixture(scope="module")
+def marker_plate_views(tmp_path_factory):
+    """Two 640x480 views of recipes/marker_plate.yaml's plate and lens (the issue's size), at the
+    near end of its camera range and 16 spp to stay quick."""
+    from generator.run.pipeline import run
+
+    data = yaml.safe_load(RECIPE.read_text())
+    recipe = tiny_recipe(
+        seed=3,
+        samples=2,
+        views_per_scene=2,
+        markers=data["markers"],
+        render={"width": 640, "height": 480, "samples": 16},
+        camera={**data["camera"], "distance": [0.6, 0.75], "focal_mm": [30, 35], "elevation_deg": [45, 80]},
+        transparent={"count": [1, 1], "height": [0.06, 0.08], "decorations": {}},
+        distractors={"count": [0, 0]},
+        outputs=["transparent"],
+    )
+    out = tmp_path_factory.mktemp("marker_plate")
+    summary = run(recipe, out)
+    assert summary.failed == 0, summary.failures
+    return [decode(s) for s in read_samples(out)]
+
+
+def test_detected_corners_are_the_stored_corners_at_640x480(marker_plate_views):
+    """Issue 15: the detector's sub-pixel corners against `corners_world` projected with the stored
+    pose, K and distortion: median < 0.6 px on every view with >= 4 markers, PnP within 0.5 deg / 0.5 %."""
+    for s in marker_plate_views:
+        meta = s["meta"]
+        pairs = markers.corner_offsets(s["transparent"], meta)
+        assert len(pairs) >= 4, f"{s['__key__']}: {len(pairs)} markers"
+        found, expected = np.concatenate([p[1] for p in pairs]), np.concatenate([p[2] for p in pairs])
+        distance = np.linalg.norm(found - expected, axis=1)
+        pose, _ = markers.camera_pose_from_image(s["transparent"], meta)
+        plate = np.array(meta["markers"]["plate_to_world"])[:3, 3]
+        deg, rel = markers.pose_error(pose, np.array(meta["cam_to_world"]), plate)
+        print(
+            f"{s['__key__']}: {len(pairs)} markers, corner distance median {np.median(distance):.3f} px, "
+            f"max {distance.max():.3f} px; PnP {deg:.3f} deg, {100 * rel:.3f} %"
+        )
+        assert np.median(distance) < 0.6, np.median(distance)
+        assert np.all(np.abs((found - expected).mean(0)) < 0.25)  # no shift: the UVs put texels where meta says
+        assert deg < 0.5 and rel < 0.005, (deg, rel)
 
 
 def test_pnp_recovers_the_camera_pose(distorted_plate_renders):

@@ -4,6 +4,11 @@ Plate frame: origin at the centre of the plate's bottom face, x right / y up as 
 seen from above (image top = +y), z up; the top face is at z = thickness. The texture image spans
 the top face exactly; markers sit at whole texture pixels, so the recorded corners are exact.
 
+The texture's white and black are matte print albedos (PAPER_ALBEDO, INK_ALBEDO), not 1 and 0: an
+albedo-1 white under the recipes' environments (1.6-2.6x the sRGB clip level on the plate) saturates
+the 8-bit image, and a clipped white side moves every black/white edge into the black, so cv2.aruco
+found the corners ~1.2 px inside the recorded ones (issue 15).
+
 Corner order is OpenCV's detector order: the marker image's top-left, top-right, bottom-right,
 bottom-left. Pure numpy + OpenCV, no bpy.
 """
@@ -16,6 +21,16 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+
+# Linear albedos of the plate's white and black: the white dark enough to stay below the 8-bit clip
+# level under recipes/marker_plate.yaml's brightest environments (it renders at <= 0.77 linear, 95th
+# percentile), with a 25:1 contrast for the detector. Blender reads the PNG as sRGB-encoded.
+PAPER_ALBEDO, INK_ALBEDO = 0.3, 0.012
+
+
+def srgb_from_linear(x: float) -> float:
+    """IEC 61966-2-1 encoding of a linear value in [0, 1]."""
+    return 12.92 * x if x <= 0.0031308 else 1.055 * x ** (1 / 2.4) - 0.055
 
 
 def aruco_dictionary(name: str):
@@ -77,7 +92,9 @@ def make_plate(m) -> Plate:
         markers.append(
             {"id": int(marker_id), "corners_plate": np.column_stack([xy, np.full(4, m.thickness_m)]).tolist()}
         )
-    ok, png = cv2.imencode(".png", image)
+    ink, paper = (round(255 * srgb_from_linear(a)) for a in (INK_ALBEDO, PAPER_ALBEDO))
+    levels = np.array([ink] * 128 + [paper] * 128, np.uint8)
+    ok, png = cv2.imencode(".png", levels[image])  # generateImageMarker draws 0 / 255
     assert ok
     if m.layout == "border" and m.rows > 2 and m.cols > 2:
         inner = min(sx, sy) / 2 - (m.margin_m + m.size_m + m.spacing_m / 2)
@@ -136,6 +153,23 @@ def detect(image_rgb: np.ndarray, dictionary: str) -> list[tuple[int, np.ndarray
     detector = cv2.aruco.ArucoDetector(aruco_dictionary(dictionary), params)
     corners, ids, _ = detector.detectMarkers(cv2.cvtColor(np.ascontiguousarray(image_rgb), cv2.COLOR_RGB2GRAY))
     return [(int(i), c.reshape(4, 2)) for c, i in zip(corners, np.ravel(ids) if ids is not None else [], strict=True)]
+
+
+def corner_offsets(image_rgb: np.ndarray, meta: dict) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """The detected markers of a sample next to where its labels put them: [(id, detected 4x2,
+    projected 4x2)], `corners_world` projected with the stored pose, K, distortion and housing."""
+    from generator.scene.camera import project
+    from generator.scene.description import Camera
+
+    camera = Camera.model_validate(meta["scene"]["camera"])
+    w2c = np.linalg.inv(np.asarray(meta["cam_to_world"], np.float64))
+    recorded = {m["id"]: np.asarray(m["corners_world"], np.float64) for m in meta["markers"]["markers"]}
+    out = []
+    for i, found in detect(image_rgb, meta["markers"]["dictionary"]):
+        if i in recorded:
+            cam = recorded[i] @ w2c[:3, :3].T + w2c[:3, 3]
+            out.append((i, found, project(cam, camera.K, camera.distortion, camera.housing)))
+    return out
 
 
 def camera_pose_from_image(image_rgb: np.ndarray, meta: dict) -> tuple[np.ndarray | None, int]:
