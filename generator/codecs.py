@@ -1,5 +1,6 @@
 """Image codecs: OpenEXR read/write of float32 arrays (the only place that touches the OpenEXR API)
-and PNG encode/decode of uint8/uint16 arrays (colour as RGB; OpenCV underneath)."""
+and PNG encode/decode of uint8/uint16 arrays (colour as RGB; OpenCV underneath); the sRGB transfer
+curve that turns linear colour into 8-bit."""
 
 from __future__ import annotations
 
@@ -70,3 +71,10 @@ def decode_png(data: bytes) -> np.ndarray:
     if img.ndim == 3:
         img = img[..., 2::-1] if img.shape[2] in (3, 4) else img
     return np.ascontiguousarray(img)
+
+
+def srgb8(linear: np.ndarray) -> np.ndarray:
+    """Linear RGB -> 8-bit sRGB (IEC 61966-2-1 transfer curve, clipped; Blender's "Standard" view)."""
+    x = np.clip(np.nan_to_num(linear, nan=0.0), 0.0, 1.0)
+    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return np.round(srgb * 255.0).astype(np.uint8)

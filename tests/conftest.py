@@ -33,6 +33,19 @@ def abort_env(*keys: str) -> dict:
     return {"PYTHONPATH": FAULTS_PYTHONPATH, "OPACIFY_TEST_ABORT_KEYS": ",".join(keys)}
 
 
+# a 4x4 ArUco pose plate (recipe `markers:`), for the marker and under-water tests
+PLATE = {
+    "enabled": True,
+    "dictionary": "DICT_4X4_50",
+    "rows": 4,
+    "cols": 4,
+    "size_m": 0.05,
+    "spacing_m": 0.012,
+    "margin_m": 0.012,
+    "pixels_per_bit": 10,
+}
+
+
 TINY = {
     "name": "tiny",
     "seed": 7,

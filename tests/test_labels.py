@@ -7,6 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from generator import codecs
 from generator.labels import masks as labels
 from generator.scene.camera import look_at
 
@@ -32,7 +33,7 @@ def srgb_ref(x: float) -> float:
     ],
 )
 def test_srgb8_known_points(linear, expected):
-    out = labels.srgb8(np.array([linear]))
+    out = codecs.srgb8(np.array([linear]))
     assert out.dtype == np.uint8
     assert int(out[0]) == expected
 
@@ -40,25 +41,25 @@ def test_srgb8_known_points(linear, expected):
 def test_srgb8_matches_curve_everywhere():
     x = np.linspace(0, 1, 4097)
     ref = np.round(np.array([srgb_ref(v) for v in x]) * 255)
-    assert np.array_equal(labels.srgb8(x).astype(int), ref.astype(int))
-    assert np.all(np.diff(labels.srgb8(x).astype(int)) >= 0)  # monotone
+    assert np.array_equal(codecs.srgb8(x).astype(int), ref.astype(int))
+    assert np.all(np.diff(codecs.srgb8(x).astype(int)) >= 0)  # monotone
 
 
 def test_srgb8_curve_is_continuous_at_the_knee():
     k = 0.0031308
     assert abs(12.92 * k - (1.055 * k ** (1 / 2.4) - 0.055)) < 1e-4
-    a, b = labels.srgb8(np.array([k, np.nextafter(k, 1)]))
+    a, b = codecs.srgb8(np.array([k, np.nextafter(k, 1)]))
     assert abs(int(a) - int(b)) <= 1
 
 
 def test_srgb8_clips_and_handles_nan():
-    out = labels.srgb8(np.array([-1.0, -1e-9, 1.0000001, 7.5, np.inf, -np.inf, np.nan]))
+    out = codecs.srgb8(np.array([-1.0, -1e-9, 1.0000001, 7.5, np.inf, -np.inf, np.nan]))
     assert out.tolist() == [0, 0, 255, 255, 255, 0, 0]
 
 
 def test_srgb8_keeps_shape():
     img = np.random.default_rng(0).uniform(0, 1, (4, 5, 3)).astype(np.float32)
-    out = labels.srgb8(img)
+    out = codecs.srgb8(img)
     assert out.shape == (4, 5, 3) and out.dtype == np.uint8
 
 

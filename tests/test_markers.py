@@ -8,7 +8,8 @@ import cv2
 import numpy as np
 import pytest
 import yaml
-from conftest import decode, render_fixture, tiny_recipe
+from conftest import PLATE, decode, render_fixture, tiny_recipe
+from test_labels import srgb_ref
 
 from generator.dataset.reader import read_samples
 from generator.recipe import Markers, RecipeError
@@ -17,17 +18,6 @@ from generator.scene.assets import NamingStore
 from generator.scene.camera import project
 from generator.scene.description import Distortion
 from generator.scene.sampling import describe, sample_scene
-
-PLATE = {
-    "enabled": True,
-    "dictionary": "DICT_4X4_50",
-    "rows": 4,
-    "cols": 4,
-    "size_m": 0.05,
-    "spacing_m": 0.012,
-    "margin_m": 0.012,
-    "pixels_per_bit": 10,
-}
 
 
 def test_plate_texture_decodes_to_its_ids_and_corners():
@@ -46,7 +36,7 @@ def test_plate_texture_decodes_to_its_ids_and_corners():
         # detector corners sit on the outer black border's pixel edges (within a pixel)
         assert np.abs(c.reshape(4, 2) - px).max() < 1.5
     # print albedos, not 0 / 255: an albedo-1 white clips in the renders and erodes the black borders
-    paper, ink = (round(255 * markers.srgb_from_linear(a)) for a in (markers.PAPER_ALBEDO, markers.INK_ALBEDO))
+    paper, ink = (round(255 * srgb_ref(a)) for a in (markers.PAPER_ALBEDO, markers.INK_ALBEDO))
     assert set(np.unique(image[20:-20, 20:-20]).tolist()) == {ink, paper}
 
 

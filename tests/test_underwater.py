@@ -6,7 +6,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from conftest import decode, render_fixture, tiny_recipe
+from conftest import PLATE, decode, render_fixture, tiny_recipe
 from test_lens import _cast_rays
 
 from generator.codecs import decode_png
@@ -20,16 +20,6 @@ from generator.scene.description import Camera, Distortion, Housing
 from generator.scene.sampling import describe, sample_scene
 
 N_WATER = 1.333
-PLATE = {
-    "enabled": True,
-    "dictionary": "DICT_4X4_50",
-    "rows": 4,
-    "cols": 4,
-    "size_m": 0.05,
-    "spacing_m": 0.012,
-    "margin_m": 0.012,
-    "pixels_per_bit": 10,
-}
 CLEAR = {"pool": {"absorption": [0.35, 0.06, 0.03], "scattering": [0.02, 0.02, 0.025], "turbidity": [1, 1]}}
 
 

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from generator.codecs import encode_png, exr_bytes
+from generator.codecs import encode_png, exr_bytes, srgb8
 from generator.dataset.manifest import software_versions
 from generator.dataset.members import member_names
 from generator.labels import masks as labels
@@ -37,8 +37,8 @@ def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict,
     lab = labels.make_labels(raw, desc.camera.cam_to_world)
     visible = labels.visible_pixels(lab["mask_obj"], [o.id for o in desc.objects])
     images = {
-        "transparent.png": lambda: encode_png(labels.srgb8(raw.transparent)),
-        "opaque.png": lambda: encode_png(labels.srgb8(raw.opaque)),
+        "transparent.png": lambda: encode_png(srgb8(raw.transparent)),
+        "opaque.png": lambda: encode_png(srgb8(raw.opaque)),
         "mask_obj.png": lambda: encode_png(lab["mask_obj"]),
         "mask_tr.png": lambda: encode_png(lab["mask_tr"]),
         "depth.exr": lambda: exr_bytes({"Z": lab["depth"]}),
@@ -80,7 +80,7 @@ def augmented_member(recipe: Recipe, desc, raw, lab) -> tuple[bytes, dict]:
     a = recipe.augment
     remove, keep = inpaint.plate_and_objects(desc.objects)
     image = inpaint.augment(
-        labels.srgb8(raw.transparent),
+        srgb8(raw.transparent),
         lab["mask_obj"],
         remove,
         keep,

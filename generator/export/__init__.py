@@ -5,12 +5,11 @@ format lives in its own module here and is registered by an explicit import belo
 package has no other side effects.
 
 Every file an exporter writes whose name comes from the data (sample keys, object ids) goes through
-``inside(OUT, ...)``: a downloaded dataset must not be able to write outside OUT.
+``generator.dataset.integrity.inside(OUT, ...)``: a downloaded dataset must not be able to write outside OUT.
 """
 
 from __future__ import annotations
 
-from generator.dataset.integrity import inside  # noqa: F401 - the exporters' output-path guard
 from generator.export.bop import export_bop
 from generator.export.cleargrasp import export_cleargrasp
 from generator.export.controlnet import export_controlnet

@@ -42,6 +42,7 @@ from generator.codecs import decode_png, read_exr_bytes
 from generator.dataset.integrity import inside
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
+from generator.export.folder import prepare_folder
 from generator.scene.assets import asset_path
 from generator.scene.meshes import load_ply
 
@@ -324,10 +325,7 @@ def export_bop(
 ) -> dict:
     root, out = Path(root), Path(out)
     manifest = read_manifest(root)
-    if out.exists() and any(out.iterdir()):
-        if not overwrite:
-            raise FileExistsError(f"{out} is not empty; pass --overwrite")
-        shutil.rmtree(out)
+    prepare_folder(out, overwrite)
     split = split or f"{manifest.get('recipe', {}).get('split', 'train')}_pbr"
     (out / "models").mkdir(parents=True, exist_ok=True)
     export = _Export(root, out, split)

@@ -30,7 +30,8 @@ import numpy as np
 from generator.codecs import decode_png, encode_png, write_exr
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
-from generator.export.transcg import _prepare, decode_sample, transparent_object_mask
+from generator.export.folder import prepare_folder
+from generator.export.transcg import decode_sample, transparent_object_mask
 from generator.scene.camera import to_blender_camera
 
 LAYOUT_VERSION = "ClearGrasp synthetic dataset v1.0 (cleargrasp-dataset-train/<object>/ folders)"
@@ -123,7 +124,7 @@ def export_cleargrasp(
         raise ValueError(f"rgb {rgb!r}: allowed 'jpg', 'png'")
     root, out = Path(root), Path(out)
     manifest = read_manifest(root)
-    _prepare(out, overwrite, "json-files")
+    prepare_folder(out, overwrite, "json-files")
     for sub in FOLDERS:
         (out / sub).mkdir(parents=True, exist_ok=True)
     if progress:

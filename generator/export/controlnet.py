@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 from collections.abc import Callable
 from pathlib import Path
 
@@ -29,6 +28,7 @@ import numpy as np
 from generator.codecs import encode_png
 from generator.dataset.integrity import inside
 from generator.dataset.manifest import read_manifest
+from generator.export.folder import prepare_folder
 from generator.train.loader import iter_samples
 from generator.train.mask_noise import MaskAugmentation
 from generator.train.triplets import sample_triplets
@@ -58,10 +58,7 @@ def export_controlnet(
     """Write every transparent object's triplet of dataset ``root`` into ``out``. Returns a summary."""
     root, out = Path(root), Path(out)
     manifest = read_manifest(root)
-    if out.exists() and any(out.iterdir()):
-        if not overwrite:
-            raise FileExistsError(f"{out} is not empty (pass overwrite=True / --overwrite to replace it)")
-        shutil.rmtree(out)
+    prepare_folder(out, overwrite)
     split_dir = out / split
     for sub in ("image", "conditioning", "mask"):
         (split_dir / sub).mkdir(parents=True, exist_ok=True)

@@ -32,7 +32,6 @@ instant-ngp src/nerf_loader.cu), converted from ours (OpenCV camera, pixel centr
 from __future__ import annotations
 
 import json
-import shutil
 from collections.abc import Callable
 from pathlib import Path
 
@@ -42,6 +41,7 @@ from generator.codecs import decode_png, encode_png, read_exr_bytes
 from generator.dataset.integrity import inside
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
+from generator.export.folder import prepare_folder
 from generator.scene.camera import OPENCV_TO_BLENDER
 
 # Right-multiplying an OpenCV camera-to-world by this negates its y and z axes: the OpenGL camera
@@ -70,7 +70,7 @@ def export_nerf(
         raise ValueError(f"mask {mask!r}: allowed None, {', '.join(MASKS)}")
     root, out = Path(root), Path(out)
     manifest = read_manifest(root)
-    _clear(out, overwrite)
+    prepare_folder(out, overwrite)
     if progress:
         progress({"event": "start", "planned": manifest.get("samples", 0), "done": 0})
     scenes: dict[int, list[dict]] = {}
@@ -105,14 +105,6 @@ def export_nerf(
         "mask_path": MASKS.get(mask),
         "warnings": warnings,
     }
-
-
-def _clear(out: Path, overwrite: bool) -> None:
-    if out.exists() and any(out.iterdir()):
-        if not overwrite:
-            raise FileExistsError(f"{out} is not empty; pass --overwrite")
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
 
 
 # -- cameras ------------------------------------------------------------------------------------

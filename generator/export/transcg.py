@@ -24,7 +24,6 @@ dataset's 0-based view index. Deviations are listed in docs/depth-completion.md.
 from __future__ import annotations
 
 import json
-import shutil
 from collections.abc import Callable
 from pathlib import Path
 
@@ -34,6 +33,7 @@ from generator.codecs import decode_png, encode_png, read_exr_bytes
 from generator.dataset.integrity import inside
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
+from generator.export.folder import prepare_folder
 from generator.labels.sensor_depth import sensor_rng, simulate_raw_depth
 from generator.recipe import SensorDepth
 
@@ -129,19 +129,6 @@ def raw_depth_mm(s: dict, settings: SensorDepth | None) -> tuple[np.ndarray, str
     return raw, "rule model from GT depth (no behind-glass depth: transparent regions -> 0)"
 
 
-def _prepare(out: Path, overwrite: bool, marker: str) -> None:
-    out = Path(out)
-    if out.exists() and any(out.iterdir()):
-        if not overwrite:
-            raise FileExistsError(f"{out} is not empty; pass overwrite=True (--overwrite) to replace it")
-        if not (out / marker).exists():
-            raise FileExistsError(
-                f"{out} is not empty and not an earlier export ({marker} missing); refusing to delete it"
-            )
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
-
-
 def _write_png(path: Path, array: np.ndarray) -> None:
     path.write_bytes(encode_png(array))
 
@@ -164,7 +151,7 @@ def export_transcg(
     """
     root, out = Path(root), Path(out)
     manifest = read_manifest(root)
-    _prepare(out, overwrite, "metadata.json")
+    prepare_folder(out, overwrite, "metadata.json")
     split = manifest["recipe"].get("split", "train")
     if progress:
         progress({"event": "start", "planned": manifest["samples"], "done": 0})

@@ -7,13 +7,6 @@ import numpy as np
 TRANSPARENT_PASS_INDEX = 1  # must match the material pass index the Cycles adapter sets
 
 
-def srgb8(linear: np.ndarray) -> np.ndarray:
-    """Linear RGB -> 8-bit sRGB (IEC 61966-2-1 transfer curve, clipped; Blender's "Standard" view)."""
-    x = np.clip(np.nan_to_num(linear, nan=0.0), 0.0, 1.0)
-    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-    return np.round(srgb * 255.0).astype(np.uint8)
-
-
 def object_mask(object_index: np.ndarray) -> np.ndarray:
     """uint16 instance ids of the first surface each pixel sees, 0 = background."""
     return np.rint(np.nan_to_num(object_index)).clip(0, 65535).astype(np.uint16)

@@ -22,15 +22,12 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from generator.codecs import srgb8
+
 # Linear albedos of the plate's white and black: the white dark enough to stay below the 8-bit clip
 # level under recipes/marker_plate.yaml's brightest environments (it renders at <= 0.77 linear, 95th
 # percentile), with a 25:1 contrast for the detector. Blender reads the PNG as sRGB-encoded.
 PAPER_ALBEDO, INK_ALBEDO = 0.3, 0.012
-
-
-def srgb_from_linear(x: float) -> float:
-    """IEC 61966-2-1 encoding of a linear value in [0, 1]."""
-    return 12.92 * x if x <= 0.0031308 else 1.055 * x ** (1 / 2.4) - 0.055
 
 
 def aruco_dictionary(name: str):
@@ -92,7 +89,7 @@ def make_plate(m) -> Plate:
         markers.append(
             {"id": int(marker_id), "corners_plate": np.column_stack([xy, np.full(4, m.thickness_m)]).tolist()}
         )
-    ink, paper = (round(255 * srgb_from_linear(a)) for a in (INK_ALBEDO, PAPER_ALBEDO))
+    ink, paper = (int(v) for v in srgb8(np.array([INK_ALBEDO, PAPER_ALBEDO])))
     levels = np.array([ink] * 128 + [paper] * 128, np.uint8)
     ok, png = cv2.imencode(".png", levels[image])  # generateImageMarker draws 0 / 255
     assert ok
@@ -155,6 +152,13 @@ def detect(image_rgb: np.ndarray, dictionary: str) -> list[tuple[int, np.ndarray
     return [(int(i), c.reshape(4, 2)) for c, i in zip(corners, np.ravel(ids) if ids is not None else [], strict=True)]
 
 
+def recorded_detections(image_rgb: np.ndarray, meta: dict) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """The plate markers detected in a sample's image that its meta.json records:
+    [(id, detected corners 4x2 px, recorded `corners_world` 4x3)], in detection order."""
+    recorded = {m["id"]: np.asarray(m["corners_world"], np.float64) for m in meta["markers"]["markers"]}
+    return [(i, c, recorded[i]) for i, c in detect(image_rgb, meta["markers"]["dictionary"]) if i in recorded]
+
+
 def corner_offsets(image_rgb: np.ndarray, meta: dict) -> list[tuple[int, np.ndarray, np.ndarray]]:
     """The detected markers of a sample next to where its labels put them: [(id, detected 4x2,
     projected 4x2)], `corners_world` projected with the stored pose, K, distortion and housing."""
@@ -163,13 +167,10 @@ def corner_offsets(image_rgb: np.ndarray, meta: dict) -> list[tuple[int, np.ndar
 
     camera = Camera.model_validate(meta["scene"]["camera"])
     w2c = np.linalg.inv(np.asarray(meta["cam_to_world"], np.float64))
-    recorded = {m["id"]: np.asarray(m["corners_world"], np.float64) for m in meta["markers"]["markers"]}
-    out = []
-    for i, found in detect(image_rgb, meta["markers"]["dictionary"]):
-        if i in recorded:
-            cam = recorded[i] @ w2c[:3, :3].T + w2c[:3, 3]
-            out.append((i, found, project(cam, camera.K, camera.distortion, camera.housing)))
-    return out
+    return [
+        (i, found, project(world @ w2c[:3, :3].T + w2c[:3, 3], camera.K, camera.distortion, camera.housing))
+        for i, found, world in recorded_detections(image_rgb, meta)
+    ]
 
 
 def camera_pose_from_image(image_rgb: np.ndarray, meta: dict) -> tuple[np.ndarray | None, int]:
@@ -182,13 +183,12 @@ def camera_pose_from_image(image_rgb: np.ndarray, meta: dict) -> tuple[np.ndarra
     from generator.scene.camera import pixel_rays
     from generator.scene.description import Camera
 
-    recorded = {m["id"]: np.asarray(m["corners_world"], np.float64) for m in meta["markers"]["markers"]}
-    found = [(i, c) for i, c in detect(image_rgb, meta["markers"]["dictionary"]) if i in recorded]
+    found = recorded_detections(image_rgb, meta)
     if len(found) < 2:
         return None, len(found)
     camera = Camera.model_validate(meta["scene"]["camera"])
-    rays, ok = pixel_rays(np.concatenate([c for _, c in found]), camera)
-    world = np.concatenate([recorded[i] for i, _ in found])
+    rays, ok = pixel_rays(np.concatenate([c for _, c, _ in found]), camera)
+    world = np.concatenate([w for _, _, w in found])
     rays, world = rays[ok], world[ok]
     eye3, none = np.eye(3), np.zeros(5)
     tol = 2.0 / float(camera.K[0][0])  # 2 px, in normalized ray coordinates

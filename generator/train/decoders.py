@@ -40,7 +40,6 @@ MODALITIES: dict[str, tuple[str, tuple[str, ...] | None]] = {
     "depth_raw": ("depth_raw.png", None),
     "meta": ("meta.json", None),
 }
-MEMBER_TO_MODALITY = {member: name for name, (member, _) in MODALITIES.items()}
 EXR_CHANNELS = {member: channels for member, channels in MODALITIES.values() if channels is not None}
 # label PNGs: one channel, values are ids / flags / millimetres, never colours
 LABEL_PNGS = frozenset({"mask_obj.png", "mask_tr.png", "depth_raw.png"})

@@ -37,7 +37,7 @@ import webdataset as wds
 
 from generator.codecs import decode_png
 from generator.dataset.manifest import read_manifest
-from generator.train.decoders import MEMBER_TO_MODALITY, MODALITIES, decode_exr
+from generator.train.decoders import EXR_CHANNELS, MODALITIES, decode_exr
 
 DEFAULT_MODALITIES = ("transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "meta")
 
@@ -50,8 +50,7 @@ def decode_member(member: str, data: bytes):
     if ext == "png":
         return decode_png(data)
     if ext == "exr":
-        modality = MEMBER_TO_MODALITY.get(member)
-        return decode_exr(data, MODALITIES[modality][1] if modality else None)
+        return decode_exr(data, EXR_CHANNELS.get(member))
     return data
 
 
