@@ -12,9 +12,13 @@ import OpenEXR
 
 
 def write_exr(path: str | Path, channels: dict[str, np.ndarray], compression=OpenEXR.ZIP_COMPRESSION) -> None:
-    """Write named float32 channels (each HxW, or one HxWx3 array under "RGB"), atomically."""
+    """Write named float channels (each HxW, or one HxWx3 array under "RGB"), atomically: float16
+    arrays as HALF channels, everything else as FLOAT (float32)."""
     path = Path(path)
-    data = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in channels.items()}
+    data = {
+        k: np.ascontiguousarray(v, dtype=np.float16 if v.dtype == np.float16 else np.float32)
+        for k, v in channels.items()
+    }
     header = {"compression": compression, "type": OpenEXR.scanlineimage}
     tmp = path.with_name(path.name + ".tmp.exr")
     with OpenEXR.File(header, data) as f:
@@ -73,8 +77,25 @@ def decode_png(data: bytes) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
+def to_half(linear: np.ndarray) -> np.ndarray:
+    """float16 (what a HALF EXR channel stores), finite: NaN -> 0, beyond ±65504 clamped."""
+    return np.clip(np.nan_to_num(linear, nan=0.0), -65504.0, 65504.0).astype(np.float16)
+
+
+def srgb_encode(linear: np.ndarray) -> np.ndarray:
+    """Linear RGB -> sRGB-encoded float32 in [0, 1]: NaN -> 0, clipped to [0, 1], then the IEC 61966-2-1
+    transfer curve (Blender's "Standard" view; generator.imaging.tone's "standard"). Computed in float32,
+    the precision of a render, so every caller quantises the same values."""
+    x = np.clip(np.nan_to_num(np.asarray(linear, dtype=np.float32), nan=0.0), 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055).astype(np.float32)
+
+
+def quantize8(display: np.ndarray) -> np.ndarray:
+    """Display-referred values in [0, 1] -> uint8: round(x * 255), clipped, NaN -> 0."""
+    x = np.clip(np.nan_to_num(np.asarray(display, dtype=np.float32), nan=0.0), 0.0, 1.0)
+    return np.round(x * 255.0).astype(np.uint8)
+
+
 def srgb8(linear: np.ndarray) -> np.ndarray:
     """Linear RGB -> 8-bit sRGB (IEC 61966-2-1 transfer curve, clipped; Blender's "Standard" view)."""
-    x = np.clip(np.nan_to_num(linear, nan=0.0), 0.0, 1.0)
-    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-    return np.round(srgb * 255.0).astype(np.uint8)
+    return quantize8(srgb_encode(linear))

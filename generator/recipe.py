@@ -153,6 +153,79 @@ class LensDistortion(Strict):
         return self
 
 
+TONE_CURVES = ("standard", "agx", "filmic")
+
+
+class Exposure(Strict):
+    """Auto-exposure like a camera's (docs/camera.md): one scale per sample, metered on the linear
+    transparent image and applied to both images of the pair. Exposures are in stops, as Blender's
+    Film > Exposure: the linear image is multiplied by 2**ev."""
+
+    mode: Literal["auto", "fixed"] = Field(
+        "auto", description="auto = meter every sample; fixed = the same `ev` for every sample (no metering)"
+    )
+    key: float = Field(
+        0.18, gt=0.001, le=1.0, description="target geometric-mean luminance after exposure (0.18 = middle grey)"
+    )
+    highlight_percentile: float = Field(
+        99.5, ge=50.0, le=100.0, description="percentile of the brightest channel kept at or below highlight_max"
+    )
+    highlight_max: float | None = Field(
+        None,
+        gt=0.01,
+        le=64.0,
+        description="linear value that percentile may reach (null = 98 % of the tone curve's white; standard 0.976)",
+    )
+    ev_offset: Annotated[Range, _bounded(-10.0, 10.0)] = Field(
+        (0.0, 0.0), description="seeded exposure compensation in stops, drawn per sample (highlight protection wins)"
+    )
+    ev_limits: Annotated[Range, _bounded(-30.0, 30.0)] = Field(
+        (-16.0, 16.0), description="range of the metered exposure in stops (the camera's auto-exposure range)"
+    )
+    ev: float = Field(0.0, ge=-30.0, le=30.0, description="exposure in stops when mode is fixed")
+
+
+class SensorNoise(Strict):
+    """Shot + read noise on the exposed linear image (a Poisson-Gaussian model in electrons)."""
+
+    enabled: bool = Field(False, description="add shot and read noise before the tone curve")
+    full_well_e: Annotated[Range, _bounded(10.0, 1e6)] = Field(
+        (4000.0, 12000.0), description="electrons at linear 1.0 after exposure (1 / gain), drawn per sample"
+    )
+    read_noise_e: Annotated[Range, _bounded(0.0, 1e4)] = Field(
+        (1.5, 4.0), description="read noise std-dev in electrons, drawn per sample"
+    )
+    independent: bool = Field(
+        False, description="draw the noise of the two images independently (default: one noise field for both)"
+    )
+
+
+class CameraSensor(Strict):
+    """The imaging sensor between the exposed linear light and the 8-bit image; all off by default."""
+
+    white_balance_error: float = Field(
+        0.0, ge=0.0, le=2.0, description="std-dev in stops of the seeded red and blue gains (0 = perfect white balance)"
+    )
+    vignetting: UnitRange = Field((0.0, 0.0), description="share of light lost in the image corners, drawn per sample")
+    noise: SensorNoise = SensorNoise()
+    jpeg_quality: int | None = Field(
+        None, ge=1, le=100, description="JPEG-compress the 8-bit images at this quality (stored losslessly as PNG)"
+    )
+
+
+class Framing(Strict):
+    """Camera distance set by the objects' bounding sphere (`fill`); views showing too little redrawn. All off."""
+
+    fill: Annotated[Range, _bounded(0.01, 1.0)] | None = Field(
+        None, description="image-height share spanned by the objects' bounding sphere, drawn per view (null = off)"
+    )
+    min_visible: float = Field(
+        0.0, ge=0.0, le=1.0, description="share of the transparent objects' surface points inside the image"
+    )
+    min_markers: int = Field(0, ge=0, le=4096, description="marker recipes: markers fully inside the image")
+    max_redraws: int = Field(20, ge=0, le=1000, description="redraws of a view that misses a minimum, then kept")
+
+
 class CameraSettings(Strict):
     """Camera on a spherical cap around the object group, looking at it with jitter."""
 
@@ -171,6 +244,12 @@ class CameraSettings(Strict):
     )
     look_at_jitter: float = Field(0.02, ge=0, le=1, description="std-dev (m) of look-at point jitter")
     distortion: LensDistortion = Field(LensDistortion(), description="lens distortion model")
+    framing: Framing = Framing()
+    exposure: Exposure = Exposure()
+    tone: Literal[TONE_CURVES] = Field(
+        "standard", description=f"view transform to 8 bits, from {list(TONE_CURVES)} (Blender's views of the names)"
+    )
+    sensor: CameraSensor = Field(CameraSensor(), description="white balance, vignetting, noise, JPEG (all off)")
 
 
 class TransparentClass(Strict):
@@ -771,6 +850,9 @@ def _resolve_paths(recipe: Recipe, base_dir: Path | None) -> list[tuple[str, Any
 
 def _combinations(recipe: Recipe) -> list[tuple[str, Any, str]]:
     """Settings that are valid alone but not together."""
+    markers = _min_markers_problem(recipe)
+    if markers:
+        return [markers]
     if "augmented" in recipe.outputs and not recipe.markers.enabled:
         return [("outputs", "augmented", "augmented (plate inpainting) needs markers.enabled: true")]
     if not recipe.underwater.enabled:
@@ -779,6 +861,20 @@ def _combinations(recipe: Recipe) -> list[tuple[str, Any, str]]:
     if dry:  # neither Mitsuba scene nor the stereo-IR sensor model has the water medium
         return [("outputs", dry, "with underwater.enabled: outputs other than stokes and depth_raw")]
     return []
+
+
+def _min_markers_problem(recipe: Recipe) -> tuple[str, Any, str] | None:
+    """camera.framing.min_markers asking for more whole markers than the scene's plate has."""
+    wanted, m = recipe.camera.framing.min_markers, recipe.markers
+    if wanted == 0:
+        return None
+    if not m.enabled:
+        return ("camera.framing.min_markers", wanted, "0 without a pose plate (markers.enabled: false)")
+    cells = m.rows * m.cols - (max(m.rows - 2, 0) * max(m.cols - 2, 0) if m.layout == "border" else 0)
+    on_plate = min(cells, m.count or cells, len(m.ids) or cells)
+    if wanted > on_plate:
+        return ("camera.framing.min_markers", wanted, f"at most the plate's {on_plate} markers")
+    return None
 
 
 def _validate(data: Any, source: str, base_dir: Path | None) -> Recipe:

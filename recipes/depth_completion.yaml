@@ -19,6 +19,11 @@ camera:
   sensor_width_mm: 36
   distance: [0.45, 0.9]        # TransCG's working range is 0.3-1.5 m
   elevation_deg: [35, 75]
+  exposure:
+    ev_offset: [-0.5, 0.5]
+  sensor:                      # a D435's colour camera: a little noise and white-balance error
+    white_balance_error: 0.05
+    noise: {enabled: true, full_well_e: [4000, 8000], read_noise_e: [2, 4]}
 transparent:
   count: [2, 5]
   decorations: {cap: 0.3, label: 0.2, base: 0.1, block: 0.1}

@@ -20,9 +20,14 @@ render:
 camera:
   focal_mm: [24, 35]
   distortion: {model: opencv, coeffs: [-0.12, 0.03, 0.0005, -0.0005, 0.0]}   # k1, k2, p1, p2, k3
-  distance: [0.6, 1.5]
+  distance: [0.4, 1.5]
   elevation_deg: [30, 85]
   look_at_jitter: 0.02
+  framing:
+    fill: [0.75, 1.0]          # the plate fills most of the image height: markers of 40+ px
+    min_markers: 12            # of the 16, whole in the image
+  exposure:
+    ev_offset: [-0.3, 0.3]
 
 markers:
   enabled: true

@@ -16,6 +16,8 @@ camera:
   focal_mm: [30, 40]
   distance: [0.6, 1.0]
   elevation_deg: [30, 70]
+  exposure:
+    ev_offset: [-0.5, 0.5]
 transparent:
   count: [2, 3]                # transparent PET bottles ...
   kinds: [bottle]

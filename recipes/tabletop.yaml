@@ -31,6 +31,10 @@ camera:
   elevation_deg: [20, 70]
   azimuth_deg: [0, 360]
   look_at_jitter: 0.03   # metres (std-dev)
+  exposure:              # one auto-exposure per sample, metered on the transparent image (docs/camera.md)
+    mode: auto
+    ev_offset: [-0.5, 0.5]   # seeded compensation in stops; highlight protection still wins
+  tone: standard         # standard sRGB | agx | filmic (Blender's view transforms)
 
 # Transparent objects: procedural thick-walled vessels with mixed materials.
 transparent:

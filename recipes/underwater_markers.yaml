@@ -32,6 +32,10 @@ camera:
   elevation_deg: [15, 89]      # the upper hemisphere
   azimuth_deg: [0, 360]
   look_at_jitter: 0.05
+  framing:
+    min_markers: 8             # of the 16, whole in the image (redraws the view otherwise)
+  exposure:                    # metering on the brightest channel keeps the cyan cast unclipped
+    ev_offset: [-0.3, 0.3]
 
 markers:
   enabled: true

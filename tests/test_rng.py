@@ -19,6 +19,7 @@ def test_shipped_stream_ids_are_unchanged():
         "RENDER": 2,
         "SENSOR": 3,
         "WATER": 4,
+        "IMAGING": 5,
         "PATTERN": 31,
     }
 

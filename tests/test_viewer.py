@@ -73,7 +73,7 @@ def test_report_collects_statistics(tiny_dataset, tmp_path):
     assert all(t["render_transparent_s"] > 0 for t in stats["timings"])
     page = out.read_text()
     assert "http://" not in page.replace('xmlns="http://www.w3.org/2000/svg"', "") and "https://" not in page
-    assert "<script" not in page and page.count("<img") == stats["sheets"] + 7
+    assert "<script" not in page and page.count("<img") == stats["sheets"] + 8
 
 
 # --------------------------------------------------------------------------- headless Chromium

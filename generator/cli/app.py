@@ -104,7 +104,11 @@ def build_parser() -> argparse.ArgumentParser:
     add = sub.add_parser("add", help="add modalities to an existing dataset from its stored scenes")
     add.add_argument("dir", type=Path)
     add.add_argument(
-        "--outputs", nargs="+", required=True, metavar="OUTPUT", help="modalities to add: stokes, plane_distance"
+        "--outputs",
+        nargs="+",
+        required=True,
+        metavar="OUTPUT",
+        help="modalities to add: stokes, plane_distance, linear_exr",
     )
 
     ev = sub.add_parser("eval", help="score depth predictions against a dataset's ground truth")

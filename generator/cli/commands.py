@@ -348,10 +348,13 @@ def cmd_view(args) -> int:
 def cmd_report(args) -> int:
     from generator.dataset.manifest import read_manifest
     from generator.report.html import report
+    from generator.report.image_stats import format_checks
 
     total = read_manifest(args.dir)["samples"]
     with progress_bar("report") as bar:
         task = bar.add_task("statistics + contact sheets", total=total + min(args.samples, total))
-        report(args.dir, args.out, max_samples=args.samples, progress=lambda e: bar.advance(task))
+        stats = report(args.dir, args.out, max_samples=args.samples, progress=lambda e: bar.advance(task))
     console.print(f"[green]done[/green]: {args.out}")
+    for line in format_checks(stats["image_checks"]):  # issue 12's image targets, as in the report
+        console.print(f"  {line}", markup=False, highlight=False, soft_wrap=True)
     return 0

@@ -10,9 +10,10 @@ import time
 
 import numpy as np
 
-from generator.codecs import encode_png, exr_bytes, srgb8
+from generator.codecs import encode_png, exr_bytes, to_half
 from generator.dataset.manifest import software_versions
 from generator.dataset.members import member_names
+from generator.imaging.develop import develop_pair
 from generator.labels import masks as labels
 from generator.labels.per_object import per_object_outputs
 from generator.recipe import Recipe
@@ -25,8 +26,6 @@ CYCLES_MEMBERS = {
     "mask_tr.png",
     "depth.exr",
     "normal.exr",
-    "transparent.exr",
-    "opaque.exr",
     "plane_distance.exr",
 }
 
@@ -36,21 +35,25 @@ def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict,
     t0 = time.perf_counter()
     lab = labels.make_labels(raw, desc.camera.cam_to_world)
     visible = labels.visible_pixels(lab["mask_obj"], [o.id for o in desc.objects])
+    # develop what transparent.exr / opaque.exr store (half floats), so the PNGs are reproducible from them
+    linear = {"transparent": to_half(raw.transparent), "opaque": None if raw.opaque is None else to_half(raw.opaque)}
+    pair = develop_pair(linear["transparent"], linear["opaque"], recipe.camera, desc.seed, desc.index)
     images = {
-        "transparent.png": lambda: encode_png(srgb8(raw.transparent)),
-        "opaque.png": lambda: encode_png(srgb8(raw.opaque)),
+        "transparent.png": lambda: encode_png(pair.transparent),
+        "opaque.png": lambda: encode_png(pair.opaque),
         "mask_obj.png": lambda: encode_png(lab["mask_obj"]),
         "mask_tr.png": lambda: encode_png(lab["mask_tr"]),
         "depth.exr": lambda: exr_bytes({"Z": lab["depth"]}),
         "normal.exr": lambda: exr_bytes({c: lab["normal"][..., i] for i, c in enumerate("XYZ")}),
-        "transparent.exr": lambda: exr_bytes({"RGB": raw.transparent}),
-        "opaque.exr": lambda: exr_bytes({"RGB": raw.opaque}),
         "plane_distance.exr": lambda: plane_distance_member(desc, lab["depth"], lab["normal"]),
     }
     wanted = [m for m in member_names(recipe) if m in CYCLES_MEMBERS]
-    members = {name: images[name]() for name in wanted}
+    members = {name: images[name]() for name in wanted} | linear_members(recipe, linear)
     meta = sample_meta(desc, visible, timings, renderer_info)
     meta.update(camera_meta(desc.camera))
+    meta["imaging"] = pair.meta
+    if desc.camera.framing is not None:
+        meta["framing"] = desc.camera.framing.model_dump(mode="json")
     if desc.water is not None:
         meta["water"] = desc.water.model_dump(
             include={"name", "ior", "absorption", "scattering", "turbidity", "anisotropy"}
@@ -61,7 +64,7 @@ def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict,
         per_object_members, meta["per_object"] = per_object_outputs(raw)
         members.update(per_object_members)
     if "augmented" in recipe.outputs:
-        members["augmented.png"], meta["augmented"] = augmented_member(recipe, desc, raw, lab)
+        members["augmented.png"], meta["augmented"] = augmented_member(recipe, desc, pair.transparent, lab)
     if "depth_raw" in recipe.outputs:
         members["depth_raw.png"], meta["depth_raw"] = raw_depth_member(recipe, desc, raw, lab)
     if polar is not None:
@@ -72,7 +75,20 @@ def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict,
     return members
 
 
-def augmented_member(recipe: Recipe, desc, raw, lab) -> tuple[bytes, dict]:
+def linear_members(recipe: Recipe, raw) -> dict[str, bytes]:
+    """transparent.exr / opaque.exr: the linear renders as half floats, before exposure (docs/camera.md);
+    `raw` is a RawRender or the dict of its half-float images."""
+    images = raw if isinstance(raw, dict) else {"transparent": raw.transparent, "opaque": raw.opaque}
+    if not recipe.render.linear_exr:
+        return {}
+    return {
+        f"{name}.exr": exr_bytes({"RGB": to_half(image)})
+        for name, image in images.items()
+        if image is not None and name in recipe.outputs
+    }
+
+
+def augmented_member(recipe: Recipe, desc, transparent8: np.ndarray, lab) -> tuple[bytes, dict]:
     """The transparent image with the marker plate inpainted away
     (Klein et al., "Monocular Underwater Vision Pipeline for 6DoF Annotations", §2.4 Inpainting)."""
     from generator.labels import inpaint
@@ -80,7 +96,7 @@ def augmented_member(recipe: Recipe, desc, raw, lab) -> tuple[bytes, dict]:
     a = recipe.augment
     remove, keep = inpaint.plate_and_objects(desc.objects)
     image = inpaint.augment(
-        srgb8(raw.transparent),
+        transparent8,
         lab["mask_obj"],
         remove,
         keep,

@@ -5,8 +5,10 @@ No server, no scripts, no network: contact sheets are PNG and charts are SVG, al
 ``sheet_rows`` samples per sheet, at most ``max_samples`` samples shown), per-modality statistics
 (dtype, shape, min / mean / max over all samples), depth histogram (valid pixels) and per-sample
 depth ranges, transparent-area fraction (``mask_tr`` pixels / image pixels) per sample, IOR and
-roughness of the transparent materials, per-sample timings (``meta.json`` ``timings``), and the
-full recipe.
+roughness of the transparent materials, image statistics of the transparent images
+(``generator.report.image_stats``: clipping, crushed black, glass and object coverage against issue
+12's targets, the metered exposure when meta.json records it, a luma histogram), per-sample timings
+(``meta.json`` ``timings``), and the full recipe.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 
 from generator.codecs import encode_png
 from generator.dataset.manifest import read_manifest
+from generator.report import image_stats as istats
 from generator.report.viewer import contact_sheet, dataset_modalities
 from generator.train.loader import MODALITIES, iter_samples
 
@@ -58,15 +61,26 @@ def svg_histogram(
     """A bar chart of ``values`` as a standalone SVG document."""
     values = np.asarray(values, float).ravel()
     values = values[np.isfinite(values)]
+    if values.size == 0:
+        return svg_counts(np.zeros(0), (0.0, 1.0), title, xlabel, width, height)
+    lo, hi = value_range or (float(values.min()), float(values.max()))
+    if hi <= lo:
+        lo, hi = lo - 0.5, hi + 0.5
+    counts, _ = np.histogram(values, bins=bins, range=(lo, hi))
+    return svg_counts(counts, (lo, hi), title, xlabel, width, height)
+
+
+def svg_counts(
+    counts, value_range: tuple[float, float], title: str, xlabel: str, width: int = 420, height: int = 220
+) -> str:
+    """Bars of already-binned ``counts`` spanning ``value_range`` as a standalone SVG document."""
+    counts = np.asarray(counts)
+    bins, (lo, hi) = len(counts), value_range
     pad_l, pad_b, pad_t, pad_r = 44, 34, 24, 10
     body = [f'<text x="{width / 2}" y="16" text-anchor="middle" font-size="13">{html.escape(title)}</text>']
-    if values.size == 0:
+    if counts.sum() == 0:
         body.append(f'<text x="{width / 2}" y="{height / 2}" text-anchor="middle" font-size="12">no data</text>')
     else:
-        lo, hi = value_range or (float(values.min()), float(values.max()))
-        if hi <= lo:
-            lo, hi = lo - 0.5, hi + 0.5
-        counts, edges = np.histogram(values, bins=bins, range=(lo, hi))
         pw, ph = width - pad_l - pad_r, height - pad_t - pad_b
         top = max(int(counts.max()), 1)
         bw = pw / bins
@@ -171,6 +185,7 @@ def collect(root: str | Path, progress: Callable[[dict], None] | None = None) ->
     modalities = [m for m in STAT_MODALITIES if MODALITIES[m][0] in members] + ["meta"]
     running = {m: _Running() for m in modalities if m != "meta"}
     depth_values, depth_ranges, tr_fraction, keys, ior, rough, timings = [], [], [], [], [], [], []
+    images, exposures, luma_counts = [], [], np.zeros(256, np.int64)
     rng = np.random.default_rng(0)
     for sample in iter_samples(root, modalities):
         keys.append(sample["__key__"])
@@ -191,8 +206,14 @@ def collect(root: str | Path, progress: Callable[[dict], None] | None = None) ->
                     ior.append(mat.get("ior"))
                     rough.append(mat.get("roughness"))
         timings.append({k: float(v) for k, v in meta.get("timings", {}).items() if isinstance(v, (int, float))})
+        exposures.append(istats.exposure_of(meta))
+        if "transparent" in sample:
+            rgb, scenery = sample["transparent"], istats.scenery_ids(meta)
+            images.append(istats.image_stats(rgb, sample.get("mask_tr"), sample.get("mask_obj"), scenery))
+            luma_counts += istats.luma_histogram(rgb)
         if progress is not None:
             progress({"event": "sample", "key": sample["__key__"]})
+    summary = istats.summarize([{**i, **e} for i, e in zip(images, exposures, strict=False)])  # + median EVs
     return {
         "manifest": manifest,
         "keys": keys,
@@ -203,6 +224,11 @@ def collect(root: str | Path, progress: Callable[[dict], None] | None = None) ->
         "ior": [v for v in ior if v is not None],
         "roughness": [v for v in rough if v is not None],
         "timings": timings,
+        "image_stats": images,  # per sample (generator.report.image_stats.image_stats), in `keys` order
+        "image_summary": summary,
+        "image_checks": istats.check(summary, manifest["recipe"].get("name")),
+        "exposures": exposures,  # per sample: meta.json imaging.exposure EVs ({} when not recorded)
+        "luma_histogram": luma_counts,
     }
 
 
@@ -233,6 +259,72 @@ def _table(rows: list[dict], columns: list[str]) -> str:
             cells.append(f"<td>{html.escape(f'{v:.4g}' if isinstance(v, float) else str(v))}</td>")
         body.append("<tr>" + "".join(cells) + "</tr>")
     return f"<table><tr>{head}</tr>{''.join(body)}</table>"
+
+
+SHARE_STATISTICS = (
+    "clipped_white",
+    "clipped_any",
+    "clipped_glass",
+    "crushed_black",
+    "glass_coverage",
+    "object_coverage",
+    "at_255_r",
+    "at_255_g",
+    "at_255_b",
+)  # shown in % of the frame (clipped_glass: of the glass)
+
+
+def _stat_text(name: str, value) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, int):
+        return str(value)
+    if name in SHARE_STATISTICS:
+        return f"{100 * value:.2f} %"
+    return f"{value:.3g}" if name == "mean_luma" else f"{value:.2f}"
+
+
+def _image_section(stats: dict) -> str:
+    """Image statistics: medians / p95 against issue 12's targets, the luma histogram, per sample."""
+    summary, checks = stats["image_summary"], stats["image_checks"]
+    rows = []
+    for name, agg in summary.items():
+        mine = [c for c in checks if c["statistic"] == name]
+        rows.append(
+            {
+                "statistic": name,
+                "samples": agg["n"],
+                "median": _stat_text(name, agg["median"]),
+                "p95": _stat_text(name, agg["p95"]),
+                "target (issue 12)": "; ".join(
+                    c["target"] + ("" if c["applies"] else f" (for {', '.join(c['required_of'])})") for c in mine
+                ),
+                "verdict": ", ".join(istats.verdict(c["passed"]) for c in mine),
+            }
+        )
+    evs = [k for k in istats.EXPOSURE_FIELDS if any(k in e for e in stats["exposures"])]
+    per_sample = [
+        {"key": key, **{k: _stat_text(k, v) for k, v in row.items()}, **{k: f"{e[k]:+.2f}" for k in evs if k in e}}
+        for key, row, e in zip(stats["keys"], stats["image_stats"], stats["exposures"], strict=False)
+    ]
+    luma = stats["luma_histogram"]
+    chart = svg_counts(luma, (0, 255), "luma of the transparent images (Rec. 709 Y')", "8-bit code", width=640)
+    columns = ["key", *istats.STATISTICS[:8], *evs]
+    exposure_note = (
+        "EVs in stops from meta.json <code>imaging.exposure</code> (metered, offset, applied)."
+        if evs
+        else "meta.json records no exposure (<code>imaging.exposure</code>): no EV column."
+    )
+    return f"""<h2>Image statistics</h2>
+<p>Per transparent image: clipped white = every channel &ge; {istats.CLIP_LEVEL}, clipped any = any channel
+&ge; {istats.CLIP_LEVEL}, clipped glass = any channel clipped among the <code>mask_tr</code> pixels, crushed
+black = every channel &le; {istats.CRUSH_LEVEL}, glass / object coverage = <code>mask_tr</code> /
+<code>mask_obj</code> (without table and marker plate) share of the frame, mean luma = Rec. 709 Y' / 255,
+at_255_r/g/b = share of pixels with that channel at 255 (docs/camera.md). {exposure_note}</p>
+{_table(rows, ["statistic", "samples", "median", "p95", "target (issue 12)", "verdict"])}
+<div class="charts">{_svg_img(chart, "luma histogram")}</div>
+{_table(per_sample, columns)}
+"""
 
 
 def render_html(root: str | Path, stats: dict, sheets: list[bytes]) -> str:
@@ -294,6 +386,7 @@ objects (orange), depth (turbo, near = red), normals ((n+1)/2), DoLP / AoLP when
 <p>Transparent-area fraction: mean {tr.mean() if tr.size else float("nan"):.4f}, min {tr.min() if tr.size else float("nan"):.4f},
 max {tr.max() if tr.size else float("nan"):.4f}. Depth of valid pixels: {len(stats["depth_values"])} pixels sampled.</p>
 <div class="charts">{"".join(charts)}</div>
+{_image_section(stats)}
 <h2>Timings</h2>
 <p>Mean seconds per sample: {html.escape(", ".join(f"{k} {v:.3f}" for k, v in means.items()))}</p>
 {timing_chart}

@@ -27,7 +27,7 @@ from generator.scene import environments
 from generator.scene.assets import DatasetError, StorageError
 from generator.scene.description import SceneDescription
 
-ADDABLE = ("stokes", "plane_distance")
+ADDABLE = ("stokes", "plane_distance", "linear_exr")  # linear_exr: render.linear_exr's transparent/opaque.exr
 
 
 def add_outputs(root: Path, outputs: list[str], progress: Callable[[dict], None] | None = None) -> dict:
@@ -45,20 +45,26 @@ def _add_outputs_locked(root: Path, outputs: list[str], progress) -> dict:
     manifest = read_manifest(root)
     recipe = Recipe.model_validate(manifest["recipe"])
     new_outputs = [o for o in OUTPUTS if o in recipe.outputs or o in outputs]
-    recipe = recipe.model_copy(update={"outputs": new_outputs})
-    from generator.dataset.encode import plane_distance_member, stokes_members
-    from generator.run.worker import check_polarization, make_polarizer
+    update = {"outputs": new_outputs}
+    if "linear_exr" in outputs:
+        update["render"] = recipe.render.model_copy(update={"linear_exr": True})
+    recipe = recipe.model_copy(update=update)
+    from generator.run.worker import check_polarization, make_polarizer, make_renderer
 
     check_polarization(recipe)
-    polarizer = make_polarizer(recipe, root) if "stokes" in outputs else None
+    renderers = {}
     if progress:
         progress({"event": "start", "planned": manifest["samples"], "done": 0})
     try:
+        if "stokes" in outputs:
+            renderers["stokes"] = make_polarizer(recipe, root)
+        if "linear_exr" in outputs:  # the Cycles render again, from the stored scene and its render seed
+            renderers["linear_exr"] = make_renderer("cycles", root, recipe, threads=0)
         for shard in manifest["shards"]:
-            _add_to_shard(root, shard, recipe, outputs, polarizer, stokes_members, plane_distance_member, progress)
+            _add_to_shard(root, shard, recipe, outputs, renderers, progress)
     finally:
-        if polarizer is not None:
-            polarizer.close()
+        for renderer in renderers.values():
+            renderer.close()
     plans = shard_plans(recipe, manifest["planned_samples"])
     try:
         write_recipe_state(root, recipe)  # later `opacify run`s resume with the extended recipe
@@ -69,9 +75,13 @@ def _add_outputs_locked(root: Path, outputs: list[str], progress) -> dict:
         raise StorageError(root, "could not record the added outputs", err) from err
 
 
-def _add_to_shard(root, shard, recipe, outputs, polarizer, stokes_members, plane_distance_member, progress):
+def _add_to_shard(root, shard, recipe, outputs, renderers, progress):
+    from generator.dataset.encode import linear_members, plane_distance_member, stokes_members
+    from generator.render.base import LABELS, RGB_PAIR
+
     path = root / shard["path"]
-    wanted = set(member_names(recipe, outputs)) - {"meta.json"}
+    added = [o for o in outputs if o in OUTPUTS] + (["transparent", "opaque"] if "linear_exr" in outputs else [])
+    wanted = set(member_names(recipe, added)) - {"meta.json"}
     samples = read_tar_samples(path)
     if all(wanted <= set(s) for s in samples):  # done by an earlier, interrupted `add`
         for _ in samples:
@@ -79,10 +89,14 @@ def _add_to_shard(root, shard, recipe, outputs, polarizer, stokes_members, plane
         return
     for sample in samples:
         meta, desc = _stored_scene(root, shard, sample)
-        if "stokes" in outputs:
+        if "stokes" in outputs or "linear_exr" in outputs:
             _environment_of(root, sample["__key__"], desc)
-            members, meta["polarization"] = stokes_members(recipe, polarizer.render(desc))
+        if "stokes" in outputs:
+            members, meta["polarization"] = stokes_members(recipe, renderers["stokes"].render(desc))
             sample.update(members)
+        if "linear_exr" in outputs:
+            needs = {LABELS, RGB_PAIR} if "opaque" in recipe.outputs else {LABELS}
+            sample.update(linear_members(recipe, renderers["linear_exr"].render(desc, frozenset(needs))))
         if "plane_distance" in outputs:
             depth = read_exr_bytes(sample["depth.exr"])["Z"]
             n = read_exr_bytes(sample["normal.exr"])

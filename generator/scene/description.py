@@ -96,6 +96,21 @@ class SceneObject(Model):
     source: dict = Field(default_factory=dict)  # vessel parameters or user mesh path
 
 
+class FramingRecord(Model):
+    """What framing (recipe `camera.framing`, docs/camera.md) chose for a view and achieved."""
+
+    fill: float | None  # drawn image-height share of the objects' bounding sphere (None: fill off)
+    fill_achieved: float | None  # the sphere's share from the kept camera (None: camera inside it)
+    distance: float  # camera to the sphere's centre, metres
+    radius: float  # the bounding sphere's radius, metres
+    clamped: bool  # the distance for `fill` lay outside camera.distance and was clamped to it
+    visible: float | None  # share of transparent surface points inside the image (None: no such objects)
+    markers_in_view: int | None  # plate markers whole in the image, facing the camera (None: no plate)
+    redraws: int  # views drawn after the first (at most max_redraws)
+    kept: int  # which draw was kept: the first that met every minimum, else the best (0 = first)
+    met: bool  # the kept view meets min_visible, min_markers and the fill range
+
+
 class Camera(Model):
     width: int
     height: int
@@ -111,10 +126,12 @@ class Camera(Model):
     clip_end: float = 100.0
     distortion: Distortion = Field(default_factory=Distortion)
     housing: Housing | None = None  # a flat port between lens and water (underwater scenes)
+    framing: FramingRecord | None = None  # recipe camera.framing on: how the view was chosen
 
     @model_serializer(mode="wrap")
     def _serialize(self, handler):
-        return _drop_unset_optional(handler(self), distortion={"model": "none", "coeffs": []}, housing=None)
+        unset = {"distortion": {"model": "none", "coeffs": []}, "housing": None, "framing": None}
+        return _drop_unset_optional(handler(self), **unset)
 
 
 class EnvironmentMap(Model):

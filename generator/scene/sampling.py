@@ -2,13 +2,14 @@
 
 Meshes and procedural HDRs are content-named files; the caller passes the `store` that
 writes them (into a dataset folder) or only names them (for dry runs and tests).
-About 460 lines on purpose: a scene's draws come from one stream in a fixed order, and one module
+About 540 lines on purpose: a scene's draws come from one stream in a fixed order, and one module
 read top to bottom is how that order (and so reproducibility) is reviewed.
 """
 
 from __future__ import annotations
 
 import colorsys
+import warnings
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -19,13 +20,14 @@ import trimesh
 
 from generator.recipe import Recipe
 from generator.rng import Stream, render_seed, rng_for
-from generator.scene import environments, markers, placement
+from generator.scene import environments, framing, markers, placement
 from generator.scene.camera import intrinsics, look_at
 from generator.scene.description import (
     Camera,
     Caustics,
     Distortion,
     EnvironmentMap,
+    FramingRecord,
     Housing,
     ImageTexture,
     Material,
@@ -59,6 +61,10 @@ class SceneBuild:
     dropped: list[str] = field(default_factory=list)
     markers: dict | None = None  # the pose plate's meta.json entry (recipe `markers.enabled`)
     water: Water | None = None  # recipe `underwater.enabled`
+    # framing (recipe camera.framing): the framed objects' bounding sphere (the plate's too) and a
+    # fixed sample of the transparent surfaces, world coordinates; None: from `bounds`, no points
+    sphere: tuple[np.ndarray, float] | None = None
+    glass_points: np.ndarray | None = None
 
 
 def _u(rng, r) -> float:
@@ -287,7 +293,7 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
         on_plate = plate_to_world @ trimesh.transformations.translation_matrix([0, 0, plate.thickness])
         table_half = plate.free_half
     spots = placement.place_footprints([p.radius for p in posed], rng, table_half)
-    objects, corners = [], []
+    objects, corners, glass = [], [], []
     for (mesh, face_part, parts, category, source, materials, _), pose, xy in zip(
         candidates, posed, spots, strict=True
     ):
@@ -311,10 +317,14 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
             )
         )
         corners.append(trimesh.transform_points(mesh.vertices, m))
+        if objects[-1].transparent:
+            glass.append(trimesh.transform_points(_glass_sample(mesh, face_part, materials), m))
+    framed = list(corners)
     marker_meta = None
     if plate is not None:
         texture = markers.store_texture(store, plate.png)
         mesh = markers.plate_mesh(plate)
+        framed.append(trimesh.transform_points(mesh.vertices, plate_to_world))
         sx, sy = plate.size
         material = Material(
             name="marker_plate",
@@ -352,7 +362,21 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
     bounds = np.array([[-0.05, -0.05, 0], [0.05, 0.05, 0.1]]) if not corners else np.concatenate(corners)
     bounds = np.stack([bounds.min(0), bounds.max(0)])
     water = sample_water(recipe, scene_index, bounds) if recipe.underwater.enabled else None
-    return SceneBuild(scene_index, objects, _environment(recipe, rng, store), bounds, dropped, marker_meta, water)
+    environment = _environment(recipe, rng, store)
+    sphere = framing.bounding_sphere(np.concatenate(framed)) if framed else None
+    glass_points = np.concatenate(glass) if glass else np.zeros((0, 3))
+    return SceneBuild(scene_index, objects, environment, bounds, dropped, marker_meta, water, sphere, glass_points)
+
+
+GLASS_POINTS = 256  # surface points per transparent object that framing's min_visible counts
+
+
+def _glass_sample(mesh: trimesh.Trimesh, face_part: np.ndarray, materials: list[Material]) -> np.ndarray:
+    """Area-uniform points on an object's transparent faces (object frame). A fixed seed: the same
+    mesh gives the same points, and the scene's random stream is left alone."""
+    transparent = np.array([mat.transparent for mat in materials])[face_part]
+    points, _ = trimesh.sample.sample_surface(mesh, GLASS_POINTS, face_weight=mesh.area_faces * transparent, seed=0)
+    return np.asarray(points)
 
 
 def sample_water(recipe: Recipe, scene_index: int, bounds: np.ndarray) -> Water:
@@ -402,6 +426,14 @@ def _plate(settings_json: str) -> markers.Plate:
 
 def sample_camera(recipe: Recipe, build: SceneBuild, view_index: int) -> Camera:
     rng = rng_for(recipe.seed, build.scene_index, view_index, Stream.VIEW)
+    f = recipe.camera.framing
+    if f.fill is None and f.min_visible == 0 and f.min_markers == 0:
+        return _drawn_view(recipe, build, rng)
+    return _framed_view(recipe, build, rng)
+
+
+def _drawn_view(recipe: Recipe, build: SceneBuild, rng) -> Camera:
+    """The camera without framing: distance drawn from camera.distance, aimed at the objects' box."""
     c, r = recipe.camera, recipe.render
     centre = build.bounds.mean(0)
     target = centre + rng.normal(0, c.look_at_jitter, 3) if c.look_at_jitter > 0 else centre
@@ -420,6 +452,76 @@ def sample_camera(recipe: Recipe, build: SceneBuild, view_index: int) -> Camera:
         distortion=Distortion(model=c.distortion.model, coeffs=list(c.distortion.coeffs)),
         housing=_housing(recipe),
     )
+
+
+def _framed_view(recipe: Recipe, build: SceneBuild, rng) -> Camera:
+    """Draw views from the view's stream until one meets camera.framing's minimums (at most
+    1 + max_redraws draws); the first that does, else the best one drawn, is kept and its record
+    attached. Without `fill` each draw is exactly _drawn_view's."""
+    settings = recipe.camera.framing
+    centre, radius = build.sphere if build.sphere is not None else framing.bounding_sphere(build.bounds)
+    best = None
+    for draw in range(settings.max_redraws + 1):
+        if settings.fill is None:
+            camera, fill, clamped = _drawn_view(recipe, build, rng), None, False
+        else:
+            camera, fill, clamped = _filled_view(recipe, rng, centre, radius)
+        distance = float(np.linalg.norm(np.asarray(camera.cam_to_world)[:3, 3] - centre))
+        achieved = framing.fill_at(camera, radius, distance)
+        visible = framing.visible_share(camera, build.glass_points)
+        in_view = framing.markers_in_view(camera, build.markers)
+        met, closeness = framing.score(framing.fill_in_range(achieved, settings.fill), visible, in_view, settings)
+        if best is None or (met, closeness) > best[0]:
+            record = FramingRecord(
+                fill=fill,
+                fill_achieved=achieved,
+                distance=distance,
+                radius=radius,
+                clamped=clamped,
+                visible=visible,
+                markers_in_view=in_view,
+                redraws=0,
+                kept=draw,
+                met=met,
+            )
+            best = ((met, closeness), camera, record)
+        if met:
+            break
+    _, camera, record = best
+    if not record.met:
+        warnings.warn(
+            "camera.framing: a view met the framing minimums in none of its 1 + max_redraws draws; kept "
+            "the best (meta.json framing.met: false)",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+    return camera.model_copy(update={"framing": record.model_copy(update={"redraws": draw})})
+
+
+def _filled_view(recipe: Recipe, rng, centre: np.ndarray, radius: float) -> tuple[Camera, float, bool]:
+    """One framed draw, in _drawn_view's order with the fill drawn in the distance's place: the camera
+    at the distance from the sphere's centre where the sphere spans the fill of the image height
+    (clamped to camera.distance), aimed at the centre plus look_at_jitter."""
+    c, r = recipe.camera, recipe.render
+    target = centre + rng.normal(0, c.look_at_jitter, 3) if c.look_at_jitter > 0 else centre
+    fill = _u(rng, c.framing.fill)
+    el, az = np.radians(_u(rng, c.elevation_deg)), np.radians(_u(rng, c.azimuth_deg))
+    focal = _u(rng, c.focal_mm)
+    camera = Camera(
+        width=r.width,
+        height=r.height,
+        focal_mm=focal,
+        sensor_width_mm=c.sensor_width_mm,
+        K=intrinsics(r.width, r.height, focal, c.sensor_width_mm).tolist(),
+        cam_to_world=np.eye(4).tolist(),
+        distortion=Distortion(model=c.distortion.model, coeffs=list(c.distortion.coeffs)),
+        housing=_housing(recipe),
+    )
+    wanted = framing.distance_for_fill(camera, radius, fill)
+    distance = float(np.clip(wanted, *c.distance))
+    eye = centre + distance * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    clamped = not (c.distance[0] <= wanted <= c.distance[1])
+    return camera.model_copy(update={"cam_to_world": look_at(eye, target).tolist()}), fill, clamped
 
 
 def _housing(recipe: Recipe) -> Housing | None:
