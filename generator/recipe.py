@@ -129,6 +129,9 @@ class RenderSettings(Strict):
     device: Literal["cpu", "gpu"] = Field("cpu", description="Cycles device; gpu falls back to cpu with a warning")
     threads: int = Field(0, ge=0, le=1024, description="CPU threads per worker (0 = all cores / workers)")
     linear_exr: bool = Field(False, description="also store linear `transparent.exr` / `opaque.exr`")
+    filter_width: float = Field(
+        1.5, ge=0.01, le=10.0, description="Cycles pixel filter width in pixels (Blackman-Harris; 1.5 = Blender's)"
+    )
 
 
 class LensDistortion(Strict):

@@ -16,6 +16,7 @@ render:
   height: 480
   samples: 64
   denoise: true
+  filter_width: 1.0            # a sharper pixel filter than Blender's 1.5 px: crisper marker corners
 
 camera:
   focal_mm: [24, 35]

@@ -219,3 +219,38 @@ def test_add_linear_exr_renders_what_the_pngs_were_developed_from(tmp_path):
             assert np.mean(developed == stored) > 0.999, image
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["recipe"]["render"]["linear_exr"] is True
+
+
+def test_filter_width_is_recorded_only_when_set():
+    from generator.scene.description import RenderParams
+
+    base = dict(samples=4, denoise=False, max_bounces=4, transmission_bounces=4, caustics=False, device="cpu", seed=1)
+    assert "filter_width" not in RenderParams(**base).model_dump()  # old descriptions stay byte-identical
+    assert RenderParams(**base, filter_width=0.8).model_dump()["filter_width"] == 0.8
+    with pytest.raises(RecipeError, match="render.filter_width"):
+        recipe_from_dict({"render": {"filter_width": 0}})
+
+
+@pytest.mark.render
+def test_a_sharper_pixel_filter_reaches_cycles(tmp_path):
+    import json
+
+    from generator.codecs import decode_png
+    from generator.dataset.reader import read_samples
+    from generator.run.pipeline import run
+
+    images = {}
+    for width in (1.5, 0.5):
+        recipe = tiny_recipe(
+            name="filter", samples=1, render={"width": 64, "height": 48, "samples": 128, "filter_width": width}
+        )
+        out = tmp_path / str(width)
+        assert run(recipe, out).failed == 0
+        (sample,) = read_samples(out)
+        images[width] = decode_png(sample["transparent.png"]).astype(int)
+        assert json.loads(sample["meta.json"])["render"].get("filter_width", 1.5) == width
+
+    def sharpness(image):
+        return np.abs(np.diff(image, axis=1)).mean() + np.abs(np.diff(image, axis=0)).mean()
+
+    assert sharpness(images[0.5]) > 1.05 * sharpness(images[1.5])  # the narrower filter blurs edges less

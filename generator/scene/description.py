@@ -187,10 +187,11 @@ class RenderParams(Model):
     # also render each object alone: depth + visibility (Eq. 1-3 of Klein et al., "Monocular Underwater
     # Vision Pipeline for 6DoF Annotations")
     per_object: bool = False
+    filter_width: float = 1.5  # Cycles pixel filter width (px); the RGB images' sharpness
 
     @model_serializer(mode="wrap")
     def _serialize(self, handler):
-        return _drop_unset_optional(handler(self), per_object=False)
+        return _drop_unset_optional(handler(self), per_object=False, filter_width=1.5)
 
 
 class SceneDescription(Model):

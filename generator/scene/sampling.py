@@ -550,6 +550,7 @@ def describe(recipe: Recipe, build: SceneBuild, view_index: int) -> SceneDescrip
             device=r.device,
             seed=render_seed(recipe.seed, index),
             per_object="per_object" in recipe.outputs,
+            filter_width=r.filter_width,
         ),
         opaque_target=opaque_target(recipe),
         dropped=build.dropped,

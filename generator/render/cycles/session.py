@@ -347,6 +347,7 @@ class CyclesRenderer:
         r, cy = desc.render, self.scene.cycles
         cy.samples = r.samples
         cy.seed = r.seed
+        cy.filter_width = r.filter_width
         cy.use_denoising = r.denoise
         cy.max_bounces = r.max_bounces
         cy.transmission_bounces = r.transmission_bounces

@@ -246,6 +246,7 @@ def render_user_scene(
             caustics=False,
             device="cpu",
             seed=seed,
+            filter_width=user_scene.cycles.filter_width,  # the user's own sharpness
         ),
         opaque_target=Material(
             name="opaque_target",
