@@ -48,7 +48,7 @@ def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict,
         "plane_distance.exr": lambda: plane_distance_member(desc, lab["depth"], lab["normal"]),
     }
     wanted = [m for m in member_names(recipe) if m in CYCLES_MEMBERS]
-    members = {name: images[name]() for name in wanted} | linear_members(recipe, linear)
+    members = {name: images[name]() for name in wanted} | linear_members(recipe, **linear)
     meta = sample_meta(desc, visible, timings, renderer_info)
     meta.update(camera_meta(desc.camera))
     meta["imaging"] = pair.meta
@@ -75,12 +75,11 @@ def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict,
     return members
 
 
-def linear_members(recipe: Recipe, raw) -> dict[str, bytes]:
-    """transparent.exr / opaque.exr: the linear renders as half floats, before exposure (docs/camera.md);
-    `raw` is a RawRender or the dict of its half-float images."""
-    images = raw if isinstance(raw, dict) else {"transparent": raw.transparent, "opaque": raw.opaque}
+def linear_members(recipe: Recipe, transparent: np.ndarray, opaque: np.ndarray | None) -> dict[str, bytes]:
+    """transparent.exr / opaque.exr: the linear renders as half floats, before exposure (docs/camera.md)."""
     if not recipe.render.linear_exr:
         return {}
+    images = {"transparent": transparent, "opaque": opaque}
     return {
         f"{name}.exr": exr_bytes({"RGB": to_half(image)})
         for name, image in images.items()

@@ -29,8 +29,7 @@ def develop_pair(transparent: np.ndarray, opaque: np.ndarray | None, camera: Cam
     rng = rng_for(seed, index, Stream.IMAGING)
     offset = float(rng.uniform(*camera.exposure.ev_offset))
     params = sensor.draw(camera.sensor, rng)
-    white = tone.linear_white(camera.tone) if camera.exposure.highlight_max is None else 1.0
-    exposed = exposure.meter(transparent, camera.exposure, offset, white)
+    exposed = exposure.meter(transparent, camera.exposure, offset, tone.linear_white(camera.tone))
     noise = params["noise"]
     fields = [None, None]
     if noise is not None:

@@ -19,7 +19,8 @@ WHITE_SHARE = 0.98  # default highlight_max: this share of the tone curve's whit
 
 
 def luminance(linear: np.ndarray) -> np.ndarray:
-    return np.nan_to_num(linear, nan=0.0, posinf=0.0) @ REC709_LUMA
+    """Rec.709 luminance Y of finite linear RGB (..., 3)."""
+    return linear @ REC709_LUMA
 
 
 def meter(linear: np.ndarray, settings: Exposure, offset_ev: float, white: float = 1.0) -> dict:
@@ -27,13 +28,12 @@ def meter(linear: np.ndarray, settings: Exposure, offset_ev: float, white: float
     `white`: the linear value the tone curve turns into full white (tone.linear_white)."""
     if settings.mode == "fixed":
         return {"mode": "fixed", "ev": float(settings.ev), "scale": float(2.0**settings.ev)}
-    lum = np.maximum(luminance(linear), 0.0)
+    finite = np.nan_to_num(linear, nan=0.0, posinf=0.0)
+    lum = np.maximum(luminance(finite), 0.0)
     log_mean = float(np.exp(np.mean(np.log(lum + _FLOOR))))
     lo, hi = settings.ev_limits
     metered = float(np.clip(np.log2(settings.key / max(log_mean, _FLOOR)), lo, hi))
-    brightest = float(
-        np.percentile(np.nan_to_num(linear, nan=0.0, posinf=0.0).max(axis=-1), settings.highlight_percentile)
-    )
+    brightest = float(np.percentile(finite.max(axis=-1), settings.highlight_percentile))
     highlight_max = settings.highlight_max if settings.highlight_max is not None else WHITE_SHARE * white
     limit = float(np.log2(highlight_max / brightest)) if brightest > 0 else hi
     ev = float(np.clip(min(metered + offset_ev, limit), lo, hi))

@@ -261,25 +261,12 @@ def _table(rows: list[dict], columns: list[str]) -> str:
     return f"<table><tr>{head}</tr>{''.join(body)}</table>"
 
 
-SHARE_STATISTICS = (
-    "clipped_white",
-    "clipped_any",
-    "clipped_glass",
-    "crushed_black",
-    "glass_coverage",
-    "object_coverage",
-    "at_255_r",
-    "at_255_g",
-    "at_255_b",
-)  # shown in % of the frame (clipped_glass: of the glass)
-
-
 def _stat_text(name: str, value) -> str:
     if value is None:
         return "-"
     if isinstance(value, int):
         return str(value)
-    if name in SHARE_STATISTICS:
+    if name in istats.SHARES:
         return f"{100 * value:.2f} %"
     return f"{value:.3g}" if name == "mean_luma" else f"{value:.2f}"
 

@@ -12,10 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from generator.imaging.exposure import REC709_LUMA
+
 CLIP_LEVEL = 254  # a channel at or above this 8-bit code is clipped (254: JPEG / rounding leave 255 - 1)
 CRUSH_LEVEL = 2  # every channel at or below this 8-bit code is crushed black
 SCENERY = ("table", "marker_plate")  # meta.json object categories that are the set, not objects
-LUMA_WEIGHTS = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 luma, on the sRGB code values (Y')
 STATISTICS = (
     "clipped_white",
     "clipped_any",
@@ -29,6 +30,8 @@ STATISTICS = (
     "at_255_g",
     "at_255_b",
 )
+NOT_SHARES = ("objects_in_frame", "mean_luma")  # a count and a mean; every other statistic is a share
+SHARES = tuple(s for s in STATISTICS if s not in NOT_SHARES)  # shown in % (clipped_glass: of the glass)
 EXPOSURE_FIELDS = ("ev_metered", "ev_offset", "ev")  # meta.json imaging.exposure, in stops
 
 
@@ -90,7 +93,7 @@ def image_stats(
         "glass_coverage": None,
         "object_coverage": None,
         "objects_in_frame": None,
-        "mean_luma": float((rgb8 @ LUMA_WEIGHTS).mean() / 255.0),
+        "mean_luma": float((rgb8 @ REC709_LUMA).mean() / 255.0),
     }
     for c, name in enumerate("rgb"):
         stats[f"at_255_{name}"] = float((rgb8[..., c] == 255).mean())
@@ -120,7 +123,7 @@ def scenery_ids(meta: dict) -> list[int]:
 
 def luma_histogram(rgb8: np.ndarray) -> np.ndarray:
     """(256,) int64 counts of the image's Rec. 709 luma codes (Y', rounded)."""
-    luma = np.rint(np.asarray(rgb8) @ LUMA_WEIGHTS).astype(np.int64)
+    luma = np.rint(np.asarray(rgb8) @ REC709_LUMA).astype(np.int64)
     return np.bincount(luma.ravel(), minlength=256)[:256]
 
 

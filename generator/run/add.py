@@ -96,7 +96,8 @@ def _add_to_shard(root, shard, recipe, outputs, renderers, progress):
             sample.update(members)
         if "linear_exr" in outputs:
             needs = {LABELS, RGB_PAIR} if "opaque" in recipe.outputs else {LABELS}
-            sample.update(linear_members(recipe, renderers["linear_exr"].render(desc, frozenset(needs))))
+            raw = renderers["linear_exr"].render(desc, frozenset(needs))
+            sample.update(linear_members(recipe, raw.transparent, raw.opaque))
         if "plane_distance" in outputs:
             depth = read_exr_bytes(sample["depth.exr"])["Z"]
             n = read_exr_bytes(sample["normal.exr"])

@@ -20,6 +20,11 @@ _ANGLES = np.radians(np.linspace(0.0, 89.0, 357))
 FILL_TOLERANCE = 0.02  # an achieved fill this close (relative) to the recipe's range counts as inside it
 
 
+def enabled(settings) -> bool:
+    """Whether recipe `camera.framing` does anything: a fill, or a minimum to redraw for."""
+    return settings.fill is not None or settings.min_visible > 0 or settings.min_markers > 0
+
+
 def bounding_sphere(points: np.ndarray) -> tuple[np.ndarray, float]:
     """(centre, radius): the points' bounding-box centre (the unframed look-at point) and the
     distance from it to the farthest point. Not the minimal sphere, but at most sqrt(3) x its radius

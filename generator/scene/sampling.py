@@ -62,7 +62,7 @@ class SceneBuild:
     markers: dict | None = None  # the pose plate's meta.json entry (recipe `markers.enabled`)
     water: Water | None = None  # recipe `underwater.enabled`
     # framing (recipe camera.framing): the framed objects' bounding sphere (the plate's too) and a
-    # fixed sample of the transparent surfaces, world coordinates; None: from `bounds`, no points
+    # fixed sample of the transparent surfaces, world coordinates; both only while framing is on
     sphere: tuple[np.ndarray, float] | None = None
     glass_points: np.ndarray | None = None
 
@@ -294,6 +294,7 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
         table_half = plate.free_half
     spots = placement.place_footprints([p.radius for p in posed], rng, table_half)
     objects, corners, glass = [], [], []
+    framed_scene = framing.enabled(recipe.camera.framing)
     for (mesh, face_part, parts, category, source, materials, _), pose, xy in zip(
         candidates, posed, spots, strict=True
     ):
@@ -317,7 +318,7 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
             )
         )
         corners.append(trimesh.transform_points(mesh.vertices, m))
-        if objects[-1].transparent:
+        if framed_scene and objects[-1].transparent:  # the points framing's min_visible counts
             glass.append(trimesh.transform_points(_glass_sample(mesh, face_part, materials), m))
     framed = list(corners)
     marker_meta = None
@@ -363,7 +364,7 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
     bounds = np.stack([bounds.min(0), bounds.max(0)])
     water = sample_water(recipe, scene_index, bounds) if recipe.underwater.enabled else None
     environment = _environment(recipe, rng, store)
-    sphere = framing.bounding_sphere(np.concatenate(framed)) if framed else None
+    sphere = framing.bounding_sphere(np.concatenate(framed)) if framed_scene and framed else None
     glass_points = np.concatenate(glass) if glass else np.zeros((0, 3))
     return SceneBuild(scene_index, objects, environment, bounds, dropped, marker_meta, water, sphere, glass_points)
 
@@ -426,8 +427,7 @@ def _plate(settings_json: str) -> markers.Plate:
 
 def sample_camera(recipe: Recipe, build: SceneBuild, view_index: int) -> Camera:
     rng = rng_for(recipe.seed, build.scene_index, view_index, Stream.VIEW)
-    f = recipe.camera.framing
-    if f.fill is None and f.min_visible == 0 and f.min_markers == 0:
+    if not framing.enabled(recipe.camera.framing):
         return _drawn_view(recipe, build, rng)
     return _framed_view(recipe, build, rng)
 
