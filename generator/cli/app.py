@@ -175,6 +175,36 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("dir", type=Path)
     report.add_argument("--out", type=Path, required=True, help="HTML file to write")
     report.add_argument("--samples", type=int, default=64, help="samples shown in the contact sheets")
+    bench = sub.add_parser("benchmark", help="measure sim-to-real: train a reference model, score it on real frames")
+    bench_sub = bench.add_subparsers(dest="benchmark", required=True)
+    dc = bench_sub.add_parser(
+        "depth-completion",
+        help="train the reference depth-completion U-Net on Opacify data, score it on real RGB-D frames",
+        description="Train the reference network (RGB + raw depth -> depth) on an Opacify dataset and score "
+        "it, the raw sensor and hole filling on real frames (ClearGrasp or TransCG layout). Needs .[train].",
+    )
+    dc.add_argument("--train", type=Path, metavar="DATASET", help="Opacify dataset with depth_raw")
+    dc.add_argument(
+        "--compare",
+        type=Path,
+        nargs=2,
+        metavar=("DATASET_A", "DATASET_B"),
+        help="train one model on each (same budget and seed) and report them side by side",
+    )
+    dc.add_argument("--real", type=Path, required=True, metavar="REAL_DIR", help="ClearGrasp real or TransCG folder")
+    dc.add_argument("--out", type=Path, default=Path("benchmark/depth_completion"), help="run folder (resumable)")
+    dc.add_argument("--size", default="320x180", metavar="WxH", help="the model's image size (default 320x180)")
+    dc.add_argument("--steps", type=int, default=2000, help="training steps per model (default 2000)")
+    dc.add_argument("--batch", type=int, default=8, help="batch size (default 8)")
+    dc.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate, cosine-decayed (default 1e-3)")
+    dc.add_argument("--width", type=int, default=16, help="U-Net channels at full resolution (default 16)")
+    dc.add_argument("--tr-weight", type=float, default=4.0, help="extra L1 weight on the transparent region (4)")
+    dc.add_argument("--seed", type=int, default=0, help="initialisation, batches and augmentation (default 0)")
+    dc.add_argument("--limit", type=int, help="train on the first N samples of each dataset")
+    dc.add_argument("--checkpoint-every", type=int, default=250, metavar="STEPS", help="checkpoint interval")
+    dc.add_argument("--split", choices=["test", "train", "all"], default="test", help="TransCG split to score")
+    dc.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
+    dc.add_argument("--overwrite", action="store_true", help="start over instead of resuming from OUT")
     return parser
 
 
@@ -204,6 +234,7 @@ def main(argv: list[str] | None = None) -> int:
             "view": commands.cmd_view,
             "report": commands.cmd_report,
             "eval": commands.cmd_eval,
+            "benchmark": commands.cmd_benchmark,
         }
         return command[args.command](args)
     except (RecipeError, PolarizationUnavailable) as err:  # user text: escaped, never read as rich markup

@@ -9,7 +9,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from generator.cli.console import StopOnSigint, console, progress_bar
+from generator.cli.console import StopOnSigint, console, progress_bar, training_bar
 from generator.dataset import lock
 from generator.recipe import Recipe, RecipeError, load_recipe
 
@@ -170,6 +170,100 @@ def cmd_eval(args) -> int:
     out.write_text(json.dumps(result, indent=1))
     console.print(f"metrics written to {out}")
     return 0
+
+
+def _benchmark_config(args):
+    from generator.benchmark.config import BenchmarkConfig, TrainConfig
+
+    problems = []
+    try:
+        size = tuple(int(x) for x in args.size.lower().split("x"))
+        if len(size) != 2 or min(size) < 16:
+            raise ValueError
+    except ValueError:
+        problems.append(("--size", args.size, "WIDTHxHEIGHT, each >= 16, e.g. 320x180"))
+        size = None
+    for flag, value, low in (
+        ("--steps", args.steps, 1),
+        ("--batch", args.batch, 1),
+        ("--width", args.width, 1),
+        ("--checkpoint-every", args.checkpoint_every, 1),
+        ("--limit", args.limit or 1, 1),
+    ):
+        if value < low:
+            problems.append((flag, value, f"an integer >= {low}"))
+    if args.lr <= 0 or args.tr_weight < 0:
+        problems.append(("--lr/--tr-weight", (args.lr, args.tr_weight), "lr > 0, tr-weight >= 0"))
+    if (args.train is None) == (args.compare is None):
+        problems.append(("--train/--compare", "", "exactly one: --train DATASET or --compare DATASET_A DATASET_B"))
+    if problems:
+        raise RecipeError("<command line>", problems)
+    train = TrainConfig(
+        steps=args.steps,
+        batch=args.batch,
+        lr=args.lr,
+        width=args.width,
+        tr_weight=args.tr_weight,
+        seed=args.seed,
+        checkpoint_every=args.checkpoint_every,
+    )
+    return BenchmarkConfig(size=size, device=args.device, split=args.split, limit=args.limit, train=train)
+
+
+def cmd_benchmark(args) -> int:
+    from generator.benchmark.frames import BenchmarkInputError
+    from generator.benchmark.run import run_benchmark
+
+    config = _benchmark_config(args)
+    datasets = [args.train] if args.train is not None else list(args.compare)
+    try:
+        with training_bar() as bar:
+            tasks = {}
+
+            def on_event(event: dict) -> None:
+                if event["event"] == "stage":
+                    console.print(escape(event["text"]), highlight=False)
+                elif event["event"] == "train":
+                    tasks[event["name"]] = bar.add_task(f"training on {event['name']}", total=event["steps"])
+                elif event["event"] == "step":
+                    bar.update(
+                        tasks[event["name"]],
+                        completed=event["step"],
+                        description=f"training on {event['name']} loss {event['loss']:.4f}",
+                    )
+
+            summary = run_benchmark(datasets, args.real, args.out, config, overwrite=args.overwrite, on_event=on_event)
+    except BenchmarkInputError as err:
+        console.print(f"[red]{escape(str(err))}[/red]", highlight=False, soft_wrap=True)
+        return 2
+    Console().print(benchmark_table(summary))
+    console.print(f"report written to {summary['report']}")
+    return 0
+
+
+def benchmark_table(summary: dict) -> Table:
+    """RMSE / REL / MAE / δ per method on Ω_tr, Ω_obj (where known) and the whole image."""
+    from generator.report.metrics import THRESHOLDS
+
+    real = summary["real"]
+    table = Table(title=f"depth completion on {real['frames']} real frames ({real['layout']}), mean over images")
+    for col in ("method", "region", "RMSE m", "REL", "MAE m", *(f"δ<{t:.2f} %" for t in THRESHOLDS), "RMSE vs raw"):
+        table.add_column(col, justify="left" if col in ("method", "region") else "right")
+    raw = summary["results"]["raw"]
+    for method, result in summary["results"].items():
+        for region, m in result.items():
+            gain = "" if method == "raw" else f"{100 * (m['rmse'] / raw[region]['rmse'] - 1):+.1f} %"
+            table.add_row(
+                method if region == next(iter(result)) else "",
+                {"tr": "Ω_tr", "obj": "Ω_obj", "all": "all"}[region],
+                f"{m['rmse']:.4f}",
+                f"{m['rel']:.4f}",
+                f"{m['mae']:.4f}",
+                *(f"{100 * m[f'delta_{t:.2f}']:.1f}" for t in THRESHOLDS),
+                gain,
+                end_section=region == list(result)[-1],
+            )
+    return table
 
 
 def cmd_validate(args) -> int:

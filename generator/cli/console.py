@@ -92,3 +92,17 @@ def progress_bar(description: str):
         RemainingColumn(),
     )
     return Progress(*columns, console=console, transient=False)
+
+
+def training_bar():
+    """Steps of a training run, with the loss in the description."""
+    columns = (
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("steps"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+    )
+    return Progress(*columns, console=console, transient=False)

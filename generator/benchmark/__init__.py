@@ -1,0 +1,1 @@
+"""Sim-to-real benchmark: a reference depth-completion network trained on Opacify data, scored on real frames."""

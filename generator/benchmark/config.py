@@ -1,0 +1,28 @@
+"""The benchmark's settings (torch-free, so bad flags fail before PyTorch is needed)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run of the reference network; every field is part of a checkpoint's identity."""
+
+    steps: int = 2000
+    batch: int = 8
+    lr: float = 1e-3  # Adam, cosine-decayed to 0 over `steps`
+    width: int = 16  # U-Net channels at full resolution
+    tr_weight: float = 4.0  # extra L1 weight on the transparent region
+    crop: tuple[int, int] = (160, 96)  # random training crops (W, H); the network is fully convolutional
+    seed: int = 0
+    checkpoint_every: int = 250
+
+
+@dataclass(frozen=True)
+class BenchmarkConfig:
+    size: tuple[int, int] = (320, 180)  # the model's image size (W, H)
+    device: str = "auto"  # auto | cpu | cuda
+    split: str = "test"  # TransCG split scored
+    limit: int | None = None  # training samples per dataset (None: all)
+    train: TrainConfig = field(default_factory=TrainConfig)

@@ -1,0 +1,203 @@
+"""Readers for real RGB-D frames of transparent objects, in the layouts their datasets ship.
+
+**ClearGrasp real** (Sajjan et al., ICRA 2020; ``cleargrasp-dataset-test-val/real-{test,val}/d4xx/``):
+one folder per camera holding ``camera_intrinsics.yaml`` (xres, yres, fx, fy, cx, cy) and per frame
+
+    {i:09d}-transparent-rgb-img.jpg     colour, the transparent objects in place
+    {i:09d}-transparent-depth-img.exr   raw sensor depth, metres (0 = no return)
+    {i:09d}-opaque-depth-img.exr        ground truth: the sensor's depth of painted copies, metres
+    {i:09d}-mask.png                    transparent-object mask (255)
+
+**TransCG** (Fang et al., RA-L 2022): ``metadata.json`` (``train`` / ``test`` scene lists),
+``camera_intrinsics/{1-,}camIntrinsics-D435.npy`` and ``...-L515.npy`` (K of a 1280x720 image),
+``scene{N}/metadata.json`` (``D435_valid_perspective_list``, ``L515_valid_perspective_list``) and
+``scene{N}/{view}/rgb{c}.png, depth{c}.png, depth{c}-gt.png, depth{c}-gt-mask.png`` for camera
+c = 1 (D435) and 2 (L515), depths uint16 millimetres. A view's own ``camIntrinsics.npy`` (written by
+``opacify export --format transcg``) takes precedence over the camera's.
+
+``read_real(folder)`` finds which layout a folder is in (searching below it for ClearGrasp's
+camera folders) and returns :class:`~generator.benchmark.frames.Frame` objects with depths in metres,
+checked for plausible units, and the frames' own intrinsics.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+
+from generator.benchmark.frames import BenchmarkInputError, Frame, check_units, clean_depth
+from generator.codecs import read_exr
+
+CLEARGRASP_RGB = "-transparent-rgb-img.jpg"
+CLEARGRASP_FILES = ("-transparent-depth-img.exr", "-opaque-depth-img.exr", "-mask.png")
+CLEARGRASP_K = "camera_intrinsics.yaml"
+TRANSCG_SIZE = (1280, 720)  # the image size TransCG's stored K is expressed for
+TRANSCG_CAMERAS = {1: "D435", 2: "L515"}
+SPLITS = ("test", "train", "all")
+
+
+def layout_of(folder: Path) -> str:
+    """``cleargrasp`` or ``transcg``; a clear error naming both layouts otherwise."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise BenchmarkInputError(f"--real {folder}: not a folder")
+    if (folder / "metadata.json").is_file() and any(folder.glob("scene*")):
+        return "transcg"
+    if _cleargrasp_colour_files(folder):
+        return "cleargrasp"
+    raise BenchmarkInputError(
+        f"--real {folder}: neither a ClearGrasp real folder (*{CLEARGRASP_RGB} with "
+        f"{', '.join('*' + f for f in CLEARGRASP_FILES)} and {CLEARGRASP_K}) nor a TransCG root "
+        "(metadata.json, scene*/, camera_intrinsics/)"
+    )
+
+
+def read_real(folder: Path, split: str = "test") -> list[Frame]:
+    """Every frame of a real dataset folder (``split`` applies to TransCG: test, train or all)."""
+    layout = layout_of(folder)
+    frames = read_cleargrasp(folder) if layout == "cleargrasp" else read_transcg(folder, split)
+    if not frames:
+        raise BenchmarkInputError(f"--real {folder}: no frames found ({layout} layout, split {split})")
+    return frames
+
+
+def _cleargrasp_colour_files(folder: Path) -> list[Path]:
+    """Every ClearGrasp colour frame below ``folder``, symbolic links to camera folders followed."""
+    return sorted(
+        Path(parent) / name
+        for parent, _, names in os.walk(folder, followlinks=True)
+        for name in names
+        if name.endswith(CLEARGRASP_RGB)
+    )
+
+
+def _exr_depth(path: Path) -> np.ndarray:
+    """The depth of a single-valued EXR (ClearGrasp writes it in R, G and B, or as one channel)."""
+    channels = read_exr(path)
+    for name in ("R", "Y", "Z", "Depth.V", "V"):
+        if name in channels:
+            return clean_depth(channels[name])
+    first = next(iter(channels.values()))
+    return clean_depth(first[..., 0] if first.ndim == 3 else first)
+
+
+def _cleargrasp_K(folder: Path) -> tuple[np.ndarray, tuple[int, int]] | None:
+    """K and the image size it is expressed for; None without camera_intrinsics.yaml."""
+    path = folder / CLEARGRASP_K
+    if not path.is_file():
+        return None
+    data = yaml.safe_load(path.read_text()) or {}
+    missing = [k for k in ("xres", "yres", "fx", "fy", "cx", "cy") if k not in data]
+    if missing:
+        raise BenchmarkInputError(f"{path}: lacks {missing}")
+    K = np.array([[data["fx"], 0, data["cx"]], [0, data["fy"], data["cy"]], [0, 0, 1]], np.float64)
+    return K, (int(data["xres"]), int(data["yres"]))
+
+
+def _scaled_K(K: np.ndarray, stored_size: tuple[int, int], size: tuple[int, int]) -> np.ndarray:
+    """K of ``stored_size`` pixels -> K of ``size``: per-axis linear scaling, as both datasets'
+    loaders resize (TransCG keeps a 1280x720 K whatever the PNGs' size)."""
+    return np.diag([size[0] / stored_size[0], size[1] / stored_size[1], 1.0]) @ K
+
+
+def _read_rgb(path: Path) -> np.ndarray:
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise BenchmarkInputError(f"{path}: not a readable image")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def _read_gray(path: Path) -> np.ndarray:
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise BenchmarkInputError(f"{path}: not a readable image")
+    return image if image.ndim == 2 else image[..., 0]
+
+
+def _same_size(name: str, **arrays: np.ndarray) -> None:
+    shapes = {k: v.shape[:2] for k, v in arrays.items()}
+    if len(set(shapes.values())) > 1:
+        raise BenchmarkInputError(f"{name}: images differ in size {shapes}")
+
+
+def read_cleargrasp(folder: Path) -> list[Frame]:
+    """ClearGrasp real frames under ``folder`` (a camera folder, or a folder of camera folders)."""
+    frames = []
+    for rgb_path in _cleargrasp_colour_files(Path(folder)):
+        stem = rgb_path.name[: -len(CLEARGRASP_RGB)]
+        paths = {suffix: rgb_path.with_name(stem + suffix) for suffix in CLEARGRASP_FILES}
+        missing = [str(p) for p in paths.values() if not p.is_file()]
+        if missing:
+            raise BenchmarkInputError(f"{rgb_path}: its companion files are missing: {missing}")
+        camera = _cleargrasp_K(rgb_path.parent)
+        name = f"{rgb_path.parent.name}/{stem}"
+        rgb = _read_rgb(rgb_path)
+        raw = _exr_depth(paths["-transparent-depth-img.exr"])
+        gt = _exr_depth(paths["-opaque-depth-img.exr"])
+        mask = _read_gray(paths["-mask.png"]) > 127
+        _same_size(name, rgb=rgb, raw=raw, gt=gt, mask=mask)
+        check_units(gt, str(paths["-opaque-depth-img.exr"]))
+        size = (rgb.shape[1], rgb.shape[0])
+        K = None if camera is None else _scaled_K(camera[0], camera[1], size)
+        frames.append(Frame(name, rgb, raw, gt, mask, K=K))
+    return frames
+
+
+def _transcg_K(root: Path, camera: int) -> np.ndarray | None:
+    label = TRANSCG_CAMERAS[camera]
+    for name in (f"{camera}-camIntrinsics-{label}.npy", f"camIntrinsics-{label}.npy"):
+        path = root / "camera_intrinsics" / name
+        if path.is_file():
+            return np.load(path).astype(np.float64)
+    return None
+
+
+def read_transcg(root: Path, split: str = "test") -> list[Frame]:
+    """TransCG frames of ``split`` (both cameras' valid perspectives, as TransCG's loader lists them)."""
+    if split not in SPLITS:
+        raise BenchmarkInputError(f"split {split!r}: allowed {SPLITS}")
+    root = Path(root)
+    meta = json.loads((root / "metadata.json").read_text())
+    scenes = (
+        list(range(1, int(meta.get("total_scenes", 0)) + 1))
+        if split == "all"
+        else [int(s) for s in meta.get(split, [])]
+    )
+    frames = []
+    for number in scenes:
+        scene = root / f"scene{number}"
+        scene_meta_path = scene / "metadata.json"
+        if not scene_meta_path.is_file():
+            raise BenchmarkInputError(f"{scene_meta_path} is missing (listed in {root / 'metadata.json'})")
+        scene_meta = json.loads(scene_meta_path.read_text())
+        for camera, label in TRANSCG_CAMERAS.items():
+            for view in scene_meta.get(f"{label}_valid_perspective_list", []):
+                frames.append(_transcg_frame(root, scene / str(view), camera, f"scene{number}/{view}/{camera}"))
+    return frames
+
+
+def _transcg_frame(root: Path, folder: Path, camera: int, name: str) -> Frame:
+    paths = {
+        k: folder / f"{k.replace('#', str(camera))}.png" for k in ("rgb#", "depth#", "depth#-gt", "depth#-gt-mask")
+    }
+    missing = [str(p) for p in paths.values() if not p.is_file()]
+    if missing:
+        raise BenchmarkInputError(f"{folder}: missing {missing}")
+    rgb = _read_rgb(paths["rgb#"])
+    raw_mm, gt_mm = _read_gray(paths["depth#"]), _read_gray(paths["depth#-gt"])
+    for key, image in (("depth#", raw_mm), ("depth#-gt", gt_mm)):
+        if image.dtype != np.uint16:
+            raise BenchmarkInputError(f"{paths[key]}: TransCG depth is a uint16 PNG in millimetres, got {image.dtype}")
+    raw, gt = raw_mm.astype(np.float32) / 1000.0, gt_mm.astype(np.float32) / 1000.0
+    mask = _read_gray(paths["depth#-gt-mask"]) > 0
+    _same_size(name, rgb=rgb, raw=raw, gt=gt, mask=mask)
+    check_units(gt, str(paths["depth#-gt"]))
+    size = (rgb.shape[1], rgb.shape[0])
+    view_K = folder / "camIntrinsics.npy"  # Opacify's export: this view's own K (focal may vary per sample)
+    K = np.load(view_K).astype(np.float64) if view_K.is_file() else _transcg_K(root, camera)
+    return Frame(name, rgb, raw, gt, mask, K=None if K is None else _scaled_K(K, TRANSCG_SIZE, size))

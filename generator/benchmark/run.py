@@ -1,0 +1,134 @@
+"""``opacify benchmark depth-completion``: train the reference network on Opacify datasets, score it
+on real frames next to the raw sensor, write the report.
+
+Every input is checked before any training: the real folder's layout and units, each dataset's
+members, the frames' intrinsics. One camera serves the whole run (the first dataset's median K at
+``size``): training frames and real frames are resampled to it (``frames.to_camera``), so two
+datasets compared with ``--compare`` are scored on the very same pixels.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from generator.benchmark.config import BenchmarkConfig
+from generator.benchmark.evaluate import BASELINES, baseline_predictions, relative_gain, score
+from generator.benchmark.frames import BenchmarkInputError, Frame, check_resamplable, to_camera
+from generator.benchmark.real import layout_of, read_real
+from generator.benchmark.report import error_sheet, write_report
+from generator.benchmark.synthetic import check_dataset, median_K, read_dataset
+
+SHEETS = 4  # real frames shown as error maps
+
+
+def require_torch() -> None:
+    if importlib.util.find_spec("torch") is None:
+        raise BenchmarkInputError(
+            "the benchmark trains with PyTorch, which is not installed: pip install -e '.[train]'"
+        )
+
+
+def model_camera(frames: list[Frame], size: tuple[int, int]) -> np.ndarray:
+    """The median K of the training frames, rescaled to ``size`` (their own size -> size)."""
+    K = median_K(frames)
+    w, h = frames[0].size
+    return np.diag([size[0] / w, size[1] / h, 1.0]) @ K
+
+
+def _names(paths: list[Path]) -> list[str]:
+    names = []
+    for p in paths:
+        name = Path(p).resolve().name or "dataset"
+        while name in names:
+            name += "'"
+        names.append(name)
+    return names
+
+
+def run_benchmark(
+    datasets: list[Path],
+    real_dir: Path,
+    out: Path,
+    config: BenchmarkConfig | None = None,
+    *,
+    overwrite: bool = False,
+    on_event: Callable[[dict], None] | None = None,
+) -> dict:
+    """Train one model per dataset (same budget and seed), score all on ``real_dir``; returns the summary."""
+    config = config or BenchmarkConfig()
+    emit = on_event or (lambda event: None)
+    layout = layout_of(real_dir)
+    real = read_real(real_dir, config.split)
+    for frame in real:
+        check_resamplable(frame, config.size)
+    for d in datasets:
+        check_dataset(d)
+    require_torch()
+    from generator.benchmark.model import parameter_count
+    from generator.benchmark.train import TrainData, pick_device, predict, train
+
+    train_config = config.train
+    device = pick_device(config.device)
+    if overwrite and out.exists():
+        shutil.rmtree(out)
+    names = _names(datasets)
+    camera = None
+    real_frames: list[Frame] = []
+    results = dict.fromkeys(BASELINES)
+    predictions: dict[str, list[np.ndarray]] = {}
+    curves, info = {}, {}
+    for name, root in zip(names, datasets, strict=True):
+        emit({"event": "stage", "text": f"reading {root}"})
+        frames = read_dataset(root, config.limit)
+        if camera is None:
+            camera = model_camera(frames, config.size)
+            real_frames = [to_camera(f, camera, config.size) for f in real]
+            predictions.update(baseline_predictions(real_frames))
+        data = TrainData.of([to_camera(f, camera, config.size) for f in frames])
+        emit({"event": "train", "name": name, "steps": train_config.steps})
+        start = time.perf_counter()
+        model, losses = train(
+            data,
+            train_config,
+            out / name,
+            device,
+            on_step=lambda step, loss, name=name: emit({"event": "step", "name": name, "step": step, "loss": loss}),
+        )
+        seconds = time.perf_counter() - start
+        predictions[f"model: {name}"] = predict(model, real_frames, device)
+        curves[name] = losses
+        info[name] = {
+            "path": str(root),
+            "samples": len(frames),
+            "parameters": parameter_count(model),
+            "train_seconds_this_run": round(seconds, 1),
+            "final_loss": float(np.mean(losses[-50:])),
+        }
+    for method, preds in predictions.items():
+        results[method] = score(real_frames, preds)
+    summary = {
+        "config": asdict(config),
+        "device": str(device),
+        "real": {"folder": str(real_dir), "layout": layout, "frames": len(real), "names": [f.name for f in real]},
+        "camera": {"K": camera.tolist(), "size": list(config.size)},
+        "datasets": info,
+        "baselines": BASELINES,
+        "results": results,
+        "gain_vs_raw": {
+            m: {"tr_rmse": relative_gain(results["raw"], r, "tr"), "all_rmse": relative_gain(results["raw"], r, "all")}
+            for m, r in results.items()
+            if m != "raw"
+        },
+    }
+    sheets = {
+        f.name: error_sheet(f, {m: p[i] for m, p in predictions.items()}) for i, f in enumerate(real_frames[:SHEETS])
+    }
+    summary["report"] = str(write_report(out, summary, sheets, curves))
+    return summary
