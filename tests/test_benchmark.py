@@ -183,7 +183,11 @@ def test_report(dc_synthetic, tmp_path):
     assert sheet.shape == (2 * frames[0].rgb.shape[0], 4 * frames[0].rgb.shape[1], 3)
     assert loss_plot({"a": list(np.geomspace(1, 0.01, 100))}).shape == (320, 640, 3)
     page = write_report(tmp_path, summary, {"f": sheet}, {"a": [1.0, 0.5]}).read_text()
-    assert "+50.0 %" in page and "filled" in page and page.count("data:image/png") == 2
+    assert (
+        "Ω_tr RMSE 50.0 % lower, whole-image RMSE 25.0 % lower" in page
+        and "filled" in page
+        and page.count("data:image/png") == 2
+    )
     assert (
         json.loads((tmp_path / "results.json").read_text())["results"]["raw"]["tr"]["rmse"]
         == results["raw"]["tr"]["rmse"]
@@ -276,3 +280,38 @@ def test_training_resumes_bit_for_bit(dc_synthetic, tmp_path):
         train(
             data, TrainConfig(steps=5, batch=2, checkpoint_every=2, crop=(64, 48)), tmp_path / "b", pick_device("cpu")
         )
+
+
+def test_compare_trains_one_model_per_dataset_on_the_same_pixels(dc_synthetic, tmp_path):
+    pytest.importorskip("torch", reason=NO_TORCH)
+    import shutil
+
+    other = tmp_path / "other"
+    shutil.copytree(dc_synthetic, other)
+    real = write_cleargrasp(tmp_path / "real", read_dataset(dc_synthetic)[:1])
+    args = ["--compare", str(dc_synthetic), str(other), "--real", str(real), "--out", str(tmp_path / "run")]
+    assert bench(*args, "--size", "96x72", "--steps", "2", "--batch", "2", "--device", "cpu") == 0
+    summary = json.loads((tmp_path / "run" / "results.json").read_text())
+    models = [m for m in summary["results"] if m.startswith("model: ")]
+    assert models == [f"model: {dc_synthetic.name}", "model: other"]
+    # same data, seed and budget: the two models agree, and both were scored on the same pixels
+    a, b = (summary["results"][m] for m in models)
+    assert a == b and set(summary["datasets"]) == {dc_synthetic.name, "other"}
+
+
+def test_network_is_scale_equivariant_and_starts_as_hole_filling():
+    """The same picture of a scene twice as far gives twice the depth; an untrained network returns
+    the hole-filled raw depth (its head starts at zero)."""
+    torch = pytest.importorskip("torch", reason=NO_TORCH)
+    from generator.benchmark.model import DepthUNet
+
+    torch.manual_seed(0)
+    x = torch.randn(2, 5, 45, 80)
+    x[:, 4] = (torch.rand(2, 45, 80) > 0.3).float()
+    x[:, 3] = torch.rand(2, 45, 80) + 0.5
+    net = DepthUNet(8).eval()
+    assert torch.allclose(net(x), x[:, 3], atol=1e-6)
+    torch.nn.init.normal_(net.head.weight, std=0.1)
+    far = x.clone()
+    far[:, 3] *= 2
+    assert torch.allclose(net(far), 2 * net(x), rtol=1e-5, atol=1e-6)

@@ -66,9 +66,9 @@ def check_resamplable(frame: Frame, size: tuple[int, int]) -> None:
 
 
 def to_camera(frame: Frame, K: np.ndarray, size: tuple[int, int]) -> Frame:
-    """``frame`` as seen by the pinhole camera ``K`` at ``size`` = (W, H): scaled so its focal length
-    in pixels matches K's (fx; the image keeps its own aspect of pixels), then shifted so its
-    principal point lands on K's; pixels the source does not cover get depth 0 and black.
+    """``frame`` as seen by the pinhole camera ``K`` at ``size`` = (W, H): scaled per axis so its focal
+    lengths in pixels match K's, then shifted so its principal point lands on K's; pixels the source
+    does not cover get depth 0 and black.
 
     Colour is area-averaged, depth and masks take the nearest sample (a mixed depth at an edge is
     a surface that does not exist). A frame already at ``size`` with the same K comes back as is.

@@ -6,7 +6,8 @@ resolutions, two 3x3 conv + BatchNorm + ReLU blocks per level, bilinear up-sampl
 connections, ``width`` channels at full resolution (16 -> ~0.49 M parameters). It predicts a
 correction to the hole-filled raw depth (``frames.fill_holes``), so an untrained network already
 returns the non-learned baseline and training spends its budget on what a sensor gets wrong:
-glass, edges, the holes' shapes.
+glass, edges, the holes' shapes. Depth enters and leaves relative to each frame's mean raw depth
+(scale-equivariant), so real rooms deeper than the rendered tables are no extrapolation.
 
 Loss: L1 on every pixel with ground truth, the transparent region weighted ``1 + tr_weight``
 (the papers up-weight Ω_tr; TCG-Depth and TransCG score there).
@@ -49,11 +50,18 @@ class DepthUNet(nn.Module):
         nn.init.zeros_(self.head.bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x: (B, 5, H, W) network_inputs -> (B, H, W) depth in metres."""
+        """x: (B, 5, H, W) network_inputs -> (B, H, W) depth in metres.
+
+        Scale-equivariant: the depth channel is divided by each frame's mean valid raw depth and the
+        output multiplied back, so a scene twice as far (the same picture) gives twice the depth —
+        a network that never saw a wall at 2 m still treats it like the tables it trained on."""
         h, w = x.shape[-2:]
+        filled, valid = x[:, 3], x[:, 4]
+        scale = ((filled * valid).sum((1, 2)) / valid.sum((1, 2)).clamp_min(1.0)).clamp_min(1e-3)[:, None, None]
+        x = torch.cat([x[:, :3], (filled / scale)[:, None], valid[:, None]], dim=1)
         m = 2 ** (LEVELS - 1)
-        padded = F.pad(x, (0, (-w) % m, 0, (-h) % m), mode="replicate")
-        skips, y = [], padded
+        y = F.pad(x, (0, (-w) % m, 0, (-h) % m), mode="replicate")
+        skips = []
         for i, block in enumerate(self.down):
             y = block(y if i == 0 else F.max_pool2d(y, 2))
             skips.append(y)
@@ -61,7 +69,7 @@ class DepthUNet(nn.Module):
             y = F.interpolate(y, size=skip.shape[-2:], mode="bilinear", align_corners=False)
             y = block(torch.cat([y, skip], dim=1))
         correction = self.head(y)[:, 0, :h, :w]
-        return x[:, 3] + correction  # channel 3: the hole-filled raw depth
+        return (x[:, 3] + correction) * scale
 
 
 def loss_fn(pred: torch.Tensor, gt: torch.Tensor, mask_tr: torch.Tensor, tr_weight: float) -> torch.Tensor:

@@ -113,6 +113,10 @@ def table_html(rows: dict[str, dict], regions: tuple[str, ...]) -> str:
     return f"<table><tr><th>method</th>{head}</tr>{body}</table>"
 
 
+def _change(gain: float) -> str:
+    return f"{100 * abs(gain):.1f} % {'lower' if gain >= 0 else 'higher'}"
+
+
 def write_report(run_dir: Path, summary: dict, sheets: dict[str, np.ndarray], curves: dict[str, list[float]]) -> Path:
     """Write loss.png, errors/*.png, results.json and report.html under ``run_dir``; returns the HTML path."""
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -124,8 +128,8 @@ def write_report(run_dir: Path, summary: dict, sheets: dict[str, np.ndarray], cu
         (run_dir / "errors" / f"{name.replace('/', '_')}.png").write_bytes(encode_png(sheet))
     regions = tuple(r for r in ("tr", "obj", "all") if any(r in v for v in summary["results"].values()))
     gains = "".join(
-        f"<li>{html.escape(name)}: Ω_tr RMSE {100 * g['tr_rmse']:+.1f} %, "
-        f"whole-image RMSE {100 * g['all_rmse']:+.1f} % lower than the raw sensor</li>"
+        f"<li>{html.escape(name)}: Ω_tr RMSE {_change(g['tr_rmse'])}, whole-image RMSE {_change(g['all_rmse'])} "
+        "than the raw sensor's</li>"
         for name, g in summary["gain_vs_raw"].items()
     )
     real = summary["real"]
