@@ -315,3 +315,9 @@ def test_network_is_scale_equivariant_and_starts_as_hole_filling():
     far = x.clone()
     far[:, 3] *= 2
     assert torch.allclose(net(far), 2 * net(x), rtol=1e-5, atol=1e-6)
+
+
+def test_run_folder_names_stay_distinct():
+    from generator.benchmark.run import _names
+
+    assert _names([Path("/a/dc"), Path("/b/dc"), Path("/c/dc"), Path("/x")]) == ["dc", "dc-2", "dc-3", "x"]

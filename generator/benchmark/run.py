@@ -43,11 +43,14 @@ def model_camera(frames: list[Frame], size: tuple[int, int]) -> np.ndarray:
 
 
 def _names(paths: list[Path]) -> list[str]:
-    names = []
+    """One run-folder name per dataset: its folder's name, numbered when two share one (a/dc, b/dc -> dc, dc-2)."""
+    names: list[str] = []
     for p in paths:
-        name = Path(p).resolve().name or "dataset"
+        base = Path(p).resolve().name or "dataset"
+        name, n = base, 1
         while name in names:
-            name += "'"
+            n += 1
+            name = f"{base}-{n}"
         names.append(name)
     return names
 
