@@ -32,11 +32,12 @@ import yaml
 
 from generator.benchmark.frames import BenchmarkInputError, Frame, check_units, clean_depth
 from generator.codecs import read_exr
+from generator.scene.camera import resized_K
 
 CLEARGRASP_RGB = "-transparent-rgb-img.jpg"
 CLEARGRASP_FILES = ("-transparent-depth-img.exr", "-opaque-depth-img.exr", "-mask.png")
 CLEARGRASP_K = "camera_intrinsics.yaml"
-TRANSCG_SIZE = (1280, 720)  # the image size TransCG's stored K is expressed for
+TRANSCG_SIZE = (1280, 720)  # the image size TransCG's stored K is expressed for (scaled per axis, as its loader does)
 TRANSCG_CAMERAS = {1: "D435", 2: "L515"}
 SPLITS = ("test", "train", "all")
 
@@ -99,12 +100,6 @@ def _cleargrasp_K(folder: Path) -> tuple[np.ndarray, tuple[int, int]] | None:
     return K, (int(data["xres"]), int(data["yres"]))
 
 
-def _scaled_K(K: np.ndarray, stored_size: tuple[int, int], size: tuple[int, int]) -> np.ndarray:
-    """K of ``stored_size`` pixels -> K of ``size``: per-axis linear scaling, as both datasets'
-    loaders resize (TransCG keeps a 1280x720 K whatever the PNGs' size)."""
-    return np.diag([size[0] / stored_size[0], size[1] / stored_size[1], 1.0]) @ K
-
-
 def _read_rgb(path: Path) -> np.ndarray:
     bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if bgr is None:
@@ -143,7 +138,7 @@ def read_cleargrasp(folder: Path) -> list[Frame]:
         _same_size(name, rgb=rgb, raw=raw, gt=gt, mask=mask)
         check_units(gt, str(paths["-opaque-depth-img.exr"]))
         size = (rgb.shape[1], rgb.shape[0])
-        K = None if camera is None else _scaled_K(camera[0], camera[1], size)
+        K = None if camera is None else resized_K(camera[0], camera[1], size)
         frames.append(Frame(name, rgb, raw, gt, mask, K=K))
     return frames
 
@@ -200,4 +195,4 @@ def _transcg_frame(root: Path, folder: Path, camera: int, name: str) -> Frame:
     size = (rgb.shape[1], rgb.shape[0])
     view_K = folder / "camIntrinsics.npy"  # Opacify's export: this view's own K (focal may vary per sample)
     K = np.load(view_K).astype(np.float64) if view_K.is_file() else _transcg_K(root, camera)
-    return Frame(name, rgb, raw, gt, mask, K=None if K is None else _scaled_K(K, TRANSCG_SIZE, size))
+    return Frame(name, rgb, raw, gt, mask, K=None if K is None else resized_K(K, TRANSCG_SIZE, size))

@@ -24,6 +24,7 @@ from generator.benchmark.frames import BenchmarkInputError, Frame, check_resampl
 from generator.benchmark.real import layout_of, read_real
 from generator.benchmark.report import error_sheet, write_report
 from generator.benchmark.synthetic import check_dataset, median_K, read_dataset
+from generator.scene.camera import resized_K
 
 SHEETS = 4  # real frames shown as error maps
 
@@ -37,9 +38,7 @@ def require_torch() -> None:
 
 def model_camera(frames: list[Frame], size: tuple[int, int]) -> np.ndarray:
     """The median K of the training frames, rescaled to ``size`` (their own size -> size)."""
-    K = median_K(frames)
-    w, h = frames[0].size
-    return np.diag([size[0] / w, size[1] / h, 1.0]) @ K
+    return resized_K(median_K(frames), frames[0].size, size)
 
 
 def _names(paths: list[Path]) -> list[str]:
@@ -84,7 +83,6 @@ def run_benchmark(
     names = _names(datasets)
     camera = None
     real_frames: list[Frame] = []
-    results = dict.fromkeys(BASELINES)
     predictions: dict[str, list[np.ndarray]] = {}
     curves, info = {}, {}
     for name, root in zip(names, datasets, strict=True):
@@ -114,8 +112,7 @@ def run_benchmark(
             "train_seconds_this_run": round(seconds, 1),
             "final_loss": float(np.mean(losses[-50:])),
         }
-    for method, preds in predictions.items():
-        results[method] = score(real_frames, preds)
+    results = {method: score(real_frames, preds) for method, preds in predictions.items()}
     summary = {
         "config": asdict(config),
         "device": str(device),

@@ -62,9 +62,9 @@ def _batch(data: TrainData, config: TrainConfig, step: int, device: torch.device
     H, W = data.x.shape[-2:]
     cw, ch = min(config.crop[0], W), min(config.crop[1], H)
     left, top = int(rng.integers(0, W - cw + 1)), int(rng.integers(0, H - ch + 1))
-    window = (slice(None), slice(top, top + ch), slice(left, left + cw))
-    x = data.x[idx][(slice(None), *window)].clone()
-    gt, tr = data.gt[idx][window].clone(), data.mask_tr[idx][window].clone()
+    rows, cols = slice(top, top + ch), slice(left, left + cw)
+    x = data.x[idx, :, rows, cols]  # advanced indexing: a copy of just the crops
+    gt, tr = data.gt[idx, rows, cols], data.mask_tr[idx, rows, cols]
     x[:, :3] = x[:, :3] * gain[:, None, None, None] + offset[:, None, None, None]
     x[flip], gt[flip], tr[flip] = x[flip].flip(-1), gt[flip].flip(-1), tr[flip].flip(-1)
     return x.to(device), gt.to(device), tr.to(device)

@@ -14,17 +14,24 @@ from generator.dataset import lock
 from generator.recipe import Recipe, RecipeError, load_recipe
 
 
+def _wxh(text: str) -> tuple[int, int] | None:
+    """ "640x480" -> (640, 480); None when the text is not two integers joined by x."""
+    try:
+        width, height = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        return None
+    return width, height
+
+
 def _load(args) -> Recipe:
     recipe = load_recipe(args.recipe)
     overrides = {k: getattr(args, k, None) for k in ("samples", "seed")}
     render = {"samples": getattr(args, "render_samples", None), "device": getattr(args, "device", None)}
     if getattr(args, "resolution", None):
-        try:
-            render["width"], render["height"] = (int(x) for x in args.resolution.lower().split("x"))
-        except ValueError:
-            raise RecipeError(
-                "<command line>", [("--resolution", args.resolution, "WIDTHxHEIGHT, e.g. 640x480")]
-            ) from None
+        size = _wxh(args.resolution)
+        if size is None:
+            raise RecipeError("<command line>", [("--resolution", args.resolution, "WIDTHxHEIGHT, e.g. 640x480")])
+        render["width"], render["height"] = size
     if any(v is not None for v in [*overrides.values(), *render.values()]):
         return recipe.with_overrides(render=render, **overrides)
     return recipe
@@ -176,13 +183,9 @@ def _benchmark_config(args):
     from generator.benchmark.config import BenchmarkConfig, TrainConfig
 
     problems = []
-    try:
-        size = tuple(int(x) for x in args.size.lower().split("x"))
-        if len(size) != 2 or min(size) < 16:
-            raise ValueError
-    except ValueError:
+    size = _wxh(args.size)
+    if size is None or min(size) < 16:
         problems.append(("--size", args.size, "WIDTHxHEIGHT, each >= 16, e.g. 320x180"))
-        size = None
     for flag, value, low in (
         ("--steps", args.steps, 1),
         ("--batch", args.batch, 1),
@@ -243,6 +246,7 @@ def cmd_benchmark(args) -> int:
 
 def benchmark_table(summary: dict) -> Table:
     """RMSE / REL / MAE / δ per method on Ω_tr, Ω_obj (where known) and the whole image."""
+    from generator.benchmark.evaluate import relative_gain
     from generator.report.metrics import THRESHOLDS
 
     real = summary["real"]
@@ -252,7 +256,7 @@ def benchmark_table(summary: dict) -> Table:
     raw = summary["results"]["raw"]
     for method, result in summary["results"].items():
         for region, m in result.items():
-            gain = "" if method == "raw" else f"{100 * (m['rmse'] / raw[region]['rmse'] - 1):+.1f} %"
+            gain = "" if method == "raw" else f"{-100 * relative_gain(raw, result, region):+.1f} %"
             table.add_row(
                 method if region == next(iter(result)) else "",
                 {"tr": "Ω_tr", "obj": "Ω_obj", "all": "all"}[region],

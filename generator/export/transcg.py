@@ -36,6 +36,7 @@ from generator.dataset.reader import read_samples
 from generator.export.folder import prepare_folder
 from generator.labels.sensor_depth import sensor_rng, simulate_raw_depth
 from generator.recipe import SensorDepth
+from generator.scene.camera import resized_K
 
 INTRINSICS_FILES = (
     "1-camIntrinsics-D435.npy",
@@ -107,8 +108,7 @@ def transcg_intrinsics(K: np.ndarray, width: int, height: int) -> np.ndarray:
     for 1280x720 (fx, cx scaled by 1280 / width; fy, cy by 720 / height), which the loader scales
     back to its working size. Linear scaling, as the loader's, so a working size equal to the
     rendered size gives back ``K`` exactly."""
-    sx, sy = TRANSCG_SIZE[0] / width, TRANSCG_SIZE[1] / height
-    return np.diag([sx, sy, 1.0]) @ np.asarray(K, np.float64)
+    return resized_K(K, (width, height), TRANSCG_SIZE)
 
 
 def raw_depth_mm(s: dict, settings: SensorDepth | None) -> tuple[np.ndarray, str]:

@@ -49,6 +49,13 @@ def intrinsics(
     return np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
 
 
+def resized_K(K, from_size: tuple[int, int], to_size: tuple[int, int]) -> np.ndarray:
+    """K of a ``from_size`` (W, H) image -> K of the same camera resized to ``to_size``: per-axis
+    linear scaling (fx, cx by the width ratio; fy, cy by the height ratio)."""
+    sx, sy = to_size[0] / from_size[0], to_size[1] / from_size[1]
+    return np.diag([sx, sy, 1.0]) @ np.asarray(K, np.float64)
+
+
 def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     """OpenCV camera-to-world (4x4) of a camera at `eye` looking at `target`, world Z up."""
     eye, target, up = (np.asarray(v, float) for v in (eye, target, up))
