@@ -695,6 +695,18 @@ class TransparentResponse(Strict):
     object_uniform: float = Field(
         0.3, ge=0, le=1, description="probability that all regions of an object share one outcome"
     )
+    far_side: float = Field(
+        0.7,
+        ge=0,
+        le=1,
+        description="probability a `behind` region's return comes from the glass' far side (its back wall "
+        "along the ray) rather than the first opaque surface behind the glass",
+    )
+    mix: UnitRange = Field(
+        (0.3, 1.0),
+        description="where a `behind` return lands between the front surface (0) and that target (1), "
+        "drawn per region: a mixed return of the surfaces along the ray",
+    )
 
     @model_validator(mode="after")
     def _sum(self):
@@ -717,7 +729,13 @@ class StereoSettings(Strict):
         le=8192,
         description="projector pattern texture side in pixels (default: about one projector pixel per camera pixel)",
     )
-    ambient: float = Field(0.05, ge=0, le=1, description="environment / other lights' strength during IR renders")
+    ambient: float = Field(
+        0.05,
+        ge=0,
+        le=1,
+        description="IR ambient light during the IR renders: a uniform sky at this fraction of a projector dot's "
+        "irradiance at 1 m (the HDR is swapped out); other lights are scaled by it",
+    )
     projector_strength: float = Field(
         20.0, gt=0, le=1e6, description="projector spot-light power in W (the dot pattern needs contrast)"
     )

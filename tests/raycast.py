@@ -59,6 +59,50 @@ def intersect(origin: np.ndarray, dirs: np.ndarray, tri: np.ndarray, budget: int
     return t_best, i_best
 
 
+def farthest(origin: np.ndarray, dirs: np.ndarray, tri: np.ndarray, t_max: np.ndarray, budget: int = 1 << 21):
+    """Farthest hit t (0 if none) of rays origin + t*dirs against tri (T,3,3) with t < t_max per ray."""
+    far = np.zeros(len(dirs))
+    v0, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    s = origin - v0
+    q = np.cross(s, e1)
+    t_num = np.einsum("tk,tk->t", e2, q)
+    step = max(1, budget // max(1, len(tri)))
+    for a in range(0, len(dirs), step):
+        d = dirs[a : a + step]
+        p = np.cross(d[:, None, :], e2[None])
+        det = np.einsum("rtk,tk->rt", p, e1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / det
+            u = np.einsum("tk,rtk->rt", s, p) * inv
+            v = (d @ q.T) * inv
+            t = t_num[None] * inv
+        ok = (np.abs(det) > 1e-15) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9) & (t < t_max[a : a + step, None])
+        far[a : a + step] = np.where(ok, t, 0.0).max(axis=1)
+    return far
+
+
+def cast_far_side(root: Path, meta: dict) -> np.ndarray:
+    """Per pixel whose first surface is transparent: z-depth of the farthest transparent surface in
+    front of the first opaque one (what a sensor's return can come from inside the glass), else 0."""
+    K, c2w = np.array(meta["K"]), np.array(meta["cam_to_world"])
+    w, h = meta["width"], meta["height"]
+    front, _, transparent, _ = cast(root, meta)
+    behind = cast(root, meta, skip_transparent=True)[0]
+    _, dirs, _ = pinhole_rays(K, c2w, w, h)
+    rays = np.flatnonzero(transparent.ravel() & (front.ravel() > 0))
+    t_max = np.where(behind.ravel() > 0, behind.ravel(), np.inf)[rays]
+    far = front.ravel().copy() * transparent.ravel()
+    for obj in meta["objects"]:
+        verts, faces, part = load_ply(Path(root) / obj["mesh"])
+        glass = np.array([mat["transparent"] for mat in obj["materials"]])[part]
+        if not glass.any():
+            continue
+        m = np.array(obj["object_to_world"])
+        world = verts.astype(np.float64) @ m[:3, :3].T + m[:3, 3]
+        far[rays] = np.maximum(far[rays], farthest(c2w[:3, 3], dirs[rays], world[faces[glass]], t_max))
+    return far.reshape(h, w)
+
+
 def cast(root: Path, meta: dict, skip_transparent: bool = False):
     """Per-pixel (z-depth, object id, transparent flag, camera-frame face normal) of the first hit;
     with `skip_transparent`, transparent faces are ignored (what a depth sensor sees behind glass)."""

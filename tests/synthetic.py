@@ -89,6 +89,7 @@ def zbuffer_render(root: Path, desc, behind: bool = False, opaque: bool = True) 
     )
     if behind:
         raw.depth_behind = _cycles_depth(z_behind).reshape(shape)
+        raw.depth_exit = scene.far_side(glass, z, z_behind).reshape(shape).astype(np.float32)
     if desc.render.per_object:
         raw.per_object_ids = [o.id for o in desc.objects]
         alone = [scene.first_hits(scene.object_id == i)[1] for i in raw.per_object_ids]
@@ -124,12 +125,25 @@ class _Scene:
         towards_eye = eye - self.world.mean(1)
         self.normal = n * np.where(np.sum(n * towards_eye, axis=1, keepdims=True) < 0, -1.0, 1.0)
 
-    def first_hits(self, use: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per pixel (row-major): the nearest triangle among `use` (a mask; -1 where none) and its z-depth (inf)."""
+    def _hits(self, use: np.ndarray):
+        """(pixel, z-depth, triangle) of every pixel centre covered by a triangle among `use`."""
         index = np.flatnonzero(use)
         front = (self.camera[index, :, 2] > NEAR).all(1)
         found = (self._project(index[front]), self._ray_cast(index[~front]))
-        pix, z, tri = (np.concatenate(parts) for parts in zip(*found, strict=True))
+        return tuple(np.concatenate(parts) for parts in zip(*found, strict=True))
+
+    def far_side(self, glass_first: np.ndarray, z_first: np.ndarray, z_behind: np.ndarray) -> np.ndarray:
+        """Per pixel whose first surface is glass: the z-depth of its farthest glass surface in front
+        of the first opaque one (z_behind), 0 elsewhere."""
+        pix, z, _ = self._hits(self.glass)
+        keep = glass_first[pix] & (z < z_behind[pix])
+        far = np.zeros(self.w * self.h)
+        np.maximum.at(far, pix[keep], z[keep])
+        return np.where(glass_first, np.maximum(far, np.where(np.isfinite(z_first), z_first, 0)), 0.0)
+
+    def first_hits(self, use: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per pixel (row-major): the nearest triangle among `use` (a mask; -1 where none) and its z-depth (inf)."""
+        pix, z, tri = self._hits(use)
         best = np.full(self.w * self.h, -1)
         depth = np.full(self.w * self.h, np.inf)
         order = np.lexsort((z, pix))

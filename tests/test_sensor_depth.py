@@ -9,7 +9,7 @@ from pydantic import ValidationError
 
 from generator.labels import sensor_depth as sd
 from generator.recipe import SENSOR_PROFILES, SensorDepth, StereoSettings, TransparentResponse
-from tests.raycast import cast, world_to_pixels
+from tests.raycast import cast, cast_far_side, world_to_pixels
 
 
 def behind_depth(root, meta) -> np.ndarray:
@@ -53,7 +53,8 @@ def test_behind_stand_in_is_behind_the_glass(with_behind):
 
 def test_transparent_pixels_get_zero_or_behind_depth(with_behind):
     settings = SensorDepth(
-        profile="ideal", transparent={"missing": 0.5, "behind": 0.5, "object_uniform": 0.0, "region_px": 6}
+        profile="ideal",
+        transparent={"missing": 0.5, "behind": 0.5, "object_uniform": 0.0, "region_px": 6, "far_side": 0, "mix": 1},
     )
     seen = {"zero": 0, "behind": 0}
     for s, behind in with_behind:
@@ -78,6 +79,56 @@ def test_transparent_pixels_get_zero_or_behind_depth(with_behind):
         rest = ~(s["mask_tr"] > 0)
         np.testing.assert_array_equal(raw[rest], _mm(s["depth"][rest]))  # ideal sensor: GT in mm off the glass
     assert seen["zero"] > 20 and seen["behind"] > 20  # both outcomes really happen
+
+
+def test_behind_return_known_answers():
+    """front + mix * (target - front), target = the far side or what is behind; 0 without a target."""
+    depth = np.array([[0.8, 0.8, 0.8, 0.8, 0.0]])
+    behind = np.array([[1.2, 1.2, 0.0, 1.2, 1.2]])
+    exit_ = np.array([[0.86, 0.86, 0.86, 0.0, 0.0]])
+    out = sd.Outcomes(
+        code=np.full((1, 5), sd.BEHIND, np.uint8),
+        far_side=np.array([[True, False, True, True, True]]),
+        mix=np.array([[0.5, 0.25, 1.0, 1.0, 1.0]], np.float32),
+    )
+    z = sd.behind_return(depth, behind, exit_, out)
+    # far side half way; a quarter of the way to the table; the far side with nothing behind it;
+    # no far side known -> the table; no front surface -> nothing
+    np.testing.assert_allclose(z, [[0.83, 0.9, 0.86, 1.2, 0.0]], atol=1e-7)
+    np.testing.assert_allclose(sd.behind_return(depth, behind, None, out), [[1.0, 0.9, 0.0, 1.2, 0.0]], atol=1e-7)
+
+
+def test_behind_returns_follow_the_geometry(tiny_dataset):
+    """With the far side as every target and a fixed mix, each behind return sits that far along
+    the ray from the glass surface to the ray-cast far side of the glass (ideal sensor, mm)."""
+    _, root, samples = tiny_dataset
+    settings = SensorDepth(
+        profile="ideal",
+        transparent={"missing": 0.0, "behind": 1.0, "far_side": 1.0, "mix": 0.5, "object_uniform": 1.0},
+    )
+    checked = 0
+    for s in samples:
+        meta = s["meta"]
+        far = cast_far_side(root, meta).astype(np.float32)
+        behind = behind_depth(root, meta)
+        raw = sd.simulate_raw_depth(
+            s["depth"],
+            behind,
+            s["mask_obj"],
+            s["mask_tr"],
+            meta["objects"],
+            meta["K"],
+            sd.sensor_rng(meta["seed"], meta["index"]),
+            settings,
+            depth_exit=far,
+        )
+        tr = (s["mask_tr"] > 0) & (s["depth"] > 0) & (far > 0)
+        expected = s["depth"][tr] + 0.5 * (far[tr] - s["depth"][tr])
+        np.testing.assert_allclose(raw[tr].astype(float) / 1000, expected, atol=0.0006)
+        thick = tr & (far > s["depth"] + 0.01) & (behind > 0)
+        assert np.all(raw[thick] < _mm(behind[thick]))  # in the glass, short of what is behind it
+        checked += int(thick.sum())
+    assert checked > 20
 
 
 def test_no_behind_pass_means_glass_returns_nothing(tiny_dataset):

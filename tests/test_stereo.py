@@ -20,7 +20,11 @@ def _scene_state(renderer):
         "objects": sorted(o.name for o in scene.objects),
         "lights": sorted((o.name, o.data.energy) for o in scene.objects if o.type == "LIGHT"),
         "camera": (scene.camera.name, np.round(np.array(scene.camera.matrix_world), 5).tolist()),
-        "camera_data": (scene.camera.data.lens, scene.camera.data.sensor_width),
+        "camera_data": tuple(
+            getattr(scene.camera.data, k) for k in ("lens", "sensor_width", "sensor_fit", "shift_x", "shift_y")
+        ),
+        "resolution": (scene.render.resolution_x, scene.render.resolution_y),
+        "world_block": (scene.world.name, len(bpy.data.worlds)),
         "cycles": (scene.cycles.samples, scene.cycles.seed, scene.cycles.use_denoising),
         "world": [n.inputs["Strength"].default_value for n in scene.world.node_tree.nodes if n.type == "BACKGROUND"],
         "blocks": (len(bpy.data.objects), len(bpy.data.lights), len(bpy.data.images), len(bpy.data.cameras)),
@@ -54,14 +58,17 @@ def stereo(tmp_path_factory):
         raise
     labels = make_labels(before, np.array(desc.camera.cam_to_world))
     table_id = next(o.id for o in desc.objects if o.category == "table")
-    raw = sd.stereo_raw_depth(left, right, np.array(desc.camera.K), settings)
+    raw = sd.stereo_raw_depth(left, right, np.array(desc.camera.K), settings, width=desc.camera.width)
     print(f"\nIR pair 96x72, {settings.stereo.samples} spp: {timings}")
+    w = desc.camera.width
+    margin = sd.ir_margin(desc.camera.K[0][0], 0.050, settings.sensor.min_depth_m, settings.sensor.max_depth_m)
+    assert left.shape == right.shape == (desc.camera.height, w + margin)
     yield dict(
         renderer=renderer,
         desc=desc,
         settings=settings,
-        left=left,
-        right=right,
+        left=left[:, margin:],  # the RGB camera's pixels
+        right=right[:, margin:],
         labels=labels,
         table=labels["mask_obj"] == table_id,
         state=(state, state_after),
@@ -145,13 +152,13 @@ def _score(raw, gt, mask):
 
 def test_sgbm_recovers_table_and_fails_on_glass(stereo):
     raw, gt = stereo["raw_m"], stereo["labels"]["depth"].astype(np.float64)
-    h, w = raw.shape
-    band = np.arange(w)[None, :] >= 16  # SGBM leaves the left numDisparities columns invalid
-    table = _erode(stereo["table"]) & band
-    glass = (stereo["labels"]["mask_tr"] > 0) & band
+    assert raw.shape == gt.shape  # the pair is rendered wider on the left; the depth is the RGB frame
+    table = _erode(stereo["table"])  # the whole width: no invalid band on the left (ir_margin)
+    glass = stereo["labels"]["mask_tr"] > 0
     t, g = _score(raw, gt, table), _score(raw, gt, glass)
     print(f"table: {t}\nglass: {g}")
-    assert t["valid"] > 0.4 and t["median_rel"] < 0.03 and t["good_of_valid"] > 0.7
+    assert t["valid"] >= 0.85 and t["median_rel"] < 0.03 and t["good_of_valid"] > 0.8
+    assert (raw[:, :8][_erode(stereo["table"])[:, :8]] > 0).mean() > 0.7  # the leftmost columns too
     assert g["pixels"] > 200
     assert g["good"] < 0.5 * t["good"]  # glass: mostly no return or the wrong (behind / reflected) depth
     assert g["good_of_valid"] < t["good_of_valid"] - 0.2

@@ -114,7 +114,7 @@ def raw_depth_member(recipe: Recipe, desc, raw, lab) -> tuple[bytes, dict]:
     if settings.model == "stereo":
         if raw.ir_pair is None:
             raise RuntimeError("sensor_depth.model 'stereo' needs the IR pair render")
-        result = sd.stereo_raw_depth(*raw.ir_pair, desc.camera.K, settings)
+        result = sd.stereo_raw_depth(*raw.ir_pair, desc.camera.K, settings, width=desc.camera.width)
         return encode_png(result), sd.sensor_meta(settings)
     result = sd.simulate(
         lab["depth"],
@@ -125,6 +125,7 @@ def raw_depth_member(recipe: Recipe, desc, raw, lab) -> tuple[bytes, dict]:
         desc.camera.K,
         sd.sensor_rng(recipe.seed, desc.index),
         settings,
+        raw.depth_exit,
     )
     return encode_png(result.raw_mm), sd.sensor_meta(settings, result, lab["mask_tr"])
 

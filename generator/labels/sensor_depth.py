@@ -3,9 +3,13 @@
 Two models (recipe `SensorDepth.model`):
 
 ``"rule"`` — fast, rule-based, in the style of ClearGrasp / TransCG: where the first surface is
-transparent (M_tr), an active depth sensor returns either **nothing** (0) or the depth of **what
-lies behind the glass**; the choice is drawn per transparent object and per region of it (random
-Voronoi cells of about ``region_px``² pixels) with recipe-set probabilities. Every returned depth
+transparent (M_tr), an active depth sensor returns **nothing** (0), the glass **surface**, or a
+depth **behind** it; the choice is drawn per transparent object and per region of it (random
+Voronoi cells of about ``region_px``² pixels) with recipe-set probabilities. A behind return comes
+from the geometry along the camera ray: a mix, drawn per region, of the front surface and either
+the glass' far side (its back wall, ``depth_exit``) or the first opaque surface behind the glass
+(``depth_behind``) — a real D435's reading through glass sits a few centimetres behind the front
+surface, not on the far background (issue 20). Every returned depth
 then goes through a named **sensor profile**: depth-dependent Gaussian noise σ(z) = a·z² + b,
 disparity quantization (stereo sensors: z -> d = f·B/z rounded to the subpixel step -> f·B/d),
 min/max range, dropout near depth discontinuities, random speckle holes, and 16-bit millimetres.
@@ -78,16 +82,29 @@ def _regions(pixels: np.ndarray, region_px: int, rng: np.random.Generator) -> np
     return cKDTree(seeds).query(pixels)[1]
 
 
+@dataclass
+class Outcomes:
+    """What the rule draws per pixel of M_tr (per region of it): the outcome, and for BEHIND pixels
+    which surface the return comes from and how far along the ray towards it."""
+
+    code: np.ndarray  # uint8 HxW: OPAQUE / MISSING / BEHIND / SURFACE
+    far_side: np.ndarray  # bool HxW: the target is the glass' far side (else the first opaque surface behind)
+    mix: np.ndarray  # float32 HxW: 0 = the front surface ... 1 = the target
+
+
 def transparent_outcomes(
     mask_obj: np.ndarray, mask_tr: np.ndarray, objects: Iterable, rule: TransparentResponse, rng: np.random.Generator
-) -> np.ndarray:
-    """uint8 outcome per pixel: MISSING / BEHIND / SURFACE on M_tr, OPAQUE elsewhere.
+) -> Outcomes:
+    """Outcome per pixel: MISSING / BEHIND / SURFACE on M_tr, OPAQUE elsewhere, with each BEHIND
+    region's target (``rule.far_side``) and mix (uniform in ``rule.mix``).
 
     Drawn per transparent object (sorted by id; M_tr pixels of other ids form one extra group) and
     per Voronoi region of it, with probabilities ``rule.missing / behind / surface``.
     """
     mask_obj, tr = np.asarray(mask_obj), np.asarray(mask_tr) > 0
-    out = np.zeros(mask_obj.shape, np.uint8)
+    out = Outcomes(
+        np.zeros(mask_obj.shape, np.uint8), np.zeros(mask_obj.shape, bool), np.zeros(mask_obj.shape, np.float32)
+    )
     p = np.array([rule.missing, rule.behind, rule.surface], float)
     p = p / p.sum()
     codes = np.array([MISSING, BEHIND, SURFACE], np.uint8)
@@ -100,12 +117,30 @@ def transparent_outcomes(
         if not len(v):
             continue
         if uniform:
-            out[v, u] = codes[first]
-            continue
-        labels = _regions(np.stack([u, v], 1).astype(float), rule.region_px, rng)
-        draws = rng.choice(3, size=labels.max() + 1, p=p)
-        out[v, u] = codes[draws[labels]]
+            labels, draws = np.zeros(len(v), int), np.array([first])
+        else:
+            labels = _regions(np.stack([u, v], 1).astype(float), rule.region_px, rng)
+            draws = rng.choice(3, size=labels.max() + 1, p=p)
+        far = rng.random(len(draws)) < rule.far_side
+        mix = rng.uniform(rule.mix[0], rule.mix[1], len(draws))
+        out.code[v, u] = codes[draws[labels]]
+        out.far_side[v, u] = far[labels]
+        out.mix[v, u] = mix[labels]
     return out
+
+
+def behind_return(
+    depth: np.ndarray, depth_behind: np.ndarray, depth_exit: np.ndarray | None, outcomes: Outcomes
+) -> np.ndarray:
+    """Depth a BEHIND pixel returns: ``front + mix · (target - front)`` along the ray, the target
+    being the glass' far side (``depth_exit``) or the first opaque surface behind it
+    (``depth_behind``); 0 where that target is missing (nothing behind the glass). Without
+    ``depth_exit`` (a renderer that has no far side) every target is ``depth_behind``."""
+    behind = np.asarray(depth_behind, np.float64)
+    exit_ = behind if depth_exit is None else np.nan_to_num(np.asarray(depth_exit, np.float64))
+    target = np.where(outcomes.far_side & (exit_ > 0), exit_, behind)
+    z = depth + outcomes.mix * (target - depth)
+    return np.where((target > 0) & (depth > 0), z, 0.0)
 
 
 def discontinuities(depth: np.ndarray, threshold: float) -> np.ndarray:
@@ -171,18 +206,22 @@ def simulate(
     K: np.ndarray,
     rng: np.random.Generator,
     settings: SensorDepth | None = None,
+    depth_exit: np.ndarray | None = None,
 ) -> SensorResult:
     """Rule-model raw depth of one sample, with the per-pixel outcome (see :func:`simulate_raw_depth`)."""
     settings = settings or SensorDepth()
     depth = np.asarray(depth, np.float64)
-    if depth_behind is not None and np.shape(depth_behind) != depth.shape:
-        raise ValueError(f"depth_behind {np.shape(depth_behind)} and depth {depth.shape} differ in shape")
-    outcome = transparent_outcomes(mask_obj, mask_tr, objects, settings.transparent, rng)
+    for name, other in (("depth_behind", depth_behind), ("depth_exit", depth_exit)):
+        if other is not None and np.shape(other) != depth.shape:
+            raise ValueError(f"{name} {np.shape(other)} and depth {depth.shape} differ in shape")
+    outcomes = transparent_outcomes(mask_obj, mask_tr, objects, settings.transparent, rng)
     behind = np.zeros_like(depth) if depth_behind is None else np.nan_to_num(np.asarray(depth_behind, np.float64))
-    composite = np.where(outcome == MISSING, 0.0, np.where(outcome == BEHIND, behind, depth))
+    through = behind_return(depth, behind, depth_exit, outcomes)
+    code = outcomes.code
+    composite = np.where(code == MISSING, 0.0, np.where(code == BEHIND, through, depth))
     composite = np.where(np.isfinite(composite) & (composite > 0), composite, 0.0)
     raw = apply_profile(composite, settings.sensor, float(np.asarray(K)[0][0]), rng)
-    return SensorResult(raw_mm=raw, outcome=outcome, composite_m=composite.astype(np.float32))
+    return SensorResult(raw_mm=raw, outcome=code, composite_m=composite.astype(np.float32))
 
 
 def simulate_raw_depth(
@@ -194,6 +233,7 @@ def simulate_raw_depth(
     K: np.ndarray,
     rng: np.random.Generator,
     settings: SensorDepth | None = None,
+    depth_exit: np.ndarray | None = None,
 ) -> np.ndarray:
     """Raw sensor depth, uint16 (profile units, millimetres for every shipped profile), 0 = invalid.
 
@@ -205,8 +245,11 @@ def simulate_raw_depth(
     objects       meta.json ``objects`` (dicts) or SceneObjects: ``id`` and ``transparent``
     K             3x3 intrinsics of the render (fx rescales disparity quantization)
     rng           a seeded numpy Generator, e.g. ``sensor_rng(recipe.seed, sample_index)``
+    depth_exit    float32 HxW metres, z-depth of the glass' far side along each ray (the last
+                  transparent surface before the first opaque one), 0 = none; None = unknown:
+                  every BEHIND return then aims at depth_behind
     """
-    return simulate(depth, depth_behind, mask_obj, mask_tr, objects, K, rng, settings).raw_mm
+    return simulate(depth, depth_behind, mask_obj, mask_tr, objects, K, rng, settings, depth_exit).raw_mm
 
 
 def raw_to_metres(raw: np.ndarray, profile: SensorProfile | str = "realsense_d435") -> np.ndarray:
@@ -276,6 +319,22 @@ def ir_to_uint8(ir: np.ndarray, percentile: float = 99.5) -> np.ndarray:
     return np.clip(x / (top if top > 0 else 1.0) * 255.0, 0, 255).astype(np.uint8)
 
 
+def disparity_search(fx: float, baseline_m: float, min_depth_m: float, max_depth_m: float) -> tuple[int, int]:
+    """SGBM's (minDisparity, numDisparities) for depths in [min_depth_m, max_depth_m]: d = fx·B/z."""
+    fb = fx * baseline_m
+    d_min = int(np.floor(fb / max_depth_m))
+    d_max = int(np.ceil(fb / max(min_depth_m, 1e-6)))
+    return d_min, max(16, int(np.ceil((d_max - d_min + 1) / 16.0)) * 16)
+
+
+def ir_margin(fx: float, baseline_m: float, min_depth_m: float, max_depth_m: float) -> int:
+    """Columns the IR pair is rendered wider on the left than the RGB image: SGBM leaves its leftmost
+    minDisparity + numDisparities columns without a match. A RealSense's depth imagers see wider than
+    its colour camera (87° vs 69° horizontally on a D435), so depth aligned to colour has no such band."""
+    d_min, num = disparity_search(fx, baseline_m, min_depth_m, max_depth_m)
+    return d_min + num
+
+
 def stereo_depth(
     left_ir: np.ndarray,
     right_ir: np.ndarray,
@@ -300,9 +359,7 @@ def stereo_depth(
     left = left_ir if np.asarray(left_ir).dtype == np.uint8 and np.ndim(left_ir) == 2 else ir_to_uint8(left_ir)
     right = right_ir if np.asarray(right_ir).dtype == np.uint8 and np.ndim(right_ir) == 2 else ir_to_uint8(right_ir)
     fb = fx * baseline_m
-    d_min = int(np.floor(fb / max_depth_m))
-    d_max = int(np.ceil(fb / max(min_depth_m, 1e-6)))
-    num = max(16, int(np.ceil((d_max - d_min + 1) / 16.0)) * 16)
+    d_min, num = disparity_search(fx, baseline_m, min_depth_m, max_depth_m)
     num = min(num, max(16, (left.shape[1] // 16) * 16))
     channels = 1
     sgbm = cv2.StereoSGBM_create(
@@ -327,9 +384,16 @@ def stereo_depth(
 
 
 def stereo_raw_depth(
-    left_ir: np.ndarray, right_ir: np.ndarray, K: np.ndarray, settings: SensorDepth | None = None
+    left_ir: np.ndarray,
+    right_ir: np.ndarray,
+    K: np.ndarray,
+    settings: SensorDepth | None = None,
+    width: int | None = None,
 ) -> np.ndarray:
-    """Stereo-model raw depth: SGBM on the rendered IR pair -> uint16 profile units (mm), 0 = invalid."""
+    """Stereo-model raw depth: SGBM on the rendered IR pair -> uint16 profile units (mm), 0 = invalid.
+
+    width: the RGB image's width when the pair was rendered wider on the left (:func:`ir_margin`);
+    the depth keeps its rightmost `width` columns, pixel-aligned with the RGB image."""
     settings = settings or SensorDepth(model="stereo")
     p, s = settings.sensor, settings.stereo
     baseline = s.baseline_m or p.baseline_m or 0.050
@@ -345,4 +409,6 @@ def stereo_raw_depth(
         speckle_window=s.speckle_window,
         speckle_range=s.speckle_range,
     )
+    if width is not None and z.shape[1] > width:
+        z = z[:, z.shape[1] - width :]
     return np.clip(np.rint(z / p.depth_unit_m), 0, 65535).astype(np.uint16)

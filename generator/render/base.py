@@ -23,7 +23,7 @@ if TYPE_CHECKING:
 # -- capabilities: what a renderer can render for a sample ---------------------------------------
 LABELS = "labels"  # the transparent image and its label passes (depth, normals, object and material ids)
 RGB_PAIR = "rgb_pair"  # the opaque (metallic) twin of the transparent image as well
-DEPTH_BEHIND = "depth_behind"  # z-depth seen through the glass (transparent materials invisible)
+DEPTH_BEHIND = "depth_behind"  # z-depth seen through the glass (transparent materials invisible), and of its far side
 IR_PAIR = "ir_pair"  # left and right IR images of the active-stereo sensor (projected dot pattern)
 STOKES = "stokes"  # Stokes images S0..S3 of a polarized render
 CAPABILITIES = (LABELS, RGB_PAIR, DEPTH_BEHIND, IR_PAIR, STOKES)
@@ -41,6 +41,7 @@ class RawRender:
     material_index: np.ndarray
     timings: dict = field(default_factory=dict)
     depth_behind: np.ndarray | None = None  # DEPTH_BEHIND: z-depth with transparent materials invisible
+    depth_exit: np.ndarray | None = None  # DEPTH_BEHIND: z-depth of the glass' far side along the ray, 0 = none
     ir_pair: tuple | None = None  # IR_PAIR: (left, right) IR images of the active-stereo sensor model
     per_object_ids: list | None = None  # object ids of per_object_depth's planes (desc.render.per_object)
     per_object_depth: np.ndarray | None = None  # (N, H, W) z-depth of each object rendered alone, 0 = miss

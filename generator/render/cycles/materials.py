@@ -53,6 +53,32 @@ def invisible_material():
     return mat
 
 
+def peel_material():
+    """Depth peeling: see-through (Transparent BSDF, which Cycles' depth pass skips) until the camera
+    ray has passed `peel_layers` transparent surfaces, then opaque: the depth pass records the next
+    surface. Set the layer with :func:`set_peel_layer`; its pass index marks hits as transparent."""
+    mat = bpy.data.materials.new("opacify_peel")
+    mat.pass_index = TRANSPARENT_PASS_INDEX
+    tree = compat.node_tree(mat)
+    tree.nodes.clear()
+    path = tree.nodes.new("ShaderNodeLightPath")
+    passed = tree.nodes.new("ShaderNodeMath")
+    passed.name, passed.operation = "peel_layers", "GREATER_THAN"
+    mix = tree.nodes.new("ShaderNodeMixShader")
+    out = tree.nodes.new("ShaderNodeOutputMaterial")
+    tree.links.new(path.outputs["Transparent Depth"], passed.inputs[0])
+    tree.links.new(passed.outputs["Value"], mix.inputs["Fac"])
+    tree.links.new(tree.nodes.new("ShaderNodeBsdfTransparent").outputs["BSDF"], mix.inputs[1])
+    tree.links.new(tree.nodes.new("ShaderNodeBsdfDiffuse").outputs["BSDF"], mix.inputs[2])
+    tree.links.new(mix.outputs["Shader"], out.inputs["Surface"])
+    return mat
+
+
+def set_peel_layer(mat, layers: int) -> None:
+    """Make `peel_material` opaque from its (layers + 1)-th surface on (0 = the first surface)."""
+    compat.node_tree(mat).nodes["peel_layers"].inputs[1].default_value = layers - 0.5
+
+
 def water_scene(scene, water: Water) -> tuple[list, list]:
     """The water box (volume shader only: Cycles passes rays and label passes through its boundary,
     and finds the camera inside it) and the caustics spot light, linked into `scene`: (objects, materials)."""

@@ -34,12 +34,21 @@ from generator.recipe import SensorDepth
 from generator.render.base import DEPTH_BEHIND, IR_PAIR, LABELS, RGB_PAIR, RawRender
 from generator.render.cycles import compat, stereo_ir
 from generator.render.cycles.geometry import blender_matrix, mesh_from_arrays
-from generator.render.cycles.materials import add_image, invisible_material, make_material, water_scene
+from generator.render.cycles.materials import (
+    add_image,
+    invisible_material,
+    make_material,
+    peel_material,
+    set_peel_layer,
+    water_scene,
+)
 from generator.render.cycles.passes import configure_passes, render_passes
 from generator.scene import assets, environments, lens
 from generator.scene.camera import to_blender_camera
 from generator.scene.description import Material, SceneDescription, SceneObject
 from generator.scene.meshes import load_ply
+
+EXIT_LAYERS = 3  # surfaces peeled after the first: a thick-walled vessel has 4 along a ray through it
 
 
 class CyclesRenderer:
@@ -171,10 +180,12 @@ class CyclesRenderer:
                 self._swap_materials(opaque=None)
         t3 = time.perf_counter()
         depth_behind = self._render_behind(desc) if behind else None
+        depth_exit = self._render_exit(passes) if behind else None
         t4 = time.perf_counter()
         per_object = self._render_per_object(desc) if desc.render.per_object else None
         raw = RawRender(
             depth_behind=depth_behind,
+            depth_exit=depth_exit,
             per_object_ids=None if per_object is None else [o.id for o in desc.objects],
             per_object_depth=per_object,
             transparent=passes["Image"][..., :3],
@@ -309,6 +320,34 @@ class CyclesRenderer:
             bpy.data.materials.remove(invisible)
         depth = passes["Depth.V"]
         return np.where((passes["IndexOB.V"] > 0.5) & (depth < 1e9), depth, 0.0).astype(np.float32)
+
+    def _render_exit(self, passes: dict[str, np.ndarray]) -> np.ndarray:
+        """z-depth of the far side of the glass: the last transparent surface along each camera ray
+        before the first opaque one (within EXIT_LAYERS surfaces after the first), 0 where the first
+        surface is not transparent (the first surface itself where the ray meets one sheet of glass).
+        Depth peeling, one 1-sample render per layer (materials.peel_material). `passes`: the sample's."""
+        depth = passes["Depth.V"]
+        glass = (np.abs(passes["IndexMA.V"] - TRANSPARENT_PASS_INDEX) < 0.5) & (depth < 1e9) & (depth > 0)
+        exit_depth = np.where(glass, depth, 0.0).astype(np.float32)
+        if not glass.any():
+            return exit_depth
+        peel, still_glass = peel_material(), glass.copy()
+        try:
+            self._swap_materials(opaque=None, replacement=peel)
+            with self._geometry_only():
+                for layer in range(1, EXIT_LAYERS + 1):
+                    set_peel_layer(peel, layer)
+                    passes = self._render_once()
+                    depth = passes["Depth.V"]
+                    hit = (np.abs(passes["IndexMA.V"] - TRANSPARENT_PASS_INDEX) < 0.5) & (depth < 1e9) & (depth > 0)
+                    still_glass &= hit
+                    exit_depth = np.where(still_glass, depth, exit_depth).astype(np.float32)
+                    if not still_glass.any():
+                        break
+        finally:
+            self._swap_materials(opaque=None)
+            bpy.data.materials.remove(peel)
+        return exit_depth
 
     def _set_environment(self, desc: SceneDescription) -> None:
         env = desc.environment

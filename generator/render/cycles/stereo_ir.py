@@ -106,6 +106,13 @@ def matched_pattern_size(camera, settings=None, projector_offset: float = 0.5) -
     return int(min(max(math.ceil(2 * t * camera.K[0][0] / 8) * 8, 64), 8192))
 
 
+def ir_seed(render_seed: int, eye: int) -> int:
+    """Cycles seed of the left (eye 0) and right (1) IR render: distinct, so their sampling noise is
+    independent like two real imagers'. One seed for both puts the same noise at the same pixel of
+    either image, a false match at disparity 0 that the matcher's uniqueness test turns into holes."""
+    return (int(render_seed) * 2 + 1 + eye) % (1 << 31)
+
+
 def _light_node_tree(light):
     """A light's shader node tree (4.5 needs use_nodes; 5.0 deprecates it but still honours it)."""
     if getattr(light, "node_tree", None) is None or not compat.IS_5:
@@ -171,19 +178,48 @@ def _make_projector(scene, image, half_tangent: float, power_w: float):
     return obj
 
 
-def _dim_ambient(scene, ambient: float, undo: list) -> None:
-    """Scale the world's Background strengths and every other light, appending undo records."""
-    world = scene.world
-    tree = getattr(world, "node_tree", None) if world is not None else None
-    if tree is not None:
-        for node in tree.nodes:
-            if node.type == "BACKGROUND" and not node.inputs["Strength"].is_linked:
-                socket = node.inputs["Strength"]
-                undo.append((socket, "default_value", socket.default_value))
-                socket.default_value = socket.default_value * ambient
-    elif world is not None:
-        undo.append((world, "color", tuple(world.color)))
-        world.color = tuple(c * ambient for c in world.color)
+def ambient_radiance(ambient: float, projector_w: float) -> float:
+    """Radiance of the uniform IR ambient world: `ambient` times a dot's irradiance at 1 m, so that
+    ``ambient`` reads as "ambient-to-projector ratio at 1 m" whatever the scene's HDR. (A point spot
+    light of P watts gives P / 4π W/m² at 1 m; a uniform sky of radiance L gives π·L.)"""
+    return float(ambient) * float(projector_w) / (4.0 * math.pi) / math.pi
+
+
+def _ir_world(scene, radiance: float, undo: list) -> None:
+    """Swap in a uniform grey world (an IR-pass filter sees little of the visible HDR: no sun, no
+    softboxes, whose small bright sources only add Monte-Carlo noise at the IR sample count)."""
+    world = bpy.data.worlds.new(_PREFIX + "world")
+    world.use_nodes = True
+    background = next(n for n in world.node_tree.nodes if n.type == "BACKGROUND")
+    background.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    background.inputs["Strength"].default_value = radiance
+    world.cycles_visibility.camera = False  # seen directly, the sky reflects no projector light: no return
+    undo.append((scene, "world", scene.world))
+    scene.world = world
+
+
+def _widen_camera(scene, K, width: int, height: int, margin: int, undo: list) -> np.ndarray:
+    """Render `margin` more columns on the left with the same focal length and rows (horizontal
+    sensor fit, sensor width and shift solved from K); returns the widened K."""
+    data, render = scene.camera.data, scene.render
+    for target, names in (
+        (data, ("sensor_fit", "sensor_width", "shift_x", "shift_y")),
+        (render, ("resolution_x", "resolution_y")),
+    ):
+        undo.extend((target, name, getattr(target, name)) for name in names)
+    wide = width + margin
+    K = np.asarray(K, float)
+    fx, cx, cy = K[0, 0], K[0, 2] + margin, K[1, 2]
+    data.sensor_fit, data.sensor_width = "HORIZONTAL", data.lens * wide / fx
+    data.shift_x, data.shift_y = (wide / 2.0 - 0.5 - cx) / wide, (cy + 0.5 - height / 2.0) / wide
+    render.resolution_x, render.resolution_y = wide, height
+    out = K.copy()
+    out[0, 2] = cx
+    return out
+
+
+def _dim_lights(scene, ambient: float, undo: list) -> None:
+    """Scale every light of the scene by `ambient`, appending undo records."""
     for obj in scene.objects:
         if obj.type == "LIGHT":
             undo.append((obj.data, "energy", obj.data.energy))
@@ -199,7 +235,9 @@ def render_ir_pair(
     projector_offset: float = 0.5,
     timings: dict | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Left and right linear IR images (float32 HxW) of `desc`'s active-stereo pair.
+    """Left and right linear IR images (float32 H x (W + margin)) of `desc`'s active-stereo pair,
+    rendered :func:`sensor_depth.ir_margin` columns wider on the left than the RGB image (its
+    rightmost W columns are the RGB camera's pixels; ``stereo_raw_depth(..., width=W)`` crops).
 
     renderer          a CyclesRenderer (``desc`` is built first; the build is cached per scene)
     desc              the sample's SceneDescription; the left IR camera is ``desc.camera``
@@ -219,13 +257,17 @@ def render_ir_pair(
     baseline = baseline_of(settings)
     offset = projector_offset * baseline
     min_depth = profile.min_depth_m if profile is not None and profile.min_depth_m > 0 else 0.2
-    half_t = projector_half_tangent(cam.K, cam.width, cam.height, offset, min_depth)
+    max_depth = profile.max_depth_m if profile is not None else 10.0
+    margin = sensor_depth.ir_margin(cam.K[0][0], baseline, min_depth, max_depth)
     cy, left_camera = scene.cycles, scene.camera
     saved = [(cy, name, getattr(cy, name)) for name in ("samples", "seed", "use_denoising")]
     saved += [(scene, "camera", scene.camera)]
     added_objects, image, light_data, right = [], None, None, None
     try:
-        _dim_ambient(scene, ambient, saved)
+        _dim_lights(scene, ambient, saved)
+        _ir_world(scene, ambient_radiance(ambient, s.projector_strength), saved)
+        wide_K = _widen_camera(scene, cam.K, cam.width, cam.height, margin, saved)
+        half_t = projector_half_tangent(wide_K, cam.width + margin, cam.height, offset, min_depth)
         image = _pattern_image(projector_pattern(desc, settings))
         projector = _make_projector(scene, image, half_t, float(s.projector_strength))
         light_data = projector.data
@@ -235,11 +277,12 @@ def render_ir_pair(
         scene.collection.objects.link(right)
         added_objects.append(right)
         right.matrix_world = blender_matrix(to_blender_camera(sensor_depth.right_camera(c2w, baseline)))
-        cy.samples, cy.seed, cy.use_denoising = int(s.samples), int(desc.render.seed), False
+        cy.samples, cy.use_denoising = int(s.samples), False
         images = []
-        for name, camera in (("ir_left_s", left_camera), ("ir_right_s", right)):
+        for eye, (name, camera) in enumerate((("ir_left_s", left_camera), ("ir_right_s", right))):
             t0 = time.perf_counter()
             scene.camera = camera
+            cy.seed = ir_seed(desc.render.seed, eye)
             images.append(render_passes(scene, renderer.passes_path)["Image"][..., :3].mean(axis=-1))
             if timings is not None:
                 timings[name] = time.perf_counter() - t0
@@ -254,3 +297,5 @@ def render_ir_pair(
             bpy.data.images.remove(image, do_unlink=True)
         for target, name, value in reversed(saved):
             setattr(target, name, value)
+        for world in [w for w in bpy.data.worlds if w.name.startswith(_PREFIX)]:
+            bpy.data.worlds.remove(world, do_unlink=True)
