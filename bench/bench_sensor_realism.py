@@ -70,7 +70,7 @@ def render_samples(data: dict, args, work: Path) -> list[dict]:
     key_data = {k: v for k, v in data.items() if k != "sensor_depth"}
     matching = ("block_size", "uniqueness", "speckle_window", "speckle_range")  # SGBM only: no re-render
     stereo_render = {k: v for k, v in data.get("sensor_depth", {}).get("stereo", {}).items() if k not in matching}
-    key_data["stereo"] = stereo_render if stereo else None
+    key_data["stereo"] = stereo_render
     key = hashlib.sha256(json.dumps(key_data, sort_keys=True, default=str).encode()).hexdigest()[:12]
     cache = work / "renders" / key
     cache.mkdir(parents=True, exist_ok=True)
@@ -79,8 +79,9 @@ def render_samples(data: dict, args, work: Path) -> list[dict]:
     try:
         for i in range(args.samples):
             path = cache / f"{i:05d}{'-ir' if stereo else ''}.npz"
-            if path.exists():
-                z = np.load(path, allow_pickle=False)
+            found = [p for p in (cache / f"{i:05d}-ir.npz", path) if p.exists()]  # with the IR pair serves both
+            if found:
+                z = np.load(found[0], allow_pickle=False)
                 desc = SceneDescription.model_validate_json(str(z["desc"]))
                 out.append({"desc": desc, **{k: z[k] for k in z.files if k != "desc"}})
                 continue

@@ -741,7 +741,12 @@ class StereoSettings(Strict):
     )
     samples: int = Field(16, ge=1, le=4096, description="Cycles samples of each IR render (no denoising)")
     block_size: int = Field(5, ge=1, le=31, description="SGBM matching block size (odd)")
-    uniqueness: int = Field(10, ge=0, le=100, description="SGBM uniqueness ratio (%)")
+    uniqueness: int = Field(
+        25,
+        ge=0,
+        le=100,
+        description="SGBM uniqueness ratio (%): a RealSense-like second-peak test (rejects glass' ambiguous matches)",
+    )
     speckle_window: int = Field(100, ge=0, le=10000, description="SGBM speckle filter window (0 = off)")
     speckle_range: int = Field(2, ge=0, le=1000, description="SGBM speckle filter max disparity variation")
 

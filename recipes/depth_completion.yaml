@@ -34,4 +34,4 @@ sensor_depth:
   profile: realsense_d435
   transparent:
     missing: 0.6               # glass mostly returns nothing ...
-    behind: 0.4                # ... or the depth of what is behind it
+    behind: 0.4                # ... or a depth a few cm behind its surface (far side / what is behind, mixed)

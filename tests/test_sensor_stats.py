@@ -92,3 +92,28 @@ def test_summary_and_reference_check():
     table = format_summary({"sim": summary}, REAL_D435)
     assert table[0].startswith("| statistic | RealSense D435") and len(table) == 2 + 7
     assert "0.400 (0.200-0.600)" in "\n".join(table)
+
+
+@pytest.mark.render
+def test_bench_sensor_realism_renders_once_and_scores_both_models(tmp_path):
+    """The bench end to end on real Cycles at a tiny size: both models scored, renders reused."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    cmd = [sys.executable, str(root / "bench" / "bench_sensor_realism.py"), "--samples", "2", "--size", "96x72"]
+    cmd += ["--render-samples", "2", "--out", str(tmp_path), "--no-snapshot", "--set", "sensor_depth.stereo.samples=4"]
+    first = subprocess.run(cmd, capture_output=True, text=True, cwd=root, timeout=600)
+    assert first.returncode in (0, 1), first.stderr[-2000:]  # 1: a target missed on two tiny frames
+    assert first.stdout.count("rendered sample") == 2
+    rows = {line.split("|")[1].strip(): line for line in first.stdout.splitlines() if line.startswith("| glass_")}
+    assert set(rows) == {"glass_holes", "glass_behind", "glass_error_m"}
+    assert "| statistic | RealSense D435" in first.stdout and "| rule | stereo |" in first.stdout
+    assert "rule (the recipe ships it):" in first.stdout and "stereo:" in first.stdout
+    again = subprocess.run(cmd + ["--models", "rule"], capture_output=True, text=True, cwd=root, timeout=600)
+    assert again.returncode in (0, 1) and "rendered sample" not in again.stdout  # the cached renders
+    assert (
+        rows["glass_holes"].split("|")[3]
+        == next(line for line in again.stdout.splitlines() if line.startswith("| glass_holes")).split("|")[3]
+    )  # the rule column is the same from the cache
