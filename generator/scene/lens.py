@@ -75,26 +75,31 @@ def render_camera(camera, max_scale: float = MAX_RENDER_SCALE) -> RenderCamera:
     return RenderCamera(width, height, focal_mm, sensor, shift_x, shift_y, K_r, map_x, map_y)
 
 
-def warp(image: np.ndarray, rc: RenderCamera, nearest: bool) -> np.ndarray:
-    """An undistorted render (Hr, Wr[, C]) -> the distorted image (H, W[, C]); 0 where no ray."""
+def warp(image: np.ndarray, rc: RenderCamera, nearest: bool = False, cubic: bool = False) -> np.ndarray:
+    """An undistorted render (Hr, Wr[, C]) -> the distorted image (H, W[, C]); 0 where no ray.
+    Bilinear by default; `nearest` for ids; `cubic` for colour (sharper, clamped at 0)."""
     import cv2
 
-    interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+    interp = cv2.INTER_NEAREST if nearest else cv2.INTER_CUBIC if cubic else cv2.INTER_LINEAR
     a = np.ascontiguousarray(image, np.float32)
     kw = dict(interpolation=interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     if a.ndim == 2 or a.shape[2] <= 4:
-        out = cv2.remap(a, rc.map_x, rc.map_y, **kw)
-        return out.reshape(rc.map_x.shape + a.shape[2:])
-    return np.stack(
-        [cv2.remap(np.ascontiguousarray(a[..., i]), rc.map_x, rc.map_y, **kw) for i in range(a.shape[2])], axis=-1
-    )
+        out = cv2.remap(a, rc.map_x, rc.map_y, **kw).reshape(rc.map_x.shape + a.shape[2:])
+    else:
+        out = np.stack(
+            [cv2.remap(np.ascontiguousarray(a[..., i]), rc.map_x, rc.map_y, **kw) for i in range(a.shape[2])], axis=-1
+        )
+    return np.maximum(out, 0.0) if cubic else out
 
 
 def warp_passes(passes: dict[str, np.ndarray], rc: RenderCamera, index: str = "IndexOB.V") -> dict[str, np.ndarray]:
-    """Every pass of one render: colour bilinear; ids nearest; depth and normals bilinear where the
-    four render pixels around the ray belong to one object (inside a surface: sub-pixel exact on
-    slanted planes), nearest elsewhere (silhouettes never mix two surfaces)."""
-    out = {name: warp(a, rc, nearest=not name.startswith("Image")) for name, a in passes.items()}
+    """Every pass of one render: colour bicubic (bilinear resampling blurs a pixel more: marker
+    corners, seen through the sRGB curve, drifted 0.5-0.6 px towards the black; issue 15); ids
+    nearest; depth and normals bilinear where the four render pixels around the ray belong to one
+    object (inside a surface: sub-pixel exact on slanted planes), nearest elsewhere (silhouettes
+    never mix two surfaces)."""
+    colour = {name for name in passes if name.startswith("Image")}
+    out = {name: warp(a, rc, nearest=name not in colour, cubic=name in colour) for name, a in passes.items()}
     if index not in passes:
         return out
     ids = np.asarray(passes[index], np.float32)
