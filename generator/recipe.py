@@ -881,6 +881,9 @@ def _combinations(recipe: Recipe) -> list[tuple[str, Any, str]]:
         return [markers]
     if "augmented" in recipe.outputs and not recipe.markers.enabled:
         return [("outputs", "augmented", "augmented (plate inpainting) needs markers.enabled: true")]
+    stereo = "depth_raw" in recipe.outputs and recipe.sensor_depth.model == "stereo"
+    if stereo and recipe.camera.distortion.model != "none":  # the IR pair is a rectified pinhole pair
+        return [("sensor_depth.model", "stereo", "rule with camera.distortion, or stereo with distortion model none")]
     if not recipe.underwater.enabled:
         return []
     dry = [o for o in ("stokes", "depth_raw") if o in recipe.outputs]

@@ -212,6 +212,21 @@ def test_deterministic_per_seed(synthetic):
     assert stats["transparent_missing"] + stats["transparent_behind"] == pytest.approx(1.0)
 
 
+def test_stereo_model_refuses_a_distorted_camera():
+    """The IR pair is rendered as a rectified pinhole pair: with lens distortion its depth would not
+    line up with the distorted RGB image, so the recipe fails before any render, naming the field."""
+    from conftest import tiny_recipe
+
+    from generator.recipe import RecipeError
+
+    distorted = {"distortion": {"model": "opencv", "coeffs": [-0.1, 0.01, 0.0, 0.0]}}
+    with pytest.raises(RecipeError) as err:
+        tiny_recipe(outputs=["transparent", "depth_raw"], sensor_depth={"model": "stereo"}, camera=distorted)
+    assert err.value.problems[0][:2] == ("sensor_depth.model", "stereo") and "distortion" in str(err.value)
+    tiny_recipe(outputs=["transparent", "depth_raw"], sensor_depth={"model": "rule"}, camera=distorted)
+    tiny_recipe(outputs=["transparent", "depth_raw"], sensor_depth={"model": "stereo"})
+
+
 def test_edge_dropout_only_near_discontinuities():
     depth = np.full((40, 60), 0.6, np.float32)
     depth[:, 30:] = 1.2  # one vertical step edge at column 30
