@@ -368,11 +368,14 @@ def _pool_pass(ctx, workers, initargs, queue, remaining, on_event, stop, out) ->
                     broken = True
                 else:
                     remaining.pop(futures[future])
-    except StopRequested:
-        _stop_workers(pool, stop, out, remaining.values())
-        raise
-    except KeyboardInterrupt:
-        _terminate_workers(pool, out, remaining.values())
+    except KeyboardInterrupt as interrupt:
+        try:
+            if isinstance(interrupt, StopRequested):  # the first Ctrl-C: finish the current samples
+                _stop_workers(pool, stop)
+            else:
+                _terminate_workers(pool, out, remaining.values())
+        except KeyboardInterrupt:  # the second one, however soon it comes (even before stop is set)
+            _terminate_workers(pool, out, remaining.values())
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
@@ -382,15 +385,11 @@ def _pool_pass(ctx, workers, initargs, queue, remaining, on_event, stop, out) ->
     return {pid: proc.exitcode for pid, proc in procs.items()}
 
 
-def _stop_workers(pool, stop, out, plans) -> None:
-    """The workers finish the sample they are rendering, then stop; a KeyboardInterrupt meanwhile
-    (the second Ctrl-C) stops them at once."""
-    stop.set()
-    try:
-        pool.shutdown(wait=True, cancel_futures=True)
-    except KeyboardInterrupt:
-        _terminate_workers(pool, out, plans)
-        raise
+def _stop_workers(pool, stop) -> None:
+    """The workers finish the sample they are rendering, then stop (a KeyboardInterrupt meanwhile,
+    the second Ctrl-C, propagates: the caller stops them at once)."""
+    stop.set()  # a round trip to the manager process: a second Ctrl-C can land here
+    pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _terminate_workers(pool, out, plans) -> None:
