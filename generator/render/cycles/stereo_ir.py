@@ -23,15 +23,19 @@ Design
   seen from the projector (image corners plus the parallax of the projector offset at the
   profile's minimum depth, plus a margin). The pattern is a fixed property of the simulated device:
   drawn from ``rng_for(desc.seed, Stream.PATTERN)`` (the same for every sample of a dataset).
-* **Ambient.** The IR cameras see mostly the projector: the world background (and any other
-  light of the scene) is scaled by ``AMBIENT_FRACTION`` (``StereoSettings`` has no such field;
-  pass ``ambient=`` to override).
-* **Sampling.** ``settings.stereo.samples`` Cycles samples, no denoising, the sample's render seed
-  for both views (their noise is correlated like a real sensor pair's is not — but it is fair to
-  the matcher). Bounces, caustics and materials stay the sample's.
-* **Output.** Grayscale = mean of the linear RGB of the ``Image`` pass, float32 HxW.
+* **Ambient.** An IR-pass filter sees little of the visible HDR: the world is swapped for a
+  uniform sky (:func:`ambient_radiance`: ``stereo.ambient`` times a dot's irradiance at 1 m),
+  invisible to camera rays; other lights are scaled by ``ambient``. The HDR's sun and softboxes
+  only added Monte-Carlo noise that drowned the dots (issue 20).
+* **Wider on the left.** Both views are rendered :func:`sensor_depth.ir_margin` columns wider on
+  the left (same fx, the principal point moved), so SGBM's unmatched band falls outside the RGB
+  frame, as a RealSense's wider depth imagers do.
+* **Sampling.** ``settings.stereo.samples`` Cycles samples, no denoising, a seed per view
+  (:func:`ir_seed`: independent noise, like two imagers). Bounces, caustics and materials stay the
+  sample's.
+* **Output.** Grayscale = mean of the linear RGB of the ``Image`` pass, float32 H x (W + margin).
 
-Everything added (light, pattern image, right camera) is removed and every changed setting
+Everything added (light, pattern image, right camera, IR world) is removed and every changed setting
 restored in a ``finally``, so a normal :meth:`CyclesRenderer.render` afterwards is unaffected.
 Blender 4.5 / 5.0 differences: only :func:`_light_node_tree` (light ``use_nodes``).
 """
@@ -52,7 +56,7 @@ from generator.render.cycles.passes import render_passes
 from generator.rng import Stream, rng_for
 from generator.scene.camera import to_blender_camera
 
-AMBIENT_FRACTION = 0.05  # world / other lights relative strength during IR renders
+AMBIENT_FRACTION = 0.05  # IR ambient to a dot at 1 m, when the settings carry no stereo.ambient
 CONE_MARGIN = 1.05  # extra tangent of the projector's half cone beyond the camera frustum
 _PREFIX = "opacify_ir_"
 
