@@ -37,8 +37,6 @@ import numpy as np
 import yaml
 from _snapshot import ROOT, add_work_args, prepare_work
 
-GLASS_STATS = ("glass_holes", "glass_behind", "glass_error_m", "other_holes")
-
 
 def set_field(data: dict, dotted: str, value) -> None:
     *path, last = dotted.split(".")
@@ -60,7 +58,6 @@ def load(args) -> dict:
 def render_samples(data: dict, args, work: Path) -> list[dict]:
     """Per sample: desc, labels and the sensor passes (cached under WORK/renders by recipe + size)."""
     from generator.labels.masks import make_labels
-    from generator.recipe import recipe_from_dict
     from generator.render.base import DEPTH_BEHIND, IR_PAIR, LABELS
     from generator.scene.assets import DatasetStore
     from generator.scene.description import SceneDescription
@@ -74,7 +71,7 @@ def render_samples(data: dict, args, work: Path) -> list[dict]:
     key = hashlib.sha256(json.dumps(key_data, sort_keys=True, default=str).encode()).hexdigest()[:12]
     cache = work / "renders" / key
     cache.mkdir(parents=True, exist_ok=True)
-    recipe = recipe_from_dict({**data, "sensor_depth": {**data.get("sensor_depth", {}), "model": "stereo"}})
+    recipe = with_model(data, "stereo")
     renderer, out, seconds = None, [], {"labels_s": [], "exit_s": [], "ir_s": []}
     try:
         for i in range(args.samples):
@@ -123,14 +120,19 @@ def render_samples(data: dict, args, work: Path) -> list[dict]:
     return out
 
 
-def raw_depth(sample: dict, data: dict, model: str) -> np.ndarray:
+def with_model(data: dict, model: str):
+    """The recipe of `data` with sensor_depth.model set to `model`."""
+    from generator.recipe import recipe_from_dict
+
+    return recipe_from_dict({**data, "sensor_depth": {**data.get("sensor_depth", {}), "model": model}})
+
+
+def raw_depth(sample: dict, recipe) -> np.ndarray:
     """The sample's depth_raw.png as the dataset encoder makes it, decoded to metres."""
     import cv2
 
     from generator.dataset.encode import raw_depth_member
-    from generator.recipe import recipe_from_dict
 
-    recipe = recipe_from_dict({**data, "sensor_depth": {**data.get("sensor_depth", {}), "model": model}})
     pair = (sample["ir_left"], sample["ir_right"]) if "ir_left" in sample else None
     raw = SimpleNamespace(ir_pair=pair, depth_behind=sample["depth_behind"], depth_exit=sample["depth_exit"])
     lab = {k: sample[k] for k in ("depth", "mask_obj", "mask_tr")}
@@ -143,12 +145,13 @@ def model_stats(samples: list[dict], data: dict, model: str) -> tuple[dict, floa
     from generator.report.sensor_stats import sensor_stats, summarize
 
     t0 = time.perf_counter()
-    rows = [sensor_stats(raw_depth(s, data, model), s["depth"], s["mask_tr"]) for s in samples]
+    recipe = with_model(data, model)
+    rows = [sensor_stats(raw_depth(s, recipe), s["depth"], s["mask_tr"]) for s in samples]
     return summarize(rows), (time.perf_counter() - t0) / max(len(samples), 1)
 
 
 def real_reference(folder: Path | None):
-    from generator.report.sensor_stats import REAL_D435, Reference, sensor_stats, summarize
+    from generator.report.sensor_stats import REAL_D435, reference_from_summary, sensor_stats, summarize
 
     if folder is None:
         return REAL_D435
@@ -156,23 +159,7 @@ def real_reference(folder: Path | None):
 
     frames = read_real(folder)
     summary = summarize([sensor_stats(f.raw, f.gt, f.mask_tr) for f in frames])
-
-    def band(key):
-        return summary[key]["min"], summary[key]["max"]
-
-    error = summary["glass_error_m"]["median"]
-    return Reference(
-        name=f"real ({folder.name}, {len(frames)} frames)",
-        frames=len(frames),
-        median={k: summary[k]["median"] for k in GLASS_STATS},
-        range={k: band(k) for k in GLASS_STATS},
-        targets={
-            "glass_holes": band("glass_holes"),
-            "glass_behind": band("glass_behind"),
-            "glass_error_m": (error / 2, error * 2),
-            "other_holes": (0.0, band("other_holes")[1]),
-        },
-    )
+    return reference_from_summary(f"real ({folder.name}, {len(frames)} frames)", summary)
 
 
 def fit_rule(samples: list[dict], data: dict, reference) -> dict:

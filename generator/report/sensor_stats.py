@@ -103,23 +103,39 @@ class Reference:
         return rows
 
 
-# ClearGrasp real-val D435 (4 frames of glass on a table; GT = the spray-painted replica), issue 20's
-# table. Targets: inside the real range; the behind error within 2x of the real median.
-REAL_D435 = Reference(
-    name="RealSense D435 (ClearGrasp real-val, 4 frames)",
-    frames=4,
-    median={"glass_holes": 0.55, "glass_behind": 0.74, "glass_error_m": 0.034, "other_holes": 0.07},
-    range={
+def reference(name: str, frames: int, median: dict, ranges: dict) -> Reference:
+    """A Reference with issue 20's targets: glass holes and glass behind inside the real range, the
+    glass error within 2x of the real median, other holes at most the real maximum."""
+    targets = {
+        "glass_holes": ranges["glass_holes"],
+        "glass_behind": ranges["glass_behind"],
+        "glass_error_m": (median["glass_error_m"] / 2, median["glass_error_m"] * 2),
+        "other_holes": (0.0, ranges["other_holes"][1]),
+    }
+    return Reference(name, frames, dict(median), dict(ranges), targets)
+
+
+def reference_from_summary(name: str, summary: dict) -> Reference:
+    """The Reference of real frames' `summarize` result (e.g. a user's own sensor)."""
+    keys = ("glass_holes", "glass_behind", "glass_error_m", "other_holes")
+    return reference(
+        name,
+        int(summary["glass_holes"]["n"]),
+        {k: summary[k]["median"] for k in keys},
+        {k: (summary[k]["min"], summary[k]["max"]) for k in keys},
+    )
+
+
+# ClearGrasp real-val D435 (4 frames of glass on a table; GT = the spray-painted replica), issue 20's table.
+REAL_D435 = reference(
+    "RealSense D435 (ClearGrasp real-val, 4 frames)",
+    4,
+    {"glass_holes": 0.55, "glass_behind": 0.74, "glass_error_m": 0.034, "other_holes": 0.07},
+    {
         "glass_holes": (0.29, 0.77),
         "glass_behind": (0.53, 0.89),
         "glass_error_m": (0.011, 0.049),
         "other_holes": (0.02, 0.27),
-    },
-    targets={
-        "glass_holes": (0.29, 0.77),
-        "glass_behind": (0.53, 0.89),
-        "glass_error_m": (0.034 / 2, 0.034 * 2),
-        "other_holes": (0.0, 0.27),
     },
 )
 
