@@ -33,9 +33,9 @@ def pinhole_rays(K: np.ndarray, cam_to_world: np.ndarray, width: int, height: in
     return origins, d_world, d_cam
 
 
-def intersect(origin: np.ndarray, dirs: np.ndarray, tri: np.ndarray, budget: int = 1 << 21):
-    """Nearest hit t (inf if none) and triangle index of rays origin + t*dirs against tri (T,3,3)."""
-    t_best, i_best = np.full(len(dirs), np.inf), np.full(len(dirs), -1)
+def _ray_hits(origin: np.ndarray, dirs: np.ndarray, tri: np.ndarray, budget: int):
+    """Möller-Trumbore of rays origin + t*dirs against tri (T,3,3), in batches of rays: yields
+    (first ray index, t of shape (rays, T) with inf where a ray misses a triangle)."""
     v0, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
     s = origin - v0  # the rays share one origin: s and q are per triangle
     q = np.cross(s, e1)
@@ -50,34 +50,26 @@ def intersect(origin: np.ndarray, dirs: np.ndarray, tri: np.ndarray, budget: int
             u = np.einsum("tk,rtk->rt", s, p) * inv
             v = (d @ q.T) * inv
             t = t_num[None] * inv
-        t = np.where((np.abs(det) > 1e-15) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9), t, np.inf)
+        yield a, np.where((np.abs(det) > 1e-15) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9), t, np.inf)
+
+
+def intersect(origin: np.ndarray, dirs: np.ndarray, tri: np.ndarray, budget: int = 1 << 21):
+    """Nearest hit t (inf if none) and triangle index of rays origin + t*dirs against tri (T,3,3)."""
+    t_best, i_best = np.full(len(dirs), np.inf), np.full(len(dirs), -1)
+    for a, t in _ray_hits(origin, dirs, tri, budget):
         j = np.argmin(t, axis=1)
         tj = t[np.arange(len(j)), j]
-        better = tj < t_best[a : a + step]
-        t_best[a : a + step][better] = tj[better]
-        i_best[a : a + step][better] = j[better]
+        better = tj < t_best[a : a + len(t)]
+        t_best[a : a + len(t)][better] = tj[better]
+        i_best[a : a + len(t)][better] = j[better]
     return t_best, i_best
 
 
 def farthest(origin: np.ndarray, dirs: np.ndarray, tri: np.ndarray, t_max: np.ndarray, budget: int = 1 << 21):
     """Farthest hit t (0 if none) of rays origin + t*dirs against tri (T,3,3) with t < t_max per ray."""
     far = np.zeros(len(dirs))
-    v0, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-    s = origin - v0
-    q = np.cross(s, e1)
-    t_num = np.einsum("tk,tk->t", e2, q)
-    step = max(1, budget // max(1, len(tri)))
-    for a in range(0, len(dirs), step):
-        d = dirs[a : a + step]
-        p = np.cross(d[:, None, :], e2[None])
-        det = np.einsum("rtk,tk->rt", p, e1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1.0 / det
-            u = np.einsum("tk,rtk->rt", s, p) * inv
-            v = (d @ q.T) * inv
-            t = t_num[None] * inv
-        ok = (np.abs(det) > 1e-15) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9) & (t < t_max[a : a + step, None])
-        far[a : a + step] = np.where(ok, t, 0.0).max(axis=1)
+    for a, t in _ray_hits(origin, dirs, tri, budget):
+        far[a : a + len(t)] = np.where(t < t_max[a : a + len(t), None], t, 0.0).max(axis=1)
     return far
 
 

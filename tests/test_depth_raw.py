@@ -40,51 +40,53 @@ def raw_dataset(tmp_path_factory):
     return recipe, out, list(read_samples(out))
 
 
-def test_behind_glass_pass_matches_ray_cast_without_glass(raw_dataset):
+@pytest.fixture(scope="module")
+def sensor_passes(raw_dataset):
+    """Each sample of raw_dataset rendered again for its sensor passes: [(sample, meta, RawRender)]."""
     _, root, samples = raw_dataset
     renderer = CyclesRenderer(root)
     try:
+        out = []
         for s in samples:
             meta = json.loads(s["meta.json"])
             raw = renderer.render(SceneDescription.model_validate(meta["scene"]), {LABELS, DEPTH_BEHIND})
-            ref, ids, _, _ = cast(root, meta, skip_transparent=True)
-            mask_tr = decode_png(s["mask_tr.png"]) == 1
-            both = mask_tr & (ref > 0) & (raw.depth_behind > 0)
-            assert both.sum() > 30
-            rel = np.abs(raw.depth_behind[both] - ref[both]) / ref[both]
-            assert np.median(rel) < 1e-3, "behind-glass depth must be the surface behind the glass"
-            gt = decode_png(s["mask_obj.png"])
-            assert np.all(raw.depth_behind[mask_tr] >= 0)
-            assert np.mean(raw.depth_behind[mask_tr & (ref > 0)] > raw.depth[mask_tr & (ref > 0)]) > 0.95
-            assert gt.shape == raw.depth_behind.shape
+            out.append((s, meta, raw))
+        return out
     finally:
         renderer.close()
 
 
-def test_far_side_pass_matches_ray_cast(raw_dataset):
+def test_behind_glass_pass_matches_ray_cast_without_glass(raw_dataset, sensor_passes):
+    root = raw_dataset[1]
+    for s, meta, raw in sensor_passes:
+        ref, ids, _, _ = cast(root, meta, skip_transparent=True)
+        mask_tr = decode_png(s["mask_tr.png"]) == 1
+        both = mask_tr & (ref > 0) & (raw.depth_behind > 0)
+        assert both.sum() > 30
+        rel = np.abs(raw.depth_behind[both] - ref[both]) / ref[both]
+        assert np.median(rel) < 1e-3, "behind-glass depth must be the surface behind the glass"
+        gt = decode_png(s["mask_obj.png"])
+        assert np.all(raw.depth_behind[mask_tr] >= 0)
+        assert np.mean(raw.depth_behind[mask_tr & (ref > 0)] > raw.depth[mask_tr & (ref > 0)]) > 0.95
+        assert gt.shape == raw.depth_behind.shape
+
+
+def test_far_side_pass_matches_ray_cast(raw_dataset, sensor_passes):
     """depth_exit (depth peeling in Cycles) is the farthest glass surface before the first opaque one."""
-    _, root, samples = raw_dataset
-    renderer = CyclesRenderer(root)
-    try:
-        for s in samples:
-            meta = json.loads(s["meta.json"])
-            raw = renderer.render(SceneDescription.model_validate(meta["scene"]), {LABELS, DEPTH_BEHIND})
-            ref = cast_far_side(root, meta)
-            mask_tr = decode_png(s["mask_tr.png"]) == 1
-            both = mask_tr & (ref > 0) & (raw.depth_exit > 0)
-            assert both.sum() > 30 and both.sum() > 0.9 * (mask_tr & (ref > 0)).sum()
-            err = np.abs(raw.depth_exit[both] - ref[both])
-            print(
-                f"far side vs ray cast: median {np.median(err) * 1000:.3f} mm, within 2 mm {np.mean(err < 0.002):.3f}"
-            )
-            assert np.median(err) < 5e-4 and np.mean(err < 0.002) > 0.95
-            depth = decode(s)["depth"]
-            inside = both & (raw.depth_behind > 0)
-            assert np.all(raw.depth_exit[inside] >= depth[inside] - 1e-4)  # between the front surface ...
-            assert np.all(raw.depth_exit[inside] <= raw.depth_behind[inside] + 1e-4)  # ... and what is behind
-            assert np.all(raw.depth_exit[~mask_tr] == 0)
-    finally:
-        renderer.close()
+    root = raw_dataset[1]
+    for s, meta, raw in sensor_passes:
+        ref = cast_far_side(root, meta)
+        mask_tr = decode_png(s["mask_tr.png"]) == 1
+        both = mask_tr & (ref > 0) & (raw.depth_exit > 0)
+        assert both.sum() > 30 and both.sum() > 0.9 * (mask_tr & (ref > 0)).sum()
+        err = np.abs(raw.depth_exit[both] - ref[both])
+        print(f"far side vs ray cast: median {np.median(err) * 1000:.3f} mm, within 2 mm {np.mean(err < 0.002):.3f}")
+        assert np.median(err) < 5e-4 and np.mean(err < 0.002) > 0.95
+        depth = decode(s)["depth"]
+        inside = both & (raw.depth_behind > 0)
+        assert np.all(raw.depth_exit[inside] >= depth[inside] - 1e-4)  # between the front surface ...
+        assert np.all(raw.depth_exit[inside] <= raw.depth_behind[inside] + 1e-4)  # ... and what is behind
+        assert np.all(raw.depth_exit[~mask_tr] == 0)
 
 
 def test_raw_depth_member(raw_dataset):

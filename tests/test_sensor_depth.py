@@ -25,6 +25,15 @@ def with_behind(tiny_dataset):
     return [(s, behind_depth(root, s["meta"])) for s in samples]
 
 
+def _sample_raw(s: dict, behind, settings, depth_exit=None) -> np.ndarray:
+    """The rule model on a decoded sample, with the sample's own sensor stream."""
+    meta = s["meta"]
+    rng = sd.sensor_rng(meta["seed"], meta["index"])
+    return sd.simulate_raw_depth(
+        s["depth"], behind, s["mask_obj"], s["mask_tr"], meta["objects"], meta["K"], rng, settings, depth_exit
+    )
+
+
 def _mm(z):
     return np.rint(np.asarray(z, np.float64) * 1000).astype(np.int64)
 
@@ -58,17 +67,7 @@ def test_transparent_pixels_get_zero_or_behind_depth(with_behind):
     )
     seen = {"zero": 0, "behind": 0}
     for s, behind in with_behind:
-        meta = s["meta"]
-        raw = sd.simulate_raw_depth(
-            s["depth"],
-            behind,
-            s["mask_obj"],
-            s["mask_tr"],
-            meta["objects"],
-            meta["K"],
-            sd.sensor_rng(meta["seed"], meta["index"]),
-            settings,
-        )
+        raw = _sample_raw(s, behind, settings)
         assert raw.dtype == np.uint16 and raw.shape == s["depth"].shape
         raw = raw.astype(np.int64)
         tr = (s["mask_tr"] > 0) & (s["depth"] > 0)
@@ -111,17 +110,7 @@ def test_behind_returns_follow_the_geometry(tiny_dataset):
         meta = s["meta"]
         far = cast_far_side(root, meta).astype(np.float32)
         behind = behind_depth(root, meta)
-        raw = sd.simulate_raw_depth(
-            s["depth"],
-            behind,
-            s["mask_obj"],
-            s["mask_tr"],
-            meta["objects"],
-            meta["K"],
-            sd.sensor_rng(meta["seed"], meta["index"]),
-            settings,
-            depth_exit=far,
-        )
+        raw = _sample_raw(s, behind, settings, depth_exit=far)
         tr = (s["mask_tr"] > 0) & (s["depth"] > 0) & (far > 0)
         expected = s["depth"][tr] + 0.5 * (far[tr] - s["depth"][tr])
         np.testing.assert_allclose(raw[tr].astype(float) / 1000, expected, atol=0.0006)
@@ -148,16 +137,7 @@ def test_opaque_pixels_are_gt_plus_noise_within_3_sigma(with_behind):
     errs, sigmas = [], []
     for s, behind in with_behind:
         meta = s["meta"]
-        raw = sd.simulate_raw_depth(
-            s["depth"],
-            behind,
-            s["mask_obj"],
-            s["mask_tr"],
-            meta["objects"],
-            meta["K"],
-            sd.sensor_rng(meta["seed"], meta["index"]),
-            settings,
-        )
+        raw = _sample_raw(s, behind, settings)
         z = s["depth"].astype(np.float64)
         opaque = (s["mask_tr"] == 0) & (z > 0)
         returned = opaque & (raw > 0)

@@ -51,6 +51,12 @@ from generator.scene.meshes import load_ply
 EXIT_LAYERS = 3  # surfaces peeled after the first: a thick-walled vessel has 4 along a ray through it
 
 
+def _glass_hit(passes: dict[str, np.ndarray]) -> np.ndarray:
+    """Pixels whose recorded surface is a transparent material (a real hit, not the background)."""
+    depth = passes["Depth.V"]
+    return (np.abs(passes["IndexMA.V"] - TRANSPARENT_PASS_INDEX) < 0.5) & (depth < 1e9) & (depth > 0)
+
+
 class CyclesRenderer:
     """Renders SceneDescriptions. Headless (scene=None) it owns the whole Blender session and resets
     it to factory settings; given a scene (the add-on's preview), it builds only inside that scene
@@ -326,22 +332,19 @@ class CyclesRenderer:
         before the first opaque one (within EXIT_LAYERS surfaces after the first), 0 where the first
         surface is not transparent (the first surface itself where the ray meets one sheet of glass).
         Depth peeling, one 1-sample render per layer (materials.peel_material). `passes`: the sample's."""
-        depth = passes["Depth.V"]
-        glass = (np.abs(passes["IndexMA.V"] - TRANSPARENT_PASS_INDEX) < 0.5) & (depth < 1e9) & (depth > 0)
-        exit_depth = np.where(glass, depth, 0.0).astype(np.float32)
-        if not glass.any():
+        still_glass = _glass_hit(passes)
+        exit_depth = np.where(still_glass, passes["Depth.V"], 0.0).astype(np.float32)
+        if not still_glass.any():
             return exit_depth
-        peel, still_glass = peel_material(), glass.copy()
+        peel = peel_material()
         try:
             self._swap_materials(opaque=None, replacement=peel)
             with self._geometry_only():
                 for layer in range(1, EXIT_LAYERS + 1):
                     set_peel_layer(peel, layer)
                     passes = self._render_once()
-                    depth = passes["Depth.V"]
-                    hit = (np.abs(passes["IndexMA.V"] - TRANSPARENT_PASS_INDEX) < 0.5) & (depth < 1e9) & (depth > 0)
-                    still_glass &= hit
-                    exit_depth = np.where(still_glass, depth, exit_depth).astype(np.float32)
+                    still_glass &= _glass_hit(passes)
+                    exit_depth = np.where(still_glass, passes["Depth.V"], exit_depth).astype(np.float32)
                     if not still_glass.any():
                         break
         finally:
