@@ -23,7 +23,6 @@ from generator.codecs import write_exr
 from generator.export.transcg import export_transcg, transparent_object_mask
 
 DC_OUTPUTS = ["transparent", "mask_obj", "mask_tr", "depth", "depth_raw"]
-NO_TORCH = "torch is the optional train extra (pip install -e '.[train]'); CI runs without it"
 
 
 def dc_recipe():
@@ -244,7 +243,6 @@ def test_bad_flags(dc_synthetic, tmp_path, capsys):
 
 
 def test_two_step_training_end_to_end(dc_dataset, tmp_path, capsys):
-    pytest.importorskip("torch", reason=NO_TORCH)
     real = write_cleargrasp(tmp_path / "real", read_dataset(dc_dataset)[:2])
     out = tmp_path / "run"
     args = ["--train", str(dc_dataset), "--real", str(real), "--out", str(out), "--size", "96x72"]
@@ -260,7 +258,6 @@ def test_two_step_training_end_to_end(dc_dataset, tmp_path, capsys):
 
 
 def test_training_resumes_bit_for_bit(dc_synthetic, tmp_path):
-    pytest.importorskip("torch", reason=NO_TORCH)
     from generator.benchmark.config import TrainConfig
     from generator.benchmark.train import TrainData, pick_device, train
 
@@ -283,7 +280,6 @@ def test_training_resumes_bit_for_bit(dc_synthetic, tmp_path):
 
 
 def test_compare_trains_one_model_per_dataset_on_the_same_pixels(dc_synthetic, tmp_path):
-    pytest.importorskip("torch", reason=NO_TORCH)
     import shutil
 
     other = tmp_path / "other"
@@ -302,7 +298,8 @@ def test_compare_trains_one_model_per_dataset_on_the_same_pixels(dc_synthetic, t
 def test_network_is_scale_equivariant_and_starts_as_hole_filling():
     """The same picture of a scene twice as far gives twice the depth; an untrained network returns
     the hole-filled raw depth (its head starts at zero)."""
-    torch = pytest.importorskip("torch", reason=NO_TORCH)
+    import torch
+
     from generator.benchmark.model import DepthUNet
 
     torch.manual_seed(0)

@@ -83,7 +83,8 @@ def test_exr_decoding_of_polarization_members():
 
 
 def test_torch_iterable_dataset(tiny_dataset):
-    torch = pytest.importorskip("torch")
+    import torch
+
     recipe, folder, decoded = tiny_dataset
     ds = data.OpacifyIterableDataset(folder, ["transparent", "mask_obj", "depth"], channels_first=True)
     assert isinstance(ds, torch.utils.data.IterableDataset)
@@ -123,7 +124,8 @@ def test_controlnet_export_layout(tiny_dataset, tmp_path):
 
 
 def test_controlnet_export_loads_with_datasets(synthetic, tmp_path, monkeypatch):
-    datasets = pytest.importorskip("datasets")  # pinned in the test extra; the layout test above runs without it
+    import datasets  # pinned in the test extra
+
     from generator.export import EXPORTERS
     from generator.train.triplets import sample_triplets
 

@@ -124,7 +124,7 @@ def train(
         loss.backward()
         optimizer.step()
         schedule.step()
-        losses.append(float(loss))
+        losses.append(loss.item())
         done = step + 1
         if done % config.checkpoint_every == 0 or done == config.steps:
             _save(
