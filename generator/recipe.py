@@ -375,6 +375,39 @@ class Table(Strict):
         return v
 
 
+CONTAINER_KINDS = ("tray", "bin", "box")
+
+
+class ContainerSettings(Strict):
+    """A tray, bin or cardboard box on the table that the objects are dropped into (docs/scenes.md)."""
+
+    probability: float = Field(
+        0.0, ge=0, le=1, description="chance that a scene's objects are dropped into a container (drop and pile)"
+    )
+    kinds: list[Literal[CONTAINER_KINDS]] = Field(
+        list(CONTAINER_KINDS), min_length=1, description=f"container kinds, from {list(CONTAINER_KINDS)}"
+    )
+
+
+class Placement(Strict):
+    """How objects come to rest: today's rest poses, or a physics drop (PyBullet, docs/scenes.md)."""
+
+    mode: Literal["rest", "drop", "pile"] = Field(
+        "rest",
+        description="rest: stable poses on disjoint footprints (no physics); drop: objects fall from random "
+        "orientations, scattered (lying, leaning); pile: dropped one by one onto each other (stacked clutter)",
+    )
+    spread: float = Field(
+        0.6, gt=0, le=10, description="drop: radius of the drop area relative to rest placement's (pile: 0.25 x)"
+    )
+    friction: UnitRange = Field((0.4, 0.8), description="contact friction, drawn per scene")
+    restitution: Annotated[Range, _bounded(0.0, 0.9)] = Field((0.0, 0.2), description="bounciness, drawn per scene")
+    max_seconds: float = Field(
+        4.0, ge=0.1, le=60, description="simulated seconds a drop may take to settle (pile: per object)"
+    )
+    container: ContainerSettings = ContainerSettings()
+
+
 class Environment(Strict):
     """Random HDR lighting: the bpy package's studio HDRIs, procedural skies, user folders."""
 
@@ -822,6 +855,7 @@ class Recipe(Strict):
     opaque_target: OpaqueTarget = OpaqueTarget()
     distractors: Distractors = Distractors()
     table: Table = Table()
+    placement: Placement = Field(Placement(), description="rest poses or a physics drop/pile, containers")
     environment: Environment = Environment()
     polarization: Polarization = Polarization()
     markers: Markers = Field(Markers(), description="ArUco pose plate (off by default)")
@@ -879,6 +913,22 @@ def _combinations(recipe: Recipe) -> list[tuple[str, Any, str]]:
     markers = _min_markers_problem(recipe)
     if markers:
         return [markers]
+    if recipe.placement.mode == "rest" and recipe.placement.container.probability > 0:
+        return [
+            (
+                "placement.container.probability",
+                recipe.placement.container.probability,
+                "0 with placement.mode rest (objects fall into a container: mode drop or pile)",
+            )
+        ]
+    if recipe.markers.enabled and recipe.placement.container.probability > 0:
+        return [
+            (
+                "placement.container.probability",
+                recipe.placement.container.probability,
+                "0 with markers.enabled (objects are dropped on the pose plate, a container would hide it)",
+            )
+        ]
     if "augmented" in recipe.outputs and not recipe.markers.enabled:
         return [("outputs", "augmented", "augmented (plate inpainting) needs markers.enabled: true")]
     stereo = "depth_raw" in recipe.outputs and recipe.sensor_depth.model == "stereo"

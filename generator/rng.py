@@ -18,6 +18,7 @@ class Stream(IntEnum):
     SENSOR = 3  # rng_for(seed, index, SENSOR): simulated raw sensor depth
     WATER = 4  # rng_for(seed, scene_index, WATER): water type, surface height, caustics (3 before issue 16)
     IMAGING = 5  # rng_for(seed, index, IMAGING): exposure offset, white balance, vignetting, sensor noise
+    PHYSICS = 6  # rng_for(seed, scene_index, PHYSICS): container, friction, drop orientations and spots
     PATTERN = 31  # rng_for(seed, PATTERN): the stereo projector's dot pattern (one per dataset)
 
 

@@ -90,6 +90,18 @@ table:
   textures: [plain, checker, noise, wood, marble, tiles]
   roughness: [0.3, 0.9]
 
+# Physics placement (PyBullet, docs/scenes.md): objects fall from random orientations onto the table
+# and settle lying, leaning and upright; a quarter of the scenes drop them into a tray, bin or box.
+placement:
+  mode: drop             # rest (stable poses, no physics) | drop | pile
+  spread: 0.6            # drop area relative to rest placement's: smaller = more objects touch
+  friction: [0.4, 0.8]
+  restitution: [0.0, 0.2]
+  max_seconds: 4.0       # simulated seconds before the settle gives up (objects still moving stay)
+  container:
+    probability: 0.25
+    kinds: [tray, bin, box]
+
 # HDR lighting: bpy's 8 studio HDRIs and procedural skies, equally likely.
 # Add your own maps with `folders: [path/to/hdris]` and `folder_weight` (docs/assets.md).
 environment:

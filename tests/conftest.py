@@ -118,6 +118,18 @@ def rendered(tmp_path_factory):
     return recipe, out, [decode(s) for s in read_samples(out)]
 
 
+@render_fixture(scope="session")
+def rendered_clutter(tmp_path_factory):
+    """The tiny recipe with physics placement: piled into a container (issue 13), rendered like `rendered`."""
+    from generator.run.pipeline import run
+
+    recipe = tiny_recipe(placement={"mode": "pile", "container": {"probability": 1.0}}, distractors={"count": [2, 3]})
+    out = tmp_path_factory.mktemp("rendered_clutter")
+    summary = run(recipe, out)
+    assert summary.failed == 0, summary.failures
+    return recipe, out, [decode(s) for s in read_samples(out)]
+
+
 @pytest.fixture(scope="session")
 def synthetic(tmp_path_factory):
     """The same tiny recipe's dataset with z-buffer pixels instead of Cycles' (tests/synthetic.py),

@@ -10,9 +10,10 @@ from raycast import world_to_pixels
 pytestmark = pytest.mark.render
 
 
-@pytest.fixture(scope="module")
-def with_reference(rendered):
-    recipe, root, samples = rendered
+@pytest.fixture(scope="module", params=["rendered", "rendered_clutter"])
+def with_reference(request):
+    """Each sample with the ray cast of its stored meshes: rest placement, and a physics pile in a container."""
+    recipe, root, samples = request.getfixturevalue(request.param)
     return [(s, ray_cast(root, s["meta"])) for s in samples]
 
 

@@ -20,6 +20,7 @@ def test_shipped_stream_ids_are_unchanged():
         "SENSOR": 3,
         "WATER": 4,
         "IMAGING": 5,
+        "PHYSICS": 6,  # issue 13
         "PATTERN": 31,
     }
 

@@ -208,10 +208,12 @@ class SceneDescription(Model):
     dropped: list[str] = Field(default_factory=list)  # objects that found no free spot, or broken meshes
     markers: dict | None = None  # the ArUco pose plate: dictionary, plate_to_world, markers [{id, corners_world}]
     water: Water | None = None  # underwater scenes
+    # recipe placement.mode drop / pile: mode, container, friction, restitution, simulated seconds
+    placement: dict | None = None
 
     @model_serializer(mode="wrap")
     def _serialize(self, handler):
-        return _drop_unset_optional(handler(self), markers=None, water=None)
+        return _drop_unset_optional(handler(self), markers=None, water=None, placement=None)
 
 
 def sample_key(scene_index: int, view_index: int) -> str:

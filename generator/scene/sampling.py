@@ -20,7 +20,7 @@ import trimesh
 
 from generator.recipe import Recipe
 from generator.rng import Stream, render_seed, rng_for
-from generator.scene import environments, framing, markers, placement
+from generator.scene import clutter, environments, framing, markers, physics, placement
 from generator.scene.camera import intrinsics, look_at
 from generator.scene.description import (
     Camera,
@@ -65,6 +65,7 @@ class SceneBuild:
     # fixed sample of the transparent surfaces, world coordinates; both only while framing is on
     sphere: tuple[np.ndarray, float] | None = None
     glass_points: np.ndarray | None = None
+    placement: dict | None = None  # recipe placement.mode drop / pile: how the physics went (meta.json)
 
 
 def _u(rng, r) -> float:
@@ -279,10 +280,12 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
         rotation = placement.lying() if shape == "cylinder" and rng.uniform() < 0.3 else np.eye(3)
         candidates.append((mesh, np.zeros(len(mesh.faces), np.uint8), ["body"], shape, {}, [material], rotation))
 
-    posed = [
-        placement.pose_footprint(np.asarray(c[0].vertices), placement.yaw(rng.uniform(0, 2 * np.pi)) @ c[6])
-        for c in candidates
-    ]
+    physical = recipe.placement.mode != "rest"
+    if not physical:
+        posed = [
+            placement.pose_footprint(np.asarray(c[0].vertices), placement.yaw(rng.uniform(0, 2 * np.pi)) @ c[6])
+            for c in candidates
+        ]
     table_mesh, table_material = _table(recipe, rng)
     table_half = float(table_mesh.extents[0]) / 2
     plate = None
@@ -292,18 +295,31 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
         plate_to_world[:3, :3] = placement.yaw(np.radians(_u(rng, recipe.markers.yaw_deg)))
         on_plate = plate_to_world @ trimesh.transformations.translation_matrix([0, 0, plate.thickness])
         table_half = plate.free_half
-    spots = placement.place_footprints([p.radius for p in posed], rng, table_half)
+    container, settled = None, None
+    if physical:
+        container, settled = _settle(
+            recipe, scene_index, candidates, table_mesh, plate, plate_to_world if plate else None
+        )
+        poses = [(m, f"scene {scene_index}: {c[3]}: {why}") for c, m, why in zip(candidates, *settled[:2], strict=True)]
+    else:
+        spots = placement.place_footprints([p.radius for p in posed], rng, table_half)
+        poses = [
+            (None, f"scene {scene_index}: {c[3]}: no free spot on the table")
+            if xy is None
+            else (
+                on_plate @ placement.object_to_world(pose, xy)
+                if plate is not None
+                else placement.object_to_world(pose, xy),
+                "",
+            )
+            for c, pose, xy in zip(candidates, posed, spots, strict=True)
+        ]
     objects, corners, glass = [], [], []
     framed_scene = framing.enabled(recipe.camera.framing)
-    for (mesh, face_part, parts, category, source, materials, _), pose, xy in zip(
-        candidates, posed, spots, strict=True
-    ):
-        if xy is None:
-            dropped.append(f"scene {scene_index}: {category}: no free spot on the table")
+    for (mesh, face_part, parts, category, source, materials, _), (m, reason) in zip(candidates, poses, strict=True):
+        if m is None:
+            dropped.append(reason)
             continue
-        m = placement.object_to_world(pose, xy)
-        if plate is not None:
-            m = on_plate @ m
         objects.append(
             SceneObject(
                 id=len(objects) + 1,
@@ -348,6 +364,21 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
             )
         )
         marker_meta = markers.plate_meta(recipe.markers.dictionary, plate, plate_to_world, len(objects), texture)
+    if container is not None:
+        mesh = container.mesh()
+        objects.append(
+            SceneObject(
+                id=len(objects) + 1,
+                name=f"container_{container.kind}",
+                category="container",
+                transparent=False,
+                mesh=store.mesh(mesh, np.zeros(len(mesh.faces), np.uint8)),
+                object_to_world=np.eye(4).tolist(),
+                parts=["body"],
+                materials=[container.material],
+                source={"kind": container.kind, "inner_half": list(container.inner_half)},
+            )
+        )
     objects.append(
         SceneObject(
             id=len(objects) + 1,
@@ -366,7 +397,37 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
     environment = _environment(recipe, rng, store)
     sphere = framing.bounding_sphere(np.concatenate(framed)) if framed_scene and framed else None
     glass_points = np.concatenate(glass) if glass else np.zeros((0, 3))
-    return SceneBuild(scene_index, objects, environment, bounds, dropped, marker_meta, water, sphere, glass_points)
+    record = settled[2] if settled else None
+    return SceneBuild(
+        scene_index, objects, environment, bounds, dropped, marker_meta, water, sphere, glass_points, record
+    )
+
+
+def _settle(recipe: Recipe, scene_index: int, candidates, table_mesh, plate, plate_to_world):
+    """Physics placement (placement.mode drop / pile) from the scene's PHYSICS stream: the container
+    (if drawn), then clutter.drop. Returns (container, (poses, reasons, placement record))."""
+    settings = recipe.placement
+    rng = rng_for(recipe.seed, scene_index, Stream.PHYSICS)
+    bodies = [clutter.body(c[0], c[3]) for c in candidates]
+    side = float(table_mesh.extents[0])
+    table = physics.Box((side / 2, side / 2, physics.TABLE_DEPTH / 2), _translation(0, 0, -physics.TABLE_DEPTH / 2))
+    supports, floor_z, free, origin = [(table, table_mesh)], 0.0, (side / 2, side / 2), np.eye(4)
+    container = None
+    if plate is not None:
+        mesh = markers.plate_mesh(plate).apply_transform(plate_to_world)
+        pose = plate_to_world @ _translation(0, 0, plate.thickness / 2)
+        supports.append((physics.Box((plate.size[0] / 2, plate.size[1] / 2, plate.thickness / 2), pose), mesh))
+        floor_z, free, origin = plate.thickness, (plate.free_half, plate.free_half), plate_to_world
+    elif bodies and rng.uniform() < settings.container.probability:
+        kind = _pick(rng, settings.container.kinds)
+        container = clutter.sample_container(kind, rng, [clutter.radius(b) for b in bodies])
+        floor_z, free = container.floor_z, container.inner_half
+    outcome = clutter.drop(bodies, settings, rng, supports, floor_z, free, origin, container)
+    return container, (outcome.poses, outcome.reasons, outcome.record)
+
+
+def _translation(x: float, y: float, z: float) -> np.ndarray:
+    return trimesh.transformations.translation_matrix([x, y, z])
 
 
 GLASS_POINTS = 256  # surface points per transparent object that framing's min_visible counts
@@ -556,6 +617,7 @@ def describe(recipe: Recipe, build: SceneBuild, view_index: int) -> SceneDescrip
         dropped=build.dropped,
         markers=build.markers,
         water=build.water,
+        placement=build.placement,
     )
 
 
