@@ -217,7 +217,8 @@ class _Contacts:
         best, step = np.inf, None
         lo, hi = world.min(0), world.max(0)
         for key, mesh, pose in others:
-            bounds = trimesh.transform_points(mesh.bounds, pose) if key[0] == "object" else mesh.bounds
+            corners = trimesh.transform_points(mesh.vertices, pose) if key[0] == "object" else mesh.bounds
+            bounds = np.stack([corners.min(0), corners.max(0)])  # of the posed vertices: a turned box is no box
             apart = np.maximum(0, np.maximum(bounds.min(0) - hi, lo - bounds.max(0)))
             if np.linalg.norm(apart) >= best:  # its bounding box is farther than the best so far
                 continue
