@@ -177,6 +177,7 @@ def test_report_in_headless_chromium(synthetic, tmp_path):
             or e.get("method") == "Network.loadingFailed"
         ]
         requests = [e["params"]["request"]["url"] for e in cdp.events if e.get("method") == "Network.requestWillBeSent"]
+        cdp.call("Emulation.setScrollbarsHidden", hidden=True)  # a page taller than 8000 px keeps its width
         cdp.call(
             "Emulation.setDeviceMetricsOverride",
             width=1400,
