@@ -80,10 +80,10 @@ def sample_container(kind: str, rng: np.random.Generator, radii: list[float]) ->
     hx, hy = half, half * rng.uniform(0.7, 1.0)
     height = float(rng.uniform(h_lo, h_hi))
     t = wall / 2
-    boxes = [physics.Box((hx + wall, hy + wall, floor / 2), _at(0, 0, floor / 2))]
+    boxes = [physics.Box((hx + wall, hy + wall, floor / 2), translation(0, 0, floor / 2))]
     for sign in (-1, 1):
-        boxes.append(physics.Box((t, hy + wall, height / 2), _at(sign * (hx + t), 0, height / 2)))
-        boxes.append(physics.Box((hx, t, height / 2), _at(0, sign * (hy + t), height / 2)))
+        boxes.append(physics.Box((t, hy + wall, height / 2), translation(sign * (hx + t), 0, height / 2)))
+        boxes.append(physics.Box((hx, t, height / 2), translation(0, sign * (hy + t), height / 2)))
     if kind == "box":  # cardboard: brown, matte
         colour = colorsys.hsv_to_rgb(rng.uniform(0.07, 0.11), rng.uniform(0.35, 0.6), rng.uniform(0.35, 0.7))
         material = Material(
@@ -105,7 +105,7 @@ def sample_container(kind: str, rng: np.random.Generator, radii: list[float]) ->
     return Container(kind, boxes, (hx, hy), floor, material)
 
 
-def _at(x: float, y: float, z: float) -> np.ndarray:
+def translation(x: float, y: float, z: float) -> np.ndarray:
     return trimesh.transformations.translation_matrix([x, y, z])
 
 

@@ -410,12 +410,14 @@ def _settle(recipe: Recipe, scene_index: int, candidates, table_mesh, plate, pla
     rng = rng_for(recipe.seed, scene_index, Stream.PHYSICS)
     bodies = [clutter.body(c[0], c[3]) for c in candidates]
     side = float(table_mesh.extents[0])
-    table = physics.Box((side / 2, side / 2, physics.TABLE_DEPTH / 2), _translation(0, 0, -physics.TABLE_DEPTH / 2))
+    table = physics.Box(
+        (side / 2, side / 2, physics.TABLE_DEPTH / 2), clutter.translation(0, 0, -physics.TABLE_DEPTH / 2)
+    )
     supports, floor_z, free, origin = [(table, table_mesh)], 0.0, (side / 2, side / 2), np.eye(4)
     container = None
     if plate is not None:
         mesh = markers.plate_mesh(plate).apply_transform(plate_to_world)
-        pose = plate_to_world @ _translation(0, 0, plate.thickness / 2)
+        pose = plate_to_world @ clutter.translation(0, 0, plate.thickness / 2)
         supports.append((physics.Box((plate.size[0] / 2, plate.size[1] / 2, plate.thickness / 2), pose), mesh))
         floor_z, free, origin = plate.thickness, (plate.free_half, plate.free_half), plate_to_world
     elif bodies and rng.uniform() < settings.container.probability:
@@ -424,10 +426,6 @@ def _settle(recipe: Recipe, scene_index: int, candidates, table_mesh, plate, pla
         floor_z, free = container.floor_z, container.inner_half
     outcome = clutter.drop(bodies, settings, rng, supports, floor_z, free, origin, container)
     return container, (outcome.poses, outcome.reasons, outcome.record)
-
-
-def _translation(x: float, y: float, z: float) -> np.ndarray:
-    return trimesh.transformations.translation_matrix([x, y, z])
 
 
 GLASS_POINTS = 256  # surface points per transparent object that framing's min_visible counts
