@@ -464,6 +464,13 @@ class Lights(Strict):
     )
 
 
+def _weighted(choices: dict, what: str) -> dict:
+    """Choices drawn by weight (liquid types, content kinds) need one with a weight > 0."""
+    if sum(c.weight for c in choices.values()) <= 0:
+        raise ValueError(f"at least one {what} needs a weight > 0")
+    return choices
+
+
 class LiquidType(Strict):
     """A liquid: a dielectric with an absorption tint and density, and optional scattering (milk)."""
 
@@ -494,21 +501,80 @@ LIQUID_TYPES = {
 
 
 class Liquids(Strict):
-    """Liquid in the procedural vessels (docs/liquids.md): filled to a seeded share of the cavity, the
-    surface horizontal in the world. User meshes are never filled (their cavity is unknown)."""
+    """Liquid in the vessels (docs/liquids.md): filled to a seeded share of the cavity, the surface
+    horizontal in the world. User meshes only with `user_meshes` (their cavity is found from the mesh)."""
 
     probability: float = Field(0.0, ge=0, le=1, description="chance that a procedural vessel holds liquid")
     fill: UnitRange = Field((0.2, 0.9), description="share of the vessel's inner volume the liquid fills")
     types: dict[Annotated[str, Field(pattern=r"^[a-z][a-z0-9_]*$")], LiquidType] = Field(
         LIQUID_TYPES, min_length=1, description=f"liquid types by weight (default: {', '.join(LIQUID_TYPES)})"
     )
+    user_meshes: bool = Field(
+        False,
+        description="also fill user meshes whose inside can hold liquid (found from the mesh; one without "
+        "is recorded in scene.dropped with its path)",
+    )
+    bubbles: Annotated[IntRange, _bounded(0, 400)] = Field(
+        (0, 0), description="air bubbles in each liquid, most clinging to the glass (a fizzy drink; 0: none)"
+    )
+    bubble_radius: Annotated[Range, _bounded(1e-4, 0.01)] = Field(
+        (0.0003, 0.0015), description="bubble radius in metres"
+    )
 
     @field_validator("types")
     @classmethod
     def _some_weight(cls, v):
-        if sum(t.weight for t in v.values()) <= 0:
-            raise ValueError("at least one type needs a weight > 0")
-        return v
+        return _weighted(v, "type")
+
+
+CONTENT_KINDS = ("pill", "bean", "pebble", "spoon")
+
+
+class ContentKind(Strict):
+    """One kind of solid content: its chance, the size of a piece and how many go into one vessel."""
+
+    weight: float = Field(1.0, ge=0, le=1e6, description="relative chance of this kind")
+    size: _positive_up_to(0.5) = Field(
+        (0.008, 0.02), description="a piece's longest side in metres (a spoon: its length)"
+    )
+    count: Annotated[IntRange, _bounded(1, 64)] = Field((3, 12), description="pieces dropped into one vessel")
+
+
+CONTENT_DEFAULTS = {
+    "pill": ContentKind(weight=1.0, size=(0.01, 0.02), count=(4, 16)),
+    "bean": ContentKind(weight=1.0, size=(0.008, 0.016), count=(8, 30)),
+    "pebble": ContentKind(weight=1.0, size=(0.01, 0.03), count=(3, 10)),
+    "spoon": ContentKind(weight=0.5, size=(0.12, 0.18), count=(1, 1)),
+}
+
+
+class Contents(Strict):
+    """Solid contents of the procedural vessels (docs/liquids.md): pills, beans, pebbles or a spoon,
+    dropped into the vessel with physics after it settled; liquid fills the space around them."""
+
+    probability: float = Field(0.0, ge=0, le=1, description="chance that a procedural vessel holds solid contents")
+    kinds: dict[Literal[CONTENT_KINDS], ContentKind] = Field(
+        CONTENT_DEFAULTS, min_length=1, description=f"content kinds by weight, from {list(CONTENT_KINDS)}"
+    )
+    max_seconds: float = Field(3.0, gt=0, le=30, description="simulated seconds the pieces may take to settle")
+
+    @field_validator("kinds", mode="before")
+    @classmethod
+    def _kind_defaults(cls, v):
+        """A kind's omitted fields keep that kind's defaults (`spoon: {weight: 2}` stays spoon-sized)."""
+        if not isinstance(v, dict):
+            return v
+        return {
+            name: {**CONTENT_DEFAULTS[name].model_dump(), **given}
+            if name in CONTENT_DEFAULTS and isinstance(given, dict)
+            else given
+            for name, given in v.items()
+        }
+
+    @field_validator("kinds")
+    @classmethod
+    def _some_weight(cls, v):
+        return _weighted(v, "kind")
 
 
 CONTAINER_KINDS = ("tray", "bin", "box")
@@ -986,8 +1052,9 @@ class Recipe(Strict):
         "for Picking Transparent Objects Using a Polarization Camera'; "
         "depth_raw = simulated raw sensor depth; per_object = each object's own depth and mask, "
         "rendered alone; augmented = the transparent image with the marker plate inpainted away; "
-        "mask_content = uint16 ids of the liquids seen through their vessel, each linked to it in meta.json; "
-        "depth_content = z-depth of the liquid's first surface behind the glass, where mask_content is set; "
+        "mask_content = uint16 ids of the contents (liquids, solids) seen in their vessel, each linked to it in "
+        "meta.json; depth_content = z-depth of the contents' first surface behind the glass, where mask_content "
+        "is set; "
         "depth_empty = z-depth of the scene with the vessels empty)",
     )
     retries: int = Field(2, ge=0, le=100, description="re-tries of a failing sample before it is recorded as failed")
@@ -1002,6 +1069,7 @@ class Recipe(Strict):
     room: Room = Field(Room(), description="floor, walls, window, shelf around the table (off by default)")
     lights: Lights = Field(Lights(), description="area / spot lights besides the HDR (none by default)")
     liquids: Liquids = Field(Liquids(), description="liquid in the transparent vessels (none by default)")
+    contents: Contents = Field(Contents(), description="pills, beans, pebbles, spoons in the vessels (none by default)")
     environment: Environment = Environment()
     polarization: Polarization = Polarization()
     markers: Markers = Field(Markers(), description="ArUco pose plate (off by default)")

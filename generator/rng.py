@@ -21,6 +21,7 @@ class Stream(IntEnum):
     PHYSICS = 6  # rng_for(seed, scene_index, PHYSICS): container, friction, drop orientations and spots
     SET = 7  # rng_for(seed, scene_index, SET): the room, library surfaces of table and room, lights
     CONTENT = 8  # rng_for(seed, scene_index, CONTENT): which vessels hold liquid, fill, liquid type
+    SOLIDS = 9  # rng_for(seed, scene_index, SOLIDS): which vessels hold solid contents, their pieces, the drop
     PATTERN = 31  # rng_for(seed, PATTERN): the stereo projector's dot pattern (one per dataset)
 
 

@@ -1,5 +1,6 @@
-# Liquids: glass and plastic vessels holding water, juice, wine, milk and oil (docs/liquids.md), on a
-# library table in a room, with mask_content: the liquid seen through its vessel, linked to it.
+# Liquids: glass and plastic vessels holding water, juice, wine, milk and oil, and pills, beans, pebbles
+# or a spoon (docs/liquids.md), on a library table in a room, with mask_content: the contents seen
+# through their vessel, each linked to it.
 #   opacify validate recipes/liquids.yaml
 #   opacify run recipes/liquids.yaml --out data/liquids --workers 4
 # Every field is documented in docs/recipe-reference.md; omitted fields keep their defaults.
@@ -45,8 +46,15 @@ transparent:
 liquids:
   probability: 0.8
   fill: [0.15, 0.9]
+  bubbles: [0, 30]           # air bubbles per liquid, most clinging to the glass
   # types: the defaults water (x2), juice, wine, milk, oil; override e.g.
   # types: {water: {weight: 1, ior: 1.333, absorption_density: [0, 2]}}
+
+# Pills, beans, pebbles or a spoon dropped into a vessel (one kind each), the liquid filled around them.
+contents:
+  probability: 0.35
+  # kinds: the defaults pill, bean, pebble, spoon (weight 0.5); a kind listed keeps its other defaults, e.g.
+  # kinds: {bean: {count: [10, 40]}, spoon: {weight: 1}}
 
 distractors:
   count: [1, 3]

@@ -152,12 +152,27 @@ def rendered_liquids(tmp_path_factory):
     fixed exposure, so a render of the same scenes without the liquid is comparable pixel by pixel."""
     recipe = tiny_recipe(
         camera={"exposure": {"mode": "fixed"}},
-        liquids={"probability": 1.0, "fill": [0.4, 0.9]},
+        liquids={"probability": 1.0, "fill": [0.4, 0.9], "bubbles": [5, 20]},
         transparent={"kinds": ["cup", "beaker", "jar", "bottle", "wine_glass", "vase"]},
         outputs=["transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal"]
         + ["mask_content", "depth_content", "depth_empty"],
     )
     return render_tiny(recipe, tmp_path_factory.mktemp("rendered_liquids"))
+
+
+@render_fixture(scope="session")
+def rendered_contents(tmp_path_factory):
+    """The tiny recipe with solid contents in every open vessel (pills, beans, pebbles, spoons) and
+    liquid around them in some (issue 14), seen from above, with the content outputs."""
+    recipe = tiny_recipe(
+        camera={"elevation_deg": [45, 65]},
+        contents={"probability": 1.0},
+        liquids={"probability": 0.6, "fill": [0.3, 0.8]},
+        transparent={"kinds": ["cup", "beaker", "jar", "vase"], "decorations": {"cap": 0.0}, "height": [0.1, 0.16]},
+        outputs=["transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal"]
+        + ["mask_content", "depth_content", "depth_empty"],
+    )
+    return render_tiny(recipe, tmp_path_factory.mktemp("rendered_contents"))
 
 
 @pytest.fixture(scope="session")

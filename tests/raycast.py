@@ -97,15 +97,17 @@ def cast_far_side(root: Path, meta: dict) -> np.ndarray:
 
 def cast_contents(root: Path, meta: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """References of the content labels from the stored meshes: (mask_content: per pixel the id of
-    the content (liquid) the ray meets, where the scene's first surface is the content's vessel or
-    the content and transparent; depth_content: that content's first-hit z-depth there; depth_empty:
-    the first-hit z-depth with the contents left out), 0 elsewhere."""
-    _, ids, transparent, _ = cast(root, meta)
+    the content the ray meets, where the scene's first surface is transparent and the content's
+    vessel (or a liquid in it), or the content itself; depth_content: that content's first-hit z-depth
+    there; depth_empty: the first-hit z-depth with the contents left out), 0 elsewhere."""
+    depth, ids, transparent, _ = cast(root, meta)
     contents = [o for o in meta["objects"] if o.get("inside")]
-    depth_alone, alone, _, _ = cast(root, {**meta, "objects": [{**o, "inside": None} for o in contents]})
+    alone_objects = [{**o, "inside": None, "reaches_out": False} for o in contents]
+    depth_alone, alone, _, _ = cast(root, {**meta, "objects": alone_objects})
     vessel = {o["id"]: o["inside"] for o in contents}
     seen = np.vectorize(lambda c: vessel.get(int(c), -1))(alone)
-    mask = np.where((alone > 0) & (ids == seen) & transparent, alone, 0)
+    itself = (np.abs(depth - depth_alone) <= 1e-6 * depth) & ((ids == seen) | (ids == alone))
+    mask = np.where((alone > 0) & (((ids == seen) & transparent) | itself), alone, 0)
     empty = cast(root, {**meta, "objects": [o for o in meta["objects"] if not o.get("inside")]})[0]
     return mask, np.where(mask > 0, depth_alone, 0.0), empty
 
@@ -139,7 +141,8 @@ def cast(root: Path, meta: dict, skip_transparent: bool = False):
         closer = t < depth[rays]
         hit = rays[closer]
         depth[hit] = t[closer]
-        ids[hit] = obj.get("inside") or obj["id"]  # a content (liquid) is its vessel in mask_obj
+        # a content within its vessel (a liquid, a pill) is the vessel in mask_obj; a spoon reaching out is itself
+        ids[hit] = obj["id"] if obj.get("reaches_out") else obj.get("inside") or obj["id"]
         transparent[hit] = flags[part[j[closer]]]
         n = np.cross(tri[j[closer], 1] - tri[j[closer], 0], tri[j[closer], 2] - tri[j[closer], 0])
         n = (n / np.linalg.norm(n, axis=1, keepdims=True)) @ c2w[:3, :3]

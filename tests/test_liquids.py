@@ -71,6 +71,25 @@ def test_a_lying_open_vessel_spills_and_a_fill_of_zero_is_no_liquid():
     assert liquids.fill_cavity(cup.cavity, _posed(0.0), 0.0) is None
 
 
+def test_bubbles_are_air_pockets_inside_the_liquid_clear_of_its_surface():
+    jar = make_vessel("jar", np.random.default_rng(2), height=0.12, wall_thickness=0.003)
+    plain = liquids.fill_cavity(jar.cavity, _posed(0.35), 0.7)
+    bubbly, placed = liquids.add_bubbles(plain, 40, (0.0004, 0.0012), np.random.default_rng(3))
+    assert placed == 40 and bubbly.mesh.is_watertight and bubbly.level_z == plain.level_z
+    shells = sorted(bubbly.mesh.split(only_watertight=True), key=lambda m: -abs(m.volume))
+    outer, bubbles = shells[0], shells[1:]
+    assert len(bubbles) == placed  # one closed pocket per bubble, inside the liquid's outer surface
+    assert outer.volume == pytest.approx(plain.volume, rel=1e-6)  # the outer surface untouched
+    carved = sum(abs(b.volume) for b in bubbles)
+    assert bubbly.volume == pytest.approx(plain.volume - carved, rel=1e-6)
+    for b in bubbles:
+        assert plain.mesh.contains(b.vertices).all()
+        gap = -trimesh.proximity.signed_distance(plain.mesh, b.vertices).max()  # negative: inside
+        assert gap < -0.9 * liquids.BUBBLE_GAP, "a bubble keeps its gap to the glass and the surface"
+    clinging = [b for b in bubbles if trimesh.proximity.signed_distance(plain.mesh, b.vertices).min() < 1e-3]
+    assert len(clinging) >= placed // 2  # most sit on the glass or under the surface
+
+
 def test_every_vessel_kind_has_a_closed_cavity_clear_of_the_glass():
     for kind in VESSEL_KINDS:
         vessel = make_vessel(kind, np.random.default_rng(5), height=0.15, wall_thickness=0.003)
@@ -110,6 +129,41 @@ def test_a_fill_of_zero_gives_no_content_and_liquids_are_seeded(tmp_path):
     assert not [o for o in _scene(none, tmp_path).objects if o.category == "liquid"]
     full = recipe_from_dict({"liquids": {"probability": 1.0}})
     assert _scene(full, tmp_path / "a").model_dump_json() == _scene(full, tmp_path / "b").model_dump_json()
+
+
+def test_user_meshes_with_a_cavity_hold_liquid_and_others_are_recorded(tmp_path):
+    folder = tmp_path / "meshes"
+    folder.mkdir()
+    cup = make_vessel("cup", np.random.default_rng(8), height=0.1, wall_thickness=0.003, decorations={})
+    cup.mesh.export(folder / "cup.obj")
+    trimesh.creation.box(extents=[0.05, 0.04, 0.08]).export(folder / "brick.obj")
+    recipe = recipe_from_dict(
+        {
+            "transparent": {"count": [2, 2], "mesh_folders": [str(folder)], "user_mesh_probability": 1.0},
+            "liquids": {"probability": 1.0, "fill": [0.3, 0.6], "user_meshes": True},
+        }
+    )
+    filled, refused = 0, 0
+    for index in range(6):
+        desc = _scene(recipe, tmp_path / str(index), index)
+        users = {o.id: o for o in desc.objects if o.category == "user"}
+        for liquid in (o for o in desc.objects if o.category == "liquid"):
+            vessel = users[liquid.inside]
+            assert vessel.source["path"].endswith("cup.obj")
+            glass, gfaces, _ = load_ply(tmp_path / str(index) / vessel.mesh)
+            vertices, faces, _ = load_ply(tmp_path / str(index) / liquid.mesh)
+            assert _inside_the_wall(
+                trimesh.Trimesh(glass, gfaces), _some_points(trimesh.Trimesh(vertices, faces))
+            ).all()
+            world = trimesh.transform_points(vertices, np.asarray(liquid.object_to_world))
+            assert world[:, 2].max() == pytest.approx(liquid.source["level_z"], abs=1e-6)
+            filled += 1
+        refused += sum("brick.obj: holds no liquid: no inner cavity" in why for why in desc.dropped)
+        bricks = [o for o in users.values() if o.source["path"].endswith("brick.obj")]
+        assert not [o for o in desc.objects if o.category == "liquid" and o.inside in {b.id for b in bricks}]
+    assert filled >= 2 and refused >= 2
+    off = recipe_from_dict({**json.loads(recipe.model_dump_json()), "liquids": {"probability": 1.0}})
+    assert not [o for o in _scene(off, tmp_path / "off").objects if o.category == "liquid"]  # opt-in
 
 
 @pytest.mark.parametrize(

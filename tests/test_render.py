@@ -10,7 +10,9 @@ from raycast import world_to_pixels
 pytestmark = pytest.mark.render
 
 
-@pytest.fixture(scope="module", params=["rendered", "rendered_clutter", "rendered_room", "rendered_liquids"])
+@pytest.fixture(
+    scope="module", params=["rendered", "rendered_clutter", "rendered_room", "rendered_liquids", "rendered_contents"]
+)
 def with_reference(request):
     """Each sample with the ray cast of its stored meshes: rest placement, a physics pile in a
     container, a drop on a table in a room (walls, floor, shelf: far, large surfaces), and vessels

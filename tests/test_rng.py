@@ -23,6 +23,7 @@ def test_shipped_stream_ids_are_unchanged():
         "PHYSICS": 6,  # issue 13
         "SET": 7,  # issue 13: room, library surfaces, lights
         "CONTENT": 8,  # issue 14: liquids
+        "SOLIDS": 9,  # issue 14: solid contents
         "PATTERN": 31,
     }
 

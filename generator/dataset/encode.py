@@ -38,7 +38,9 @@ def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict,
     t0 = time.perf_counter()
     lab = labels.make_labels(raw, desc.camera.cam_to_world)
     vessels = {o.id: o.inside for o in desc.objects if o.inside}
-    lab["mask_content"] = labels.content_mask(raw.content_index, lab["mask_obj"], lab["mask_tr"], vessels)
+    lab["mask_content"] = labels.content_mask(
+        raw.content_index, lab["mask_obj"], lab["mask_tr"], vessels, lab["depth"], raw.content_depth
+    )
     visible = labels.visible_pixels(lab["mask_obj"], [o.id for o in desc.objects if not o.inside])
     visible |= labels.visible_pixels(lab["mask_content"], list(vessels))  # a content: seen through its vessel
     # develop what transparent.exr / opaque.exr store (half floats), so the PNGs are reproducible from them
@@ -199,6 +201,7 @@ def sample_meta(desc, visible: dict[int, int], timings: dict, renderer_info: dic
                 "parts",
                 "materials",
                 "inside",
+                "reaches_out",
             },
         )
         entry["material"] = entry["materials"][0]

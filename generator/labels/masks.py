@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 TRANSPARENT_PASS_INDEX = 1  # must match the material pass index the Cycles adapter sets
+FIRST_SURFACE_TOL = 1e-4  # relative: a content's depth this close to the scene's is the first surface
 
 
 def object_mask(object_index: np.ndarray) -> np.ndarray:
@@ -39,18 +40,31 @@ def visible_pixels(mask_obj: np.ndarray, ids) -> dict[int, int]:
     return {int(i): int(counts[i]) for i in ids}
 
 
-def content_mask(content_index, mask_obj: np.ndarray, mask_tr: np.ndarray, vessels: dict[int, int]) -> np.ndarray:
-    """uint16 ids of the contents (liquids) each pixel sees, 0 = none: where the content rendered alone
-    is hit and the first surface is its vessel's transparent glass or the content itself (both carry
-    the vessel's id in mask_obj). `vessels`: content id -> vessel id. Always inside the vessel's
-    mask_obj; an opaque label or another object in front hides the content."""
+def content_mask(
+    content_index,
+    mask_obj: np.ndarray,
+    mask_tr: np.ndarray,
+    vessels: dict[int, int],
+    depth: np.ndarray | None = None,
+    content_depth: np.ndarray | None = None,
+) -> np.ndarray:
+    """uint16 ids of the contents (liquids, solids) each pixel sees, 0 = none: where the contents
+    rendered alone are hit and either the first surface is transparent and the content's vessel
+    (its glass, or a liquid, which carries the vessel's id in mask_obj) or the content itself is the
+    first surface (its depth equals the scene's; an opaque solid seen through the opening, or a spoon
+    above the rim, under its own id). `vessels`: content id -> vessel id. An opaque label or another
+    object in front hides the content."""
     if content_index is None:
         return np.zeros_like(mask_obj, dtype=np.uint16)
     ids = object_mask(content_index).astype(np.int64)
     vessel_of = np.zeros(max(max(vessels, default=0), int(ids.max())) + 1, np.int64)
     for content, vessel in vessels.items():
         vessel_of[content] = vessel
-    seen = (ids > 0) & (mask_obj == vessel_of[ids]) & (mask_tr > 0)
+    ours = ids > 0
+    seen = ours & (mask_obj == vessel_of[ids]) & (mask_tr > 0)
+    if depth is not None and content_depth is not None:
+        first = (depth > 0) & (np.abs(content_depth - depth) <= FIRST_SURFACE_TOL * depth)
+        seen |= ours & first & ((mask_obj == vessel_of[ids]) | (mask_obj == ids))
     return np.where(seen, ids, 0).astype(np.uint16)
 
 

@@ -58,7 +58,7 @@ def _surfaces(meta: dict) -> dict[str, str]:
 def scene_stats(metas: list[dict]) -> dict:
     scenes = _scenes(metas)
     placement, containers, families, lights = Counter(), Counter(), {}, []
-    poses, rooms, windows, shelves, liquids = Counter(), 0, 0, 0, Counter()
+    poses, rooms, windows, shelves, liquids, pieces = Counter(), 0, 0, 0, Counter(), Counter()
     for meta in scenes:
         scene = meta.get("scene", {})
         record = scene.get("placement") or {"mode": "rest", "container": None}
@@ -72,8 +72,10 @@ def scene_stats(metas: list[dict]) -> dict:
             families.setdefault(surface, Counter())[family] += 1
         lights.append(len(scene.get("lights", [])))
         for obj in meta.get("objects", []):
-            if obj.get("category") in CONTENTS:
-                liquids[_content_type(obj)] += 1
+            if obj.get("category") == "liquid":
+                liquids[_liquid_type(obj)] += 1
+            elif obj.get("category") in CONTENTS:
+                pieces[obj["category"]] += 1
             elif obj.get("category") not in SCENERY:
                 poses[pose_class(tilt_deg(obj["object_to_world"]))] += 1
     n_objects = sum(poses.values())
@@ -89,10 +91,11 @@ def scene_stats(metas: list[dict]) -> dict:
         "objects": n_objects,
         "poses": {p: poses[p] / n_objects if n_objects else 0.0 for p in POSES},
         "liquids": dict(liquids.most_common()),
+        "pieces": dict(pieces.most_common()),
     }
 
 
-def _content_type(obj: dict) -> str:
+def _liquid_type(obj: dict) -> str:
     """A liquid's type from its material's name (liquid_<type>; meta.json objects carry no source)."""
     name = (obj.get("materials") or [{}])[0].get("name", "")
     return name.removeprefix("liquid_") or "liquid"
@@ -121,7 +124,8 @@ def rows(stats: dict) -> list[dict]:
         },
     ]
     out += [{"what": f"{surface} material", "value": shares(c)} for surface, c in stats["families"].items()]
-    if stats["liquids"]:
-        per_scene = ", ".join(f"{k} {v / n:.2f}" for k, v in stats["liquids"].items())
-        out.append({"what": "liquids per scene", "value": per_scene})
+    for what in ("liquids", "pieces"):  # pieces: the solid contents of the vessels
+        if stats.get(what):
+            per_scene = ", ".join(f"{k} {v / n:.2f}" for k, v in stats[what].items())
+            out.append({"what": f"{what} per scene", "value": per_scene})
     return out

@@ -162,7 +162,7 @@ def drop(
         poses = dict(zip(live, settled.poses, strict=True))
         kept = [i for i in live if reasons[i] is None]
         snapped = [poses[i] for i in kept]
-        contacts = _Contacts([bodies[i].mesh for i in kept], surfaces, boxes)
+        contacts = Contacts([bodies[i].mesh for i in kept], surfaces, boxes)
         stuck = [kept[k] for k in separate(contacts, snapped)]
         for i in stuck:
             reasons[i] = (
@@ -189,14 +189,18 @@ def drop(
     return Outcome([poses.get(i) if reasons[i] is None else None for i in range(len(bodies))], reasons, record)
 
 
-def separate(contacts: _Contacts, poses: list[np.ndarray]) -> list[int]:
+def separate(
+    contacts: Contacts, poses: list[np.ndarray], passes: int = SEPARATE_PASSES, clearance: float = 0.0
+) -> list[int]:
     """Free the objects whose meshes cut into each other or into a surface: for each such pair, the
     shortest move along SHIFTS (of either object; a surface stays) that frees the pair, in passes
     until nothing collides (what rests on a moved object is freed in the next pass). Bullet rests
     bodies slightly inside each other (1-4 mm on a thin rim, where a piece's contact flickers); the
-    rendered meshes must not. `poses` are updated in place; returns the objects still colliding after
-    SEPARATE_PASSES (left interlocked by the engine: no move up to SHIFT_MAX frees them)."""
-    for _ in range(SEPARATE_PASSES):
+    rendered meshes must not. Each move goes `clearance` beyond the touching point (in a heap, a
+    move that frees a pair just so is undone by the next pair's). `poses` are updated in place;
+    returns the objects still colliding after `passes` (left interlocked by the engine: no move up
+    to SHIFT_MAX frees them)."""
+    for _ in range(passes):
         pairs = contacts.colliding(poses)
         if not pairs:
             return []
@@ -209,11 +213,12 @@ def separate(contacts: _Contacts, poses: list[np.ndarray]) -> list[int]:
             moves = [(k, step) for k, step in moves if step is not None]
             if moves:
                 k, step = min(moves, key=lambda move: float(np.linalg.norm(move[1])))
+                step = step * (1 + clearance / float(np.linalg.norm(step)))
                 poses[k] = translation(*step) @ poses[k]
     return sorted({max(i, other[1]) if other[0] == "object" else i for i, other in contacts.colliding(poses)})
 
 
-def _shift(contacts: _Contacts, i: int, poses: list[np.ndarray], other: tuple[str, int]) -> np.ndarray | None:
+def _shift(contacts: Contacts, i: int, poses: list[np.ndarray], other: tuple[str, int]) -> np.ndarray | None:
     """The shortest move along SHIFTS (each bisected) that frees object i from `other` (an object or
     a surface), None when none up to SHIFT_MAX does."""
 
@@ -233,7 +238,7 @@ def _shift(contacts: _Contacts, i: int, poses: list[np.ndarray], other: tuple[st
     return best
 
 
-def snap(contacts: _Contacts, poses: list[np.ndarray]) -> list[float]:
+def snap(contacts: Contacts, poses: list[np.ndarray]) -> list[float]:
     """Move each object that floats by at most SNAP_MAX (resting on the chord of a collision piece,
     inside a vessel or along a curved wall) straight onto the nearest mesh, SNAP_GAP short of it,
     unless that would bring it closer to anything else; repeated while it helps (what rests on a
@@ -253,7 +258,7 @@ def snap(contacts: _Contacts, poses: list[np.ndarray]) -> list[float]:
     return gaps
 
 
-class _Contacts:
+class Contacts:
     """Clearances of posed meshes to each other and to the supports' meshes, on the triangle meshes
     (FCL; each BVH built once, when first needed), not on the collision pieces."""
 

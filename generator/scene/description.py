@@ -9,6 +9,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_serializer
 
+from generator.recipe import CONTENT_KINDS
+
 Matrix4 = list[list[float]]
 RGBList = list[float]
 
@@ -104,7 +106,8 @@ class Material(Model):
 
 # object categories that are the set, not objects: not pose targets, not counted as objects in reports
 SCENERY = ("table", "marker_plate", "container", "room")
-CONTENTS = ("liquid",)  # categories inside a vessel (SceneObject.inside): labelled in mask_content, not pose targets
+# categories inside a vessel (SceneObject.inside): labelled in mask_content, not pose targets
+CONTENTS = ("liquid", *CONTENT_KINDS)
 
 
 class SceneObject(Model):
@@ -117,17 +120,19 @@ class SceneObject(Model):
     parts: list[str]
     materials: list[Material]  # one per part
     source: dict = Field(default_factory=dict)  # vessel parameters or user mesh path
-    # a content (liquid) of the vessel with this id: it shows as that id in mask_obj, as its own in mask_content
+    # a content (liquid, solid) of the vessel with this id: it shows as that id in mask_obj, as its own
+    # in mask_content; one that reaches out of the vessel (a spoon) keeps its own id in mask_obj too
     inside: int | None = None
+    reaches_out: bool = False
 
     @model_serializer(mode="wrap")
     def _serialize(self, handler):
-        return _drop_unset_optional(handler(self), inside=None)
+        return _drop_unset_optional(handler(self), inside=None, reaches_out=False)
 
     @property
     def mask_id(self) -> int:
-        """The id this object has in mask_obj: its vessel's for a content, else its own."""
-        return self.inside or self.id
+        """The id this object has in mask_obj: its vessel's for a content within it, else its own."""
+        return self.id if self.reaches_out else self.inside or self.id
 
 
 class FramingRecord(Model):

@@ -206,11 +206,31 @@ def settle(
         return world.result()
 
 
-class _World:
-    """One headless Bullet world: static support boxes, dynamic convex hulls, their fate."""
+def settle_from(
+    bodies: list[list[Piece]],
+    poses: list[np.ndarray],
+    statics: list[trimesh.Trimesh],
+    material: Material = Material(),
+    *,
+    floor_z: float,
+    max_seconds: float,
+    max_speed: float = 5.0,
+) -> Settled:
+    """Let the bodies (convex pieces, object frame) fall from object-to-world `poses` that are clear of
+    everything, inside the static world-frame triangle meshes `statics` (concave: a vessel's inside),
+    all at once, until still or `max_seconds`; a body under `floor_z` left them (see settle)."""
+    with _World([], material, statics) as world:
+        for pieces, pose in zip(bodies, poses, strict=True):
+            world.add(pieces, pose)
+        world.run(max_seconds, floor_z, max_speed)
+        return world.result()
 
-    def __init__(self, supports: list[Box], material: Material):
-        self.supports, self.material = supports, material
+
+class _World:
+    """One headless Bullet world: static support boxes and triangle meshes, dynamic convex hulls, their fate."""
+
+    def __init__(self, supports: list[Box], material: Material, statics: list[trimesh.Trimesh] = ()):
+        self.supports, self.material, self.statics = supports, material, list(statics)
         self.ids: list[int] = []
         self.hulls: list[np.ndarray] = []  # every piece's vertices, object frame
         self.coms: list[np.ndarray] = []
@@ -235,6 +255,15 @@ class _World:
         for box in self.supports:
             shape = self._call("createCollisionShape", self.pb.GEOM_BOX, halfExtents=box.half)
             self._contact(self._call("createMultiBody", 0, shape, -1, *_position_quaternion(box.pose)))
+        for mesh in self.statics:  # a BVH triangle mesh: Bullet collides it on both sides, no hull
+            piece = Piece(np.asarray(mesh.vertices), np.asarray(mesh.faces), 0.0, np.zeros(3))
+            shape = self._call(
+                "createCollisionShape",
+                self.pb.GEOM_MESH,
+                fileName=self._obj([piece], np.zeros(3)),
+                flags=self.pb.GEOM_FORCE_CONCAVE_TRIMESH,
+            )
+            self._contact(self._call("createMultiBody", 0, shape, -1, [0, 0, 0], [0, 0, 0, 1]))
         return self
 
     def __exit__(self, *exc) -> None:

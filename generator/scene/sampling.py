@@ -20,7 +20,18 @@ import trimesh
 
 from generator.recipe import Recipe
 from generator.rng import Stream, render_seed, rng_for, uniform
-from generator.scene import clutter, environments, framing, liquids, markers, physics, placement, room, surfaces
+from generator.scene import (
+    clutter,
+    contents,
+    environments,
+    framing,
+    liquids,
+    markers,
+    physics,
+    placement,
+    room,
+    surfaces,
+)
 from generator.scene.camera import intrinsics, look_at
 from generator.scene.description import (
     Camera,
@@ -337,12 +348,15 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
             )
         )
         corners.append(trimesh.transform_points(mesh.vertices, m))
-        if cavity is not None:
-            vessels.append((objects[-1], cavity))
+        if cavity is not None or (category == "user" and recipe.liquids.user_meshes):
+            vessels.append((objects[-1], cavity, mesh))  # a user mesh's cavity: found when filled
         if framed_scene and objects[-1].transparent:  # the points framing's min_visible counts
             glass.append(trimesh.transform_points(_glass_sample(mesh, face_part, materials), m))
+    solids: dict[int, list[trimesh.Trimesh]] = {}  # vessel id -> its solid contents, world frame
+    if recipe.contents.probability > 0:
+        objects += _contents(recipe, scene_index, store, vessels, len(objects) + 1, solids, dropped)
     if recipe.liquids.probability > 0:
-        objects += _liquids(recipe, scene_index, store, vessels, first_id=len(objects) + 1)
+        objects += _liquids(recipe, scene_index, store, vessels, len(objects) + 1, solids, dropped)
     framed = list(corners)
     marker_meta = None
     if plate is not None:
@@ -400,18 +414,61 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
     )
 
 
-def _liquids(recipe: Recipe, scene_index: int, store: AssetStore, vessels, first_id: int) -> list[SceneObject]:
+def _contents(recipe: Recipe, scene_index: int, store: AssetStore, vessels, first_id: int, solids, dropped):
+    """Solid contents dropped into the (settled) vessels, from the scene's SOLIDS stream: each vessel
+    holds one drawn kind with contents.probability. Fills `solids` (vessel id -> world meshes, which
+    the liquid then fills around) and `dropped` (pieces that found no room or fell out)."""
+    rng, settings, out = rng_for(recipe.seed, scene_index, Stream.SOLIDS), recipe.contents, []
+    for vessel, cavity, mesh in vessels:
+        if cavity is None or rng.uniform() >= settings.probability:  # user meshes hold liquid only
+            continue
+        pieces, missing = contents.fill_vessel(mesh, cavity, np.asarray(vessel.object_to_world), settings, rng)
+        dropped += [f"scene {scene_index}: {vessel.name}: {why}" for why in missing]
+        for piece in pieces:
+            solids.setdefault(vessel.id, []).append(piece.mesh.copy().apply_transform(piece.object_to_world))
+            out.append(
+                SceneObject(
+                    id=first_id + len(out),
+                    name=f"{piece.kind}_{first_id + len(out)}",
+                    category=piece.kind,
+                    transparent=False,
+                    mesh=store.mesh(piece.mesh, np.zeros(len(piece.mesh.faces), np.uint8)),
+                    object_to_world=piece.object_to_world.tolist(),
+                    parts=["body"],
+                    materials=[piece.material],
+                    source={"vessel": vessel.id, "kind": piece.kind, "size": round(piece.size, 6)},
+                    inside=vessel.id,
+                    reaches_out=piece.reaches_out,
+                )
+            )
+    return out
+
+
+def _liquids(recipe: Recipe, scene_index: int, store: AssetStore, vessels, first_id: int, solids, dropped):
     """Liquid in the (settled) vessels, from the scene's CONTENT stream: each vessel holds liquid with
-    liquids.probability, filled to a drawn share of its cavity, the surface level in the world."""
+    liquids.probability, filled to a drawn share of its cavity around its solid contents, the surface
+    level in the world. A user mesh's cavity is found from the mesh; one without is in `dropped`."""
     rng, settings, out = rng_for(recipe.seed, scene_index, Stream.CONTENT), recipe.liquids, []
-    for vessel, cavity in vessels:
+    for vessel, cavity, mesh in vessels:
         if rng.uniform() >= settings.probability:
             continue
         kind = liquids.pick_type(settings, rng)
         material = liquids.liquid_material(kind, settings.types[kind], rng)
-        filled = liquids.fill_cavity(cavity, np.asarray(vessel.object_to_world), uniform(rng, settings.fill))
+        pose, spill = np.asarray(vessel.object_to_world), None
+        if cavity is None:  # a user mesh
+            found = liquids.user_cavity(mesh, pose)
+            if isinstance(found, str):
+                dropped.append(f"scene {scene_index}: {vessel.source['path']}: holds no liquid: {found}")
+                continue
+            cavity, spill = found.cavity, found.spill
+        filled = liquids.fill_cavity(cavity, pose, uniform(rng, settings.fill), solids.get(vessel.id, []), spill)
         if filled is None:
             continue
+        bubbles = {}
+        if settings.bubbles[1] > 0:  # drawn only when asked: the stream of recipes without stays as it was
+            count = int(rng.integers(settings.bubbles[0], settings.bubbles[1] + 1))
+            filled, placed = liquids.add_bubbles(filled, count, settings.bubble_radius, rng)
+            bubbles = {"bubbles": placed}
         out.append(
             SceneObject(
                 id=first_id + len(out),
@@ -428,6 +485,7 @@ def _liquids(recipe: Recipe, scene_index: int, store: AssetStore, vessels, first
                     "fill": round(filled.fill, 6),
                     "level_z": round(filled.level_z, 7),
                     "volume_ml": round(filled.volume * 1e6, 3),
+                    **bubbles,
                 },
                 inside=vessel.id,
             )

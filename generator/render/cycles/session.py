@@ -194,9 +194,11 @@ class CyclesRenderer:
         depth_exit = self._render_exit(passes) if behind else None
         t4 = time.perf_counter()
         per_object = self._render_per_object(desc) if desc.render.per_object else None
+        t5 = time.perf_counter()
         has_contents = any(o.inside for o in desc.objects)
         contents = self._render_contents(desc) if has_contents else {}
         empty = self._render_empty(desc) if has_contents and CONTENT_DEPTHS in needs else None
+        t6 = time.perf_counter()
         raw = RawRender(
             depth_behind=depth_behind,
             depth_exit=depth_exit,
@@ -216,13 +218,14 @@ class CyclesRenderer:
                 "render_transparent_s": t2 - t1,
                 "render_opaque_s": t3 - t2,
                 **({"render_behind_s": t4 - t3} if behind else {}),
-                **({"render_per_object_s": time.perf_counter() - t4} if per_object is not None else {}),
+                **({"render_per_object_s": t5 - t4} if per_object is not None else {}),
+                **({"render_contents_s": t6 - t5} if has_contents else {}),
             },
         )
         if IR_PAIR in needs:
-            t5 = time.perf_counter()
+            t7 = time.perf_counter()
             raw.ir_pair = stereo_ir.render_ir_pair(self, desc, self.sensor_depth)
-            raw.timings["render_ir_pair_s"] = time.perf_counter() - t5
+            raw.timings["render_ir_pair_s"] = time.perf_counter() - t7
         return raw
 
     def _render_once(self) -> dict[str, np.ndarray]:
