@@ -155,7 +155,7 @@ def test_solid_contents_render_and_match_the_ray_cast(rendered_contents):
         if either.sum() < 20:
             continue
         seen += 1
-        assert np.mean(mask[either] == reference[either]) > 0.9, s["__key__"]
+        assert np.mean(mask[either] == reference[either]) > 0.97, s["__key__"]
         for content in map(int, np.unique(mask[mask > 0])):
             o = objects[content]
             allowed = {o["inside"], content} if o["category"] != "liquid" else {o["inside"]}

@@ -204,7 +204,7 @@ def test_content_labels_match_the_ray_cast_and_lie_in_their_vessel(rendered_liqu
         if either.sum() < 20:
             continue
         seen += 1
-        assert np.mean(mask[either] == reference[either]) > 0.9, s["__key__"]
+        assert np.mean(mask[either] == reference[either]) > 0.97, s["__key__"]
         agree = (mask > 0) & (mask == reference)
         rel = np.abs(s["depth_content"][agree] - depth_content[agree]) / depth_content[agree]
         assert np.median(rel) < 1e-3, s["__key__"]  # the liquid's first surface behind the glass

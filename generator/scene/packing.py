@@ -16,7 +16,8 @@ class Packing:
         lo, hi = mesh.bounds
         points = lo + rng.uniform(size=(candidates, 3)) * (hi - lo)
         self.points = points[mesh.contains(points)]
-        self.room = trimesh.proximity.signed_distance(mesh, self.points) if len(self.points) else np.zeros(0)
+        # inside already: the unsigned distance (signed_distance would run the ray test again)
+        self.room = trimesh.proximity.closest_point(mesh, self.points)[1] if len(self.points) else np.zeros(0)
 
     def sorted_by_height(self) -> Packing:
         order = np.argsort(self.points[:, 2], kind="stable")
