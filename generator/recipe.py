@@ -116,6 +116,46 @@ class FieldProblem(ValueError):
         self.field, self.value = field, value
 
 
+DENOISE_PREFILTERS = ("none", "fast", "accurate")
+DENOISE_QUALITIES = ("high", "balanced", "fast")
+
+
+class LightPaths(Strict):
+    """Cycles light-path limits of one image of the pair."""
+
+    max_bounces: int = Field(12, ge=0, le=1024, description="total bounces")
+    diffuse_bounces: int = Field(4, ge=0, le=1024, description="diffuse bounces")
+    glossy_bounces: int = Field(8, ge=0, le=1024, description="glossy bounces (metal reflects metal)")
+    transmission_bounces: int = Field(12, ge=0, le=1024, description="transmission bounces")
+    transparent_bounces: int = Field(12, ge=0, le=1024, description="transparent (alpha) bounces")
+
+
+class Quality(Strict):
+    """How far Cycles samples each pixel and how it denoises (docs/scaling.md). The defaults are
+    Blender's own, which every dataset before these settings was rendered with."""
+
+    noise_threshold: float | None = Field(
+        0.01,
+        gt=0,
+        lt=1,
+        description="adaptive sampling: a pixel stops once its noise is under this, after at most "
+        "render.samples (null: every pixel takes render.samples)",
+    )
+    min_samples: int = Field(
+        0, ge=0, le=65536, description="adaptive sampling: samples every pixel takes before it may stop (0: Cycles')"
+    )
+    denoise_prefilter: Literal[DENOISE_PREFILTERS] = Field(
+        "accurate",
+        description=f"OpenImageDenoise prefilter of the albedo / normal guides, from {list(DENOISE_PREFILTERS)}",
+    )
+    denoise_quality: Literal[DENOISE_QUALITIES] = Field(
+        "high", description=f"OpenImageDenoise quality, from {list(DENOISE_QUALITIES)}"
+    )
+    opaque_light_paths: LightPaths | None = Field(
+        None, description="light-path limits of the opaque twin (null: the transparent image's)"
+    )
+
+
 class RenderSettings(Strict):
     """Cycles settings shared by both images of the pair."""
 
@@ -132,6 +172,17 @@ class RenderSettings(Strict):
     filter_width: float = Field(
         1.5, ge=0.01, le=10.0, description="Cycles pixel filter width in pixels (Blackman-Harris; 1.5 = Blender's)"
     )
+    quality: Quality = Field(Quality(), description="adaptive sampling, denoiser settings, the twin's light paths")
+
+    @model_validator(mode="after")
+    def _min_under_max(self):
+        if self.quality.min_samples > self.samples:
+            raise FieldProblem(
+                "quality.min_samples",
+                self.quality.min_samples,
+                f"min_samples {self.quality.min_samples} > samples {self.samples} (the most a pixel takes)",
+            )
+        return self
 
 
 class LensDistortion(Strict):

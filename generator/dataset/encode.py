@@ -60,7 +60,7 @@ def encode_sample(recipe: Recipe, desc, raw, timings: dict, renderer_info: dict,
     }
     wanted = [m for m in member_names(recipe) if m in CYCLES_MEMBERS]
     members = {name: images[name]() for name in wanted} | linear_members(recipe, **linear)
-    meta = sample_meta(desc, visible, timings, renderer_info)
+    meta = sample_meta(desc, visible, timings, renderer_info, raw.samples_taken)
     meta.update(camera_meta(desc.camera))
     meta["imaging"] = pair.meta
     if desc.camera.framing is not None:
@@ -185,7 +185,7 @@ def stokes_members(recipe: Recipe, polar) -> tuple[dict[str, bytes], dict]:
     return members, meta
 
 
-def sample_meta(desc, visible: dict[int, int], timings: dict, renderer_info: dict) -> dict:
+def sample_meta(desc, visible: dict[int, int], timings: dict, renderer_info: dict, samples_taken=None) -> dict:
     c = desc.camera
     objects = []
     for o in desc.objects:
@@ -222,7 +222,12 @@ def sample_meta(desc, visible: dict[int, int], timings: dict, renderer_info: dic
         "camera_convention": "OpenCV (x right, y down, z forward); world Z up; metres",
         "objects": objects,
         "environment": desc.environment.model_dump(mode="json"),
-        "render": {**desc.render.model_dump(mode="json"), **renderer_info},
+        "render": {
+            **desc.render.model_dump(mode="json"),
+            "quality": desc.render.settings.model_dump(mode="json"),
+            **({"samples_taken": samples_taken} if samples_taken else {}),
+            **renderer_info,
+        },
         "versions": software_versions(),
         "timings": timings,
         "scene": desc.model_dump(mode="json"),

@@ -49,6 +49,7 @@ class RawRender:
     content_index: np.ndarray | None = None  # ids of the contents (liquids) rendered alone, 0 = none
     content_depth: np.ndarray | None = None  # z-depth of that render (huge where nothing was hit)
     depth_empty: np.ndarray | None = None  # CONTENT_DEPTHS: z-depth of the scene without its contents, 0 = none
+    samples_taken: dict | None = None  # per image ("transparent", "opaque"): mean and max samples per pixel
 
 
 @runtime_checkable

@@ -9,7 +9,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_serializer
 
-from generator.recipe import CONTENT_KINDS
+from generator.recipe import CONTENT_KINDS, Quality
 
 Matrix4 = list[list[float]]
 RGBList = list[float]
@@ -241,10 +241,16 @@ class RenderParams(Model):
     # Vision Pipeline for 6DoF Annotations")
     per_object: bool = False
     filter_width: float = 1.5  # Cycles pixel filter width (px); the RGB images' sharpness
+    quality: Quality | None = None  # adaptive sampling, denoiser, the twin's light paths (None: Blender's defaults)
 
     @model_serializer(mode="wrap")
     def _serialize(self, handler):
-        return _drop_unset_optional(handler(self), per_object=False, filter_width=1.5)
+        return _drop_unset_optional(handler(self), per_object=False, filter_width=1.5, quality=None)
+
+    @property
+    def settings(self) -> Quality:
+        """The quality settings this sample renders with."""
+        return self.quality or Quality()
 
 
 class SceneDescription(Model):

@@ -18,7 +18,7 @@ from typing import Protocol
 import numpy as np
 import trimesh
 
-from generator.recipe import Recipe
+from generator.recipe import Quality, Recipe
 from generator.rng import Stream, render_seed, rng_for, uniform
 from generator.scene import (
     clutter,
@@ -740,6 +740,7 @@ def describe(recipe: Recipe, build: SceneBuild, view_index: int) -> SceneDescrip
             seed=render_seed(recipe.seed, index),
             per_object="per_object" in recipe.outputs,
             filter_width=r.filter_width,
+            quality=None if r.quality == Quality() else r.quality,  # descriptions stay as they were
         ),
         opaque_target=opaque_target(recipe),
         dropped=build.dropped,

@@ -15,6 +15,8 @@ import numpy as np
 from generator.codecs import read_exr
 from generator.render.cycles import compat
 
+SAMPLE_COUNT_SOCKET = "Debug Sample Count"
+
 
 def configure_passes(scene, directory: Path) -> Path:
     """Enable the label passes and a compositor whose File Output node writes them all to one
@@ -30,7 +32,20 @@ def configure_passes(scene, directory: Path) -> Path:
     file_output.format.exr_codec = "NONE"
     for socket, name, kind in compat.PASS_SOCKETS:
         compat.link_file_output(tree, render_layers.outputs[socket], file_output, name, kind)
+    layer.cycles.pass_debug_sample_count = True  # the samples adaptive sampling took (meta.json)
+    count = render_layers.outputs.get(SAMPLE_COUNT_SOCKET)
+    if count is not None:
+        compat.link_file_output(tree, count, file_output, "SampleCount", "FLOAT")
     return path
+
+
+def samples_taken(passes: dict[str, np.ndarray], samples: int) -> dict | None:
+    """Mean and max samples per pixel of a render (Cycles stores the count over the sample cap)."""
+    count = passes.get("SampleCount.V")
+    if count is None:
+        return None
+    taken = np.nan_to_num(count) * samples
+    return {"mean": round(float(taken.mean()), 2), "max": int(round(float(taken.max())))}
 
 
 def render_passes(scene, passes_path: Path) -> dict[str, np.ndarray]:

@@ -30,7 +30,7 @@ import bpy
 import numpy as np
 
 from generator.labels.masks import TRANSPARENT_PASS_INDEX
-from generator.recipe import SensorDepth
+from generator.recipe import LightPaths, SensorDepth
 from generator.render.base import CONTENT_DEPTHS, DEPTH_BEHIND, IR_PAIR, LABELS, RGB_PAIR, RawRender
 from generator.render.cycles import compat, stereo_ir
 from generator.render.cycles.geometry import blender_matrix, mesh_from_arrays
@@ -43,7 +43,7 @@ from generator.render.cycles.materials import (
     set_peel_layer,
     water_scene,
 )
-from generator.render.cycles.passes import configure_passes, render_passes
+from generator.render.cycles.passes import configure_passes, render_passes, samples_taken
 from generator.render.cycles.surfaces import add_box_uvs, add_surface, needs_uvs
 from generator.scene import assets, environments, lens
 from generator.scene.camera import to_blender_camera
@@ -179,14 +179,19 @@ class CyclesRenderer:
         self.build(desc)
         t1 = time.perf_counter()
         passes = self._render_once()
-        if self._extras or self._reliefs:  # labels without the medium / the surfaces' relief
-            passes.update({k: v for k, v in self._label_passes().items() if not k.startswith("Image")})
+        # the labels from a 1-sample geometry pass: the render's own Normal pass averages each pixel's
+        # samples (a silhouette blends two surfaces), so it would change with render.samples and the
+        # adaptive sampling of render.quality; depth and ids are the first sample's in both
+        labels = self._label_passes()
+        passes.update({k: v for k, v in labels.items() if not k.startswith(("Image", "SampleCount"))})
         t2 = time.perf_counter()
-        opaque_image = None
+        opaque_image, taken = None, {"transparent": samples_taken(passes, desc.render.samples)}
         if opaque:
             self._swap_materials(opaque=desc.opaque_target)
             try:
-                opaque_image = self._render_once()["Image"][..., :3]
+                with self._twin_light_paths(desc):
+                    twin = self._render_once()
+                opaque_image, taken["opaque"] = twin["Image"][..., :3], samples_taken(twin, desc.render.samples)
             finally:
                 self._swap_materials(opaque=None)
         t3 = time.perf_counter()
@@ -207,6 +212,7 @@ class CyclesRenderer:
             content_index=contents.get("IndexOB.V"),
             content_depth=contents.get("Depth.V"),
             depth_empty=empty,
+            samples_taken={k: v for k, v in taken.items() if v is not None} or None,
             transparent=passes["Image"][..., :3],
             opaque=opaque_image,
             depth=passes["Depth.V"],
@@ -261,7 +267,8 @@ class CyclesRenderer:
                 node.inputs["Strength"].default_value = strength
 
     def _label_passes(self) -> dict[str, np.ndarray]:
-        """Depth, normal and ids of the scene without the water and the relief (see _geometry_only)."""
+        """Depth, normal and ids of the scene from one sample, without the water and the relief (see
+        _geometry_only): the same whatever render.samples and render.quality are."""
         with self._geometry_only():
             return self._render_once()
 
@@ -439,16 +446,37 @@ class CyclesRenderer:
             self.scene.render.resolution_x, self.scene.render.resolution_y = rc.width, rc.height
 
     def _set_render_params(self, desc: SceneDescription) -> None:
-        r, cy = desc.render, self.scene.cycles
+        r, cy, q = desc.render, self.scene.cycles, desc.render.settings
         cy.samples = r.samples
         cy.seed = r.seed
         cy.filter_width = r.filter_width
         cy.use_denoising = r.denoise
-        cy.max_bounces = r.max_bounces
-        cy.transmission_bounces = r.transmission_bounces
-        cy.transparent_max_bounces = max(8, r.transmission_bounces)
-        cy.glossy_bounces = min(r.max_bounces, 8)
+        if self._owns_session or r.quality is not None:  # a user's scene (the add-on) keeps its own unless set
+            cy.use_adaptive_sampling = q.noise_threshold is not None
+            if q.noise_threshold is not None:
+                cy.adaptive_threshold, cy.adaptive_min_samples = q.noise_threshold, q.min_samples
+            cy.denoising_prefilter, cy.denoising_quality = q.denoise_prefilter.upper(), q.denoise_quality.upper()
+        self._glass_paths = glass_light_paths(r, cy.diffuse_bounces)
+        self._set_light_paths(self._glass_paths)
         cy.caustics_reflective = cy.caustics_refractive = r.caustics
+
+    def _set_light_paths(self, paths: LightPaths) -> None:
+        cy = self.scene.cycles
+        cy.max_bounces, cy.diffuse_bounces = paths.max_bounces, paths.diffuse_bounces
+        cy.glossy_bounces, cy.transmission_bounces = paths.glossy_bounces, paths.transmission_bounces
+        cy.transparent_max_bounces = paths.transparent_bounces
+
+    @contextlib.contextmanager
+    def _twin_light_paths(self, desc: SceneDescription):
+        """The opaque twin's own light-path limits while it renders (render.quality.opaque_light_paths)."""
+        paths = desc.render.settings.opaque_light_paths
+        if paths is not None:
+            self._set_light_paths(paths)
+        try:
+            yield
+        finally:
+            if paths is not None:
+                self._set_light_paths(self._glass_paths)
 
     def release(self) -> None:
         """Stop managing the built scene but keep it (the add-on's preview): frees temp files only."""
@@ -462,6 +490,18 @@ class CyclesRenderer:
         for image in self._images.values():
             image.use_fake_user = False
         shutil.rmtree(self._tmp, ignore_errors=True)
+
+
+def glass_light_paths(r, diffuse_bounces: int) -> LightPaths:
+    """The transparent image's limits: the recipe's bounces, at least 8 transparent ones, glossy
+    capped at 8, the scene's diffuse bounces (Blender's 4: what every dataset so far was rendered with)."""
+    return LightPaths(
+        max_bounces=r.max_bounces,
+        diffuse_bounces=diffuse_bounces,
+        glossy_bounces=min(r.max_bounces, 8),
+        transmission_bounces=r.transmission_bounces,
+        transparent_bounces=max(8, r.transmission_bounces),
+    )
 
 
 def has_volumes(desc: SceneDescription) -> bool:

@@ -1,0 +1,99 @@
+"""render.quality (issue 17): adaptive sampling, denoiser settings and the opaque twin's light paths
+are validated, recorded in meta.json with the samples each image took, and never touch the labels
+(byte-identical depth, normals, masks: they come from a 1-sample geometry pass)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from conftest import render_fixture, render_tiny, tiny_recipe
+
+from generator.recipe import RecipeError, recipe_from_dict
+from generator.scene import sampling
+from generator.scene.assets import NamingStore
+
+LABELS = ("depth.exr", "normal.exr", "mask_obj.png", "mask_tr.png")
+LOW_TWIN = {"max_bounces": 4, "diffuse_bounces": 1, "glossy_bounces": 2, "transmission_bounces": 0}
+
+
+@pytest.mark.parametrize(
+    "quality, field",
+    [
+        ({"noise_threshold": 0}, "render.quality.noise_threshold"),
+        ({"noise_threshold": 1.0}, "render.quality.noise_threshold"),
+        ({"min_samples": 64}, "render.quality.min_samples"),  # more than render.samples (32)
+        ({"denoise_prefilter": "best"}, "render.quality.denoise_prefilter"),
+        ({"denoise_quality": "ultra"}, "render.quality.denoise_quality"),
+        ({"opaque_light_paths": {"glossy_bounces": -1}}, "render.quality.opaque_light_paths.glossy_bounces"),
+    ],
+)
+def test_bad_quality_settings_name_the_field(quality, field):
+    with pytest.raises(RecipeError) as err:
+        recipe_from_dict({"render": {"samples": 32, "quality": quality}})
+    assert field in [p[0] for p in err.value.problems], err.value
+
+
+def test_the_default_quality_leaves_descriptions_as_they_were_and_a_set_one_is_stored():
+    plain = sampling.describe(recipe_from_dict({}), sampling.sample_scene(recipe_from_dict({}), 0, NamingStore()), 0)
+    assert "quality" not in json.loads(plain.model_dump_json())["render"]  # Blender's defaults: not written
+    assert plain.render.settings.noise_threshold == 0.01 and plain.render.settings.denoise_prefilter == "accurate"
+    tuned = recipe_from_dict({"render": {"quality": {"noise_threshold": 0.05, "opaque_light_paths": LOW_TWIN}}})
+    desc = sampling.describe(tuned, sampling.sample_scene(tuned, 0, NamingStore()), 0)
+    stored = json.loads(desc.model_dump_json())["render"]["quality"]
+    assert stored["noise_threshold"] == 0.05 and stored["opaque_light_paths"]["glossy_bounces"] == 2
+
+
+# -- the real Cycles ---------------------------------------------------------------------------
+
+
+def _render(tmp_path_factory, name: str, quality: dict):
+    recipe = tiny_recipe(samples=2, render={"samples": 64, "denoise": True, "quality": quality})
+    _, out, samples = render_tiny(recipe, tmp_path_factory.mktemp(name))
+    from generator.dataset.reader import read_samples
+
+    return {s["__key__"]: s for s in read_samples(out)}, samples
+
+
+@render_fixture(scope="module")
+def qualities(tmp_path_factory):
+    """The same two samples rendered at the default quality, with a loose noise target, and with a
+    cheaper opaque twin."""
+    return {
+        "default": _render(tmp_path_factory, "default", {}),
+        "loose": _render(tmp_path_factory, "loose", {"noise_threshold": 0.1, "min_samples": 4}),
+        "twin": _render(tmp_path_factory, "twin", {"opaque_light_paths": LOW_TWIN}),
+    }
+
+
+def test_labels_are_byte_identical_whatever_the_quality(qualities):
+    default = qualities["default"][0]
+    for name in ("loose", "twin"):
+        other = qualities[name][0]
+        assert other.keys() == default.keys()
+        for key, sample in default.items():
+            for member in LABELS:
+                assert other[key][member] == sample[member], (name, key, member)
+
+
+def test_a_noise_target_takes_fewer_samples_and_records_them(qualities):
+    for name, expected in (("default", 0.01), ("loose", 0.1)):
+        for s in qualities[name][1]:
+            render = s["meta"]["render"]
+            assert render["quality"]["noise_threshold"] == expected
+            taken = render["samples_taken"]
+            assert set(taken) == {"transparent", "opaque"} and all(t["max"] <= 64 for t in taken.values())
+    loose = [s["meta"]["render"]["samples_taken"]["transparent"]["mean"] for s in qualities["loose"][1]]
+    default = [s["meta"]["render"]["samples_taken"]["transparent"]["mean"] for s in qualities["default"][1]]
+    assert max(loose) < 0.8 * min(default), (loose, default)  # a looser target stops pixels sooner
+    for key, sample in qualities["default"][0].items():
+        assert qualities["loose"][0][key]["transparent.png"] != sample["transparent.png"]
+
+
+def test_the_twin_light_paths_change_the_opaque_image_only(qualities):
+    default, twin = qualities["default"][0], qualities["twin"][0]
+    for key, sample in default.items():
+        assert twin[key]["transparent.png"] == sample["transparent.png"]  # restored for the glass image
+        assert twin[key]["opaque.png"] != sample["opaque.png"]
+    for s in qualities["twin"][1]:
+        assert s["meta"]["render"]["quality"]["opaque_light_paths"]["transmission_bounces"] == 0
