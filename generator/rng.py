@@ -35,6 +35,13 @@ def render_seed(seed: int, index: int) -> int:
     return int(rng_for(seed, index, Stream.RENDER).integers(0, 2**31 - 1))
 
 
+def pick_weighted(rng: np.random.Generator, choices: dict) -> str:
+    """A name of `choices` (name -> an object with a `weight`), drawn by weight in name order."""
+    names = sorted(choices)
+    weights = np.array([choices[n].weight for n in names], float)
+    return names[int(rng.choice(len(names), p=weights / weights.sum()))]
+
+
 def uniform(rng: np.random.Generator, bounds) -> float:
     """A float drawn uniformly from a recipe range [lo, hi]; a fixed range [v, v] gives v and draws nothing."""
     lo, hi = bounds

@@ -17,7 +17,7 @@ import numpy as np
 import trimesh
 
 from generator.recipe import ContentKind, Contents
-from generator.rng import uniform
+from generator.rng import pick_weighted, uniform
 from generator.scene import clutter, physics
 from generator.scene.description import Material
 from generator.scene.packing import Packing
@@ -41,12 +41,6 @@ class Piece:
     material: Material
     size: float
     reaches_out: bool  # part of it is above the vessel's rim (a spoon): its own id in mask_obj
-
-
-def pick_kind(settings: Contents, rng: np.random.Generator) -> str:
-    names = sorted(settings.kinds)
-    weights = np.array([settings.kinds[n].weight for n in names], float)
-    return names[int(rng.choice(len(names), p=weights / weights.sum()))]
 
 
 def make_piece(kind: str, size: float, rng: np.random.Generator) -> tuple[trimesh.Trimesh, Material]:
@@ -149,7 +143,7 @@ def fill_vessel(
 ) -> tuple[list[Piece], list[str]]:
     """Drop one drawn kind of pieces into the vessel (object frame meshes, at object-to-world `pose`):
     (the settled pieces, why pieces are missing: "3 pills: no room to start inside the vessel")."""
-    kind_name = pick_kind(settings, rng)
+    kind_name = pick_weighted(rng, settings.kinds)
     kind: ContentKind = settings.kinds[kind_name]
     count = int(rng.integers(kind.count[0], kind.count[1] + 1))
     made = [make_piece(kind_name, uniform(rng, kind.size), rng) for _ in range(count)]

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from generator.recipe import Liquids, LiquidType
+from generator.recipe import LiquidType
 from generator.rng import uniform
 from generator.scene.description import Material
 from generator.scene.packing import Packing
@@ -154,9 +154,3 @@ def liquid_material(name: str, kind: LiquidType, rng: np.random.Generator) -> Ma
         absorption_density=uniform(rng, kind.absorption_density),
         scattering_density=uniform(rng, kind.scattering_density),
     )
-
-
-def pick_type(settings: Liquids, rng: np.random.Generator) -> str:
-    names = sorted(settings.types)
-    weights = np.array([settings.types[n].weight for n in names], float)
-    return names[int(rng.choice(len(names), p=weights / weights.sum()))]

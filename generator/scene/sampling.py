@@ -19,7 +19,7 @@ import numpy as np
 import trimesh
 
 from generator.recipe import Quality, Recipe
-from generator.rng import Stream, render_seed, rng_for, uniform
+from generator.rng import Stream, pick_weighted, render_seed, rng_for, uniform
 from generator.scene import (
     clutter,
     contents,
@@ -452,7 +452,7 @@ def _liquids(recipe: Recipe, scene_index: int, store: AssetStore, vessels, first
     for vessel, cavity, mesh in vessels:
         if rng.uniform() >= settings.probability:
             continue
-        kind = liquids.pick_type(settings, rng)
+        kind = pick_weighted(rng, settings.types)
         material = liquids.liquid_material(kind, settings.types[kind], rng)
         pose, spill = np.asarray(vessel.object_to_world), None
         if cavity is None:  # a user mesh
