@@ -1,0 +1,195 @@
+"""Equal-quality throughput (issue 17): Cycles time against noise, for a grid of render settings.
+
+    python bench/bench_quality.py [--recipe recipes/quickstart.yaml] [--scenes 3] [--resolution 320x240]
+        [--reference-samples 1024] [--samples 16,32,64,128] [--thresholds 0.01,0.05] [--denoise on,off]
+        [--plot quality.png]
+
+For the first view of N scenes of the recipe it renders a reference once (--reference-samples per
+pixel, every pixel, no denoising, the sample's own seed), then the pair at every setting of the grid
+(samples x adaptive noise threshold x denoiser, besides the recipe's own setting, marked `recipe`).
+Both images are developed with the reference's exposure and tone curve, so only the noise differs.
+It prints, per setting, the Cycles seconds per sample (transparent + opaque image, labels included),
+samples per hour, and PSNR / SSIM (luma) against the reference on the whole frame and on mask_tr (the
+glass) of the transparent image. The Pareto front's knee (farthest from the chord between its fastest
+and its best point, both axes normalised) is marked in the table and in the plot (PNG).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path[:0] = [str(ROOT)]
+
+from generator.imaging import exposure, tone  # noqa: E402
+from generator.labels.masks import make_labels  # noqa: E402
+from generator.recipe import Quality, load_recipe  # noqa: E402
+from generator.render.base import LABELS, RGB_PAIR  # noqa: E402
+from generator.scene import sampling  # noqa: E402
+from generator.scene.assets import DatasetStore  # noqa: E402
+
+LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
+
+
+def developed(linear: np.ndarray, scale: float, curve: str) -> np.ndarray:
+    """Display luma in [0, 1] of a linear image at a fixed exposure scale."""
+    return np.clip(tone.tone_map(np.nan_to_num(linear) * scale, curve), 0, 1) @ LUMA
+
+
+def psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:
+    diff = (a - b) if mask is None else (a - b)[mask]
+    mse = float(np.mean(np.square(diff))) if diff.size else 0.0
+    return float("inf") if mse == 0 else 10 * np.log10(1.0 / mse)
+
+
+def ssim(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """Mean SSIM (Wang et al. 2004: 11x11 Gaussian window, sigma 1.5, K1 0.01, K2 0.03), over `mask`."""
+    c1, c2 = 0.01**2, 0.03**2
+
+    def blur(x):
+        return cv2.GaussianBlur(x.astype(np.float64), (11, 11), 1.5)
+
+    mu_a, mu_b = blur(a), blur(b)
+    var_a, var_b, cov = blur(a * a) - mu_a**2, blur(b * b) - mu_b**2, blur(a * b) - mu_a * mu_b
+    index = ((2 * mu_a * mu_b + c1) * (2 * cov + c2)) / ((mu_a**2 + mu_b**2 + c1) * (var_a + var_b + c2))
+    return float(index.mean() if mask is None else index[mask].mean()) if index.size else 1.0
+
+
+def with_render(desc, **changes):
+    return desc.model_copy(update={"render": desc.render.model_copy(update=changes)})
+
+
+def grid(args, recipe) -> list[tuple[str, dict]]:
+    r = recipe.render
+    own = {"samples": r.samples, "denoise": r.denoise, "quality": r.quality}
+    settings = [("recipe", own)]
+    for samples in args.samples:
+        for threshold in args.thresholds:
+            for denoise in args.denoise:
+                quality = r.quality.model_copy(update={"noise_threshold": threshold})
+                target = "fixed" if threshold is None else f"<{threshold:g}"
+                name = f"{samples} spp, {target}, {'dn' if denoise else 'raw'}"
+                settings.append((name, {"samples": samples, "denoise": denoise, "quality": quality}))
+    return settings
+
+
+def knee(points: list[tuple[float, float]]) -> int | None:
+    """Index of the Pareto front's knee of (seconds, psnr) points (less time, more PSNR is better)."""
+    order = sorted(range(len(points)), key=lambda i: (points[i][0], -points[i][1]))
+    front, best = [], -np.inf
+    for i in order:
+        if points[i][1] > best:
+            front.append(i)
+            best = points[i][1]
+    if len(front) < 3:
+        return front[-1] if front else None
+    xy = np.array([points[i] for i in front], float)
+    xy = (xy - xy.min(0)) / np.maximum(np.ptp(xy, axis=0), 1e-12)
+    a, b = xy[0], xy[-1]
+    distance = np.abs(np.cross(b - a, xy - a)) / max(float(np.linalg.norm(b - a)), 1e-12)
+    return front[int(np.argmax(distance))]
+
+
+def plot(rows: list[dict], best: int | None, path: Path) -> None:
+    """Glass PSNR against seconds per sample, one dot per setting, the knee ringed (OpenCV drawing)."""
+    w, h, pad = 900, 560, 70
+    xs, ys = np.array([r["seconds"] for r in rows]), np.array([r["psnr_glass"] for r in rows])
+    ys = np.where(np.isfinite(ys), ys, np.nanmax(ys[np.isfinite(ys)]) if np.isfinite(ys).any() else 0)
+    x0, x1, y0, y1 = 0.0, xs.max() * 1.05, np.floor(ys.min() - 1), np.ceil(ys.max() + 1)
+
+    def to_px(x, y):
+        return int(pad + (x - x0) / (x1 - x0) * (w - 2 * pad)), int(h - pad - (y - y0) / (y1 - y0) * (h - 2 * pad))
+
+    img = np.full((h, w, 3), 255, np.uint8)
+    cv2.rectangle(img, (pad, pad), (w - pad, h - pad), (0, 0, 0), 1)
+    for k in range(5):
+        x, y = x0 + (x1 - x0) * k / 4, y0 + (y1 - y0) * k / 4
+        cv2.putText(img, f"{x:.1f}", (to_px(x, y0)[0] - 15, h - pad + 22), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
+        cv2.putText(img, f"{y:.1f}", (10, to_px(x0, y)[1] + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
+    cv2.putText(img, "Cycles seconds per sample", (w // 2 - 110, h - 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
+    cv2.putText(img, "glass PSNR (dB)", (10, pad - 25), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
+    for i, (row, x, y) in enumerate(zip(rows, xs, ys, strict=True)):
+        colour = (0, 0, 200) if row["name"] == "recipe" else (160, 80, 0)
+        cv2.circle(img, to_px(x, y), 5, colour, -1)
+        cv2.putText(
+            img, row["name"], (to_px(x, y)[0] + 7, to_px(x, y)[1] - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.35, colour, 1
+        )
+        if i == best:
+            cv2.circle(img, to_px(x, y), 11, (0, 150, 0), 2)
+    cv2.imwrite(str(path), img)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--recipe", default=str(ROOT / "recipes" / "quickstart.yaml"))
+    parser.add_argument("--scenes", type=int, default=3)
+    parser.add_argument("--resolution", default="320x240")
+    parser.add_argument("--reference-samples", type=int, default=1024)
+    parser.add_argument("--samples", type=lambda s: [int(v) for v in s.split(",")], default=[16, 32, 64, 128])
+    parser.add_argument(
+        "--thresholds",
+        type=lambda s: [None if v == "fixed" else float(v) for v in s.split(",")],
+        default=[0.01, 0.05],
+        help="adaptive noise thresholds, 'fixed' for every pixel taking all samples",
+    )
+    parser.add_argument("--denoise", type=lambda s: [v == "on" for v in s.split(",")], default=[True, False])
+    parser.add_argument("--plot", default="quality.png")
+    args = parser.parse_args()
+    from generator.render.cycles.session import CyclesRenderer  # bpy only when it runs
+
+    width, height = map(int, args.resolution.split("x"))
+    data = load_recipe(args.recipe).model_dump(mode="json")
+    data["render"].update(width=width, height=height)
+    recipe = type(load_recipe(args.recipe)).model_validate(data)
+    settings = grid(args, recipe)
+    totals = {name: {"seconds": [], "psnr": [], "psnr_glass": [], "ssim": [], "ssim_glass": []} for name, _ in settings}
+    with tempfile.TemporaryDirectory() as scratch:
+        store, renderer = DatasetStore(scratch), CyclesRenderer(scratch)
+        needs = frozenset({LABELS, RGB_PAIR})
+        for scene in range(args.scenes):
+            desc = sampling.describe(recipe, sampling.sample_scene(recipe, scene, store), 0)
+            fixed = Quality(noise_threshold=None)
+            ref = renderer.render(
+                with_render(desc, samples=args.reference_samples, denoise=False, quality=fixed), needs
+            )
+            glass = make_labels(ref, desc.camera.cam_to_world)["mask_tr"] > 0
+            white = tone.linear_white(recipe.camera.tone)
+            scale = exposure.meter(ref.transparent, recipe.camera.exposure, 0.0, white)["scale"]
+            reference = developed(ref.transparent, scale, recipe.camera.tone)
+            for name, change in settings:
+                raw = renderer.render(with_render(desc, **change), needs)
+                image = developed(raw.transparent, scale, recipe.camera.tone)
+                t = totals[name]
+                t["seconds"].append(raw.timings["render_transparent_s"] + raw.timings["render_opaque_s"])
+                t["psnr"].append(psnr(image, reference))
+                t["psnr_glass"].append(psnr(image, reference, glass) if glass.any() else np.nan)
+                t["ssim"].append(ssim(image, reference))
+                t["ssim_glass"].append(ssim(image, reference, glass) if glass.any() else np.nan)
+            print(f"scene {scene}: reference and {len(settings)} settings rendered", file=sys.stderr)
+        renderer.close()
+    rows = [{"name": name, **{k: float(np.nanmean(v)) for k, v in t.items()}} for name, t in totals.items()]
+    best = knee([(r["seconds"], r["psnr_glass"]) for r in rows])
+    print(
+        f"{Path(args.recipe).name} at {width}x{height}, {args.scenes} scenes, reference "
+        f"{args.reference_samples} spp (fixed, no denoise); Cycles time of the pair per sample\n"
+    )
+    print("| setting | s / sample | samples / h | PSNR frame | PSNR glass | SSIM frame | SSIM glass |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for i, r in enumerate(rows):
+        mark = " (knee)" if i == best else ""
+        print(
+            f"| {r['name']}{mark} | {r['seconds']:.2f} | {3600 / r['seconds']:.0f} | {r['psnr']:.2f} | "
+            f"{r['psnr_glass']:.2f} | {r['ssim']:.4f} | {r['ssim_glass']:.4f} |"
+        )
+    plot(rows, best, Path(args.plot))
+    print(f"\nplot: {args.plot}")
+
+
+if __name__ == "__main__":
+    main()
