@@ -155,9 +155,8 @@ def main() -> None:
         for scene in range(args.scenes):
             desc = sampling.describe(recipe, sampling.sample_scene(recipe, scene, store), 0)
             fixed = Quality(noise_threshold=None)
-            ref = renderer.render(
-                with_render(desc, samples=args.reference_samples, denoise=False, quality=fixed), needs
-            )
+            reference_desc = with_render(desc, samples=args.reference_samples, denoise=False, quality=fixed)
+            ref = renderer.render(reference_desc, frozenset({LABELS}))  # the transparent image only
             glass = make_labels(ref, desc.camera.cam_to_world)["mask_tr"] > 0
             white = tone.linear_white(recipe.camera.tone)
             scale = exposure.meter(ref.transparent, recipe.camera.exposure, 0.0, white)["scale"]
