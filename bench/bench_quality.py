@@ -144,9 +144,10 @@ def main() -> None:
     from generator.render.cycles.session import CyclesRenderer  # bpy only when it runs
 
     width, height = map(int, args.resolution.split("x"))
-    data = load_recipe(args.recipe).model_dump(mode="json")
+    base = load_recipe(args.recipe)
+    data = base.model_dump(mode="json")
     data["render"].update(width=width, height=height)
-    recipe = type(load_recipe(args.recipe)).model_validate(data)
+    recipe = type(base).model_validate(data)
     settings = grid(args, recipe)
     totals = {name: {"seconds": [], "psnr": [], "psnr_glass": [], "ssim": [], "ssim_glass": []} for name, _ in settings}
     with tempfile.TemporaryDirectory() as scratch:

@@ -158,7 +158,7 @@ def fill_vessel(
         if trimesh.proximity.signed_distance(inside, world[[np.argmin(world[:, 2])]])[0] < -OUT_TOLERANCE:
             drop.reasons[i] = "fell out of the vessel"
             continue
-        local_z = trimesh.transform_points(world, np.linalg.inv(pose))[:, 2]
+        local_z = trimesh.transform_points(mesh.vertices, np.linalg.inv(pose) @ p)[:, 2]  # the vessel's frame
         pieces.append(Piece(kind_name, mesh, p, material, float(np.max(mesh.extents)), bool(local_z.max() > rim)))
     tally = Counter(drop.reasons.values())
     return pieces, [f"{n} {kind_name}{'s' if n > 1 else ''}: {why}" for why, n in sorted(tally.items())]

@@ -104,7 +104,7 @@ def user_cavity(mesh: trimesh.Trimesh, pose: np.ndarray) -> UserCavity | str:
     pocket = max(pockets, key=lambda p: p.volume)
     if pocket.volume < MIN_CAVITY * hull.volume:
         return f"no inner cavity (its largest pocket is {pocket.volume / hull.volume:.1%} of its hull)"
-    on_hull = np.abs(trimesh.proximity.signed_distance(hull, pocket.vertices)) < 1e-6
+    on_hull = trimesh.proximity.closest_point(hull, pocket.vertices)[1] < 1e-6  # no sign needed: no ray test
     opening = pocket.vertices[on_hull]
     if not len(opening) or opening[:, 2].max() < pocket.bounds[1, 2] - 1e-6:
         return "no inner cavity open at the top"
