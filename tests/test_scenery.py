@@ -7,6 +7,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import warnings
 from pathlib import Path
 
@@ -122,20 +123,43 @@ def test_a_pbr_folder_without_images_is_refused(tmp_path):
     assert err.value.problems[0][0] == "surfaces.pbr_folders.0"
 
 
+ASSET_NAME = re.compile(r"^(meshes|environments|textures)/[0-9a-f]{16}\.\w+$")
+
+
+def _canonical(value, names: dict):
+    """A description's JSON made machine-independent: floats to 8 significant digits (OpenBLAS picks
+    its kernels by CPU, so a pose differs in the last bits, 1e-14 relative, between an AMD Zen and
+    an Intel machine), and content-named assets by their order of first use (a mesh's name hashes
+    its vertex bytes)."""
+    if isinstance(value, dict):
+        return {k: _canonical(v, names) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_canonical(v, names) for v in value]
+    if isinstance(value, float):
+        return float(f"{value:.8g}")
+    if isinstance(value, str) and ASSET_NAME.match(value):
+        return names.setdefault(value, f"asset-{len(names)}")
+    return value
+
+
 def test_without_room_lights_or_library_descriptions_are_unchanged():
     """Shipped recipes that use none of part 2 describe their first scenes exactly as before it
-    existed (hashes taken at 0355f63): the set's draws come from their own stream."""
+    existed (hashes taken at ad771cf, the same scenes as at 0355f63): the set's draws come from
+    their own stream. The render quality (quickstart's since issue 17) is a render setting, not the
+    scene, so it stays out of the hash."""
     golden = {
-        "quickstart": "977f186ae40722d8",
-        "marker_plate": "2f00b535d406e379",
-        "polarization_bottles": "9a28ddaa3b8ae9c2",
-        "depth_completion": "ef310a3f2053229d",
+        "quickstart": "eb8b9fe5d8496672",
+        "marker_plate": "9801d3dd42a6b491",
+        "polarization_bottles": "aed720f1f92d2c8c",
+        "depth_completion": "03e3cb09bcc301cc",
     }
     for name, expected in golden.items():
         recipe = load_recipe(ROOT / f"recipes/{name}.yaml")
-        h = hashlib.sha256()
+        h, names = hashlib.sha256(), {}
         for desc in _describe(recipe, NamingStore(), scenes=4, views=1):
-            h.update(desc.model_dump_json().encode())
+            scene = json.loads(desc.model_dump_json())
+            scene["render"].pop("quality", None)
+            h.update(json.dumps(_canonical(scene, names), sort_keys=True).encode())
         assert h.hexdigest()[:16] == expected, name
 
 
