@@ -1,22 +1,34 @@
 """Equal-quality throughput (issue 17): Cycles time against noise, for a grid of render settings.
 
-    python bench/bench_quality.py [--recipe recipes/quickstart.yaml] [--scenes 3] [--resolution 320x240]
+    python bench/bench_quality.py [--recipe recipes/quickstart.yaml] [--scenes 3] [--start 0] [--resolution 320x240]
         [--reference-samples 1024] [--samples 16,32,64,128] [--thresholds 0.01,0.05] [--denoise on,off]
-        [--plot quality.png]
+        [--min-samples 0] [--denoise-quality high] [--prefilter accurate] [--twin recipe,cheap]
+        [--recipe-only] [--reference-cache DIR] [--plot quality.png]
 
 For the first view of N scenes of the recipe it renders a reference once (--reference-samples per
-pixel, every pixel, no denoising, the sample's own seed), then the pair at every setting of the grid
-(samples x adaptive noise threshold x denoiser, besides the recipe's own setting, marked `recipe`).
-Both images are developed with the reference's exposure and tone curve, so only the noise differs.
-It prints, per setting, the Cycles seconds per sample (transparent + opaque image, labels included),
-samples per hour, and PSNR / SSIM (luma) against the reference on the whole frame and on mask_tr (the
-glass) of the transparent image. The Pareto front's knee (farthest from the chord between its fastest
-and its best point, both axes normalised) is marked in the table and in the plot (PNG).
+pixel, every pixel, no denoising, a seed other than the sample's so its noise is independent of the
+grid's), then the pair at every setting of the grid (the product of the axes: samples, adaptive noise
+threshold, denoiser, min samples, denoiser quality and prefilter, the twin's light paths), besides
+the recipe's own setting, marked `recipe`. Axes left out hold the recipe's own value; --recipe-only
+renders the recipe's setting alone (the per-recipe convergence check). A 1-sample pair renders
+first, untimed: the first pair of a scene pays for syncing it. Both images are developed
+with the reference's exposure and tone curve, so only the noise differs. It prints, per setting, the
+Cycles seconds per sample (transparent + opaque image, labels included), samples per hour, the mean
+samples a glass-image pixel took, and PSNR / SSIM (luma) against the reference on the whole frame and
+on mask_tr (the glass) of the transparent image. With a cheap twin in the grid (or --opaque) the
+reference renders the metal twin too, and the table adds the twin's PSNR on its objects (mask_obj).
+The Pareto front's knee (farthest from the chord between its fastest and its best point, both axes
+normalised) is marked in the table and in the plot (PNG). --reference-cache keeps the references
+(keyed by their scene description) for the next grid of the same recipe. A reference noisier than
+the setting only lowers the PSNR it measures (independent noise adds its variance to the error), so
+the figures are lower bounds.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import itertools
 import sys
 import tempfile
 from pathlib import Path
@@ -29,12 +41,17 @@ sys.path[:0] = [str(ROOT)]
 
 from generator.imaging import exposure, tone  # noqa: E402
 from generator.labels.masks import make_labels  # noqa: E402
-from generator.recipe import Quality, load_recipe  # noqa: E402
+from generator.recipe import LightPaths, Quality, load_recipe  # noqa: E402
 from generator.render.base import LABELS, RGB_PAIR  # noqa: E402
 from generator.scene import sampling  # noqa: E402
 from generator.scene.assets import DatasetStore  # noqa: E402
 
 LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
+# The metal twin transmits nothing, and reflections of reflections past the fourth are dark on a
+# rough metal: the cheap twin's limits, against the glass image's (render.quality.opaque_light_paths).
+CHEAP_TWIN = LightPaths(
+    max_bounces=6, diffuse_bounces=2, glossy_bounces=4, transmission_bounces=0, transparent_bounces=8
+)
 
 
 def developed(linear: np.ndarray, scale: float, curve: str) -> np.ndarray:
@@ -65,17 +82,55 @@ def with_render(desc, **changes):
     return desc.model_copy(update={"render": desc.render.model_copy(update=changes)})
 
 
+def at_resolution(path: str, resolution: str):
+    """The recipe at `path`, rendered at WxH ('native': its own size)."""
+    base = load_recipe(path)
+    data = base.model_dump(mode="json")
+    if resolution != "native":
+        width, height = map(int, resolution.split("x"))
+        data["render"].update(width=width, height=height)
+    return type(base).model_validate(data)
+
+
 def grid(args, recipe) -> list[tuple[str, dict]]:
+    """(name, render changes) per setting: the recipe's own first, then the product of the axes."""
     r = recipe.render
     own = {"samples": r.samples, "denoise": r.denoise, "quality": r.quality}
     settings = [("recipe", own)]
-    for samples in args.samples:
-        for threshold in args.thresholds:
-            for denoise in args.denoise:
-                quality = r.quality.model_copy(update={"noise_threshold": threshold})
-                target = "fixed" if threshold is None else f"<{threshold:g}"
-                name = f"{samples} spp, {target}, {'dn' if denoise else 'raw'}"
-                settings.append((name, {"samples": samples, "denoise": denoise, "quality": quality}))
+    if args.recipe_only:
+        return settings
+    q = r.quality
+    axes = itertools.product(
+        args.samples,
+        args.thresholds,
+        args.denoise,
+        args.min_samples or [q.min_samples],
+        args.denoise_quality or [q.denoise_quality],
+        args.prefilter or [q.denoise_prefilter],
+        args.twin,
+    )
+    for samples, threshold, denoise, minimum, dn_quality, prefilter, twin in axes:
+        if minimum > samples:
+            continue
+        twin_paths = CHEAP_TWIN if twin == "cheap" else q.opaque_light_paths
+        quality = q.model_copy(
+            update={
+                "noise_threshold": threshold,
+                "min_samples": minimum,
+                "denoise_quality": dn_quality,
+                "denoise_prefilter": prefilter,
+                "opaque_light_paths": twin_paths,
+            }
+        )
+        target = "fixed" if threshold is None else f"<{threshold:g}"
+        parts = [f"{samples} spp", target, "dn" if denoise else "raw"]
+        parts += [f"min {minimum}"] if minimum != q.min_samples else []
+        parts += [f"dn {dn_quality}"] if denoise and dn_quality != q.denoise_quality else []
+        parts += [f"prefilter {prefilter}"] if denoise and prefilter != q.denoise_prefilter else []
+        parts += ["cheap twin"] if twin == "cheap" else []
+        name = ", ".join(parts)
+        if name not in {n for n, _ in settings}:  # a raw image ignores the denoiser's axes
+            settings.append((name, {"samples": samples, "denoise": denoise, "quality": quality}))
     return settings
 
 
@@ -125,67 +180,110 @@ def plot(rows: list[dict], best: int | None, path: Path) -> None:
     cv2.imwrite(str(path), img)
 
 
+def cached_reference(renderer, desc, twin: bool, cache: str | None) -> dict[str, np.ndarray]:
+    """The reference's images and masks, from `cache` (a folder) when an earlier run rendered them:
+    keyed by the reference's scene description, so a changed recipe or bench renders anew."""
+    key = hashlib.sha256(desc.model_dump_json().encode()).hexdigest()[:16]
+    path = Path(cache or ".") / f"reference-{key}.npz"
+    if cache and path.exists():
+        with np.load(path) as stored:
+            if "opaque" in stored or not twin:
+                return dict(stored)
+    raw = renderer.render(desc, frozenset({LABELS, RGB_PAIR}) if twin else frozenset({LABELS}))
+    labels = make_labels(raw, desc.camera.cam_to_world)
+    ref = {"transparent": raw.transparent, "glass": labels["mask_tr"] > 0, "objects": labels["mask_obj"] > 0}
+    ref |= {"opaque": raw.opaque} if twin else {}
+    if cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path, **ref)
+    return ref
+
+
+def csv(kind):
+    return lambda s: [kind(v) for v in s.split(",")] if s else []
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--recipe", default=str(ROOT / "recipes" / "quickstart.yaml"))
     parser.add_argument("--scenes", type=int, default=3)
-    parser.add_argument("--resolution", default="320x240")
+    parser.add_argument("--start", type=int, default=0, help="index of the first scene")
+    parser.add_argument("--resolution", default="320x240", help="WxH, or 'native' for the recipe's own")
     parser.add_argument("--reference-samples", type=int, default=1024)
-    parser.add_argument("--samples", type=lambda s: [int(v) for v in s.split(",")], default=[16, 32, 64, 128])
+    parser.add_argument("--samples", type=csv(int), default=[16, 32, 64, 128])
     parser.add_argument(
         "--thresholds",
-        type=lambda s: [None if v == "fixed" else float(v) for v in s.split(",")],
+        type=csv(lambda v: None if v == "fixed" else float(v)),
         default=[0.01, 0.05],
         help="adaptive noise thresholds, 'fixed' for every pixel taking all samples",
     )
-    parser.add_argument("--denoise", type=lambda s: [v == "on" for v in s.split(",")], default=[True, False])
+    parser.add_argument("--denoise", type=csv(lambda v: v == "on"), default=[True, False])
+    parser.add_argument("--min-samples", type=csv(int), default=[], help="adaptive minimum (default: the recipe's)")
+    parser.add_argument("--denoise-quality", type=csv(str), default=[], help="high,balanced,fast")
+    parser.add_argument("--prefilter", type=csv(str), default=[], help="none,fast,accurate")
+    parser.add_argument("--twin", type=csv(str), default=["recipe"], help="recipe,cheap: the metal twin's light paths")
+    parser.add_argument("--opaque", action="store_true", help="measure the metal twin's PSNR too")
+    parser.add_argument("--recipe-only", action="store_true", help="the recipe's own setting only")
+    parser.add_argument("--reference-cache", help="folder keeping the references between runs")
     parser.add_argument("--plot", default="quality.png")
     args = parser.parse_args()
     from generator.render.cycles.session import CyclesRenderer  # bpy only when it runs
 
-    width, height = map(int, args.resolution.split("x"))
-    base = load_recipe(args.recipe)
-    data = base.model_dump(mode="json")
-    data["render"].update(width=width, height=height)
-    recipe = type(base).model_validate(data)
+    recipe = at_resolution(args.recipe, args.resolution)
+    width, height = recipe.render.width, recipe.render.height
     settings = grid(args, recipe)
-    totals = {name: {"seconds": [], "psnr": [], "psnr_glass": [], "ssim": [], "ssim_glass": []} for name, _ in settings}
+    twin = args.opaque or "cheap" in args.twin
+    metrics = ["seconds", "taken", "psnr", "psnr_glass", "ssim", "ssim_glass"] + ["psnr_twin"] * twin
+    totals = {name: {k: [] for k in metrics} for name, _ in settings}
     with tempfile.TemporaryDirectory() as scratch:
         store, renderer = DatasetStore(scratch), CyclesRenderer(scratch)
         needs = frozenset({LABELS, RGB_PAIR})
-        for scene in range(args.scenes):
+        for scene in range(args.start, args.start + args.scenes):
             desc = sampling.describe(recipe, sampling.sample_scene(recipe, scene, store), 0)
             fixed = Quality(noise_threshold=None)
-            reference_desc = with_render(desc, samples=args.reference_samples, denoise=False, quality=fixed)
-            ref = renderer.render(reference_desc, frozenset({LABELS}))  # the transparent image only
-            glass = make_labels(ref, desc.camera.cam_to_world)["mask_tr"] > 0
+            reference_desc = with_render(
+                desc, samples=args.reference_samples, denoise=False, quality=fixed, seed=desc.render.seed ^ 1
+            )
+            ref = cached_reference(renderer, reference_desc, twin, args.reference_cache)
+            glass, objects = ref["glass"], ref["objects"]
             white = tone.linear_white(recipe.camera.tone)
-            scale = exposure.meter(ref.transparent, recipe.camera.exposure, 0.0, white)["scale"]
-            reference = developed(ref.transparent, scale, recipe.camera.tone)
+            scale = exposure.meter(ref["transparent"], recipe.camera.exposure, 0.0, white)["scale"]
+            reference = developed(ref["transparent"], scale, recipe.camera.tone)
+            renderer.render(with_render(desc, samples=1), needs)  # warm-up: the first pair of a scene syncs it
             for name, change in settings:
                 raw = renderer.render(with_render(desc, **change), needs)
                 image = developed(raw.transparent, scale, recipe.camera.tone)
                 t = totals[name]
                 t["seconds"].append(raw.timings["render_transparent_s"] + raw.timings["render_opaque_s"])
+                t["taken"].append((raw.samples_taken or {}).get("transparent", {}).get("mean", np.nan))
                 t["psnr"].append(psnr(image, reference))
                 t["psnr_glass"].append(psnr(image, reference, glass) if glass.any() else np.nan)
                 t["ssim"].append(ssim(image, reference))
                 t["ssim_glass"].append(ssim(image, reference, glass) if glass.any() else np.nan)
-            print(f"scene {scene}: reference and {len(settings)} settings rendered", file=sys.stderr)
+                if twin:
+                    metal = developed(raw.opaque, scale, recipe.camera.tone)
+                    metal_ref = developed(ref["opaque"], scale, recipe.camera.tone)
+                    t["psnr_twin"].append(psnr(metal, metal_ref, objects) if objects.any() else np.nan)
+            own = totals["recipe"]["psnr_glass"][-1]
+            print(f"scene {scene}: {len(settings)} settings rendered; recipe glass PSNR {own:.2f} dB", flush=True)
         renderer.close()
     rows = [{"name": name, **{k: float(np.nanmean(v)) for k, v in t.items()}} for name, t in totals.items()]
     best = knee([(r["seconds"], r["psnr_glass"]) for r in rows])
     print(
-        f"{Path(args.recipe).name} at {width}x{height}, {args.scenes} scenes, reference "
-        f"{args.reference_samples} spp (fixed, no denoise); Cycles time of the pair per sample\n"
+        f"{Path(args.recipe).name} at {width}x{height}, scenes {args.start}..{args.start + args.scenes - 1}, reference "
+        f"{args.reference_samples} spp (fixed, no denoise, independent seed); Cycles time of the pair per sample\n"
     )
-    print("| setting | s / sample | samples / h | PSNR frame | PSNR glass | SSIM frame | SSIM glass |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    head = "| setting | s / sample | samples / h | spp taken | PSNR frame | PSNR glass | SSIM frame | SSIM glass |"
+    print(head + " PSNR twin |" * twin)
+    print("| --- " * (8 + twin) + "|")
     for i, r in enumerate(rows):
         mark = " (knee)" if i == best else ""
         print(
-            f"| {r['name']}{mark} | {r['seconds']:.2f} | {3600 / r['seconds']:.0f} | {r['psnr']:.2f} | "
-            f"{r['psnr_glass']:.2f} | {r['ssim']:.4f} | {r['ssim_glass']:.4f} |"
+            f"| {r['name']}{mark} | {r['seconds']:.2f} | {3600 / r['seconds']:.0f} | {r['taken']:.1f} | "
+            f"{r['psnr']:.2f} | {r['psnr_glass']:.2f} | {r['ssim']:.4f} | {r['ssim_glass']:.4f} |"
+            + f" {r.get('psnr_twin', np.nan):.2f} |"
+            * twin,
+            flush=True,
         )
     plot(rows, best, Path(args.plot))
     print(f"\nplot: {args.plot}")

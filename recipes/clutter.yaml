@@ -15,8 +15,8 @@ split: train
 render:
   width: 512
   height: 512
-  samples: 128
-  denoise: true
+  samples: 256                # glass behind glass converges slowly: glass PSNR against a 1024-spp
+  denoise: true                # reference 29.3-32.2 dB at 128, +1.0-1.8 dB at 256 (docs/scaling.md)
   max_bounces: 16
   transmission_bounces: 16   # piles stack glass behind glass
 

@@ -7,8 +7,11 @@ samples_per_shard: 4
 render:
   width: 320
   height: 240
-  samples: 32
+  samples: 32                  # the most a pixel takes
   denoise: true
+  quality:                     # bench/bench_quality.py (docs/scaling.md): the glass PSNR of Blender's
+    noise_threshold: 0.05      # default (0.01, automatic minimum) at 1.16x the samples per hour; pixels
+    min_samples: 8             # stop after 8 samples once under the threshold (24 of 32 on average)
 camera:
   distance: [0.3, 2.5]         # framing picks the distance in this range
   framing:

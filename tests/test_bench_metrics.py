@@ -1,0 +1,64 @@
+"""The quality benches' scores (bench/bench_quality.py, bench/bench_stokes.py) against hand-made cases."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+BENCH = Path(__file__).resolve().parent.parent / "bench"
+
+
+def _bench(name):
+    spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+quality, stokes = _bench("bench_quality"), _bench("bench_stokes")
+
+
+def _stokes(s0, dolp, aolp_deg):
+    a = np.radians(2 * np.asarray(aolp_deg, float))
+    return np.stack([s0, s0 * dolp * np.cos(a), s0 * dolp * np.sin(a), np.zeros_like(s0)], -1).astype(np.float32)
+
+
+def test_aolp_error_is_taken_modulo_180_degrees():
+    ones = np.ones((2, 2))
+    reference = _stokes(ones, 0.5 * ones, 0.5 * ones)
+    errors = stokes.stokes_errors(_stokes(ones, 0.5 * ones, 179.5 * ones), reference)
+    assert errors["aolp_deg"] == pytest.approx(1.0, abs=1e-3)
+    assert errors["dolp_rms"] == pytest.approx(0.0, abs=1e-6) and errors["s0_rel"] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_stokes_errors_score_only_polarized_lit_pixels():
+    s0 = np.array([[1.0, 1.0], [1.0, 0.0]])
+    reference = _stokes(s0, np.array([[0.3, 0.05], [0.05, 0.5]]), np.zeros((2, 2)))
+    noisy = _stokes(1.1 * s0, np.array([[0.4, 0.9], [0.9, 0.9]]), np.full((2, 2), 10.0))
+    errors = stokes.stokes_errors(noisy, reference)
+    assert errors["share"] == pytest.approx(0.25)  # one pixel: DoLP > 0.1 and lit
+    assert errors["dolp_rms"] == pytest.approx(0.1, abs=1e-5)
+    assert errors["aolp_deg"] == pytest.approx(10.0, abs=1e-3)
+    assert errors["s0_rel"] == pytest.approx(0.1, abs=1e-5)
+
+
+def test_psnr_and_ssim_of_known_images():
+    rng = np.random.default_rng(0)
+    a = rng.random((32, 32)).astype(np.float32)
+    assert quality.psnr(a, a) == float("inf") and quality.ssim(a, a) == pytest.approx(1.0)
+    assert quality.psnr(a, a + 0.01) == pytest.approx(40.0, abs=1e-3)  # MSE 1e-4
+    mask = np.zeros_like(a, bool)
+    mask[:4] = True
+    b = a.copy()
+    b[~mask] = 0.0  # only outside the mask
+    assert quality.psnr(b, a, mask) == float("inf") and quality.ssim(b, a) < 0.9
+
+
+def test_knee_is_the_front_point_farthest_from_the_chord():
+    # (seconds, PSNR): a saturating front, one dominated point, the knee at (2, 36)
+    points = [(1.0, 30.0), (2.0, 36.0), (3.0, 37.0), (6.0, 38.0), (4.0, 33.0)]
+    assert quality.knee(points) == 1
+    assert quality.knee([(1.0, 30.0), (2.0, 29.0)]) == 0  # one point on the front
