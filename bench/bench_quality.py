@@ -134,14 +134,20 @@ def grid(args, recipe) -> list[tuple[str, dict]]:
     return settings
 
 
-def knee(points: list[tuple[float, float]]) -> int | None:
-    """Index of the Pareto front's knee of (seconds, psnr) points (less time, more PSNR is better)."""
+def pareto_front(points: list[tuple[float, float]]) -> list[int]:
+    """Indices of the (seconds, psnr) points no other point beats on both, fastest first."""
     order = sorted(range(len(points)), key=lambda i: (points[i][0], -points[i][1]))
     front, best = [], -np.inf
     for i in order:
         if points[i][1] > best:
             front.append(i)
             best = points[i][1]
+    return front
+
+
+def knee(points: list[tuple[float, float]]) -> int | None:
+    """Index of the Pareto front's knee of (seconds, psnr) points (less time, more PSNR is better)."""
+    front = pareto_front(points)
     if len(front) < 3:
         return front[-1] if front else None
     xy = np.array([points[i] for i in front], float)
@@ -152,7 +158,8 @@ def knee(points: list[tuple[float, float]]) -> int | None:
 
 
 def plot(rows: list[dict], best: int | None, path: Path) -> None:
-    """Glass PSNR against seconds per sample, one dot per setting, the knee ringed (OpenCV drawing)."""
+    """Glass PSNR against seconds per sample, one dot per setting, the knee ringed (OpenCV drawing);
+    names only on the front and the recipe's own, where a grid's dots crowd."""
     w, h, pad = 900, 560, 70
     xs, ys = np.array([r["seconds"] for r in rows]), np.array([r["psnr_glass"] for r in rows])
     ys = np.where(np.isfinite(ys), ys, np.nanmax(ys[np.isfinite(ys)]) if np.isfinite(ys).any() else 0)
@@ -169,12 +176,13 @@ def plot(rows: list[dict], best: int | None, path: Path) -> None:
         cv2.putText(img, f"{y:.1f}", (10, to_px(x0, y)[1] + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
     cv2.putText(img, "Cycles seconds per sample", (w // 2 - 110, h - 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
     cv2.putText(img, "glass PSNR (dB)", (10, pad - 25), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
+    named = set(pareto_front(list(zip(xs, ys, strict=True))))
     for i, (row, x, y) in enumerate(zip(rows, xs, ys, strict=True)):
         colour = (0, 0, 200) if row["name"] == "recipe" else (160, 80, 0)
         cv2.circle(img, to_px(x, y), 5, colour, -1)
-        cv2.putText(
-            img, row["name"], (to_px(x, y)[0] + 7, to_px(x, y)[1] - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.35, colour, 1
-        )
+        if i in named or row["name"] == "recipe":
+            at = (to_px(x, y)[0] + 7, to_px(x, y)[1] - 5)
+            cv2.putText(img, row["name"], at, cv2.FONT_HERSHEY_SIMPLEX, 0.35, colour, 1)
         if i == best:
             cv2.circle(img, to_px(x, y), 11, (0, 150, 0), 2)
     cv2.imwrite(str(path), img)
