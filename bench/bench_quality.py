@@ -3,7 +3,7 @@
     python bench/bench_quality.py [--recipe recipes/quickstart.yaml] [--scenes 3] [--start 0] [--resolution 320x240]
         [--reference-samples 1024] [--samples 16,32,64,128] [--thresholds 0.01,0.05] [--denoise on,off]
         [--min-samples 0] [--denoise-quality high] [--prefilter accurate] [--twin recipe,cheap]
-        [--recipe-only] [--reference-cache DIR] [--plot quality.png]
+        [--recipe-only] [--reference-noise] [--reference-cache DIR] [--plot quality.png]
 
 For the first view of N scenes of the recipe it renders a reference once (--reference-samples per
 pixel, every pixel, no denoising, a seed other than the sample's so its noise is independent of the
@@ -21,7 +21,9 @@ The Pareto front's knee (farthest from the chord between its fastest and its bes
 normalised) is marked in the table and in the plot (PNG). --reference-cache keeps the references
 (keyed by their scene description) for the next grid of the same recipe. A reference noisier than
 the setting only lowers the PSNR it measures (independent noise adds its variance to the error), so
-the figures are lower bounds.
+the figures are lower bounds. --reference-noise renders a second reference with another seed: half
+their squared difference on the glass is a reference's noise variance, and the extra column takes
+it off each setting's glass error.
 """
 
 from __future__ import annotations
@@ -59,10 +61,16 @@ def developed(linear: np.ndarray, scale: float, curve: str) -> np.ndarray:
     return np.clip(tone.tone_map(np.nan_to_num(linear) * scale, curve), 0, 1) @ LUMA
 
 
-def psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:
+def mse(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:
     diff = (a - b) if mask is None else (a - b)[mask]
-    mse = float(np.mean(np.square(diff))) if diff.size else 0.0
-    return float("inf") if mse == 0 else 10 * np.log10(1.0 / mse)
+    return float(np.mean(np.square(diff))) if diff.size else 0.0
+
+
+def psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None, noise: float = 0.0) -> float:
+    """PSNR of `a` against the reference `b` (values in [0, 1]), less the reference's own noise
+    variance `noise` (independent noise adds its variance to the error); inf where nothing is left."""
+    error = mse(a, b, mask) - noise
+    return float("inf") if error <= 0 else 10 * np.log10(1.0 / error)
 
 
 def ssim(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:
@@ -232,6 +240,11 @@ def main() -> None:
     parser.add_argument("--twin", type=csv(str), default=["recipe"], help="recipe,cheap: the metal twin's light paths")
     parser.add_argument("--opaque", action="store_true", help="measure the metal twin's PSNR too")
     parser.add_argument("--recipe-only", action="store_true", help="the recipe's own setting only")
+    parser.add_argument(
+        "--reference-noise",
+        action="store_true",
+        help="a second reference, to take the reference's noise out of the glass PSNR",
+    )
     parser.add_argument("--reference-cache", help="folder keeping the references between runs")
     parser.add_argument("--plot", default="quality.png")
     args = parser.parse_args()
@@ -242,6 +255,7 @@ def main() -> None:
     settings = grid(args, recipe)
     twin = args.opaque or "cheap" in args.twin
     metrics = ["seconds", "taken", "psnr", "psnr_glass", "ssim", "ssim_glass"] + ["psnr_twin"] * twin
+    metrics += ["psnr_glass_clean"] * args.reference_noise
     totals = {name: {k: [] for k in metrics} for name, _ in settings}
     with tempfile.TemporaryDirectory() as scratch:
         store, renderer = DatasetStore(scratch), CyclesRenderer(scratch)
@@ -257,6 +271,14 @@ def main() -> None:
             white = tone.linear_white(recipe.camera.tone)
             scale = exposure.meter(ref["transparent"], recipe.camera.exposure, 0.0, white)["scale"]
             reference = developed(ref["transparent"], scale, recipe.camera.tone)
+            if args.reference_noise:  # a second, independent reference: the two differ by twice the variance
+                other_desc = with_render(reference_desc, seed=desc.render.seed ^ 2)
+                other = developed(
+                    cached_reference(renderer, other_desc, False, args.reference_cache)["transparent"],
+                    scale,
+                    recipe.camera.tone,
+                )
+                noise = mse(reference, other, glass) / 2 if glass.any() else 0.0
             renderer.render(with_render(desc, samples=1), needs)  # warm-up: the first pair of a scene syncs it
             for name, change in settings:
                 raw = renderer.render(with_render(desc, **change), needs)
@@ -266,6 +288,8 @@ def main() -> None:
                 t["taken"].append((raw.samples_taken or {}).get("transparent", {}).get("mean", np.nan))
                 t["psnr"].append(psnr(image, reference))
                 t["psnr_glass"].append(psnr(image, reference, glass) if glass.any() else np.nan)
+                if args.reference_noise:
+                    t["psnr_glass_clean"].append(psnr(image, reference, glass, noise) if glass.any() else np.nan)
                 t["ssim"].append(ssim(image, reference))
                 t["ssim_glass"].append(ssim(image, reference, glass) if glass.any() else np.nan)
                 if twin:
@@ -281,16 +305,17 @@ def main() -> None:
         f"{Path(args.recipe).name} at {width}x{height}, scenes {args.start}..{args.start + args.scenes - 1}, reference "
         f"{args.reference_samples} spp (fixed, no denoise, independent seed); Cycles time of the pair per sample\n"
     )
+    extra = {"psnr_twin": "PSNR twin", "psnr_glass_clean": "PSNR glass, reference noise out"}
+    extra = {k: v for k, v in extra.items() if k in metrics}
     head = "| setting | s / sample | samples / h | spp taken | PSNR frame | PSNR glass | SSIM frame | SSIM glass |"
-    print(head + " PSNR twin |" * twin)
-    print("| --- " * (8 + twin) + "|")
+    print(head + "".join(f" {v} |" for v in extra.values()))
+    print("| --- " * (8 + len(extra)) + "|")
     for i, r in enumerate(rows):
         mark = " (knee)" if i == best else ""
         print(
             f"| {r['name']}{mark} | {r['seconds']:.2f} | {3600 / r['seconds']:.0f} | {r['taken']:.1f} | "
             f"{r['psnr']:.2f} | {r['psnr_glass']:.2f} | {r['ssim']:.4f} | {r['ssim_glass']:.4f} |"
-            + f" {r.get('psnr_twin', np.nan):.2f} |"
-            * twin,
+            + "".join(f" {r[k]:.2f} |" for k in extra),
             flush=True,
         )
     plot(rows, best, Path(args.plot))

@@ -50,6 +50,9 @@ def test_psnr_and_ssim_of_known_images():
     a = rng.random((32, 32)).astype(np.float32)
     assert quality.psnr(a, a) == float("inf") and quality.ssim(a, a) == pytest.approx(1.0)
     assert quality.psnr(a, a + 0.01) == pytest.approx(40.0, abs=1e-3)  # MSE 1e-4
+    # the reference's own noise variance comes off the error: 1e-4 - 5e-5 leaves 5e-5, 43.01 dB
+    assert quality.psnr(a, a + 0.01, noise=5e-5) == pytest.approx(10 * np.log10(2e4), abs=1e-3)
+    assert quality.psnr(a, a + 0.01, noise=2e-4) == float("inf")  # all of it is the reference's
     mask = np.zeros_like(a, bool)
     mask[:4] = True
     b = a.copy()
