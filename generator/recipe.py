@@ -1140,10 +1140,14 @@ class Recipe(Strict):
         return list(dict.fromkeys(v))
 
     def with_overrides(self, render: dict | None = None, **overrides: Any) -> Recipe:
-        """A copy with top-level fields (and `render` fields) replaced (CLI flags), validated again."""
+        """A copy with top-level fields (and `render` fields) replaced (CLI flags), validated again.
+        A lower sample cap (`--render-samples`) takes the recipe's adaptive minimum down with it."""
         data = self.model_dump()
         data.update({k: v for k, v in overrides.items() if v is not None})
         data["render"].update({k: v for k, v in (render or {}).items() if v is not None})
+        quality = data["render"].get("quality")
+        if quality and (render or {}).get("samples") is not None:
+            quality["min_samples"] = min(quality["min_samples"], data["render"]["samples"])
         return _validate(data, "<overrides>", base_dir=None)
 
 

@@ -288,6 +288,18 @@ def test_with_overrides():
     assert base.samples == 8  # original untouched
 
 
+def test_a_lower_sample_cap_takes_the_adaptive_minimum_down():
+    """`--render-samples 4` on quickstart (min_samples 8) previews at 4; the recipe itself is strict."""
+    quickstart = load_recipe(Path(__file__).parent.parent / "recipes" / "quickstart.yaml")
+    assert quickstart.render.quality.min_samples == 8
+    preview = quickstart.with_overrides(render={"samples": 4})
+    assert preview.render.samples == 4 and preview.render.quality.min_samples == 4
+    assert quickstart.with_overrides(render={"samples": 64}).render.quality.min_samples == 8
+    with pytest.raises(RecipeError) as info:
+        recipe_from_dict({"render": {"samples": 4, "quality": {"min_samples": 8}}})
+    assert info.value.problems[0][0] == "render.quality.min_samples"
+
+
 def test_with_overrides_validates():
     with pytest.raises(RecipeError) as info:
         Recipe().with_overrides(samples=0)

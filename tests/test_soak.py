@@ -31,6 +31,8 @@ def soak_recipe(path: Path) -> dict:
     data["views_per_scene"] = max(data.get("views_per_scene", 1), 5)
     data["samples_per_shard"] = 25
     data.setdefault("render", {}).update(width=32, height=24, samples=1)
+    if "quality" in data["render"]:  # the adaptive minimum follows the cap down, as --render-samples does
+        data["render"]["quality"]["min_samples"] = min(data["render"]["quality"].get("min_samples", 0), 1)
     if "stokes" in data.get("outputs", []):
         data.setdefault("polarization", {})["samples"] = 1
     return data
