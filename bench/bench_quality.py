@@ -3,15 +3,19 @@
     python bench/bench_quality.py [--recipe recipes/quickstart.yaml] [--scenes 3] [--start 0] [--resolution 320x240]
         [--reference-samples 1024] [--samples 16,32,64,128] [--thresholds 0.01,0.05] [--denoise on,off]
         [--min-samples 0] [--denoise-quality high] [--prefilter accurate] [--twin recipe,cheap]
-        [--recipe-only] [--reference-noise] [--reference-cache DIR] [--plot quality.png]
+        [--environment-map auto,1024] [--cold] [--repeat 1] [--recipe-only] [--reference-noise] [--reference-cache DIR]
+        [--plot quality.png]
 
 For the first view of N scenes of the recipe it renders a reference once (--reference-samples per
 pixel, every pixel, no denoising, a seed other than the sample's so its noise is independent of the
 grid's), then the pair at every setting of the grid (the product of the axes: samples, adaptive noise
-threshold, denoiser, min samples, denoiser quality and prefilter, the twin's light paths), besides
-the recipe's own setting, marked `recipe`. Axes left out hold the recipe's own value; --recipe-only
-renders the recipe's setting alone (the per-recipe convergence check). A 1-sample pair renders
-first, untimed: the first pair of a scene pays for syncing it. Both images are developed
+threshold, denoiser, min samples, denoiser quality and prefilter, the twin's light paths, the HDR's
+importance map), besides the recipe's own setting, marked `recipe`. Axes left out hold the recipe's
+own value; --recipe-only renders the recipe's setting alone (the per-recipe convergence check). A
+1-sample pair renders first, untimed: the first pair of a scene pays for syncing it. --cold times
+every pair from a freshly built scene instead (Blender objects and the Cycles sync included), which is
+what a recipe with one view per scene pays for each sample. --repeat N renders the grid N times over,
+round robin, and takes the median time (a shared machine's speed drifts). Both images are developed
 with the reference's exposure and tone curve, so only the noise differs. It prints, per setting, the
 Cycles seconds per sample (transparent + opaque image, labels included), samples per hour, the mean
 samples a glass-image pixel took, and PSNR / SSIM (luma) against the reference on the whole frame and
@@ -116,8 +120,9 @@ def grid(args, recipe) -> list[tuple[str, dict]]:
         args.denoise_quality or [q.denoise_quality],
         args.prefilter or [q.denoise_prefilter],
         args.twin,
+        args.environment_map or [q.environment_map],
     )
-    for samples, threshold, denoise, minimum, dn_quality, prefilter, twin in axes:
+    for samples, threshold, denoise, minimum, dn_quality, prefilter, twin, env_map in axes:
         if minimum > samples:
             continue
         twin_paths = CHEAP_TWIN if twin == "cheap" else q.opaque_light_paths
@@ -128,6 +133,7 @@ def grid(args, recipe) -> list[tuple[str, dict]]:
                 "denoise_quality": dn_quality,
                 "denoise_prefilter": prefilter,
                 "opaque_light_paths": twin_paths,
+                "environment_map": env_map,
             }
         )
         target = "fixed" if threshold is None else f"<{threshold:g}"
@@ -136,6 +142,7 @@ def grid(args, recipe) -> list[tuple[str, dict]]:
         parts += [f"dn {dn_quality}"] if denoise and dn_quality != q.denoise_quality else []
         parts += [f"prefilter {prefilter}"] if denoise and prefilter != q.denoise_prefilter else []
         parts += ["cheap twin"] if twin == "cheap" else []
+        parts += [f"env map {env_map or 'auto'}"] if env_map != q.environment_map else []
         name = ", ".join(parts)
         if name not in {n for n, _ in settings}:  # a raw image ignores the denoiser's axes
             settings.append((name, {"samples": samples, "denoise": denoise, "quality": quality}))
@@ -238,6 +245,18 @@ def main() -> None:
     parser.add_argument("--denoise-quality", type=csv(str), default=[], help="high,balanced,fast")
     parser.add_argument("--prefilter", type=csv(str), default=[], help="none,fast,accurate")
     parser.add_argument("--twin", type=csv(str), default=["recipe"], help="recipe,cheap: the metal twin's light paths")
+    parser.add_argument(
+        "--environment-map",
+        type=csv(lambda v: None if v == "auto" else int(v)),
+        default=[],
+        help="widths of the HDR's importance map, 'auto' for Blender's",
+    )
+    parser.add_argument(
+        "--cold", action="store_true", help="every timed pair builds its scene anew, as one view per scene does"
+    )
+    parser.add_argument(
+        "--repeat", type=int, default=1, help="render the grid this many times over, interleaved (timings: median)"
+    )
     parser.add_argument("--opaque", action="store_true", help="measure the metal twin's PSNR too")
     parser.add_argument("--recipe-only", action="store_true", help="the recipe's own setting only")
     parser.add_argument(
@@ -280,11 +299,14 @@ def main() -> None:
                 )
                 noise = mse(reference, other, glass) / 2 if glass.any() else 0.0
             renderer.render(with_render(desc, samples=1), needs)  # warm-up: the first pair of a scene syncs it
-            for name, change in settings:
+            for name, change in settings * args.repeat:  # round robin: drift in the machine's speed hits all
+                if args.cold:
+                    renderer.forget_scene()
                 raw = renderer.render(with_render(desc, **change), needs)
                 image = developed(raw.transparent, scale, recipe.camera.tone)
                 t = totals[name]
-                t["seconds"].append(raw.timings["render_transparent_s"] + raw.timings["render_opaque_s"])
+                cycles = raw.timings["render_transparent_s"] + raw.timings["render_opaque_s"]
+                t["seconds"].append(cycles + raw.timings["build_s"] * args.cold)
                 t["taken"].append((raw.samples_taken or {}).get("transparent", {}).get("mean", np.nan))
                 t["psnr"].append(psnr(image, reference))
                 t["psnr_glass"].append(psnr(image, reference, glass) if glass.any() else np.nan)
@@ -299,7 +321,10 @@ def main() -> None:
             own = totals["recipe"]["psnr_glass"][-1]
             print(f"scene {scene}: {len(settings)} settings rendered; recipe glass PSNR {own:.2f} dB", flush=True)
         renderer.close()
-    rows = [{"name": name, **{k: float(np.nanmean(v)) for k, v in t.items()}} for name, t in totals.items()]
+    rows = [
+        {"name": name, **{k: float(np.nanmedian(v) if k == "seconds" else np.nanmean(v)) for k, v in t.items()}}
+        for name, t in totals.items()
+    ]
     best = knee([(r["seconds"], r["psnr_glass"]) for r in rows])
     print(
         f"{Path(args.recipe).name} at {width}x{height}, scenes {args.start}..{args.start + args.scenes - 1}, reference "

@@ -132,7 +132,8 @@ class LightPaths(Strict):
 
 class Quality(Strict):
     """How far Cycles samples each pixel and how it denoises (docs/scaling.md). The defaults are
-    Blender's own, which every dataset before these settings was rendered with."""
+    Blender's own, which every dataset before these settings was rendered with, but for the
+    environment's importance map (measured by bench/bench_quality.py)."""
 
     noise_threshold: float | None = Field(
         0.01,
@@ -153,6 +154,14 @@ class Quality(Strict):
     )
     opaque_light_paths: LightPaths | None = Field(
         None, description="light-path limits of the opaque twin (null: the transparent image's)"
+    )
+    environment_map: int | None = Field(
+        1024,
+        ge=64,
+        le=16384,
+        description="width of Cycles' importance map of the HDR (World > Sampling > Resolution). It is rebuilt "
+        "for every render without persistent data and after every material swap: Blender's automatic size "
+        "(null) costs ~1.3 s each time at the shipped 1024 x 512 HDRs, for the same glass noise",
     )
 
 

@@ -65,3 +65,21 @@ def test_knee_is_the_front_point_farthest_from_the_chord():
     points = [(1.0, 30.0), (2.0, 36.0), (3.0, 37.0), (6.0, 38.0), (4.0, 33.0)]
     assert quality.knee(points) == 1
     assert quality.knee([(1.0, 30.0), (2.0, 29.0)]) == 0  # one point on the front
+
+
+def test_the_grid_names_what_differs_from_the_recipe():
+    from types import SimpleNamespace
+
+    from generator.recipe import recipe_from_dict
+
+    recipe = recipe_from_dict({"render": {"samples": 32, "denoise": True, "quality": {"min_samples": 8}}})
+    axes = dict(samples=[16, 32], thresholds=[0.05], denoise=[True], min_samples=[], denoise_quality=[])
+    args = SimpleNamespace(**axes, prefilter=[], twin=["recipe"], environment_map=[None, 1024], recipe_only=False)
+    settings = dict(quality.grid(args, recipe))
+    assert list(settings) == ["recipe", "16 spp, <0.05, dn, env map auto", "16 spp, <0.05, dn"] + [
+        "32 spp, <0.05, dn, env map auto",
+        "32 spp, <0.05, dn",
+    ]
+    assert settings["32 spp, <0.05, dn, env map auto"]["quality"].environment_map is None
+    assert settings["32 spp, <0.05, dn"]["quality"].environment_map == 1024 == recipe.render.quality.environment_map
+    assert all(s["quality"].min_samples == 8 for s in settings.values())

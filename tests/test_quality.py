@@ -26,6 +26,8 @@ LOW_TWIN = {"max_bounces": 4, "diffuse_bounces": 1, "glossy_bounces": 2, "transm
         ({"denoise_prefilter": "best"}, "render.quality.denoise_prefilter"),
         ({"denoise_quality": "ultra"}, "render.quality.denoise_quality"),
         ({"opaque_light_paths": {"glossy_bounces": -1}}, "render.quality.opaque_light_paths.glossy_bounces"),
+        ({"environment_map": 16}, "render.quality.environment_map"),
+        ({"environment_map": "auto"}, "render.quality.environment_map"),
     ],
 )
 def test_bad_quality_settings_name_the_field(quality, field):
@@ -57,18 +59,19 @@ def _render(tmp_path_factory, name: str, quality: dict):
 
 @render_fixture(scope="module")
 def qualities(tmp_path_factory):
-    """The same two samples rendered at the default quality, with a loose noise target, and with a
-    cheaper opaque twin."""
+    """The same two samples rendered at the default quality, with a loose noise target, with a
+    cheaper opaque twin, and with Blender's automatic importance map of the HDR."""
     return {
         "default": _render(tmp_path_factory, "default", {}),
         "loose": _render(tmp_path_factory, "loose", {"noise_threshold": 0.1, "min_samples": 4}),
         "twin": _render(tmp_path_factory, "twin", {"opaque_light_paths": LOW_TWIN}),
+        "automatic map": _render(tmp_path_factory, "automatic", {"environment_map": None}),
     }
 
 
 def test_labels_are_byte_identical_whatever_the_quality(qualities):
     default = qualities["default"][0]
-    for name in ("loose", "twin"):
+    for name in ("loose", "twin", "automatic map"):
         other = qualities[name][0]
         assert other.keys() == default.keys()
         for key, sample in default.items():
@@ -97,3 +100,14 @@ def test_the_twin_light_paths_change_the_opaque_image_only(qualities):
         assert twin[key]["opaque.png"] != sample["opaque.png"]
     for s in qualities["twin"][1]:
         assert s["meta"]["render"]["quality"]["opaque_light_paths"]["transmission_bounces"] == 0
+
+
+def test_the_environment_map_setting_reaches_cycles(qualities):
+    """Blender's automatic map and the default 1024-wide one sample the HDR differently: the same
+    scene, other noise in both images (the expected image is the same: bench/bench_quality.py)."""
+    default, automatic = qualities["default"][0], qualities["automatic map"][0]
+    for key, sample in default.items():
+        for image in ("transparent.png", "opaque.png"):
+            assert automatic[key][image] != sample[image], (key, image)
+    assert {s["meta"]["render"]["quality"]["environment_map"] for s in qualities["default"][1]} == {1024}
+    assert {s["meta"]["render"]["quality"]["environment_map"] for s in qualities["automatic map"][1]} == {None}

@@ -23,12 +23,13 @@ from generator.dataset.verify import verify
 
 RECIPES = sorted((Path(__file__).parent.parent / "recipes").glob("*.yaml"))
 VIEWS = 50
+VIEWS_PER_SCENE = 10  # at least: 5 scenes, 4 scene changes; scene building (physics, liquids) is not what this tests
 
 
 def soak_recipe(path: Path) -> dict:
     data = yaml.safe_load(path.read_text())
     data["samples"] = VIEWS
-    data["views_per_scene"] = max(data.get("views_per_scene", 1), 5)
+    data["views_per_scene"] = max(data.get("views_per_scene", 1), VIEWS_PER_SCENE)
     data["samples_per_shard"] = 25
     data.setdefault("render", {}).update(width=32, height=24, samples=1)
     if "quality" in data["render"]:  # the adaptive minimum follows the cap down, as --render-samples does
@@ -64,7 +65,7 @@ def test_every_shipped_recipe_survives_many_views(recipe, tmp_path):
     keys = [k for s in manifest["shards"] for k in s["keys"]]
     assert len(keys) == len(set(keys)) == VIEWS
     scenes = {json.loads(s["meta.json"])["scene_index"] for s in read_samples(tmp_path / "out")}
-    assert len(scenes) < VIEWS / 4  # several views of each built scene
+    assert 1 < len(scenes) <= VIEWS / VIEWS_PER_SCENE  # several views of each built scene, and scene changes
 
 
 def test_soak_covers_every_recipe_with_several_views_per_scene():

@@ -153,6 +153,10 @@ class CyclesRenderer:
         self._set_camera(desc)
         self._set_render_params(desc)
 
+    def forget_scene(self) -> None:
+        """The next build() builds its scene anew, in a fresh Cycles session, as a new scene would."""
+        self._built_key = None
+
     def _set_persistence(self, desc: SceneDescription) -> None:
         """Keep BVH and kernels between renders (same pixels, ~12 % less Cycles time) only in scenes
         without volumes. With persistent data, Cycles 5.0's volume octree segfaults
@@ -456,6 +460,10 @@ class CyclesRenderer:
             if q.noise_threshold is not None:
                 cy.adaptive_threshold, cy.adaptive_min_samples = q.noise_threshold, q.min_samples
             cy.denoising_prefilter, cy.denoising_quality = q.denoise_prefilter.upper(), q.denoise_quality.upper()
+            world = self.scene.world.cycles
+            world.sampling_method = "AUTOMATIC" if q.environment_map is None else "MANUAL"
+            if q.environment_map is not None:
+                world.sample_map_resolution = q.environment_map
         self._glass_paths = glass_light_paths(r, cy.diffuse_bounces)
         self._set_light_paths(self._glass_paths)
         cy.caustics_reflective = cy.caustics_refractive = r.caustics
