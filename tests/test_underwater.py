@@ -325,7 +325,9 @@ def pnp_errors(sample) -> tuple[float, float, int]:
     return angle, float(np.linalg.norm(eye - true_eye) / np.linalg.norm(true_eye - plate)), len(found)
 
 
-def pnp_recipe(turbidity: float = 1.0, samples: int = 2, spp: int = 8):
+def pnp_recipe(turbidity: float = 1.0, samples: int = 2, spp: int = 16):
+    # 16 spp: at 8 a view's noise can move single corners enough to cross the 0.5 % bound (seed 1:
+    # 0.51 % with Blender's automatic HDR map, 0.53 % with a 1024 one); at 16, 0.15-0.39 % over 3 seeds
     water = {
         "pool": {
             "absorption": [0.35, 0.06, 0.03],
