@@ -306,7 +306,7 @@ def main() -> None:
                 image = developed(raw.transparent, scale, recipe.camera.tone)
                 t = totals[name]
                 cycles = raw.timings["render_transparent_s"] + raw.timings["render_opaque_s"]
-                t["seconds"].append(cycles + raw.timings["build_s"] * args.cold)
+                t["seconds"].append(cycles + (raw.timings["build_s"] if args.cold else 0.0))
                 t["taken"].append((raw.samples_taken or {}).get("transparent", {}).get("mean", np.nan))
                 t["psnr"].append(psnr(image, reference))
                 t["psnr_glass"].append(psnr(image, reference, glass) if glass.any() else np.nan)

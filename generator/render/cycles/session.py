@@ -461,9 +461,10 @@ class CyclesRenderer:
                 cy.adaptive_threshold, cy.adaptive_min_samples = q.noise_threshold, q.min_samples
             cy.denoising_prefilter, cy.denoising_quality = q.denoise_prefilter.upper(), q.denoise_quality.upper()
             world = self.scene.world.cycles
-            world.sampling_method = "AUTOMATIC" if q.environment_map is None else "MANUAL"
-            if q.environment_map is not None:
-                world.sample_map_resolution = q.environment_map
+            if q.environment_map is None:
+                world.sampling_method = "AUTOMATIC"
+            else:
+                world.sampling_method, world.sample_map_resolution = "MANUAL", q.environment_map
         self._glass_paths = glass_light_paths(r, cy.diffuse_bounces)
         self._set_light_paths(self._glass_paths)
         cy.caustics_reflective = cy.caustics_refractive = r.caustics
