@@ -3,16 +3,19 @@
     python bench/bench_quality.py [--recipe recipes/quickstart.yaml] [--scenes 3] [--start 0] [--resolution 320x240]
         [--reference-samples 1024] [--samples 16,32,64,128] [--thresholds 0.01,0.05] [--denoise on,off]
         [--min-samples 0] [--denoise-quality high] [--prefilter accurate] [--twin recipe,cheap]
-        [--environment-map auto,1024] [--cold] [--repeat 1] [--recipe-only] [--reference-noise] [--reference-cache DIR]
-        [--plot quality.png]
+        [--environment-map auto,1024] [--twin-samples same,12] [--twin-threshold same]
+        [--twin-prefilter same,fast] [--baseline FILE] [--cold] [--repeat 1] [--recipe-only] [--reference-noise]
+        [--reference-cache DIR] [--plot quality.png]
 
 For the first view of N scenes of the recipe it renders a reference once (--reference-samples per
 pixel, every pixel, no denoising, a seed other than the sample's so its noise is independent of the
 grid's), then the pair at every setting of the grid (the product of the axes: samples, adaptive noise
 threshold, denoiser, min samples, denoiser quality and prefilter, the twin's light paths, the HDR's
-importance map), besides the recipe's own setting, marked `recipe`. Axes left out hold the recipe's
-own value; --recipe-only renders the recipe's setting alone (the per-recipe convergence check). A
-1-sample pair renders first, untimed: the first pair of a scene pays for syncing it. --cold times
+importance map, the twin's own samples, threshold and prefilter), besides the recipe's own setting,
+marked `recipe`, and a --baseline file's render settings (e.g. the recipe's before a change). Axes
+left out hold the recipe's own value; --recipe-only renders the recipe's setting alone (the
+per-recipe convergence check). A 1-sample pair renders first, untimed: the first pair of a scene
+pays for syncing it. --cold times
 every pair from a freshly built scene instead (Blender objects and the Cycles sync included), which is
 what a recipe with one view per scene pays for each sample. --repeat N renders the grid N times over,
 round robin, and takes the median time (a shared machine's speed drifts). Both images are developed
@@ -20,7 +23,8 @@ with the reference's exposure and tone curve, so only the noise differs. It prin
 Cycles seconds per sample (transparent + opaque image, labels included), samples per hour, the mean
 samples a glass-image pixel took, and PSNR / SSIM (luma) against the reference on the whole frame and
 on mask_tr (the glass) of the transparent image. With a cheap twin in the grid (or --opaque) the
-reference renders the metal twin too, and the table adds the twin's PSNR on its objects (mask_obj).
+reference renders the metal twin too (so do the twin's own axes), and the table adds the twin's
+PSNR on its objects (mask_obj).
 The Pareto front's knee (farthest from the chord between its fastest and its best point, both axes
 normalised) is marked in the table and in the plot (PNG). --reference-cache keeps the references
 (keyed by their scene description) for the next grid of the same recipe. A reference noisier than
@@ -41,6 +45,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT)]
@@ -104,11 +109,19 @@ def at_resolution(path: str, resolution: str):
     return type(base).model_validate(data)
 
 
+def baseline(path: str, recipe) -> dict:
+    """The render settings (samples, denoise, quality) of a baseline file's `render:`, in the recipe."""
+    r = recipe.with_overrides(render=yaml.safe_load(Path(path).read_text())["render"]).render
+    return {"samples": r.samples, "denoise": r.denoise, "quality": r.quality}
+
+
 def grid(args, recipe) -> list[tuple[str, dict]]:
     """(name, render changes) per setting: the recipe's own first, then the product of the axes."""
     r = recipe.render
     own = {"samples": r.samples, "denoise": r.denoise, "quality": r.quality}
     settings = [("recipe", own)]
+    if args.baseline:
+        settings.append((f"baseline {Path(args.baseline).stem}", baseline(args.baseline, recipe)))
     if args.recipe_only:
         return settings
     q = r.quality
@@ -121,9 +134,13 @@ def grid(args, recipe) -> list[tuple[str, dict]]:
         args.prefilter or [q.denoise_prefilter],
         args.twin,
         args.environment_map or [q.environment_map],
+        args.twin_samples or [q.opaque_samples],
+        args.twin_threshold or [q.opaque_noise_threshold],
+        args.twin_prefilter or [q.opaque_denoise_prefilter],
     )
-    for samples, threshold, denoise, minimum, dn_quality, prefilter, twin, env_map in axes:
-        if minimum > samples:
+    for samples, threshold, denoise, minimum, dn_quality, prefilter, twin, env_map, *twin_own in axes:
+        t_samples, t_threshold, t_prefilter = twin_own
+        if minimum > min(samples, t_samples or samples):
             continue
         twin_paths = CHEAP_TWIN if twin == "cheap" else q.opaque_light_paths
         quality = q.model_copy(
@@ -134,6 +151,9 @@ def grid(args, recipe) -> list[tuple[str, dict]]:
                 "denoise_prefilter": prefilter,
                 "opaque_light_paths": twin_paths,
                 "environment_map": env_map,
+                "opaque_samples": t_samples,
+                "opaque_noise_threshold": t_threshold,
+                "opaque_denoise_prefilter": t_prefilter,
             }
         )
         target = "fixed" if threshold is None else f"<{threshold:g}"
@@ -143,6 +163,9 @@ def grid(args, recipe) -> list[tuple[str, dict]]:
         parts += [f"prefilter {prefilter}"] if denoise and prefilter != q.denoise_prefilter else []
         parts += ["cheap twin"] if twin == "cheap" else []
         parts += [f"env map {env_map or 'auto'}"] if env_map != q.environment_map else []
+        parts += [f"twin {t_samples or samples} spp"] if t_samples != q.opaque_samples else []
+        parts += [f"twin <{t_threshold or threshold}"] if t_threshold != q.opaque_noise_threshold else []
+        parts += [f"twin prefilter {t_prefilter or prefilter}"] if t_prefilter != q.opaque_denoise_prefilter else []
         name = ", ".join(parts)
         if name not in {n for n, _ in settings}:  # a raw image ignores the denoiser's axes
             settings.append((name, {"samples": samples, "denoise": denoise, "quality": quality}))
@@ -205,8 +228,9 @@ def plot(rows: list[dict], best: int | None, path: Path) -> None:
 
 def cached_reference(renderer, desc, twin: bool, cache: str | None) -> dict[str, np.ndarray]:
     """The reference's images and masks, from `cache` (a folder) when an earlier run rendered them:
-    keyed by the reference's scene description, so a changed recipe or bench renders anew."""
-    key = hashlib.sha256(desc.model_dump_json().encode()).hexdigest()[:16]
+    keyed by the reference's scene description (its set fields: a new optional field keeps the
+    key), so a changed recipe or bench renders anew."""
+    key = hashlib.sha256(desc.model_dump_json(exclude_none=True).encode()).hexdigest()[:16]
     path = Path(cache or ".") / f"reference-{key}.npz"
     if cache and path.exists():
         with np.load(path) as stored:
@@ -257,6 +281,22 @@ def main() -> None:
     parser.add_argument(
         "--repeat", type=int, default=1, help="render the grid this many times over, interleaved (timings: median)"
     )
+    for flag, kind, what in (
+        ("--twin-samples", int, "sample caps (render.quality.opaque_samples)"),
+        ("--twin-threshold", float, "noise thresholds"),
+        ("--twin-prefilter", str, "denoiser prefilters"),
+    ):
+        parser.add_argument(
+            flag,
+            type=csv(lambda v, kind=kind: None if v == "same" else kind(v)),
+            default=[],
+            help=f"the metal twin's {what}, 'same' for the glass image's",
+        )
+    parser.add_argument(
+        "--baseline",
+        help="a YAML file's render settings (samples, denoise, quality) as a further row, e.g. "
+        "bench/baselines/quickstart-before-17.yaml",
+    )
     parser.add_argument("--opaque", action="store_true", help="measure the metal twin's PSNR too")
     parser.add_argument("--recipe-only", action="store_true", help="the recipe's own setting only")
     parser.add_argument(
@@ -272,7 +312,7 @@ def main() -> None:
     recipe = at_resolution(args.recipe, args.resolution)
     width, height = recipe.render.width, recipe.render.height
     settings = grid(args, recipe)
-    twin = args.opaque or "cheap" in args.twin
+    twin = args.opaque or "cheap" in args.twin or bool(args.twin_samples or args.twin_threshold or args.twin_prefilter)
     metrics = ["seconds", "taken", "psnr", "psnr_glass", "ssim", "ssim_glass"] + ["psnr_twin"] * twin
     metrics += ["psnr_glass_clean"] * args.reference_noise
     totals = {name: {k: [] for k in metrics} for name, _ in settings}

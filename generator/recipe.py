@@ -155,6 +155,21 @@ class Quality(Strict):
     opaque_light_paths: LightPaths | None = Field(
         None, description="light-path limits of the opaque twin (null: the transparent image's)"
     )
+    opaque_samples: int | None = Field(
+        None,
+        ge=1,
+        le=65536,
+        description="the most a pixel of the opaque twin takes (null: render.samples). An opaque metal converges "
+        "sooner than glass: its noise at the glass image's samples is far under the glass's",
+    )
+    opaque_noise_threshold: float | None = Field(
+        None, gt=0, lt=1, description="the opaque twin's adaptive noise threshold (null: noise_threshold)"
+    )
+    opaque_denoise_prefilter: Literal[DENOISE_PREFILTERS] | None = Field(
+        None,
+        description="the opaque twin's denoiser prefilter (null: denoise_prefilter). A rough metal's albedo and "
+        "normal guides are its first hit's, nearly noise-free, so `fast` loses little there",
+    )
     environment_map: int | None = Field(
         1024,
         ge=64,
@@ -185,11 +200,18 @@ class RenderSettings(Strict):
 
     @model_validator(mode="after")
     def _min_under_max(self):
-        if self.quality.min_samples > self.samples:
+        q = self.quality
+        if q.min_samples > self.samples:
             raise FieldProblem(
                 "quality.min_samples",
-                self.quality.min_samples,
-                f"min_samples {self.quality.min_samples} > samples {self.samples} (the most a pixel takes)",
+                q.min_samples,
+                f"min_samples {q.min_samples} > samples {self.samples} (the most a pixel takes)",
+            )
+        if q.opaque_samples is not None and q.min_samples > q.opaque_samples:
+            raise FieldProblem(
+                "quality.opaque_samples",
+                q.opaque_samples,
+                f"opaque_samples {q.opaque_samples} < min_samples {q.min_samples} (the least a pixel takes)",
             )
         return self
 
@@ -1150,13 +1172,14 @@ class Recipe(Strict):
 
     def with_overrides(self, render: dict | None = None, **overrides: Any) -> Recipe:
         """A copy with top-level fields (and `render` fields) replaced (CLI flags), validated again.
-        A lower sample cap (`--render-samples`) takes the recipe's adaptive minimum down with it."""
+        A lower sample cap (`--render-samples`) takes the adaptive minimum and the twin's cap down with it."""
         data = self.model_dump()
         data.update({k: v for k, v in overrides.items() if v is not None})
         data["render"].update({k: v for k, v in (render or {}).items() if v is not None})
-        quality = data["render"].get("quality")
-        if quality and (render or {}).get("samples") is not None:
-            quality["min_samples"] = min(quality["min_samples"], data["render"]["samples"])
+        quality, cap = data["render"].get("quality"), (render or {}).get("samples")
+        for field in ("min_samples", "opaque_samples") if quality and cap is not None else ():
+            if quality.get(field) is not None:
+                quality[field] = min(quality[field], cap)
         return _validate(data, "<overrides>", base_dir=None)
 
 

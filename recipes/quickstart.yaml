@@ -12,6 +12,7 @@ render:
   quality:                     # bench/bench_quality.py (docs/scaling.md): the glass PSNR of Blender's
     noise_threshold: 0.05      # default (0.01, automatic minimum) at 1.16x the samples per hour; pixels
     min_samples: 8             # stop after 8 samples once under the threshold (24 of 32 on average)
+    opaque_samples: 12         # the metal twin converges sooner: 42.7 dB on its objects at 12 (45.5 at 32)
 camera:
   distance: [0.3, 2.5]         # framing picks the distance in this range
   framing:

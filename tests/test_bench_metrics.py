@@ -67,19 +67,45 @@ def test_knee_is_the_front_point_farthest_from_the_chord():
     assert quality.knee([(1.0, 30.0), (2.0, 29.0)]) == 0  # one point on the front
 
 
-def test_the_grid_names_what_differs_from_the_recipe():
+def _grid_args(**axes):
     from types import SimpleNamespace
 
+    unset = ("min_samples", "denoise_quality", "prefilter", "environment_map")
+    unset += ("twin_samples", "twin_threshold", "twin_prefilter")
+    defaults = dict.fromkeys(unset, []) | dict(thresholds=[0.05], denoise=[True], twin=["recipe"])
+    return SimpleNamespace(**(defaults | dict(baseline=None, recipe_only=False) | axes))
+
+
+def test_the_grid_names_what_differs_from_the_recipe(tmp_path):
     from generator.recipe import recipe_from_dict
 
     recipe = recipe_from_dict({"render": {"samples": 32, "denoise": True, "quality": {"min_samples": 8}}})
-    axes = dict(samples=[16, 32], thresholds=[0.05], denoise=[True], min_samples=[], denoise_quality=[])
-    args = SimpleNamespace(**axes, prefilter=[], twin=["recipe"], environment_map=[None, 1024], recipe_only=False)
-    settings = dict(quality.grid(args, recipe))
-    assert list(settings) == ["recipe", "16 spp, <0.05, dn, env map auto", "16 spp, <0.05, dn"] + [
+    before = tmp_path / "before.yaml"
+    before.write_text("render:\n  samples: 32\n  quality: {noise_threshold: 0.01, environment_map: null}\n")
+    settings = dict(quality.grid(_grid_args(samples=[16, 32], environment_map=[None, 1024], baseline=before), recipe))
+    assert list(settings) == ["recipe", "baseline before", "16 spp, <0.05, dn, env map auto", "16 spp, <0.05, dn"] + [
         "32 spp, <0.05, dn, env map auto",
         "32 spp, <0.05, dn",
     ]
     assert settings["32 spp, <0.05, dn, env map auto"]["quality"].environment_map is None
     assert settings["32 spp, <0.05, dn"]["quality"].environment_map == 1024 == recipe.render.quality.environment_map
+    baseline = settings.pop("baseline before")  # a whole setting: what the file leaves out is the default
+    assert (baseline["samples"], baseline["denoise"]) == (32, True)
+    assert (baseline["quality"].noise_threshold, baseline["quality"].environment_map) == (0.01, None)
+    assert baseline["quality"].min_samples == 0
     assert all(s["quality"].min_samples == 8 for s in settings.values())
+
+
+def test_the_grid_sets_the_twin_on_its_own():
+    from generator.recipe import recipe_from_dict
+
+    recipe = recipe_from_dict({"render": {"samples": 32, "denoise": True, "quality": {"min_samples": 8}}})
+    args = _grid_args(samples=[32], twin_samples=[None, 12, 4], twin_prefilter=[None, "fast"])
+    settings = dict(quality.grid(args, recipe))
+    assert list(settings) == ["recipe", "32 spp, <0.05, dn", "32 spp, <0.05, dn, twin prefilter fast"] + [
+        "32 spp, <0.05, dn, twin 12 spp",
+        "32 spp, <0.05, dn, twin 12 spp, twin prefilter fast",
+    ]  # no 4-sample twin: under the minimum of 8
+    twin = settings["32 spp, <0.05, dn, twin 12 spp, twin prefilter fast"]["quality"]
+    assert (twin.opaque_samples, twin.opaque_denoise_prefilter, twin.denoise_prefilter) == (12, "fast", "accurate")
+    assert settings["32 spp, <0.05, dn"]["quality"].opaque_samples is None

@@ -1,6 +1,7 @@
-"""render.quality (issue 17): adaptive sampling, denoiser settings and the opaque twin's light paths
-are validated, recorded in meta.json with the samples each image took, and never touch the labels
-(byte-identical depth, normals, masks: they come from a 1-sample geometry pass)."""
+"""render.quality (issue 17): adaptive sampling, denoiser settings and the opaque twin's own samples,
+noise threshold, prefilter and light paths are validated, recorded in meta.json with the samples each
+image took, and never touch the labels (byte-identical depth, normals, masks: they come from a
+1-sample geometry pass)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,12 @@ from generator.scene.assets import NamingStore
 
 LABELS = ("depth.exr", "normal.exr", "mask_obj.png", "mask_tr.png")
 LOW_TWIN = {"max_bounces": 4, "diffuse_bounces": 1, "glossy_bounces": 2, "transmission_bounces": 0}
+CHEAP_TWIN = {
+    "opaque_light_paths": LOW_TWIN,
+    "opaque_samples": 16,
+    "opaque_noise_threshold": 0.1,
+    "opaque_denoise_prefilter": "fast",
+}
 
 
 @pytest.mark.parametrize(
@@ -28,6 +35,10 @@ LOW_TWIN = {"max_bounces": 4, "diffuse_bounces": 1, "glossy_bounces": 2, "transm
         ({"opaque_light_paths": {"glossy_bounces": -1}}, "render.quality.opaque_light_paths.glossy_bounces"),
         ({"environment_map": 16}, "render.quality.environment_map"),
         ({"environment_map": "auto"}, "render.quality.environment_map"),
+        ({"opaque_samples": 0}, "render.quality.opaque_samples"),
+        ({"opaque_samples": 4, "min_samples": 8}, "render.quality.opaque_samples"),  # under the minimum
+        ({"opaque_noise_threshold": 1.0}, "render.quality.opaque_noise_threshold"),
+        ({"opaque_denoise_prefilter": "best"}, "render.quality.opaque_denoise_prefilter"),
     ],
 )
 def test_bad_quality_settings_name_the_field(quality, field):
@@ -60,11 +71,12 @@ def _render(tmp_path_factory, name: str, quality: dict):
 @render_fixture(scope="module")
 def qualities(tmp_path_factory):
     """The same two samples rendered at the default quality, with a loose noise target, with a
-    cheaper opaque twin, and with Blender's automatic importance map of the HDR."""
+    cheaper opaque twin (light paths, samples, threshold, prefilter), and with Blender's automatic
+    importance map of the HDR."""
     return {
         "default": _render(tmp_path_factory, "default", {}),
         "loose": _render(tmp_path_factory, "loose", {"noise_threshold": 0.1, "min_samples": 4}),
-        "twin": _render(tmp_path_factory, "twin", {"opaque_light_paths": LOW_TWIN}),
+        "twin": _render(tmp_path_factory, "twin", CHEAP_TWIN),
         "automatic map": _render(tmp_path_factory, "automatic", {"environment_map": None}),
     }
 
@@ -93,13 +105,25 @@ def test_a_noise_target_takes_fewer_samples_and_records_them(qualities):
         assert qualities["loose"][0][key]["transparent.png"] != sample["transparent.png"]
 
 
-def test_the_twin_light_paths_change_the_opaque_image_only(qualities):
+def test_the_twin_settings_change_the_opaque_image_only(qualities):
+    """The twin's light paths, cap, threshold and prefilter hold while it renders; the next sample's glass image
+    renders with the glass settings again (byte-identical to the default's)."""
     default, twin = qualities["default"][0], qualities["twin"][0]
     for key, sample in default.items():
         assert twin[key]["transparent.png"] == sample["transparent.png"]  # restored for the glass image
         assert twin[key]["opaque.png"] != sample["opaque.png"]
-    for s in qualities["twin"][1]:
-        assert s["meta"]["render"]["quality"]["opaque_light_paths"]["transmission_bounces"] == 0
+    for tuned, plain in zip(qualities["twin"][1], qualities["default"][1], strict=True):
+        render = tuned["meta"]["render"]
+        assert render["quality"]["opaque_light_paths"]["transmission_bounces"] == 0
+        assert {k: render["quality"][k] for k in CHEAP_TWIN if k != "opaque_light_paths"} == {
+            "opaque_samples": 16,
+            "opaque_noise_threshold": 0.1,
+            "opaque_denoise_prefilter": "fast",
+        }
+        assert (
+            render["samples_taken"]["opaque"]["max"] <= 16 < plain["meta"]["render"]["samples_taken"]["opaque"]["max"]
+        )
+        assert render["samples_taken"]["transparent"] == plain["meta"]["render"]["samples_taken"]["transparent"]
 
 
 def test_the_environment_map_setting_reaches_cycles(qualities):

@@ -294,10 +294,14 @@ def test_a_lower_sample_cap_takes_the_adaptive_minimum_down():
     assert quickstart.render.quality.min_samples == 8
     preview = quickstart.with_overrides(render={"samples": 4})
     assert preview.render.samples == 4 and preview.render.quality.min_samples == 4
+    assert (quickstart.render.quality.opaque_samples, preview.render.quality.opaque_samples) == (12, 4)
     assert quickstart.with_overrides(render={"samples": 64}).render.quality.min_samples == 8
     with pytest.raises(RecipeError) as info:
         recipe_from_dict({"render": {"samples": 4, "quality": {"min_samples": 8}}})
     assert info.value.problems[0][0] == "render.quality.min_samples"
+    twin = recipe_from_dict({"render": {"samples": 32, "quality": {"min_samples": 8, "opaque_samples": 16}}})
+    assert twin.with_overrides(render={"samples": 4}).render.quality.opaque_samples == 4  # the twin's cap too
+    assert twin.with_overrides(render={"samples": 64}).render.quality.opaque_samples == 16
 
 
 def test_with_overrides_validates():

@@ -32,8 +32,10 @@ def soak_recipe(path: Path) -> dict:
     data["views_per_scene"] = max(data.get("views_per_scene", 1), VIEWS_PER_SCENE)
     data["samples_per_shard"] = 25
     data.setdefault("render", {}).update(width=32, height=24, samples=1)
-    if "quality" in data["render"]:  # the adaptive minimum follows the cap down, as --render-samples does
-        data["render"]["quality"]["min_samples"] = min(data["render"]["quality"].get("min_samples", 0), 1)
+    quality = data["render"].get("quality", {})
+    for field in ("min_samples", "opaque_samples"):  # follow the cap down, as --render-samples does
+        if quality.get(field) is not None:
+            quality[field] = 1
     if "stokes" in data.get("outputs", []):
         data.setdefault("polarization", {})["samples"] = 1
     return data

@@ -193,9 +193,9 @@ class CyclesRenderer:
         if opaque:
             self._swap_materials(opaque=desc.opaque_target)
             try:
-                with self._twin_light_paths(desc):
+                with self._twin_settings(desc) as twin_samples:
                     twin = self._render_once()
-                opaque_image, taken["opaque"] = twin["Image"][..., :3], samples_taken(twin, desc.render.samples)
+                opaque_image, taken["opaque"] = twin["Image"][..., :3], samples_taken(twin, twin_samples)
             finally:
                 self._swap_materials(opaque=None)
         t3 = time.perf_counter()
@@ -476,15 +476,25 @@ class CyclesRenderer:
         cy.transparent_max_bounces = paths.transparent_bounces
 
     @contextlib.contextmanager
-    def _twin_light_paths(self, desc: SceneDescription):
-        """The opaque twin's own light-path limits while it renders (render.quality.opaque_light_paths)."""
-        paths = desc.render.settings.opaque_light_paths
-        if paths is not None:
-            self._set_light_paths(paths)
+    def _twin_settings(self, desc: SceneDescription):
+        """The opaque twin's own sample cap, noise threshold, denoiser prefilter and light-path limits
+        while it renders (render.quality.opaque_*); yields its sample cap."""
+        cy, q = self.scene.cycles, desc.render.settings
+        saved = (cy.samples, cy.use_adaptive_sampling, cy.adaptive_threshold, cy.denoising_prefilter)
+        if q.opaque_light_paths is not None:
+            self._set_light_paths(q.opaque_light_paths)
+        if q.opaque_samples is not None:
+            cy.samples = q.opaque_samples
+        if q.opaque_noise_threshold is not None:
+            cy.use_adaptive_sampling, cy.adaptive_threshold = True, q.opaque_noise_threshold
+            cy.adaptive_min_samples = q.min_samples
+        if q.opaque_denoise_prefilter is not None:
+            cy.denoising_prefilter = q.opaque_denoise_prefilter.upper()
         try:
-            yield
+            yield cy.samples
         finally:
-            if paths is not None:
+            cy.samples, cy.use_adaptive_sampling, cy.adaptive_threshold, cy.denoising_prefilter = saved
+            if q.opaque_light_paths is not None:
                 self._set_light_paths(self._glass_paths)
 
     def release(self) -> None:
