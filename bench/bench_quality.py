@@ -9,29 +9,28 @@
 
 For the first view of N scenes of the recipe it renders a reference once (--reference-samples per
 pixel, every pixel, no denoising, a seed other than the sample's so its noise is independent of the
-grid's), then the pair at every setting of the grid (the product of the axes: samples, adaptive noise
-threshold, denoiser, min samples, denoiser quality and prefilter, the twin's light paths, the HDR's
-importance map, the twin's own samples, threshold and prefilter), besides the recipe's own setting,
-marked `recipe`, and a --baseline file's render settings (e.g. the recipe's before a change). Axes
-left out hold the recipe's own value; --recipe-only renders the recipe's setting alone (the
-per-recipe convergence check). A 1-sample pair renders first, untimed: the first pair of a scene
-pays for syncing it. --cold times
-every pair from a freshly built scene instead (Blender objects and the Cycles sync included), which is
-what a recipe with one view per scene pays for each sample. --repeat N renders the grid N times over,
-round robin, and takes the median time (a shared machine's speed drifts). Both images are developed
-with the reference's exposure and tone curve, so only the noise differs. It prints, per setting, the
-Cycles seconds per sample (transparent + opaque image, labels included), samples per hour, the mean
-samples a glass-image pixel took, and PSNR / SSIM (luma) against the reference on the whole frame and
-on mask_tr (the glass) of the transparent image. With a cheap twin in the grid (or --opaque) the
-reference renders the metal twin too (so do the twin's own axes), and the table adds the twin's
-PSNR on its objects (mask_obj).
-The Pareto front's knee (farthest from the chord between its fastest and its best point, both axes
-normalised) is marked in the table and in the plot (PNG). --reference-cache keeps the references
-(keyed by their scene description) for the next grid of the same recipe. A reference noisier than
-the setting only lowers the PSNR it measures (independent noise adds its variance to the error), so
-the figures are lower bounds. --reference-noise renders a second reference with another seed: half
-their squared difference on the glass is a reference's noise variance, and the extra column takes
-it off each setting's glass error.
+grid's), then the pair at every setting of the grid (the product of the axes: samples, adaptive
+noise threshold, denoiser, min samples, denoiser quality and prefilter, the twin's light paths, the
+HDR's importance map, the twin's own samples, threshold and prefilter), besides the recipe's own
+setting, marked `recipe`, and a --baseline file's render settings (e.g. the recipe's before a
+change). Axes left out hold the recipe's own value; --recipe-only renders the recipe's setting alone
+(the per-recipe convergence check). A 1-sample pair renders first, untimed: the first pair of a
+scene pays for syncing it. --cold times every pair from a freshly built scene instead (Blender
+objects and the Cycles sync included), which is what a recipe with one view per scene pays for each
+sample. --repeat N renders the grid N times over, round robin, and takes the median time (a shared
+machine's speed drifts). Both images are developed with the reference's exposure and tone curve, so
+only the noise differs. It prints, per setting, the Cycles seconds per sample (transparent + opaque
+image, labels included), samples per hour, the mean samples a glass-image pixel took, and PSNR /
+SSIM (luma) against the reference on the whole frame and on mask_tr (the glass) of the transparent
+image. With a cheap twin in the grid (or --opaque) the reference renders the metal twin too (so do
+the twin's own axes), and the table adds the twin's PSNR on its objects (mask_obj). The Pareto
+front's knee (farthest from the chord between its fastest and its best point, both axes normalised)
+is marked in the table and in the plot (PNG). --reference-cache keeps the references (keyed by their
+scene description) for the next grid of the same recipe. A reference noisier than the setting only
+lowers the PSNR it measures (independent noise adds its variance to the error), so the figures are
+lower bounds. --reference-noise renders a second reference with another seed: half their squared
+difference on the glass is a reference's noise variance, and the extra column takes it off each
+setting's glass error.
 """
 
 from __future__ import annotations

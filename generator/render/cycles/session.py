@@ -480,7 +480,8 @@ class CyclesRenderer:
         """The opaque twin's own sample cap, noise threshold, denoiser prefilter and light-path limits
         while it renders (render.quality.opaque_*); yields its sample cap."""
         cy, q = self.scene.cycles, desc.render.settings
-        saved = (cy.samples, cy.use_adaptive_sampling, cy.adaptive_threshold, cy.denoising_prefilter)
+        adaptive = ("use_adaptive_sampling", "adaptive_threshold", "adaptive_min_samples")
+        saved = {name: getattr(cy, name) for name in ("samples", "denoising_prefilter", *adaptive)}
         if q.opaque_light_paths is not None:
             self._set_light_paths(q.opaque_light_paths)
         if q.opaque_samples is not None:
@@ -493,7 +494,8 @@ class CyclesRenderer:
         try:
             yield cy.samples
         finally:
-            cy.samples, cy.use_adaptive_sampling, cy.adaptive_threshold, cy.denoising_prefilter = saved
+            for name, value in saved.items():
+                setattr(cy, name, value)
             if q.opaque_light_paths is not None:
                 self._set_light_paths(self._glass_paths)
 
