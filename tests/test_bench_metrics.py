@@ -109,3 +109,16 @@ def test_the_grid_sets_the_twin_on_its_own():
     twin = settings["32 spp, <0.05, dn, twin 12 spp, twin prefilter fast"]["quality"]
     assert (twin.opaque_samples, twin.opaque_denoise_prefilter, twin.denoise_prefilter) == (12, "fast", "accurate")
     assert settings["32 spp, <0.05, dn"]["quality"].opaque_samples is None
+
+
+@pytest.mark.parametrize("path", sorted((BENCH / "baselines").glob("*-before-17.yaml")), ids=lambda p: p.stem)
+def test_a_shipped_baseline_is_its_recipe_before_issue_17(path):
+    """bench/baselines/NAME-before-17.yaml: recipes/NAME.yaml's render settings before issue 17."""
+    from generator.recipe import Quality, load_recipe
+
+    recipe = load_recipe(BENCH.parent / "recipes" / f"{path.name.removesuffix('-before-17.yaml')}.yaml")
+    before = quality.baseline(str(path), recipe)
+    now = {"samples": recipe.render.samples, "denoise": recipe.render.denoise, "quality": recipe.render.quality}
+    assert before != now
+    assert before["quality"].noise_threshold == Quality().noise_threshold == 0.01  # Blender's default
+    assert before["quality"].opaque_samples is None  # the twin rendered at the glass image's samples
