@@ -140,7 +140,8 @@ class Quality(Strict):
         gt=0,
         lt=1,
         description="adaptive sampling: a pixel stops once its noise is under this, after at most "
-        "render.samples (null: every pixel takes render.samples)",
+        "render.samples (null: every pixel takes render.samples); Cycles reads the noise before the "
+        "exposure, so a dark scene (murky water) needs a lower one",
     )
     min_samples: int = Field(
         0, ge=0, le=65536, description="adaptive sampling: samples every pixel takes before it may stop (0: Cycles')"

@@ -18,9 +18,10 @@ outputs: [transparent, opaque, mask_obj, mask_tr, depth, normal, per_object, aug
 render:
   width: 640
   height: 480
-  samples: 256                 # the water's scattering: 64 left the glass at 29.5 dB on a clear-pool scene
+  samples: 256                 # the water scatters: at 64 the glass was 26-33 dB against a reference
   denoise: true                # the RGB images only; labels and markers' geometry are exact
-  quality:                     # (bench/bench_quality.py, docs/scaling.md); 256 gives 34.6-35.0 dB
+  quality:                     # (bench/bench_quality.py, docs/scaling.md)
+    noise_threshold: 0.002     # Cycles reads noise before exposure: dark, murky water stopped at ~100
     opaque_samples: 64         # the metal twin keeps the 64 it always had
   max_bounces: 12
   transmission_bounces: 12
