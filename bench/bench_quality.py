@@ -108,17 +108,20 @@ def at_resolution(path: str, resolution: str):
     return type(base).model_validate(data)
 
 
+def setting(render) -> dict:
+    """A recipe's render settings the grid varies: samples, denoise, quality."""
+    return {"samples": render.samples, "denoise": render.denoise, "quality": render.quality}
+
+
 def baseline(path: str, recipe) -> dict:
     """The render settings (samples, denoise, quality) of a baseline file's `render:`, in the recipe."""
-    r = recipe.with_overrides(render=yaml.safe_load(Path(path).read_text())["render"]).render
-    return {"samples": r.samples, "denoise": r.denoise, "quality": r.quality}
+    return setting(recipe.with_overrides(render=yaml.safe_load(Path(path).read_text())["render"]).render)
 
 
 def grid(args, recipe) -> list[tuple[str, dict]]:
     """(name, render changes) per setting: the recipe's own first, then the product of the axes."""
     r = recipe.render
-    own = {"samples": r.samples, "denoise": r.denoise, "quality": r.quality}
-    settings = [("recipe", own)]
+    settings = [("recipe", setting(r))]
     if args.baseline:
         settings.append((f"baseline {Path(args.baseline).stem}", baseline(args.baseline, recipe)))
     if args.recipe_only:

@@ -118,7 +118,6 @@ def test_a_shipped_baseline_is_its_recipe_before_issue_17(path):
 
     recipe = load_recipe(BENCH.parent / "recipes" / f"{path.name.removesuffix('-before-17.yaml')}.yaml")
     before = quality.baseline(str(path), recipe)
-    now = {"samples": recipe.render.samples, "denoise": recipe.render.denoise, "quality": recipe.render.quality}
-    assert before != now
+    assert before != quality.setting(recipe.render)
     assert before["quality"].noise_threshold == Quality().noise_threshold == 0.01  # Blender's default
     assert before["quality"].opaque_samples is None  # the twin rendered at the glass image's samples
