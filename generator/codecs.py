@@ -45,6 +45,30 @@ def read_exr(path: str | Path) -> dict[str, np.ndarray]:
     return out
 
 
+def read_image_file(path: str | Path) -> np.ndarray:
+    """The pixels of an image file on disk (EXR through OpenEXR, anything else through OpenCV, quietly):
+    what a user's HDRI or texture map holds. ValueError, saying why, when it does not decode."""
+    import cv2
+
+    path = Path(path)
+    if path.suffix.lower() == ".exr":
+        try:
+            channels = read_exr(path)
+        except Exception as err:  # noqa: BLE001 - OpenEXR raises several types for damaged files
+            raise ValueError(f"does not decode as OpenEXR ({type(err).__name__}: {str(err)[:160]})") from None
+        if not channels:  # OpenEXR warns and returns no channel when pixel data is corrupt
+            raise ValueError("does not decode as OpenEXR (no readable channel)")
+        return next(iter(channels.values()))
+    previous = cv2.setLogLevel(0)  # OpenCV logs a failed decode to stderr; the caller says it once
+    try:
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    finally:
+        cv2.setLogLevel(previous)
+    if image is None:
+        raise ValueError(f"does not decode as {path.suffix.lstrip('.').upper() or 'an image'}")
+    return image
+
+
 def read_exr_bytes(data: bytes) -> dict[str, np.ndarray]:
     import tempfile
 

@@ -10,7 +10,6 @@ datasets compared with ``--compare`` are scored on the very same pixels.
 from __future__ import annotations
 
 import importlib.util
-import shutil
 import time
 from collections.abc import Callable
 from dataclasses import asdict
@@ -24,6 +23,7 @@ from generator.benchmark.frames import BenchmarkInputError, Frame, check_resampl
 from generator.benchmark.real import layout_of, read_real
 from generator.benchmark.report import error_sheet, write_report
 from generator.benchmark.synthetic import check_dataset, median_K, read_dataset
+from generator.export.folder import prepare_folder
 from generator.scene.camera import resized_K
 
 SHEETS = 4  # real frames shown as error maps
@@ -78,8 +78,7 @@ def run_benchmark(
 
     train_config = config.train
     device = pick_device(config.device)
-    if overwrite and out.exists():
-        shutil.rmtree(out)
+    prepare_folder(out, overwrite, source=[*datasets, real_dir], format="benchmark", resume=True)
     names = _names(datasets)
     camera = None
     real_frames: list[Frame] = []

@@ -8,14 +8,13 @@ Severities: `error` (the asset cannot be used: it is skipped or the recipe fails
 
 from __future__ import annotations
 
-import contextlib
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
-from generator.codecs import read_exr
+from generator.codecs import read_image_file
 from generator.scene import meshes, pbr
 from generator.scene.environments import HDR_EXTENSIONS
 
@@ -144,40 +143,10 @@ def _scale(path: Path, extents: np.ndarray) -> list[Problem]:
 # images
 
 
-@contextlib.contextmanager
-def _quiet_cv2():
-    """OpenCV logs a failed decode to stderr; the problem line says it once, with the path."""
-    import cv2
-
-    previous = cv2.setLogLevel(0)
-    try:
-        yield cv2
-    finally:
-        cv2.setLogLevel(previous)
-
-
-def decode(path: Path) -> np.ndarray:
-    """The pixels of an image file (EXR via generator.codecs, anything else OpenCV); ValueError if it
-    does not decode."""
-    if path.suffix.lower() == ".exr":
-        try:
-            channels = read_exr(path)
-        except Exception as err:  # noqa: BLE001 - OpenEXR raises several types for damaged files
-            raise ValueError(f"does not decode as OpenEXR ({type(err).__name__}: {str(err)[:160]})") from None
-        if not channels:  # OpenEXR warns and returns no channel when pixel data is corrupt
-            raise ValueError("does not decode as OpenEXR (no readable channel)")
-        return next(iter(channels.values()))
-    with _quiet_cv2() as cv2:
-        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise ValueError(f"does not decode as {path.suffix.lstrip('.').upper() or 'an image'}")
-    return image
-
-
 def hdri_problems(path: Path) -> list[Problem]:
     """Decodes? Equirectangular (2:1)? Finite?"""
     try:
-        image = decode(path)
+        image = read_image_file(path)
     except ValueError as err:
         return [Problem("error", str(path), str(err))]
     height, width = image.shape[:2]
@@ -202,7 +171,7 @@ def pbr_problems(folder: Path) -> list[Problem]:
     for pbr_set in sets:
         for kind, path in sorted(pbr_set.maps.items()):
             try:
-                decode(path)
+                read_image_file(path)
             except ValueError as err:
                 problems.append(Problem("error", str(path), f"{kind} map of PBR set {pbr_set.name!r} {err}"))
     return problems

@@ -236,7 +236,7 @@ def cmd_benchmark(args) -> int:
                     )
 
             summary = run_benchmark(datasets, args.real, args.out, config, overwrite=args.overwrite, on_event=on_event)
-    except BenchmarkInputError as err:
+    except (BenchmarkInputError, FileExistsError) as err:
         console.print(f"[red]{escape(str(err))}[/red]", highlight=False, soft_wrap=True)
         return 2
     Console().print(benchmark_table(summary))
@@ -271,12 +271,13 @@ def benchmark_table(summary: dict) -> Table:
 
 
 def cmd_validate(args) -> int:
-    from generator.run.worker import check_inpainter, check_polarization
+    from generator.run.worker import check_environments, check_inpainter, check_polarization
     from generator.scene.assets import NamingStore
     from generator.scene.sampling import describe, sample_scene
 
     recipe = _load(args)
     check_inpainter(recipe)  # the same checks as `run`
+    check_environments(recipe)
     store = NamingStore()
     for scene_index in range(min(args.dry_run, recipe.samples)):
         build = sample_scene(recipe, scene_index, store)

@@ -31,6 +31,46 @@ def check_key(key, where: str) -> str:
     return key
 
 
+# The largest member a sample may hold: this many float32 channels of its size, uncompressed, plus
+# headers (per_object_*.exr has one channel per object, stokes.exr 12). A tar entry over the cap is
+# refused from its header, before a byte of it is read into memory.
+MEMBER_CAP_CHANNELS = 128
+MEMBER_CAP_SLACK = 1 << 20
+
+
+def member_cap(width: int, height: int) -> int:
+    """Bytes one member of a `width` x `height` sample may have (docs/dataset-format.md)."""
+    return MEMBER_CAP_CHANNELS * 4 * int(width) * int(height) + MEMBER_CAP_SLACK
+
+
+_ENTRY_KINDS = (
+    ("issym", "a symbolic link"),
+    ("islnk", "a hard link"),
+    ("isdir", "a directory"),
+    ("isdev", "a device or fifo"),
+)
+
+
+def entry_problem(info, cap: int | None = None) -> str | None:
+    """Why a shard's tar entry (a tarfile.TarInfo) is not a sample member (None: it is). The one rule of
+    the reader, verify, rebuild and the exports: a regular file named `<key>.<member>` with a sample key,
+    at most `cap` bytes."""
+    key, _, member = info.name.partition(".")
+    if not info.isreg():
+        kind = next((what for test, what in _ENTRY_KINDS if getattr(info, test)()), "not a regular file")
+        return f"entry {info.name[:120]!r} is {kind}, not a member file"
+    if not is_key(key):
+        return (
+            f"entry {info.name[:120]!r} is not <key>.<member> with a sample key "
+            f"({key[:120]!r} is not a dataset key; allowed: {KEY_RULE})"
+        )
+    if not member:
+        return f"entry {info.name[:120]!r} is not <key>.<member> with a sample key (no member name)"
+    if cap is not None and info.size > cap:
+        return f"entry {info.name[:120]!r} is {info.size} bytes, over the {cap}-byte cap of a member of this size"
+    return None
+
+
 def strict_json(data: bytes):
     """Parse UTF-8 JSON, refusing NaN / Infinity (meta.json is strict JSON)."""
 

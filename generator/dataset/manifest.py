@@ -17,6 +17,7 @@ from generator.dataset.target import Target
 from generator.recipe import Recipe
 from generator.scene.assets import DatasetError
 
+MAX_IMAGE_SIDE = 8192  # recipe render.width / height allow no more
 MANIFEST_FIELDS = ("recipe", "members", "shards", "samples", "planned_samples", "complete", "failures")
 SHARD_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*\.tar")
 
@@ -99,6 +100,15 @@ def read_manifest(out: str | Path | Target) -> dict:
     except (FileNotFoundError, IsADirectoryError, NotADirectoryError):
         raise FileNotFoundError(f"no dataset at {target.name}: {target.location('manifest.json')} is missing") from None
     return parse_manifest(data, target.location("manifest.json"))
+
+
+def member_cap_of(manifest: dict) -> int:
+    """The member size cap (integrity.member_cap) of a dataset: from its recipe's image size, the size
+    every meta.json states; a manifest that does not say gets the cap of the largest size allowed."""
+    render = manifest.get("recipe", {}).get("render", {}) if isinstance(manifest.get("recipe"), dict) else {}
+    w, h = (render.get(k) if isinstance(render, dict) else None for k in ("width", "height"))
+    sane = all(isinstance(v, int) and 0 < v <= MAX_IMAGE_SIDE for v in (w, h))
+    return integrity.member_cap(w, h) if sane else integrity.member_cap(MAX_IMAGE_SIDE, MAX_IMAGE_SIDE)
 
 
 def parse_manifest(data: bytes, where) -> dict:

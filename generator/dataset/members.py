@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from generator.dataset.integrity import member_cap
 from generator.recipe import Recipe
 
 OUTPUT_MEMBERS = {
@@ -31,3 +32,8 @@ def member_names(recipe: Recipe, outputs=None) -> list[str]:
     if "stokes" in outputs and recipe.polarization.mosaic:
         names.append("pol_raw.exr")
     return sorted(names)
+
+
+def recipe_member_cap(recipe: Recipe) -> int:
+    """The largest member a sample of this recipe may hold (integrity.member_cap of its image size)."""
+    return member_cap(recipe.render.width, recipe.render.height)

@@ -10,8 +10,9 @@ import webdataset as wds
 
 from generator.dataset import integrity
 from generator.dataset.layout import sha256_file
-from generator.dataset.manifest import read_manifest
-from generator.dataset.shards import CorruptShardError
+from generator.dataset.manifest import member_cap_of, read_manifest
+from generator.dataset.shards import CorruptShardError, check_entries
+from generator.scene.assets import DatasetError
 
 
 def read_samples(root: Path, on_error: str = "raise", check_sha256: bool = False):
@@ -41,7 +42,13 @@ def read_samples(root: Path, on_error: str = "raise", check_sha256: bool = False
         url: set(s["keys"]) for url, s in zip(urls, shards, strict=True)
     }  # only what the manifest lists (issue 19 #10)
     handler = wds.reraise_exception if on_error == "raise" else wds.warn_and_continue
-    stream = wds.WebDataset(urls, shardshuffle=False, handler=handler, empty_check=False)
+    stream = wds.WebDataset(
+        urls,
+        shardshuffle=False,
+        handler=handler,
+        empty_check=False,
+        workersplitter=member_files_only(member_cap_of(manifest), on_error),
+    )
 
     def samples():
         iterator, url = iter(stream), None
@@ -67,6 +74,26 @@ def read_samples(root: Path, on_error: str = "raise", check_sha256: bool = False
             yield sample
 
     return samples()
+
+
+def member_files_only(cap: int, on_error: str = "raise", split=wds.split_by_worker):
+    """A webdataset shard-list stage (its `workersplitter`): the worker's shards, each refused before it
+    is opened when any tar entry is not a sample member (a link, a directory, a device, a foreign name,
+    a member over `cap` bytes: integrity.entry_problem). webdataset itself skips such entries quietly.
+    With on_error="skip" a refused shard is skipped with a warning."""
+
+    def stage(shards):
+        for shard in split(shards):
+            try:
+                check_entries(shard["url"], cap)
+            except DatasetError as err:
+                if on_error == "raise":
+                    raise
+                warnings.warn(f"skipping shard {err}", stacklevel=2)
+                continue
+            yield shard
+
+    return stage
 
 
 def _streamed_problem(sample: dict, expected: set[str]) -> str | None:

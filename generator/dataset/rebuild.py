@@ -7,7 +7,7 @@ from pathlib import Path
 
 from generator.dataset import layout
 from generator.dataset.manifest import build_manifest, recipe_fingerprint, recipe_state
-from generator.dataset.members import member_names
+from generator.dataset.members import member_names, recipe_member_cap
 from generator.dataset.plan import ShardPlan, plan_keys, record_if_planned, shard_plans
 from generator.dataset.shards import TarScan, scan_tar
 from generator.dataset.staging import Staging
@@ -31,11 +31,12 @@ def rebuild_manifest(out: str | Path | Target, recipe: Recipe | None = None) -> 
     recipe, given = _rebuild_recipe(target, recipe)
     plans = shard_plans(recipe)
     expected = set(member_names(recipe))
+    cap = recipe_member_cap(recipe)
     scans = {}
     for plan in plans:
         with target.local_copy(f"shards/{plan.name}.tar") as path:
             if path is not None:
-                scans[plan.name] = scan_tar(path, decode=True)
+                scans[plan.name] = scan_tar(path, decode=True, cap=cap)
                 mark_changed(scans[plan.name], target.read_record(plan.name))
     tars = [n for n in target.names("shards") if n.endswith(".tar") and not n.startswith(".")]
     problems = judge_scans(recipe, plans, scans, expected, tars)
@@ -51,7 +52,7 @@ def rebuild_manifest(out: str | Path | Target, recipe: Recipe | None = None) -> 
             step = target.location(rel)
             if scan is not None and not scan.whole:
                 step = target.location(f"shards/{plan.name}.tar")
-                quarantined.append(_quarantine(target, plan, expected, set(scan.damaged)))
+                quarantined.append(_quarantine(target, plan, expected, set(scan.damaged), cap))
                 target.remove(rel)
             elif scan is not None:
                 record = rebuild_record(recipe, plan, scan, target.read_record(plan.name))
@@ -67,12 +68,12 @@ def rebuild_manifest(out: str | Path | Target, recipe: Recipe | None = None) -> 
         raise StorageError(step, "could not rebuild the manifest", err) from err
 
 
-def _quarantine(target: Target, plan: ShardPlan, expected: set[str], damaged: set[str]) -> str:
+def _quarantine(target: Target, plan: ShardPlan, expected: set[str], damaged: set[str], cap: int) -> str:
     """A damaged tar: in a local folder its whole, decodable samples back into staging (the next run packs
     them with the re-rendered rest); the tar itself moved to .opacify/quarantine/ (evidence, never blessed)."""
     rel = f"shards/{plan.name}.tar"
     if target.local:
-        Staging(target.folder, plan).restage(target.folder / rel, set(plan_keys(plan)) - damaged, expected)
+        Staging(target.folder, plan).restage(target.folder / rel, set(plan_keys(plan)) - damaged, expected, cap)
     return target.quarantine(rel)
 
 

@@ -88,18 +88,18 @@ def tar_bytes(samples: list[dict]) -> bytes:
     return stream.getvalue()
 
 
-def read_tar_samples(path: Path) -> list[dict]:
+def read_tar_samples(path: Path, cap: int | None = None) -> list[dict]:
     """All samples of one shard tar in order, members as bytes plus "__key__" (webdataset's grouping).
-    DatasetError for an entry that is not `<key>.<member>` with a sample key (e.g. /abs/path/EVIL),
-    CorruptShardError for a tar that does not read whole."""
+    DatasetError for an entry that is not a sample member (integrity.entry_problem: e.g. /abs/path/EVIL,
+    a link, a member over `cap` bytes), CorruptShardError for a tar that does not read whole."""
     samples: dict[str, dict] = {}
     try:
         with tarfile.open(path) as tar:
             for info in tar:
+                problem = integrity.entry_problem(info, cap)
+                if problem:
+                    raise DatasetError(f"{path}: {problem}")
                 key, _, member = info.name.partition(".")
-                integrity.check_key(key, f"{path}: entry {info.name!r}")
-                if not info.isfile() or not member:
-                    raise DatasetError(f"{path}: entry {info.name!r} is not a sample member file")
                 data = tar.extractfile(info).read()
                 if len(data) != info.size:
                     raise EOFError(f"member {info.name} truncated")
@@ -111,12 +111,25 @@ def read_tar_samples(path: Path) -> list[dict]:
     return list(samples.values())
 
 
-def whole_tar_samples(path: Path, expected: set[str] | None = None):
+def check_entries(path: Path, cap: int | None = None) -> None:
+    """Refuse (DatasetError) a shard tar holding any entry that is not a sample member
+    (integrity.entry_problem), from its headers alone: what readers run before streaming one."""
+    try:
+        with tarfile.open(path) as tar:
+            for info in tar:
+                problem = integrity.entry_problem(info, cap)
+                if problem:
+                    raise DatasetError(f"{path}: {problem}; see opacify verify")
+    except (tarfile.TarError, EOFError):
+        return  # a cut or damaged tar: the stream reading it says so (CorruptShardError)
+
+
+def whole_tar_samples(path: Path, expected: set[str] | None = None, cap: int | None = None):
     """The samples of a shard tar that read whole and decode (members as bytes plus "__key__"), one at a
     time, skipping damaged ones and unsafe entries, stopping quietly where the tar is cut. The sample
     the tar broke in counts as damaged unless it has every `expected` member."""
     seen: set[str] = set()
-    for group in _tar_groups(path, TarScan()):
+    for group in _tar_groups(path, TarScan(), cap):
         if group.key in seen or (group.cut and expected is None):
             continue
         seen.add(group.key)
@@ -131,7 +144,7 @@ class TarScan:
     members: dict[str, set[str]] = field(default_factory=dict)  # member names per key, in tar order
     digests: dict[str, str] = field(default_factory=dict)  # sample_digest per key
     error: str | None = None  # why the tar does not read to its end
-    unsafe: list[str] = field(default_factory=list)  # entries that are not <key>.<member> files
+    unsafe: list[str] = field(default_factory=list)  # why entries are not sample members (entry_problem)
     damaged: dict[str, str] = field(default_factory=dict)  # key -> why it does not decode (decode=True)
     metas: dict[str, dict] = field(default_factory=dict)  # parsed meta.json per key (decode=True)
     cut: str | None = None  # the key being read where the tar broke
@@ -151,16 +164,16 @@ class _Group:
     cut: bool = False  # the tar broke while (or right after) reading this sample
 
 
-def scan_tar(path: Path, decode: bool = False) -> TarScan:
+def scan_tar(path: Path, decode: bool = False, cap: int | None = None) -> TarScan:
     """Members per key, per-sample digests, the read error (None if the tar reads to its end) and the
     file's sha256 and size; with `decode`, also every member decoded (integrity.sample_problems).
-    One sample in memory at a time."""
+    One sample in memory at a time; an entry over `cap` bytes is not read (scan.unsafe)."""
     scan = TarScan()
     try:
         scan.sha256, scan.size = layout.sha256_file(path), Path(path).stat().st_size
     except OSError:  # unreadable: _tar_groups says why in scan.error
         pass
-    for group in _tar_groups(path, scan):
+    for group in _tar_groups(path, scan, cap):
         if group.key in scan.members:  # webdataset would yield it twice, half each time
             scan.members[group.key] |= set(group.members)
             scan.damaged[group.key] = "its entries are not consecutive in the tar"
@@ -179,16 +192,17 @@ def scan_tar(path: Path, decode: bool = False) -> TarScan:
     return scan
 
 
-def _tar_groups(path: Path, scan: TarScan):
+def _tar_groups(path: Path, scan: TarScan, cap: int | None = None):
     """The tar's consecutive entries of one key as one sample; sets scan.error and scan.unsafe."""
     current = None
     try:
         with tarfile.open(path) as tar:
             for info in tar:
-                key, _, member = info.name.partition(".")
-                if not integrity.is_key(key) or not member or not info.isfile():
-                    scan.unsafe.append(info.name)
+                problem = integrity.entry_problem(info, cap)
+                if problem:
+                    scan.unsafe.append(problem)
                     continue
+                key, _, member = info.name.partition(".")
                 payload = tar.extractfile(info).read()  # read through: detects truncation
                 if len(payload) != info.size:
                     raise EOFError(f"member {info.name} truncated")

@@ -11,6 +11,7 @@ import hashlib
 import json
 import os
 import shutil
+import stat
 import warnings
 from pathlib import Path
 
@@ -46,12 +47,12 @@ class Staging:
             shutil.rmtree(tmp, ignore_errors=True)
             raise StorageError(tmp, f"could not stage sample {key}", err) from err
 
-    def restage(self, tar: Path, wanted: set[str], expected: set[str] | None = None) -> int:
+    def restage(self, tar: Path, wanted: set[str], expected: set[str] | None = None, cap: int | None = None) -> int:
         """Put the `wanted` samples of a shard tar back into staging (no re-render); of a damaged tar (cut,
         bit-flipped) only the samples that read whole and decode (whole_tar_samples). Returns how many of
-        `wanted` the tar holds whole."""
+        `wanted` the tar holds whole. An entry over `cap` bytes is never read."""
         count = 0
-        for sample in whole_tar_samples(tar, expected):
+        for sample in whole_tar_samples(tar, expected, cap):
             key = sample.pop("__key__")
             if key in wanted:
                 count += 1
@@ -142,19 +143,27 @@ class Staging:
         return (self.dir / key).is_dir() and self.damage(key) is None
 
     def damage(self, key: str) -> str | None:
-        """What is wrong with the staged folder of `key` (None: intact). A folder staged before
-        checksums were written (no .sha256.json) must decode instead."""
+        """What is wrong with the staged folder of `key` (None: intact): every entry must be a regular
+        file (a link could pull in any file of the machine), match the sha256 staged with it (a folder
+        staged before checksums has none) and decode, as a rebuild decodes (a re-signed .sha256.json
+        proves nothing)."""
         folder = self.dir / key
         try:
-            names = {p.name for p in folder.iterdir()} - {STAGED_SHA256}
-            if not (folder / STAGED_SHA256).exists():
-                problems = integrity.sample_problems({n: (folder / n).read_bytes() for n in names})
-                return "; ".join(problems) or None
-            sums = json.loads((folder / STAGED_SHA256).read_text())
-            if set(sums) != names:
-                return f"members {sorted(names)} != staged {sorted(sums)}"
-            changed = [n for n, h in sums.items() if hashlib.sha256((folder / n).read_bytes()).hexdigest() != h]
-            return f"{', '.join(sorted(changed))} changed since staging" if changed else None
+            entries = list(folder.iterdir())
+            odd = sorted(p.name for p in entries if not stat.S_ISREG(p.lstat().st_mode))
+            if odd:
+                return f"{', '.join(odd)} not a regular file"
+            members = {p.name: p.read_bytes() for p in entries if p.name != STAGED_SHA256}
+            if (folder / STAGED_SHA256).exists():
+                sums = json.loads((folder / STAGED_SHA256).read_text())
+                if not isinstance(sums, dict):
+                    return f"{STAGED_SHA256} is not a mapping of member sha256"
+                if set(sums) != set(members):
+                    return f"members {sorted(members)} != staged {sorted(sums)}"
+                changed = [n for n, h in sums.items() if hashlib.sha256(members[n]).hexdigest() != h]
+                if changed:
+                    return f"{', '.join(sorted(changed))} changed since staging"
+            return "; ".join(integrity.sample_problems(members)) or None
         except (OSError, ValueError) as err:
             return f"unreadable ({type(err).__name__}: {err})"
 
@@ -173,8 +182,8 @@ class Staging:
             pass
 
 
-def restage_existing(root: Path, plan: ShardPlan, staging: Staging) -> int:
+def restage_existing(root: Path, plan: ShardPlan, staging: Staging, cap: int | None = None) -> int:
     """Move the samples of an outdated tar of this shard back into staging (no re-render). Of a damaged
     tar (cut, bit-flipped) only the samples that read whole and decode come back: the rest is rendered."""
     path = Path(root) / "shards" / f"{plan.name}.tar"
-    return staging.restage(path, set(plan_keys(plan))) if path.exists() else 0
+    return staging.restage(path, set(plan_keys(plan)), cap=cap) if path.exists() else 0

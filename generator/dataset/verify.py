@@ -5,8 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from generator.dataset import integrity
-from generator.dataset.manifest import read_manifest
+from generator.dataset.manifest import member_cap_of, read_manifest
 from generator.dataset.shards import scan_tar
 from generator.dataset.target import Target
 
@@ -16,7 +15,7 @@ def verify(out: str | Path | Target) -> list[str]:
     shards are downloaded one at a time to a temporary file and checked there."""
     target = Target.of(out)
     manifest = read_manifest(target)
-    expected, problems = set(manifest["members"]), []
+    expected, problems, cap = set(manifest["members"]), [], member_cap_of(manifest)
     for shard in manifest["shards"]:
         with target.local_copy(shard["path"]) as path:
             if path is None:
@@ -24,17 +23,21 @@ def verify(out: str | Path | Target) -> list[str]:
                 continue
             record = shard["name"].removesuffix(".tar")
             problems += verify_shard(
-                shard, path, expected, lambda record=record: (target.read_record(record) or {}).get("sample_sha256", {})
+                shard,
+                path,
+                expected,
+                lambda record=record: (target.read_record(record) or {}).get("sample_sha256", {}),
+                cap,
             )
     return problems
 
 
-def verify_shard(shard: dict, path: Path, expected: set[str], known_digests) -> list[str]:
+def verify_shard(shard: dict, path: Path, expected: set[str], known_digests, cap: int | None = None) -> list[str]:
     """Problems of one shard file against its manifest entry; `known_digests()` gives the record's
     per-sample digests (read only when the sha256 differs, to name the changed samples). Every
     member is decoded: a sample that does not decode is named even where the sha256 matches."""
     problems = []
-    scan = scan_tar(path, decode=True)
+    scan = scan_tar(path, decode=True, cap=cap)
     sha_ok = scan.sha256 == shard["sha256"]
     if not sha_ok:
         problems.append(f"{shard['name']}: sha256 mismatch (file changed or corrupted)")
@@ -45,11 +48,8 @@ def verify_shard(shard: dict, path: Path, expected: set[str], known_digests) -> 
             f"{shard['name']}: unreadable tar ({scan.error})"
             + (f"; last sample read: {last}" if last else "; no sample readable")
         )
-    for name in scan.unsafe[:5]:
-        problems.append(
-            f"{shard['name']}: entry {name[:120]!r} is not <key>.<member> with a sample key "
-            f"({integrity.KEY_RULE}); readers refuse this tar"
-        )
+    for why in scan.unsafe[:5]:
+        problems.append(f"{shard['name']}: {why}; readers refuse this tar")
     if sorted(members) != sorted(shard["keys"]):
         missing = [k for k in shard["keys"] if k not in members]
         extra = sorted(set(members) - set(shard["keys"]))

@@ -326,7 +326,7 @@ def export_bop(
 ) -> dict:
     root, out = Path(root), Path(out)
     manifest = read_manifest(root)
-    prepare_folder(out, overwrite)
+    prepare_folder(out, overwrite, source=root, format="bop")
     split = split or f"{manifest.get('recipe', {}).get('split', 'train')}_pbr"
     (out / "models").mkdir(parents=True, exist_ok=True)
     export = _Export(root, out, split)

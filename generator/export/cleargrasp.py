@@ -124,7 +124,7 @@ def export_cleargrasp(
         raise ValueError(f"rgb {rgb!r}: allowed 'jpg', 'png'")
     root, out = Path(root), Path(out)
     manifest = read_manifest(root)
-    prepare_folder(out, overwrite, "json-files")
+    prepare_folder(out, overwrite, source=root, format="cleargrasp")
     for sub in FOLDERS:
         (out / sub).mkdir(parents=True, exist_ok=True)
     if progress:

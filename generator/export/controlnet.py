@@ -58,7 +58,7 @@ def export_controlnet(
     """Write every transparent object's triplet of dataset ``root`` into ``out``. Returns a summary."""
     root, out = Path(root), Path(out)
     manifest = read_manifest(root)
-    prepare_folder(out, overwrite)
+    prepare_folder(out, overwrite, source=root, format="controlnet")
     split_dir = out / split
     for sub in ("image", "conditioning", "mask"):
         (split_dir / sub).mkdir(parents=True, exist_ok=True)

@@ -1,22 +1,72 @@
-"""The export folder OUT: empty or new, or (with overwrite) an earlier export that may be replaced."""
+"""Folders Opacify writes its derived output into (exports, benchmark runs): never a user's data.
+
+One guard for every exporter and the benchmark. OUT may never be an input (the dataset, the real
+frames), a folder inside one or a folder that holds one. A non-empty OUT is deleted (with
+`overwrite`) or written into again (a `resume`) only when it carries the marker file Opacify writes
+first into every such folder (``OUTPUT_MARKER``): a stranger's folder, or one written before the
+marker existed, is refused, never wiped.
+"""
 
 from __future__ import annotations
 
+import json
 import shutil
+from collections.abc import Iterable
 from pathlib import Path
 
+OUTPUT_MARKER = ".opacify-output.json"
 
-def prepare_folder(out: Path, overwrite: bool, marker: str | None = None) -> Path:
-    """Make OUT ready for an export. A non-empty OUT is replaced only with `overwrite`, and, when the
-    format names a `marker` file every export of it writes, only if OUT has it (never a stranger's folder)."""
+
+def prepare_folder(
+    out: Path, overwrite: bool, *, source: Path | Iterable[Path], format: str, resume: bool = False
+) -> Path:
+    """Make OUT ready for a `format` output made from `source` (one input folder or several); returns
+    OUT, created and marked. With `resume`, an earlier output of the same format is kept as it is."""
     out = Path(out)
+    sources = [Path(source)] if isinstance(source, str | Path) else [Path(s) for s in source]
+    for src in sources:
+        _refuse_overlap(out, src)
+    if out.is_symlink():
+        raise FileExistsError(f"{out} is a symbolic link; write into a real folder")
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"{out} is a file, not a folder")
     if out.exists() and any(out.iterdir()):
-        if not overwrite:
-            raise FileExistsError(f"{out} is not empty; pass overwrite=True (--overwrite) to replace it")
-        if marker is not None and not (out / marker).exists():
+        marker = _marker(out)
+        if marker is None:
             raise FileExistsError(
-                f"{out} is not empty and not an earlier export ({marker} missing); refusing to delete it"
+                f"{out} is not empty and not an Opacify {format} folder ({OUTPUT_MARKER} missing); "
+                "refusing to write into or delete it: choose a new or empty folder"
             )
-        shutil.rmtree(out)
+        if overwrite:
+            shutil.rmtree(out)
+        elif resume and marker.get("format") == format:
+            return out
+        else:
+            raise FileExistsError(f"{out} is not empty; pass overwrite=True (--overwrite) to replace it")
     out.mkdir(parents=True, exist_ok=True)
+    marker = {"format": format, "source": [str(s.resolve()) for s in sources]}
+    (out / OUTPUT_MARKER).write_text(json.dumps(marker) + "\n")
     return out
+
+
+def _marker(out: Path) -> dict | None:
+    """The marker of an earlier output in OUT; None when there is none (or it is not ours)."""
+    path = out / OUTPUT_MARKER
+    if path.is_symlink() or not path.is_file():
+        return None
+    try:
+        marker = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return marker if isinstance(marker, dict) else None
+
+
+def _refuse_overlap(out: Path, source: Path) -> None:
+    """OUT and each input must be disjoint trees (compared after resolving links)."""
+    out_real, source_real = out.resolve(), source.resolve()
+    if out_real == source_real:
+        raise FileExistsError(f"{out} is the input {source} itself; write into another folder")
+    if source_real in out_real.parents:
+        raise FileExistsError(f"{out} is inside the input {source}; write into a folder outside it")
+    if out_real in source_real.parents:
+        raise FileExistsError(f"{out} holds the input {source}; write into a folder outside it")

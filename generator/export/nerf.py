@@ -70,7 +70,7 @@ def export_nerf(
         raise ValueError(f"mask {mask!r}: allowed None, {', '.join(MASKS)}")
     root, out = Path(root), Path(out)
     manifest = read_manifest(root)
-    prepare_folder(out, overwrite)
+    prepare_folder(out, overwrite, source=root, format="nerf")
     if progress:
         progress({"event": "start", "planned": manifest.get("samples", 0), "done": 0})
     scenes: dict[int, list[dict]] = {}

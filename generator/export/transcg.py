@@ -151,7 +151,7 @@ def export_transcg(
     """
     root, out = Path(root), Path(out)
     manifest = read_manifest(root)
-    prepare_folder(out, overwrite, "metadata.json")
+    prepare_folder(out, overwrite, source=root, format="transcg")
     split = manifest["recipe"].get("split", "train")
     if progress:
         progress({"event": "start", "planned": manifest["samples"], "done": 0})

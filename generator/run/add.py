@@ -19,7 +19,7 @@ from generator.dataset.integrity import strict_json
 from generator.dataset.layout import STATE
 from generator.dataset.lock import DatasetLock
 from generator.dataset.manifest import read_manifest, write_manifest, write_recipe_state
-from generator.dataset.members import member_names
+from generator.dataset.members import member_names, recipe_member_cap
 from generator.dataset.plan import ShardPlan, shard_plans
 from generator.dataset.shards import read_tar_samples, write_shard
 from generator.recipe import OUTPUTS, Recipe, RecipeError
@@ -82,7 +82,7 @@ def _add_to_shard(root, shard, recipe, outputs, renderers, progress):
     path = root / shard["path"]
     added = [o for o in outputs if o in OUTPUTS] + (["transparent", "opaque"] if "linear_exr" in outputs else [])
     wanted = set(member_names(recipe, added)) - {"meta.json"}
-    samples = read_tar_samples(path)
+    samples = read_tar_samples(path, recipe_member_cap(recipe))
     if all(wanted <= set(s) for s in samples):  # done by an earlier, interrupted `add`
         for _ in samples:
             _emit(progress)

@@ -22,7 +22,15 @@ from generator.dataset.staging import Staging
 from generator.dataset.target import Target
 from generator.recipe import Recipe
 from generator.run.output import _output, prepare_output, stored_recipe_state, with_added_outputs
-from generator.run.worker import ORPHAN_EXIT, Progress, Worker, _emit, check_inpainter, check_polarization
+from generator.run.worker import (
+    ORPHAN_EXIT,
+    Progress,
+    Worker,
+    _emit,
+    check_environments,
+    check_inpainter,
+    check_polarization,
+)
 
 
 class StopRequested(KeyboardInterrupt):
@@ -161,6 +169,7 @@ def run(
         recipe = with_added_outputs(recipe, stored_recipe_state(target))
     check_polarization(recipe)
     check_inpainter(recipe)
+    check_environments(recipe)
     with lock.DatasetLock(root, "opacify run", shard, num_shards) as held:
         recipe = prepare_output(recipe, target, overwrite, staging=root)
         summary = RunSummary(out=target.folder or target.url, planned=0)

@@ -14,12 +14,14 @@ from pathlib import Path
 
 from generator.dataset import shards
 from generator.dataset.encode import encode_sample
+from generator.dataset.members import recipe_member_cap
 from generator.dataset.plan import ShardPlan, plan_keys
 from generator.dataset.staging import Staging, restage_existing
 from generator.dataset.target import Target
 from generator.recipe import Recipe, RecipeError
 from generator.render import base as render_base
 from generator.render.base import STOKES, Renderer
+from generator.scene import environments
 from generator.scene.assets import DISK_ERRNOS, DatasetStore
 from generator.scene.sampling import SceneBuild, describe, sample_scene
 
@@ -54,6 +56,20 @@ def check_polarization(recipe: Recipe) -> str | None:
     if "stokes" not in recipe.outputs:
         return None
     return render_base.preflight(POLARIZER, recipe)
+
+
+def check_environments(recipe: Recipe) -> None:
+    """Fail before any render when the recipe's HDRI folders hold no usable file (each one left out
+    warns, naming it: generator.scene.environments.folder_hdris)."""
+    e = recipe.environment
+    if not e.folders or e.folder_weight <= 0 or environments.folder_hdris(e.folders):
+        return
+    skipped = environments.skipped_hdris(e.folders)
+    why = f"; skipped {len(skipped)}: " + "; ".join(f"{p}: {r}" for p, r in skipped[:3]) if skipped else ""
+    raise RecipeError(
+        "<recipe>",
+        [("environment.folders", [str(f) for f in e.folders], f"folders holding a decodable .hdr/.exr file{why}")],
+    )
 
 
 def check_inpainter(recipe: Recipe) -> None:
@@ -134,7 +150,7 @@ class Worker:
         staging = Staging(self.root, shard)
         if self.target is not None:
             self.target.fetch_shard(self.root, shard)
-        restage_existing(self.root, shard, staging)
+        restage_existing(self.root, shard, staging, recipe_member_cap(self.recipe))
         keys = plan_keys(shard)
         for index, key in zip(shard.indices, keys, strict=True):
             scene_index, view_index = divmod(index, self.recipe.views_per_scene)

@@ -16,10 +16,13 @@ import importlib.util
 import json
 import os
 import shutil
+import warnings
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+
+from generator.codecs import read_image_file
 
 HDR_EXTENSIONS = (".hdr", ".exr")
 CATALOG = "blender:"  # prefix of references into the bpy package's datafiles folder
@@ -82,7 +85,7 @@ def copy_user_hdri(path: Path, folder: Path) -> Path:
         target.parent.mkdir(parents=True, exist_ok=True)
         tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
         try:
-            shutil.copyfile(path, tmp)
+            shutil.copyfile(Path(path).resolve(), tmp)
             os.replace(tmp, target)
         finally:
             tmp.unlink(missing_ok=True)
@@ -146,10 +149,56 @@ def _dataset_file(root: Path, ref: str) -> Path:
 
 
 def folder_hdris(folders) -> tuple[Path, ...]:
-    files = []
+    """The usable HDRIs of the recipe's `environment.folders` (sorted): each .hdr/.exr file that is a
+    regular file inside its folder (a link is followed only while it stays there) and decodes. Every
+    file left out warns once, naming it and why."""
+    usable, skipped = _scan_hdris(tuple(Path(f) for f in folders))
+    for path, reason in skipped:
+        warnings.warn(f"environment.folders: skipped {path}: {reason}", RuntimeWarning, stacklevel=2)
+    return usable
+
+
+def skipped_hdris(folders) -> tuple[tuple[Path, str], ...]:
+    """The (file, reason) pairs `folder_hdris` leaves out."""
+    return _scan_hdris(tuple(Path(f) for f in folders))[1]
+
+
+@lru_cache(maxsize=16)
+def _scan_hdris(folders: tuple[Path, ...]) -> tuple[tuple[Path, ...], tuple[tuple[Path, str], ...]]:
+    usable, skipped = [], []
     for folder in folders:
-        files += [p for p in Path(folder).rglob("*") if p.suffix.lower() in HDR_EXTENSIONS]
-    return tuple(sorted(files))
+        inside = folder.resolve()
+        for path in sorted(p for p in folder.rglob("*") if p.suffix.lower() in HDR_EXTENSIONS):
+            reason = _unusable_hdri(path, inside)
+            if reason is None:
+                usable.append(path)
+            else:
+                skipped.append((path, reason))
+    return tuple(sorted(usable)), tuple(skipped)
+
+
+def _unusable_hdri(path: Path, folder: Path) -> str | None:
+    """Why `path` cannot light a scene (None: it can)."""
+    real = path.resolve()
+    if real != folder and folder not in real.parents:
+        return f"a link to {real}, outside the folder {folder}"
+    if not real.is_file():
+        return "not a regular file"
+    st = real.stat()
+    return _decode_problem(str(real), st.st_size, st.st_mtime_ns)
+
+
+@lru_cache(maxsize=256)
+def _decode_problem(path: str, size: int, mtime_ns: int) -> str | None:
+    if size == 0:
+        return "empty file"
+    try:
+        image = read_image_file(path)
+    except ValueError as err:
+        return str(err)
+    if image.ndim < 2 or min(image.shape[:2]) < 1:
+        return "holds no pixels"
+    return None
 
 
 def sample_procedural_params(rng: np.random.Generator) -> dict:

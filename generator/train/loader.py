@@ -36,7 +36,8 @@ import numpy as np
 import webdataset as wds
 
 from generator.codecs import decode_png
-from generator.dataset.manifest import read_manifest
+from generator.dataset.manifest import member_cap_of, read_manifest
+from generator.dataset.reader import member_files_only
 from generator.train.decoders import EXR_CHANNELS, MODALITIES, decode_exr
 
 DEFAULT_MODALITIES = ("transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "meta")
@@ -109,8 +110,8 @@ def pipeline(
 ) -> wds.WebDataset:
     """The webdataset pipeline both loaders iterate (splits shards over torch workers when used in one)."""
     modalities = _check_modalities(modalities)
+    manifest = read_manifest(root)
     if urls is None:
-        manifest = read_manifest(root)
         missing = [m for m in modalities if MODALITIES[m][0] not in manifest["members"]]
         if missing:
             raise KeyError(
@@ -121,7 +122,11 @@ def pipeline(
     urls = order_shards(urls, shuffle_shards, seed, epoch)
     wanted = {MODALITIES[m][0] for m in modalities}
     ds = wds.WebDataset(
-        urls, shardshuffle=False, empty_check=False, select_files=lambda name: name.partition(".")[2] in wanted
+        urls,
+        shardshuffle=False,
+        empty_check=False,
+        select_files=lambda name: name.partition(".")[2] in wanted,
+        workersplitter=member_files_only(member_cap_of(manifest)),
     )
     if shuffle_buffer > 0:
         ds = ds.shuffle(shuffle_buffer, rng=random.Random(seed * 1_000_003 + epoch))
