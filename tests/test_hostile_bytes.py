@@ -284,3 +284,137 @@ def test_links_devices_directories_and_oversize_members_fail_verify_every_reader
 def test_the_member_cap_follows_the_sample_size():
     assert integrity.member_cap(16, 12) == integrity.MEMBER_CAP_CHANNELS * 4 * 16 * 12 + integrity.MEMBER_CAP_SLACK
     assert integrity.member_cap(640, 480) < 700_000_000  # the 700 MB member of a 640x480 dataset is refused
+
+
+# ------------------------------------------------------------ corruption is never blessed or ignored
+
+
+def rewrite_member(path: Path, name: str, change) -> None:
+    """Rewrite shard `path` with entry `name`'s bytes replaced by change(bytes); headers stay consistent."""
+    with tarfile.open(path) as tar:
+        entries = [(m, tar.extractfile(m).read()) for m in tar.getmembers()]
+    stream = io.BytesIO()
+    with tarfile.open(fileobj=stream, mode="w") as tar:
+        for m, data in entries:
+            data = change(data) if m.name == name else data
+            m.size = len(data)
+            tar.addfile(m, io.BytesIO(data))
+    path.write_bytes(stream.getvalue())
+
+
+def said(capsys) -> str:
+    """What a command printed (the console writes to stderr), rich's line wrapping undone."""
+    captured = capsys.readouterr()
+    return " ".join((captured.out + captured.err).split())
+
+
+def edit_k(data: bytes) -> bytes:
+    meta = json.loads(data)
+    meta["K"][0][0] += 1.0  # one digit of fx
+    return json.dumps(meta).encode()
+
+
+def recipe_file(dataset: Path, tmp_path: Path) -> Path:
+    path = tmp_path / "q.yaml"
+    path.write_text(json.dumps(json.loads((dataset / "manifest.json").read_text())["recipe"]))
+    return path
+
+
+@pytest.mark.parametrize("lost", ["records", "state"])
+def test_a_rebuild_quarantines_a_shard_whose_bytes_differ_from_the_manifest(dataset, tmp_path, lost, capsys):
+    manifest = json.loads((dataset / "manifest.json").read_text())
+    first = manifest["shards"][0]
+    rewrite_member(dataset / first["path"], f"{first['keys'][0]}.meta.json", edit_k)
+    shutil.rmtree(dataset / ".opacify" / ("shards" if lost == "records" else ""))
+    args = ["verify", str(dataset), "--rebuild-manifest"] + (
+        ["--recipe", str(recipe_file(dataset, tmp_path))] * (lost == "state")
+    )
+    assert main(args) == 0
+    assert "damaged shard moved aside" in said(capsys)
+    rebuilt = json.loads((dataset / "manifest.json").read_text())
+    assert first["name"] not in [s["name"] for s in rebuilt["shards"]] and rebuilt["quarantined"]
+    assert first["keys"][0] not in {s["__key__"] for s in read_samples(dataset)}
+
+
+def test_where_no_digest_survives_a_rebuild_checks_meta_against_the_recipe(dataset, tmp_path, capsys):
+    manifest = json.loads((dataset / "manifest.json").read_text())
+    first = manifest["shards"][0]
+    recipe = recipe_file(dataset, tmp_path)
+    rewrite_member(dataset / first["path"], f"{first['keys'][0]}.meta.json", edit_k)
+    shutil.rmtree(dataset / ".opacify")
+    (dataset / "manifest.json").unlink()
+    assert main(["verify", str(dataset), "--rebuild-manifest", "--recipe", str(recipe)]) == 2
+    err = capsys.readouterr().err
+    assert "does not match the data" in err and "meta.json K" in err, err
+    assert not (dataset / "manifest.json").exists()
+
+
+def test_an_unchanged_dataset_rebuilt_without_digests_says_what_it_checked(dataset, tmp_path, capsys):
+    recipe = recipe_file(dataset, tmp_path)
+    shutil.rmtree(dataset / ".opacify")
+    (dataset / "manifest.json").unlink()
+    assert main(["verify", str(dataset), "--rebuild-manifest", "--recipe", str(recipe)]) == 0
+    out = said(capsys)
+    assert "no digest survived" in out and "ok: every shard" in out
+
+
+def test_a_run_re_renders_a_truncated_shard_instead_of_trusting_complete(tmp_path, fake_render):
+    recipe = make_recipe()
+    pipeline.run(recipe, tmp_path)
+    path = shard(tmp_path, 0)
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    fake_render.clear()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        summary = pipeline.run(recipe, tmp_path)
+    assert summary.rendered >= 1 and set(fake_render) <= set(plan_keys(shard_plans(recipe)[0]))
+    assert json.loads((tmp_path / "manifest.json").read_text())["complete"] and verify(tmp_path) == []
+
+
+def test_a_run_re_packs_a_shard_changed_in_place_after_its_record(tmp_path, fake_render):
+    recipe = make_recipe()
+    pipeline.run(recipe, tmp_path)
+    path = shard(tmp_path, 1)
+    data = bytearray(path.read_bytes())
+    data[600] ^= 0xFF  # same size, other bytes
+    path.write_bytes(bytes(data))
+    fake_render.clear()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        pipeline.run(recipe, tmp_path)
+    assert fake_render and verify(tmp_path) == []
+
+
+MANIFEST_LIES = {
+    "count": lambda m: m["shards"][0].update(count=99),
+    "samples": lambda m: m.update(samples=1000),
+    "planned": lambda m: m.update(planned_samples=2),
+    "dropped_last_shard": lambda m: m.update(shards=m["shards"][:-1]),
+    "dropped_and_recounted": lambda m: m.update(
+        shards=m["shards"][:-1], samples=sum(s["count"] for s in m["shards"][:-1])
+    ),
+    "sha256": lambda m: m["shards"][0].update(sha256="0" * 64),
+}
+
+
+@pytest.mark.parametrize("lie", list(MANIFEST_LIES))
+def test_verify_checks_the_manifests_own_arithmetic(tmp_path, fake_render, lie, capsys):
+    pipeline.run(make_recipe(), tmp_path)
+    path = tmp_path / "manifest.json"
+    manifest = json.loads(path.read_text())
+    MANIFEST_LIES[lie](manifest)
+    path.write_text(json.dumps(manifest))
+    assert verify(tmp_path), lie
+    assert main(["verify", str(tmp_path)]) == 1
+
+
+def test_verify_names_files_the_manifest_does_not_and_what_would_be_read_twice(tmp_path, fake_render):
+    pipeline.run(make_recipe(), tmp_path)
+    assert verify(tmp_path) == []
+    shutil.copy(shard(tmp_path, 0), shard(tmp_path, 7))
+    shutil.copy(shard(tmp_path, 0), tmp_path / "shards" / "unknown.tar")
+    (tmp_path / "shards" / "notes.txt").write_text("stray")
+    problems = verify(tmp_path)
+    said = "\n".join(problems)
+    assert "shards/train-000007.tar" in said and "shards/unknown.tar" in said and "shards/notes.txt" in said
+    assert sum("3 sample(s) twice" in p for p in problems) == 2, problems

@@ -174,8 +174,12 @@ def test_verify_names_an_undecodable_member_even_when_the_sha256_was_blessed(tmp
     manifest["shards"][1]["sha256"] = sha256_file(path)  # what the old rebuild wrote
     manifest_path.write_text(json.dumps(manifest))
     problems = verify(tmp_path)
-    assert len(problems) == 1 and problems[0].startswith("train-000001.tar/s0000005_v000: damaged sample")
-    assert "transparent.png does not decode as PNG" in problems[0]
+    assert problems == [
+        "manifest.json: train-000001.tar sha256 differ from its record",
+        problems[1],
+    ], problems
+    assert problems[1].startswith("train-000001.tar/s0000005_v000: damaged sample")
+    assert "transparent.png does not decode as PNG" in problems[1]
 
 
 # ------------------------------------------------------------- case 12: lost samples are re-planned
@@ -207,6 +211,7 @@ def test_keys_absent_from_a_whole_tar_are_not_recorded_as_failures(tmp_path, fak
     samples = [s for s in read_tar_samples(path) if s["__key__"] != "s0000004_v000"]
     path.write_bytes(tar_bytes(samples))
     shutil.rmtree(tmp_path / STATE / "shards")
+    (tmp_path / "manifest.json").unlink()  # with it, the tar's changed sha256 would quarantine the shard
     manifest = rebuild_manifest(tmp_path)
     assert manifest["failures"] == [] and manifest["samples"] == 3
     fake_render.clear()

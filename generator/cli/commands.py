@@ -361,6 +361,12 @@ def cmd_verify(args) -> int:
             + "".join(
                 f"; damaged shard moved aside to {q} (a run renders its damaged samples again)"
                 for q in manifest.get("quarantined", [])
+            )
+            + (
+                f"; no digest survived for {', '.join(manifest['rederived'])}: their meta.json (K, pose, seeds)"
+                " was checked against the recipe instead"
+                if manifest.get("rederived")
+                else ""
             ),
             highlight=False,
         )

@@ -5,15 +5,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from generator.dataset import layout
-from generator.dataset.manifest import build_manifest, recipe_fingerprint, recipe_state
+from generator.dataset.manifest import build_manifest, parse_manifest, recipe_fingerprint, recipe_state
 from generator.dataset.members import member_names, recipe_member_cap
 from generator.dataset.plan import ShardPlan, plan_keys, record_if_planned, shard_plans
 from generator.dataset.shards import TarScan, scan_tar
 from generator.dataset.staging import Staging
 from generator.dataset.target import Target
 from generator.recipe import Recipe
-from generator.scene.assets import DatasetError, StorageError
+from generator.scene.assets import DatasetError, NamingStore, StorageError
+from generator.scene.sampling import describe, sample_scene
 
 
 def rebuild_manifest(out: str | Path | Target, recipe: Recipe | None = None) -> dict:
@@ -26,20 +29,30 @@ def rebuild_manifest(out: str | Path | Target, recipe: Recipe | None = None) -> 
     kept in an existing record are kept, planned keys absent from the tar are simply not done (the next
     run renders them). A damaged tar (cut, undecodable or unsafe members) is never blessed: it moves to
     DIR/.opacify/quarantine/ and its record is dropped; in a local folder its whole samples go back to
-    staging first. The next run re-renders only what was lost."""
+    staging first. The next run re-renders only what was lost.
+
+    Digests that survive judge the bytes: a sample whose digest differs from its shard record's is
+    damaged, and a shard without a record whose sha256 differs from the old manifest's is damaged
+    whole. Where neither survives, each meta.json is checked against the recipe's own description of
+    the sample (K, camera pose, render seed) and the manifest lists the shard under `rederived`."""
     target = Target.of(out)
     recipe, given = _rebuild_recipe(target, recipe)
     plans = shard_plans(recipe)
     expected = set(member_names(recipe))
     cap = recipe_member_cap(recipe)
-    scans = {}
+    listed = _listed_digests(target)
+    scans, unsigned = {}, []
     for plan in plans:
         with target.local_copy(f"shards/{plan.name}.tar") as path:
             if path is not None:
-                scans[plan.name] = scan_tar(path, decode=True, cap=cap)
-                mark_changed(scans[plan.name], target.read_record(plan.name))
+                scan = scans[plan.name] = scan_tar(path, decode=True, cap=cap)
+                record = target.read_record(plan.name)
+                mark_changed(scan, record)
+                if not isinstance(record, dict) and not mark_unlisted(scan, listed.get(f"{plan.name}.tar")):
+                    unsigned.append(plan)
     tars = [n for n in target.names("shards") if n.endswith(".tar") and not n.startswith(".")]
     problems = judge_scans(recipe, plans, scans, expected, tars)
+    problems += judge_derived(recipe, [(plan, scans[plan.name]) for plan in unsigned])
     if given and problems:
         raise DatasetError(_disagreement(recipe, problems))
     step, quarantined, records = target.location(""), [], []
@@ -59,7 +72,10 @@ def rebuild_manifest(out: str | Path | Target, recipe: Recipe | None = None) -> 
                 target.write_json(rel, record)
             records.append(record_if_planned(record, plan) if record else None)
         step = target.location("manifest.json")
-        manifest = build_manifest(recipe, plans, records, extra={"quarantined": quarantined} if quarantined else None)
+        extra = {"quarantined": quarantined} if quarantined else {}
+        if unsigned:  # no digest survived: what was checked instead (rebuild_manifest's docstring)
+            extra["rederived"] = [f"{plan.name}.tar" for plan in unsigned]
+        manifest = build_manifest(recipe, plans, records, extra=extra or None)
         target.write_json("manifest.json", manifest)
         return manifest
     except StorageError:
@@ -132,6 +148,67 @@ def mark_changed(scan: TarScan, old: dict | None) -> None:
     for key, digest in scan.digests.items():
         if key in known and known[key] != digest:
             scan.damaged.setdefault(key, "content differs from the digest recorded when the shard was written")
+
+
+def _listed_digests(target: Target) -> dict[str, str]:
+    """The sha256 the old manifest.json gave each shard (empty when it is missing or unreadable)."""
+    try:
+        manifest = parse_manifest(target.read_bytes("manifest.json"), target.location("manifest.json"))
+    except (OSError, DatasetError):
+        return {}
+    return {s["name"]: s["sha256"] for s in manifest["shards"] if isinstance(s.get("sha256"), str)}
+
+
+def mark_unlisted(scan: TarScan, listed: str | None) -> bool:
+    """A shard without its record: when the old manifest's sha256 of it survives and differs, nothing can
+    name the changed sample, so every sample is damaged (the tar is quarantined, never re-signed).
+    Returns whether a manifest digest was there to judge by."""
+    if listed is None:
+        return False
+    if listed != scan.sha256:
+        for key in scan.members:
+            scan.damaged.setdefault(
+                key, "the shard's bytes differ from the sha256 in manifest.json and no shard record names the sample"
+            )
+    return True
+
+
+def judge_derived(recipe: Recipe, unsigned: list[tuple[ShardPlan, TarScan]]) -> list[str]:
+    """Where no digest survives (no shard record, no manifest entry), each sample's meta.json against the
+    recipe's own description of that sample: K, camera pose, render seed (sampled again, no render).
+    Marks each disagreeing sample damaged, like judge_scans."""
+    problems, builds = [], {}
+    for plan, scan in unsigned:
+        for key, index in zip(plan_keys(plan), plan.indices, strict=True):
+            meta = scan.metas.get(key)
+            if meta is None or key in scan.damaged:
+                continue
+            scene_index, view_index = divmod(index, recipe.views_per_scene)
+            if scene_index not in builds:
+                builds = {scene_index: sample_scene(recipe, scene_index, NamingStore())}  # views are consecutive
+            found = derived_disagreements(meta, describe(recipe, builds[scene_index], view_index))
+            if found:
+                problems += [f"{plan.name}.tar/{key}: {p}" for p in found]
+                scan.damaged[key] = "; ".join(found)
+    return problems
+
+
+def derived_disagreements(meta: dict, desc) -> list[str]:
+    """meta.json's K, cam_to_world and render_seed against the description `desc` sampled from the recipe
+    (a field meta.json lacks is not judged here: the readers that need it say so)."""
+    wanted = {"K": desc.camera.K, "cam_to_world": desc.camera.cam_to_world, "render_seed": desc.render.seed}
+    found = []
+    for name, value in wanted.items():
+        if name not in meta:
+            continue
+        stored = meta[name]
+        try:
+            same = np.allclose(np.asarray(stored, float), np.asarray(value, float), rtol=1e-6, atol=1e-9)
+        except (TypeError, ValueError):
+            same = False
+        if not same:
+            found.append(f"meta.json {name} is {str(stored)[:80]}, the recipe gives {str(value)[:80]}")
+    return found
 
 
 def judge_scans(recipe: Recipe, plans: list[ShardPlan], scans: dict, expected: set[str], tars: list[str]) -> list[str]:

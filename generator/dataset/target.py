@@ -37,6 +37,20 @@ URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]+://")  # two letters at least: C:\ is
 OBJECT_STORES = {"s3", "s3a", "gs", "gcs", "az", "abfs", "abfss", "adl", "oci", "oss"}
 
 
+def _parse_record(data: bytes) -> dict | None:
+    """A shard record's content, or None when it is not one (damaged: the run packs its tar again)."""
+    try:
+        record = json.loads(data)
+    except ValueError:
+        return None
+    fields = {"name": str, "path": str, "sha256": str, "bytes": int, "keys": list, "failures": list}
+    if not isinstance(record, dict) or any(not isinstance(record.get(f), t) for f, t in fields.items()):
+        return None
+    if any(not isinstance(f, dict) or not isinstance(f.get("key"), str) for f in record["failures"]):
+        return None
+    return record
+
+
 def is_url(out) -> bool:
     return isinstance(out, str) and bool(URL.match(out))
 
@@ -230,13 +244,33 @@ class Target:
 
     # -- shards ---------------------------------------------------------------------------------
     def records(self, plans: list[ShardPlan]) -> list[dict | None]:
-        """The record of each planned shard finished here (tar and record present, covering its plan), else None."""
+        """The record of each planned shard finished here, else None. Finished: the record parses and
+        covers its plan, and its tar is there with the size the record gives (a cut or grown tar is not:
+        the run packs it again from what reads whole); in a local folder a tar modified after its record
+        was written is also hashed against the record's sha256. Cheap: sizes first, digests only of
+        what changed since."""
         self.fs.invalidate_cache(self.path("shards"))  # workers in other processes uploaded meanwhile
-        tars = set(self.names("shards"))
-        wanted = [self.path(layout.record_rel(p.name)) for p in plans if f"{p.name}.tar" in tars]
+        sizes = self._sizes("shards")
+        wanted = [self.path(layout.record_rel(p.name)) for p in plans if f"{p.name}.tar" in sizes]
         raw = self.fs.cat(wanted, on_error="omit") if wanted else {}
-        found = {posixpath.basename(k).removesuffix(".json"): json.loads(v) for k, v in raw.items()}
-        return [record_if_planned(found[p.name], p) if p.name in found else None for p in plans]
+        found = {posixpath.basename(k).removesuffix(".json"): _parse_record(v) for k, v in raw.items()}
+        return [self._finished(found.get(p.name), p, sizes.get(f"{p.name}.tar")) for p in plans]
+
+    def _sizes(self, rel: str) -> dict[str, int]:
+        try:
+            entries = self.fs.ls(self.path(rel), detail=True)
+        except FileNotFoundError:
+            return {}
+        return {posixpath.basename(e["name"].rstrip("/")): e.get("size") for e in entries if e.get("type") == "file"}
+
+    def _finished(self, record: dict | None, plan: ShardPlan, size: int | None) -> dict | None:
+        if record is None or size is None or record_if_planned(record, plan) is None or record["bytes"] != size:
+            return None
+        if self.local:
+            tar, rec = self.folder / "shards" / f"{plan.name}.tar", self.folder / layout.record_rel(plan.name)
+            if tar.stat().st_mtime_ns > rec.stat().st_mtime_ns and layout.sha256_file(tar) != record["sha256"]:
+                return None
+        return record
 
     def fetch_shard(self, root: Path, plan: ShardPlan) -> None:
         """A tar of this shard at the target that is not recorded as done (a grown dataset, a run killed
