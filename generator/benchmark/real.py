@@ -79,7 +79,12 @@ def _cleargrasp_colour_files(folder: Path) -> list[Path]:
 
 def _exr_depth(path: Path) -> np.ndarray:
     """The depth of a single-valued EXR (ClearGrasp writes it in R, G and B, or as one channel)."""
-    channels = read_exr(path)
+    try:
+        channels = read_exr(path)
+    except Exception as err:  # noqa: BLE001 - OpenEXR raises several types for damaged files
+        raise BenchmarkInputError(f"{path}: not a readable EXR ({type(err).__name__})") from None
+    if not channels:
+        raise BenchmarkInputError(f"{path}: not a readable EXR (no channel)")
     for name in ("R", "Y", "Z", "Depth.V", "V"):
         if name in channels:
             return clean_depth(channels[name])
@@ -92,10 +97,13 @@ def _cleargrasp_K(folder: Path) -> tuple[np.ndarray, tuple[int, int]] | None:
     path = folder / CLEARGRASP_K
     if not path.is_file():
         return None
-    data = yaml.safe_load(path.read_text()) or {}
-    missing = [k for k in ("xres", "yres", "fx", "fy", "cx", "cy") if k not in data]
-    if missing:
-        raise BenchmarkInputError(f"{path}: lacks {missing}")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except (yaml.YAMLError, UnicodeDecodeError) as err:
+        raise BenchmarkInputError(f"{path}: not YAML ({' '.join(str(err).split())[:120]})") from None
+    fields = ("xres", "yres", "fx", "fy", "cx", "cy")
+    if not isinstance(data, dict) or not all(isinstance(data.get(k), int | float) for k in fields):
+        raise BenchmarkInputError(f"{path}: needs the numbers {list(fields)}")
     K = np.array([[data["fx"], 0, data["cx"]], [0, data["fy"], data["cy"]], [0, 0, 1]], np.float64)
     return K, (int(data["xres"]), int(data["yres"]))
 
@@ -148,8 +156,39 @@ def _transcg_K(root: Path, camera: int) -> np.ndarray | None:
     for name in (f"{camera}-camIntrinsics-{label}.npy", f"camIntrinsics-{label}.npy"):
         path = root / "camera_intrinsics" / name
         if path.is_file():
-            return np.load(path).astype(np.float64)
+            return _K_file(path)
     return None
+
+
+def _K_file(path: Path) -> np.ndarray:
+    """A 3x3 intrinsics matrix saved with numpy (TransCG's camIntrinsics*.npy)."""
+    try:
+        K = np.asarray(np.load(path, allow_pickle=False), dtype=np.float64)
+    except (ValueError, OSError, EOFError) as err:
+        raise BenchmarkInputError(f"{path}: not a numpy array ({' '.join(str(err).split())[:120]})") from None
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)):
+        raise BenchmarkInputError(f"{path}: a finite 3x3 intrinsics matrix expected, got shape {K.shape}")
+    return K
+
+
+def _json_mapping(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except (ValueError, OSError) as err:  # JSONDecodeError, UnicodeDecodeError
+        raise BenchmarkInputError(f"{path}: not JSON ({' '.join(str(err).split())[:120]})") from None
+    if not isinstance(data, dict):
+        raise BenchmarkInputError(f"{path}: a JSON object expected, got {type(data).__name__}")
+    return data
+
+
+def _numbers(path: Path, data: dict, field: str) -> list[int]:
+    values = data.get(field, [])
+    whole = isinstance(values, list) and all(
+        (isinstance(v, int) and not isinstance(v, bool)) or (isinstance(v, str) and v.isdigit()) for v in values
+    )
+    if not whole:
+        raise BenchmarkInputError(f"{path}: {field} must be a list of integers")
+    return [int(v) for v in values]
 
 
 def read_transcg(root: Path, split: str = "test") -> list[Frame]:
@@ -157,21 +196,24 @@ def read_transcg(root: Path, split: str = "test") -> list[Frame]:
     if split not in SPLITS:
         raise BenchmarkInputError(f"split {split!r}: allowed {SPLITS}")
     root = Path(root)
-    meta = json.loads((root / "metadata.json").read_text())
-    scenes = (
-        list(range(1, int(meta.get("total_scenes", 0)) + 1))
-        if split == "all"
-        else [int(s) for s in meta.get(split, [])]
-    )
+    meta_path = root / "metadata.json"
+    meta = _json_mapping(meta_path)
+    if split == "all":
+        total = meta.get("total_scenes", 0)
+        if not isinstance(total, int) or isinstance(total, bool) or not 0 <= total <= 100_000:
+            raise BenchmarkInputError(f"{meta_path}: total_scenes must be an integer")
+        scenes = list(range(1, total + 1))
+    else:
+        scenes = _numbers(meta_path, meta, split)
     frames = []
     for number in scenes:
         scene = root / f"scene{number}"
         scene_meta_path = scene / "metadata.json"
         if not scene_meta_path.is_file():
             raise BenchmarkInputError(f"{scene_meta_path} is missing (listed in {root / 'metadata.json'})")
-        scene_meta = json.loads(scene_meta_path.read_text())
+        scene_meta = _json_mapping(scene_meta_path)
         for camera, label in TRANSCG_CAMERAS.items():
-            for view in scene_meta.get(f"{label}_valid_perspective_list", []):
+            for view in _numbers(scene_meta_path, scene_meta, f"{label}_valid_perspective_list"):
                 frames.append(_transcg_frame(root, scene / str(view), camera, f"scene{number}/{view}/{camera}"))
     return frames
 
@@ -194,5 +236,5 @@ def _transcg_frame(root: Path, folder: Path, camera: int, name: str) -> Frame:
     check_units(gt, str(paths["depth#-gt"]))
     size = (rgb.shape[1], rgb.shape[0])
     view_K = folder / "camIntrinsics.npy"  # Opacify's export: this view's own K (focal may vary per sample)
-    K = np.load(view_K).astype(np.float64) if view_K.is_file() else _transcg_K(root, camera)
+    K = _K_file(view_K) if view_K.is_file() else _transcg_K(root, camera)
     return Frame(name, rgb, raw, gt, mask, K=None if K is None else resized_K(K, TRANSCG_SIZE, size))

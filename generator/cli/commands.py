@@ -40,6 +40,7 @@ def _load(args) -> Recipe:
 def cmd_run(args) -> int:
     from generator.run.output import DatasetExistsError
     from generator.run.pipeline import run
+    from generator.scene.assets import DatasetError
 
     recipe = _load(args)
     if (args.shard is None) != (args.num_shards is None) or (
@@ -103,7 +104,7 @@ def cmd_run(args) -> int:
                 keep_failed=args.keep_failed,
                 ray_options={k: v for k, v in ray_flags.items() if v is not None},
             )
-        except (DatasetExistsError, lock.DatasetLocked) as err:
+        except (DatasetExistsError, lock.DatasetLocked, DatasetError) as err:  # DatasetError: damaged state files
             console.print(f"[red]{escape(str(err))}[/red]", highlight=False, soft_wrap=True)
             return 2
         finally:
@@ -160,14 +161,15 @@ def cmd_add(args) -> int:
     return 0
 
 
+@_dataset_command
 def cmd_eval(args) -> int:
     from generator.report.evaluate import evaluate
     from generator.report.metrics import format_table
 
     try:
         result = evaluate(args.pred_dir, args.dir, align=args.align, aggregate=args.aggregate)
-    except (FileNotFoundError, ValueError) as err:
-        console.print(f"[red]{err}[/red]")
+    except ValueError as err:  # a prediction that does not decode or fit (a damaged dataset: _dataset_command)
+        console.print(f"[red]{escape(str(err))}[/red]", highlight=False, soft_wrap=True)
         return 2
     regions = result["regions"] if args.region == "every" else {args.region: result["regions"].get(args.region, {})}
     Console().print(format_table(regions, title=f"depth metrics ({result['samples']} samples, {args.aggregate} mean)"))

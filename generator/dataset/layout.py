@@ -17,7 +17,10 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
+
+from generator.scene.assets import DatasetError
 
 STATE = ".opacify"
 ASSET_DIRS = ("meshes", "environments", "textures")  # content-named files that samples name in meta.json
@@ -44,3 +47,19 @@ def sha256_file(path: Path) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+def parse_state(
+    data: bytes | str, where, way_out: str, valid: Callable[[object], bool] = lambda v: isinstance(v, dict)
+):
+    """One of the run's own state files (under .opacify/), parsed; a damaged one (not JSON, or not the
+    shape `valid` wants) is one DatasetError line naming it and `way_out`: what to delete or run."""
+    try:
+        value = json.loads(data)
+    except ValueError as err:  # JSONDecodeError, UnicodeDecodeError
+        why = f"not JSON: {' '.join(str(err).split())[:120]}"
+    else:
+        why = None if valid(value) else f"holds a {type(value).__name__}, not the state Opacify writes there"
+    if why:
+        raise DatasetError(f"{where} is damaged ({why}); {way_out}")
+    return value

@@ -37,6 +37,23 @@ def write_recipe_state(root: Path, recipe: Recipe) -> None:
     layout.write_json_atomic(Path(root) / layout.RECIPE_STATE, recipe_state(recipe))
 
 
+def read_recipe_state(out: str | Path | Target) -> dict | None:
+    """DIR/.opacify/recipe.json (None: a new dataset); a damaged one is one DatasetError line saying how to
+    write it again."""
+    target = Target.of(out)
+    try:
+        data = target.read_bytes(layout.RECIPE_STATE)
+    except FileNotFoundError:
+        return None
+    return layout.parse_state(
+        data,
+        target.location(layout.RECIPE_STATE),
+        f"write it again from the recipe the dataset was made with: opacify verify {target.name} "
+        "--rebuild-manifest --recipe RECIPE",
+        lambda v: isinstance(v, dict) and isinstance(v.get("fingerprint"), str) and isinstance(v.get("recipe"), dict),
+    )
+
+
 def software_versions() -> dict:
     """Versions of the packages that shape a sample (a fresh copy; looked up once per process)."""
     return dict(_software_versions())

@@ -21,6 +21,16 @@ from generator.dataset.shards import whole_tar_samples
 from generator.scene.assets import StorageError
 
 STAGED_SHA256 = ".sha256.json"  # in each staged sample folder: its members' sha256 (Staging.put)
+_DELETE_MARKER = "delete it and run again (it marks a sample being rendered: that sample is rendered again)"
+_DELETE_RECORD = "delete it and run again (the sample is rendered again, with a fresh budget of attempts)"
+
+
+def _is_marker(value) -> bool:
+    return isinstance(value, dict) and isinstance(value.get("key"), str)
+
+
+def _is_list_of_dicts(value) -> bool:
+    return isinstance(value, list) and all(isinstance(v, dict) for v in value)
 
 
 class Staging:
@@ -85,9 +95,10 @@ class Staging:
         markers = []
         for path in sorted(self.dir.glob("*.inflight.json")):
             try:
-                markers.append(json.loads(path.read_text()))
+                data = path.read_text(errors="replace")
             except FileNotFoundError:  # that sample just finished
-                pass
+                continue
+            markers.append(layout.parse_state(data, path, _DELETE_MARKER, _is_marker))
         return markers
 
     def charge_crash(self, marker: dict, why: str | None, run_id: dict | None) -> bool:
@@ -117,7 +128,9 @@ class Staging:
 
     def crashes(self, key: str) -> list[dict]:
         path = self.dir / f"{key}.crashes.json"
-        return json.loads(path.read_text()) if path.exists() else []
+        if not path.exists():
+            return []
+        return layout.parse_state(path.read_text(errors="replace"), path, _DELETE_RECORD, _is_list_of_dicts)
 
     def samples(self, keys: list[str]) -> list[dict]:
         """The intact staged samples of `keys`; a damaged one is discarded (the next run renders it)."""
@@ -168,10 +181,11 @@ class Staging:
             return f"unreadable ({type(err).__name__}: {err})"
 
     def failures(self, keys: list[str]) -> list[dict]:
+        paths = [self.dir / f"{k}.failed.json" for k in keys]
         return [
-            json.loads((self.dir / f"{k}.failed.json").read_text())
-            for k in keys
-            if (self.dir / f"{k}.failed.json").exists()
+            layout.parse_state(p.read_text(errors="replace"), p, _DELETE_RECORD, _is_marker)
+            for p in paths
+            if p.exists()
         ]
 
     def remove(self) -> None:

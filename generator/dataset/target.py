@@ -113,10 +113,11 @@ class Target:
             return None
 
     def read_record(self, shard_name: str) -> dict | None:
-        """The finished-shard record of `shard_name`; a damaged one reads as missing (rebuilt from the tar)."""
+        """The finished-shard record of `shard_name`; a damaged one (not JSON, not a record) reads as missing:
+        a run packs its tar again, a rebuild writes it anew."""
         try:
-            return self.read_json(layout.record_rel(shard_name))
-        except ValueError:
+            return _parse_record(self.read_bytes(layout.record_rel(shard_name)))
+        except (FileNotFoundError, IsADirectoryError):
             return None
 
     def names(self, rel: str) -> list[str]:

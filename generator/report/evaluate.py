@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from generator.codecs import decode_png, read_exr, read_exr_bytes
+from generator.codecs import decode_png, read_exr, read_exr_bytes, read_image_file
 from generator.dataset.reader import read_samples
 from generator.report import metrics
 
@@ -19,19 +19,31 @@ REGIONS = ("tr", "obj", "all", "non_tr")
 
 
 def load_prediction(pred_dir: Path, key: str) -> np.ndarray | None:
+    """The prediction for `key` in metres (None: there is none); ValueError naming the file when it does
+    not decode as a single-channel depth map."""
     for ext in (".npy", ".exr", ".png"):
         path = Path(pred_dir) / f"{key}{ext}"
         if not path.exists():
             continue
-        if ext == ".npy":
-            return np.load(path).astype(np.float32)
-        if ext == ".exr":
-            channels = read_exr(path)
-            return channels.get("Z", next(iter(channels.values()))).astype(np.float32)
-        import cv2
-
-        return cv2.imread(str(path), cv2.IMREAD_UNCHANGED).astype(np.float32) / 1000.0
+        try:
+            depth = _read_depth(path, ext)
+        except (ValueError, OSError, EOFError, RuntimeError) as err:  # OpenEXR raises RuntimeError
+            raise ValueError(f"prediction {path} does not decode ({' '.join(str(err).split())[:160]})") from None
+        if depth.ndim != 2:
+            raise ValueError(f"prediction {path} has shape {depth.shape}: one depth channel expected")
+        return depth
     return None
+
+
+def _read_depth(path: Path, ext: str) -> np.ndarray:
+    if ext == ".npy":
+        return np.asarray(np.load(path, allow_pickle=False), dtype=np.float32)
+    if ext == ".exr":
+        channels = read_exr(path)
+        if not channels:
+            raise ValueError("no readable channel")
+        return channels.get("Z", next(iter(channels.values()))).astype(np.float32)
+    return read_image_file(path).astype(np.float32) / 1000.0  # uint16 millimetres
 
 
 def evaluate(pred_dir: Path, root: Path, *, align: str | None = None, aggregate: str = "image", progress=None) -> dict:

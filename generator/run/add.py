@@ -22,6 +22,7 @@ from generator.dataset.manifest import read_manifest, write_manifest, write_reci
 from generator.dataset.members import member_names, recipe_member_cap
 from generator.dataset.plan import ShardPlan, shard_plans
 from generator.dataset.shards import read_tar_samples, write_shard
+from generator.dataset.target import Target
 from generator.recipe import OUTPUTS, Recipe, RecipeError
 from generator.scene import environments
 from generator.scene.assets import DatasetError, StorageError
@@ -107,7 +108,12 @@ def _add_to_shard(root, shard, recipe, outputs, renderers, progress):
         _emit(progress)
     split, number = shard["name"].removesuffix(".tar").rsplit("-", 1)
     plan = ShardPlan(split, int(number), (), recipe.views_per_scene)
-    old = json.loads((root / STATE / "shards" / f"{plan.name}.json").read_text())
+    old = Target(root).read_record(plan.name)
+    if old is None:
+        raise DatasetError(
+            f"{root / STATE / 'shards' / (plan.name + '.json')} is missing or damaged; "
+            f"opacify verify {root} --rebuild-manifest writes it again from the shard"
+        )
     record = write_shard(root, plan, samples, old["failures"])
     assert record["keys"] == shard["keys"]
 

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from generator.dataset import layout
-from generator.dataset.manifest import recipe_fingerprint, write_recipe_state
+from generator.dataset.manifest import read_recipe_state, recipe_fingerprint, write_recipe_state
 from generator.dataset.target import Target, default_staging
 from generator.recipe import Recipe
 
@@ -25,7 +25,7 @@ def prepare_output(recipe: Recipe, out: Path | str | Target, overwrite: bool, st
     for place in [target] if target.local else [target, Target(root)]:
         if overwrite:
             place.clear()
-        state = place.read_json(layout.RECIPE_STATE)
+        state = read_recipe_state(place)
         published = state if place is target else published
         recipe = with_added_outputs(recipe, state)
         _refuse_other_recipe(place.name, state, place.exists("manifest.json"), recipe)
@@ -38,7 +38,7 @@ def prepare_output(recipe: Recipe, out: Path | str | Target, overwrite: bool, st
 
 def stored_recipe_state(target: Target) -> dict | None:
     """.opacify/recipe.json of the dataset a run resumes (None: a new dataset)."""
-    return target.read_json(layout.RECIPE_STATE)
+    return read_recipe_state(target)
 
 
 def with_added_outputs(recipe: Recipe, state: dict | None) -> Recipe:
