@@ -7,7 +7,13 @@ as a user or a crashed disk would. The fake renderer of test_hostile_data stands
 
 from __future__ import annotations
 
+import json
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -110,3 +116,101 @@ def test_benchmark_with_a_garbage_transcg_metadata_is_one_line(ds, tmp_path, cap
     assert main(["benchmark", "depth-completion", "--train", str(root), "--real", str(real), *split]) == 2
     out = said(capsys)
     assert "metadata.json" in out and "Traceback" not in out, out
+
+
+@pytest.mark.parametrize("config", ["/etc/passwd", "/nonexistent/config.ocio"])
+def test_a_tone_curve_whose_ocio_config_does_not_load_fails_before_any_render(
+    tmp_path, fake_render, monkeypatch, capsys, config
+):
+    from generator.recipe import RecipeError
+
+    monkeypatch.setenv("OCIO", config)
+    recipe = make_recipe(camera={"tone": "agx"})
+    with pytest.raises(RecipeError, match="camera.tone"):
+        pipeline.run(recipe, tmp_path / "out")
+    assert fake_render == []
+    path = tmp_path / "agx.yaml"
+    path.write_text(yaml.safe_dump(recipe.model_dump(mode="json")))
+    assert main(["validate", str(path)]) == 2
+    out = said(capsys)
+    assert f"OCIO={config}" in out and "Traceback" not in out, out
+
+
+# ------------------------------------------------------- crashes and a lost manager, in real processes
+
+FAKE_RUN = Path(__file__).parent / "faults" / "fake_run.py"
+
+
+def fake_run(recipe: Path, out: Path, *args, env=None, wait=True):
+    """`opacify run` with tests/faults/fake_run.py's renderer, in a process of its own."""
+    command = [sys.executable, str(FAKE_RUN), "run", str(recipe), "--out", str(out), *map(str, args)]
+    proc = subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, **(env or {})}
+    )
+    if wait:
+        proc.communicate(timeout=300)
+    return proc
+
+
+def test_a_sample_that_crashes_a_single_process_run_ends_as_failed(tmp_path):
+    recipe = tmp_path / "r.yaml"
+    recipe.write_text(yaml.safe_dump({**RECIPE, "retries": 1}))
+    out, env = tmp_path / "out", {"OPACIFY_TEST_ABORT_KEYS": "s0000001_v000"}
+    for _ in range(2):  # two attempts: each kills the whole run, as an aborting Blender does
+        assert fake_run(recipe, out, "--workers", 1, env=env).returncode == -signal.SIGABRT
+    proc = subprocess.run(
+        [sys.executable, str(FAKE_RUN), "run", str(recipe), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        env={**os.environ, **env},
+        timeout=300,
+    )
+    assert proc.returncode == 1, proc.stderr  # done, with one failed sample
+    err = " ".join(proc.stderr.split())
+    assert "died while rendering s0000001_v000" in err and "Traceback" not in err, err
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert [f["key"] for f in manifest["failures"]] == ["s0000001_v000"] and manifest["samples"] == 5
+    assert len(manifest["failures"][0]["errors"]) == 2
+    assert verify(out) == []
+
+
+def test_a_killed_manager_stops_the_pool_with_one_line(tmp_path):
+    recipe = tmp_path / "r.yaml"
+    recipe.write_text(yaml.safe_dump({**RECIPE, "samples": 12}))
+    out = tmp_path / "out"
+    proc = fake_run(recipe, out, "--workers", 2, env={"OPACIFY_TEST_SLOW_S": "0.5"}, wait=False)
+    deadline, manager = time.time() + 120, None
+    while time.time() < deadline and manager is None and proc.poll() is None:
+        staged = list((out / STATE / "staging").rglob("*.sha256.json")) if (out / STATE).exists() else []
+        children = [pid for pid in _children(proc.pid) if _spawned(pid)]
+        if staged and len(children) == 3:  # the manager, started first, and two workers
+            manager = min(children)
+        time.sleep(0.05)
+    assert manager is not None, proc.communicate()
+    os.kill(manager, signal.SIGKILL)
+    _, err = proc.communicate(timeout=120)
+    said = " ".join(err.split())
+    assert proc.returncode == 1, said
+    assert "the run's manager process died; run the same command again" in said, said
+    assert "Traceback" not in said and "Broken pipe" not in said, said
+    again = fake_run(recipe, out, "--workers", 2)
+    assert again.returncode == 0 and verify(out) == []
+
+
+def _children(pid: int) -> list[int]:
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            if int(stat.read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                found.append(int(stat.parent.name))
+        except (OSError, ValueError, IndexError):
+            continue
+    return found
+
+
+def _spawned(pid: int) -> bool:
+    """A multiprocessing spawn child (pool worker or manager), not the resource tracker."""
+    try:
+        return b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return False

@@ -39,7 +39,7 @@ def _load(args) -> Recipe:
 
 def cmd_run(args) -> int:
     from generator.run.output import DatasetExistsError
-    from generator.run.pipeline import run
+    from generator.run.pipeline import ManagerLost, run
     from generator.scene.assets import DatasetError
 
     recipe = _load(args)
@@ -87,6 +87,14 @@ def cmd_run(args) -> int:
                     + (f"; {', '.join(event['crashed_samples'])} used an attempt" if event["crashed_samples"] else "")
                     + "[/yellow]"
                 )
+            elif event["event"] == "earlier_crash":
+                bar.console.print(
+                    f"[yellow]the last run's process died while rendering {', '.join(event['keys'])} (a crash in "
+                    f"the renderer, or the job was killed): one attempt used; after {event['attempts']} such "
+                    "crashes a sample is recorded as failed and the run goes on (--workers 2 survives a crash "
+                    "within one run)[/yellow]",
+                    highlight=False,
+                )
 
         try:
             stop.install()
@@ -107,6 +115,9 @@ def cmd_run(args) -> int:
         except (DatasetExistsError, lock.DatasetLocked, DatasetError) as err:  # DatasetError: damaged state files
             console.print(f"[red]{escape(str(err))}[/red]", highlight=False, soft_wrap=True)
             return 2
+        except ManagerLost as err:
+            console.print(f"[red]{escape(str(err))}[/red]", highlight=False, soft_wrap=True)
+            return 1
         finally:
             stop.uninstall()
     console.print(
@@ -273,13 +284,14 @@ def benchmark_table(summary: dict) -> Table:
 
 
 def cmd_validate(args) -> int:
-    from generator.run.worker import check_environments, check_inpainter, check_polarization
+    from generator.run.worker import check_environments, check_inpainter, check_polarization, check_tone
     from generator.scene.assets import NamingStore
     from generator.scene.sampling import describe, sample_scene
 
     recipe = _load(args)
     check_inpainter(recipe)  # the same checks as `run`
     check_environments(recipe)
+    check_tone(recipe)
     store = NamingStore()
     for scene_index in range(min(args.dry_run, recipe.samples)):
         build = sample_scene(recipe, scene_index, store)

@@ -29,6 +29,12 @@ def _is_marker(value) -> bool:
     return isinstance(value, dict) and isinstance(value.get("key"), str)
 
 
+def rendered_in_the_run(marker: dict) -> bool:
+    """Whether an in-flight marker's renderer was the run's main process itself (--workers 1)."""
+    run = marker.get("run")
+    return isinstance(run, dict) and run.get("pid") == marker.get("pid")
+
+
 def _is_list_of_dicts(value) -> bool:
     return isinstance(value, list) and all(isinstance(v, dict) for v in value)
 
@@ -73,6 +79,7 @@ class Staging:
     def fail(self, key: str, record: dict) -> None:
         self.dir.mkdir(parents=True, exist_ok=True)
         layout.write_json_atomic(self.dir / f"{key}.failed.json", record)
+        (self.dir / f"{key}.crashes.json").unlink(missing_ok=True)  # counted in the record; a retry starts afresh
 
     # Crash accounting. A worker marks the sample it is rendering as in flight (with its pid and
     # the run it works for: the pid, host and start of the run's main process, generator.dataset.lock);
@@ -115,16 +122,39 @@ class Staging:
         return crashed
 
     def forget_earlier_runs(self, keep_failed: bool = False) -> list[str]:
-        """At the start of a run (which holds the dataset lock, so no earlier run lives): drop the
-        in-flight markers earlier runs left (not crashes) and, unless `keep_failed`, their failed and
-        crash records, so failed samples get a fresh budget of attempts. Returns the dropped markers' keys."""
-        dropped = [m["key"] for m in self.inflight()]
-        for key in dropped:
-            self.end(key)
+        """At the start of a run (which holds the dataset lock, so no earlier run lives): settle the
+        in-flight markers earlier runs left and, unless `keep_failed`, drop their failed records and
+        the crashes a living run counted, so failed samples get a fresh budget of attempts.
+
+        A marker of a pool worker or Ray actor whose run died too is no crash (the job was killed).
+        A marker of a renderer that ran in the run's own process (--workers 1) is one: that process
+        died while rendering the sample, and no process was left to count it. Such crashes are
+        recorded and kept from run to run, so the sample that aborts Blender every time ends as
+        failed after `recipe.retries` + 1 runs instead of stopping every run. Returns the keys of the
+        markers settled."""
+        markers = self.inflight()
+        for marker in markers:
+            self.end(marker["key"])
         if not keep_failed and self.dir.is_dir():
-            for path in [*self.dir.glob("*.failed.json"), *self.dir.glob("*.crashes.json")]:
+            for path in self.dir.glob("*.failed.json"):
                 path.unlink(missing_ok=True)
-        return dropped
+            for path in self.dir.glob("*.crashes.json"):
+                kept = [c for c in self.crashes(path.name.removesuffix(".crashes.json")) if c.get("in_process")]
+                if kept:
+                    layout.write_json_atomic(path, kept)
+                else:
+                    path.unlink(missing_ok=True)
+        for marker in filter(rendered_in_the_run, markers):
+            attempt = marker.get("attempt", 0) + 1
+            why = (
+                f"the run's own process {marker['pid']} died while rendering it (attempt {attempt}): "
+                "a crash in the renderer, or the whole job was killed"
+            )
+            layout.write_json_atomic(
+                self.dir / f"{marker['key']}.crashes.json",
+                [*self.crashes(marker["key"]), {"error": why, "in_process": True}],
+            )
+        return [m["key"] for m in markers]
 
     def crashes(self, key: str) -> list[dict]:
         path = self.dir / f"{key}.crashes.json"

@@ -18,7 +18,7 @@ from pathlib import Path
 from generator.dataset import lock
 from generator.dataset.manifest import write_manifest
 from generator.dataset.plan import ShardPlan, select_shards, shard_plans
-from generator.dataset.staging import Staging
+from generator.dataset.staging import Staging, rendered_in_the_run
 from generator.dataset.target import Target
 from generator.recipe import Recipe
 from generator.run.output import _output, prepare_output, stored_recipe_state, with_added_outputs
@@ -30,7 +30,19 @@ from generator.run.worker import (
     check_environments,
     check_inpainter,
     check_polarization,
+    check_tone,
 )
+
+MANAGER_LOST_EXIT = 76  # a pool worker that found the run's manager process (its event queue) gone
+IPC_ERRORS = (OSError, EOFError)  # what a proxy of a dead manager raises: BrokenPipe, ConnectionRefused/Reset, EOF
+
+
+class ManagerLost(RuntimeError):
+    """The run's multiprocessing manager (the workers' event queue and stop flag) died: the pool cannot
+    go on. Finished and staged samples are kept; the same command resumes."""
+
+    def __init__(self):
+        super().__init__("the run's manager process died; run the same command again (finished samples are kept)")
 
 
 class StopRequested(KeyboardInterrupt):
@@ -91,7 +103,7 @@ def _init_worker(
         run_id=run_id,
         alive=None if parent_pid is None else _parent_alive,
     )
-    queue.put({"event": "worker", "pid": os.getpid()})
+    _report({"event": "worker", "pid": os.getpid()})
 
 
 def _die_with_parent(parent_pid: int | None) -> None:
@@ -124,12 +136,19 @@ def _run_shard_in_worker(shard: ShardPlan) -> dict:
 
 
 def _report(event: dict) -> None:
-    _QUEUE.put(event)
+    try:
+        _QUEUE.put(event)
+    except IPC_ERRORS:  # the manager is gone: the parent says so, once; a worker leaves quietly
+        os._exit(MANAGER_LOST_EXIT)
     _check_stop()
 
 
 def _check_stop() -> None:
-    if _STOP.is_set():  # the parent was interrupted: stop between samples, as a single process does
+    try:
+        stopped = _STOP.is_set()
+    except IPC_ERRORS:
+        os._exit(MANAGER_LOST_EXIT)
+    if stopped:  # the parent was interrupted: stop between samples, as a single process does
         raise KeyboardInterrupt
 
 
@@ -170,6 +189,7 @@ def run(
     check_polarization(recipe)
     check_inpainter(recipe)
     check_environments(recipe)
+    check_tone(recipe)
     with lock.DatasetLock(root, "opacify run", shard, num_shards) as held:
         recipe = prepare_output(recipe, target, overwrite, staging=root)
         summary = RunSummary(out=target.folder or target.url, planned=0)
@@ -200,8 +220,13 @@ def _run_locked(
 ) -> None:
     plans = shard_plans(recipe)
     mine = select_shards(plans, how["shard"], how["num_shards"])
-    for p in mine:  # no earlier run lives (we hold the lock): its markers are no crashes
-        Staging(root, p).forget_earlier_runs(keep_failed)
+    crashed = []  # samples an earlier single-process run died on (Staging.forget_earlier_runs)
+    for p in mine:  # no earlier run lives (we hold the lock): its pool workers' markers are no crashes
+        staging = Staging(root, p)
+        crashed += [m["key"] for m in staging.inflight() if rendered_in_the_run(m)]
+        staging.forget_earlier_runs(keep_failed)
+    if crashed:
+        _emit(progress, {"event": "earlier_crash", "keys": crashed, "attempts": recipe.retries + 1})
     manifest = _LiveManifest(root, target, recipe, plans, run_id)
     todo = [p for p in mine if _needs_work(manifest.records[p.name], keep_failed)]
     for p in todo:  # not listed while it is (re)written: readers use only what the manifest lists
@@ -334,8 +359,15 @@ def _run_pool(recipe, out, renderer, workers, todo, on_event, options: dict) -> 
 
     try:
         while remaining:
-            before = progress["n"]
-            exitcodes = _pool_pass(ctx, min(workers, len(remaining)), initargs, queue, remaining, counted, stop, out)
+            before, n = progress["n"], min(workers, len(remaining))
+            try:
+                exitcodes = _pool_pass(ctx, n, initargs, queue, remaining, counted, stop, out)
+            except IPC_ERRORS as err:
+                if _alive(manager):
+                    raise
+                raise ManagerLost() from err
+            if not _alive(manager):
+                raise ManagerLost()
             if exitcodes is None:
                 return
             crashed = _account_crashes(out, remaining.values(), exitcodes, options["run_id"])
@@ -354,7 +386,13 @@ def _run_pool(recipe, out, renderer, workers, todo, on_event, options: dict) -> 
                     f"(exit codes {exitcodes}); see the worker output above"
                 )
     finally:
-        manager.shutdown()
+        if _alive(manager):
+            manager.shutdown()
+
+
+def _alive(manager) -> bool:
+    process = getattr(manager, "_process", None)
+    return process is not None and process.is_alive()
 
 
 def _pool_pass(ctx, workers, initargs, queue, remaining, on_event, stop, out) -> dict | None:

@@ -72,6 +72,26 @@ def check_environments(recipe: Recipe) -> None:
     )
 
 
+def check_tone(recipe: Recipe) -> None:
+    """Fail before any render when the tone curve needs Blender's OCIO config ($OCIO, or the one bpy
+    ships) and that does not load: otherwise every sample would render, fail and retry."""
+    curve = recipe.camera.tone
+    if curve == "standard":
+        return
+    from generator.imaging import tone
+
+    try:
+        tone.describe(curve)
+    except Exception as err:  # noqa: BLE001 - a foreign config fails in any way its parser does
+        config = os.environ.get("OCIO")
+        where = f"OCIO={config}" if config else "bpy's config.ocio"
+        reason = " ".join(str(err).split())[:160]
+        raise RecipeError(
+            "<recipe>",
+            [("camera.tone", curve, f"a tone curve whose OCIO config loads ({where}: {type(err).__name__}: {reason})")],
+        ) from None
+
+
 def check_inpainter(recipe: Recipe) -> None:
     """Fail before any render when `augmented` is asked for with a hook that is not a usable
     function(image, mask) (`opacify validate` runs the same check)."""
