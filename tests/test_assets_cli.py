@@ -4,6 +4,7 @@ encodes) and serves their files, honouring Range requests."""
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import http.server
 import io
@@ -22,8 +23,11 @@ import pytest
 import trimesh
 import yaml
 
+from generator.catalog import fetch as catalog_fetch
 from generator.catalog.check import check
 from generator.catalog.fetch import RECORD, staging_dir
+from generator.catalog.sources import Asset, plan
+from generator.catalog.transfer import AssetRefused, RemoteFile
 from generator.cli import main
 from generator.recipe import VESSEL_KINDS, recipe_from_dict
 from generator.scene import pbr, surfaces
@@ -45,9 +49,9 @@ def image_bytes(ext: str, value: int) -> bytes:
     return data.tobytes()
 
 
-def zip_bytes(members: dict[str, bytes]) -> bytes:
+def zip_bytes(members: dict[str, bytes], compression: int = zipfile.ZIP_STORED) -> bytes:
     buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w") as zf:
+    with zipfile.ZipFile(buf, "w", compression) as zf:
         for name, data in members.items():
             zf.writestr(name, data)
     return buf.getvalue()
@@ -97,11 +101,13 @@ class FakeSite:
         self.server.server_close()
 
 
-def polyhaven(site: FakeSite) -> dict[str, bytes]:
-    """An HDRI `sky` and a texture `planks` at /ph; returns the served files by path."""
+def polyhaven(site: FakeSite, replace: dict[str, bytes] | None = None) -> dict[str, bytes]:
+    """An HDRI `sky` and a texture `planks` at /ph, files by path in `replace` served (and listed,
+    size and md5) instead; returns the served files by path."""
     served = {"/dl/hdri/sky_1k.hdr": hdr_bytes()}
     for i, token in enumerate(("diff", "rough", "nor_gl", "nor_dx", "disp", "arm")):
         served[f"/dl/tex/planks_{token}_1k.jpg"] = image_bytes(".jpg", 40 * i)
+    served |= replace or {}
     site.routes.update(served)
 
     def entry(path, md5=None):
@@ -125,11 +131,12 @@ def polyhaven(site: FakeSite) -> dict[str, bytes]:
     return served
 
 
-def ambientcg(site: FakeSite) -> bytes:
-    """A material `Bricks001` at /acg (1K-JPG zip); returns the zip."""
-    maps = {f"Bricks001_1K-JPG_{m}.jpg": image_bytes(".jpg", 30 * i) for i, m in enumerate(("Color", "Roughness"))}
-    maps |= {"Bricks001_1K-JPG_NormalGL.jpg": image_bytes(".jpg", 128), "Bricks001_1K-JPG_NormalDX.jpg": b"dx"}
-    archive = zip_bytes(maps | {"Bricks001.png": image_bytes(".png", 9), "Bricks001_1K-JPG.mtlx": b"<materialx/>"})
+def ambientcg(site: FakeSite, archive: bytes | None = None) -> bytes:
+    """A material `Bricks001` at /acg (1K-JPG zip, or `archive` listed and served as it); returns the zip."""
+    if archive is None:
+        tokens = ("Color", "Roughness", "NormalGL", "NormalDX")
+        maps = {f"Bricks001_1K-JPG_{m}.jpg": image_bytes(".jpg", 30 * i + 20) for i, m in enumerate(tokens)}
+        archive = zip_bytes(maps | {"Bricks001.png": image_bytes(".png", 9), "Bricks001_1K-JPG.mtlx": b"<materialx/>"})
     site.routes["/dl/acg/Bricks001_1K-JPG.zip"] = archive
     asset = {
         "assetId": "Bricks001",
@@ -415,3 +422,149 @@ def test_an_unreachable_server_is_one_line_naming_the_url(tmp_path):
     assert proc.returncode == 4, proc.stderr
     assert proc.stderr.strip() == f"{api}/files/sky: connection refused: is the server up, is the URL right?"
     assert not out.exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# fetch: what the server sends may be hostile (its listing describes it, size and md5 match)
+
+ACG_ZIP = "/dl/acg/Bricks001_1K-JPG.zip"
+
+
+def refused(site, capsys, url_path: str, *parts: str) -> None:
+    """The one error line of a refused asset (exit 4 was checked by the caller) names the URL and
+    holds each of `parts`."""
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if "refused" in ln]  # not the progress bar
+    assert len(lines) == 1, lines
+    assert lines[0].startswith(f"{site.url}{url_path}: ") and lines[0].endswith("; nothing of it was installed")
+    assert all(part in lines[0] for part in parts), lines[0]
+
+
+def nothing_left(out: Path) -> None:
+    assert files_under(out) == [] and not staging_dir(out).exists()
+
+
+def maps_of(data: dict[str, bytes]) -> dict[str, bytes]:
+    return {f"Bricks001_1K-JPG_{m}.jpg": d for m, d in data.items()}
+
+
+def test_a_zip_over_the_unpack_cap_is_refused_from_its_directory(site, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(catalog_fetch, "MAX_UNPACKED_BYTES", 64 << 10, raising=False)
+    zeros = bytes(30 << 10)  # stored, 1:1: only the total is over the (lowered) cap
+    ambientcg(site, zip_bytes(maps_of({"Color": zeros, "Roughness": zeros, "NormalGL": zeros})))
+    out = tmp_path / "pbr"
+
+    def no_unpack(*args, **kwargs):
+        pytest.fail("a member was unpacked: the central directory was not checked first")
+
+    monkeypatch.setattr(zipfile.ZipFile, "open", no_unpack)
+    assert fetch(site, out, "ambientcg", "Bricks001") == 4
+    refused(
+        site,
+        capsys,
+        ACG_ZIP,
+        "Bricks001 refused: its maps unpack to 90.0 KiB (92160 bytes), ",
+        "over the cap of 64.0 KiB (65536 bytes), the absolute cap",
+    )
+    nothing_left(out)
+
+
+def test_a_map_that_expands_over_100_to_1_is_refused(site, tmp_path, capsys):
+    bomb = zip_bytes(maps_of({"Color": bytes(2 << 20), "Roughness": b"r", "NormalGL": b"n"}), zipfile.ZIP_DEFLATED)
+    assert len(bomb) < 10 << 10
+    ambientcg(site, bomb)
+    out = tmp_path / "pbr"
+    assert fetch(site, out, "ambientcg", "Bricks001") == 4
+    refused(
+        site,
+        capsys,
+        ACG_ZIP,
+        "Bricks001_1K-JPG_Color.jpg expands ",
+        " to 2097152 bytes), over the cap of 100:1 per map",
+    )
+    nothing_left(out)
+
+
+def test_many_small_flat_maps_are_capped_by_the_listed_zip_size(site, tmp_path, capsys):
+    maps = maps_of({m: bytes(900 << 10) for m in ("Color", "Roughness", "NormalGL", "NormalDX")})  # under the floor
+    archive = zip_bytes(maps, zipfile.ZIP_DEFLATED)
+    ambientcg(site, archive)
+    out = tmp_path / "pbr"
+    assert fetch(site, out, "ambientcg", "Bricks001") == 4
+    refused(
+        site,
+        capsys,
+        ACG_ZIP,
+        "its maps unpack to 3.5 MiB (3686400 bytes), ",
+        f"over the cap of {(20 * len(archive)) / 1024:.1f} KiB ({20 * len(archive)} bytes), 20x the zip's listed size",
+    )
+    nothing_left(out)
+
+
+def test_a_lying_central_directory_is_refused_and_leaves_nothing(site, tmp_path, capsys):
+    real = zip_bytes(maps_of({"Color": bytes(256 << 10), "Roughness": b"r", "NormalGL": b"n"}), zipfile.ZIP_DEFLATED)
+    (info, *_) = zipfile.ZipFile(io.BytesIO(real)).infolist()
+    lying = bytearray(real)
+    for signature, offset in ((b"PK\x03\x04", 22), (b"PK\x01\x02", 24)):  # uncompressed size: local, central
+        at = real.index(signature) + offset
+        assert int.from_bytes(real[at : at + 4], "little") == info.file_size
+        lying[at : at + 4] = (1000).to_bytes(4, "little")
+    ambientcg(site, bytes(lying))
+    out = tmp_path / "pbr"
+    assert fetch(site, out, "ambientcg", "Bricks001") == 4
+    assert "the zip is damaged" in capsys.readouterr().err
+    nothing_left(out)
+
+
+def test_copy_member_stops_at_what_the_directory_states(tmp_path):
+    """A zipfile that yields more than its directory states (other versions, other readers) is cut
+    there: the counting does not trust the reader."""
+    archive = tmp_path / "a.zip"
+    archive.write_bytes(zip_bytes({"x_Color.jpg": bytes(3 << 20)}))
+    asset = Asset("ambientcg", "X", "pbr", "x", (RemoteFile("http://h/x.zip", "x.zip"),), archive=True)
+    with zipfile.ZipFile(archive) as zf:
+        (info,) = zf.infolist()
+        real = copy.copy(info)
+        info.file_size = 1 << 20  # what the directory states; the reader reads the real 3 MiB
+        zf.open = lambda _info: zipfile.ZipFile.open(zf, real)
+        with pytest.raises(AssetRefused, match="x_Color.jpg unpacks past the 1048576 bytes"):
+            catalog_fetch._copy_member(asset, zf, info, tmp_path / "x_Color.jpg", 1 << 30, "the absolute cap")
+    assert (tmp_path / "x_Color.jpg").stat().st_size <= 1 << 20
+
+
+def test_an_html_page_saved_as_hdr_is_refused(site, tmp_path, capsys):
+    page = b"<!DOCTYPE html><html><body>Please log in to the hotel Wi-Fi</body></html>\n"
+    polyhaven(site, replace={"/dl/hdri/sky_1k.hdr": page})  # its md5 and size listed: they match
+    out = tmp_path / "hdris"
+    assert fetch(site, out, "polyhaven", "sky") == 4
+    refused(site, capsys, "/dl/hdri/sky_1k.hdr", "polyhaven sky refused: sky_1k.hdr does not decode as HDR")
+    nothing_left(out)
+
+
+def test_a_text_file_saved_as_jpg_is_refused(site, tmp_path, capsys):
+    rough = "/dl/tex/planks_rough_1k.jpg"
+    polyhaven(site, replace={rough: b"roughness: 0.5\n"})
+    out = tmp_path / "pbr"
+    assert fetch(site, out, "polyhaven", "planks", "--type", "textures") == 4
+    refused(site, capsys, rough, "polyhaven planks refused: planks_rough_1k.jpg does not decode as JPG")
+    nothing_left(out)  # the maps that did decode are gone too: the set was refused
+
+    good = {m: image_bytes(".jpg", 60) for m in ("Color", "Roughness")}
+    ambientcg(site, zip_bytes(maps_of(good | {"NormalGL": b"not an image"})))
+    assert fetch(site, out, "ambientcg", "Bricks001") == 4
+    refused(site, capsys, ACG_ZIP, "ambientcg Bricks001 refused: Bricks001_1K-JPG_NormalGL.jpg does not decode as JPG")
+    nothing_left(out)
+
+
+def test_a_good_set_under_a_lowered_cap_still_installs(site, tmp_path):
+    archive = ambientcg(site)
+    out = tmp_path / "pbr"
+    unpacked = sum(i.file_size for i in zipfile.ZipFile(io.BytesIO(archive)).infolist() if "_1K-JPG_" in i.filename)
+    bricks = plan("ambientcg", "textures", ["Bricks001"], None, 1, "1k", None, site.url + "/acg", 5.0)
+    (done,) = catalog_fetch.fetch(bricks, out, 5.0, max_unpacked=unpacked)
+    assert done.status == "fetched" and check(out) == [] and not staging_dir(out).exists()
+    with pytest.raises(
+        AssetRefused,
+        match=rf"unpack to .* \({unpacked} bytes\), over the cap of .* \({unpacked - 1} bytes\), the absolute cap;",
+    ):
+        catalog_fetch.fetch(bricks, tmp_path / "other", 5.0, max_unpacked=unpacked - 1)
+    nothing_left(tmp_path / "other")

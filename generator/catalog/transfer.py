@@ -32,6 +32,12 @@ class FetchError(Exception):
     mismatch); retrying may help. The message names the URL. `opacify assets fetch` exits 4."""
 
 
+class AssetRefused(FetchError):
+    """What the server sent is not a usable asset: a zip over the unpack caps (a decompression
+    bomb), a file that does not decode as its extension says. It was deleted and nothing of that
+    asset was installed; a re-run fetches the same bytes. Exits 4 like any FetchError."""
+
+
 class HTTPStatusError(FetchError):
     def __init__(self, url: str, status: int, reason: str):
         super().__init__(f"{url}: HTTP {status} {reason}".rstrip())
