@@ -214,3 +214,41 @@ def _spawned(pid: int) -> bool:
         return b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes()
     except OSError:
         return False
+
+
+# ------------------------------------------------------------------------ doctor: what is wrong, what to run
+
+
+def test_doctor_names_each_problem_and_the_command_that_repairs_it(ds, capsys):
+    root, recipe = ds
+    assert main(["doctor", str(root)]) == 0
+    assert "is healthy" in said(capsys)
+
+    shard = root / "shards" / "train-000000.tar"
+    shutil.copy(shard, root / "shards" / "train-000007.tar")
+    shard.write_bytes(shard.read_bytes()[:1500])
+    staging_file(root, "s0000001_v000.inflight.json").write_text("{cut")
+    assert main(["doctor", str(root)]) == 1
+    out = said(capsys)
+    assert f"repair: rm {root / 'shards' / 'train-000007.tar'}" in out, out
+    assert f"repair: rm {staging_file(root, 's0000001_v000.inflight.json')}" in out, out
+    assert f"opacify verify {root} --rebuild-manifest then opacify run RECIPE --out {root}" in out, out
+
+    (root / "shards" / "train-000007.tar").unlink()  # the repairs, as printed
+    staging_file(root, "s0000001_v000.inflight.json").unlink()
+    assert main(["verify", str(root), "--rebuild-manifest"]) == 0  # shard 0 quarantined: incomplete
+    capsys.readouterr()
+    assert main(["doctor", str(root)]) == 1
+    assert f"repair: opacify run RECIPE --out {root}" in said(capsys)
+    assert run(root, recipe) == 0
+    capsys.readouterr()
+    assert main(["doctor", str(root)]) == 0
+
+
+def test_doctor_of_a_folder_without_its_manifest_or_recipe_state(ds, capsys):
+    root, _ = ds
+    (root / "manifest.json").unlink()
+    (root / RECIPE_STATE).write_text("{cut")
+    assert main(["doctor", str(root)]) == 1
+    out = said(capsys)
+    assert "recipe.json is damaged" in out and f"opacify verify {root} --rebuild-manifest --recipe RECIPE" in out, out

@@ -1,4 +1,5 @@
-"""`opacify` command line: run, validate, info, verify.
+"""`opacify` command line: run, validate, add, info, verify, doctor, export, view, report, eval, benchmark,
+assets.
 
 Exit codes: 0 ok, 1 samples failed or verification found problems, 2 bad input (recipe, folder),
 3 storage error (disk full, unwritable output: free space and re-run to resume),

@@ -15,7 +15,9 @@ from generator.recipe import RecipeError
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="opacify", description="`opacify` command line: run, validate, info, verify.")
+    parser = argparse.ArgumentParser(
+        prog="opacify", description="render datasets from recipes; check, repair, export and benchmark them"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="render a recipe into a dataset folder (resumable)")
@@ -149,6 +151,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--recipe", type=Path, help="with --rebuild-manifest: the recipe, when DIR/.opacify/recipe.json is gone"
     )
 
+    doctor = sub.add_parser("doctor", help="say what is wrong with a dataset folder and the command that repairs it")
+    doctor.add_argument("dir", type=_path_or_url, help="dataset folder or fsspec URL")
+
     export = sub.add_parser("export", help="write a dataset in another tool's layout (transcg, cleargrasp, ...)")
     export.add_argument("dir", type=Path, help="Opacify dataset folder")
     export.add_argument("--format", required=True, help="exporter name (generator.export.EXPORTERS)")
@@ -266,6 +271,7 @@ def main(argv: list[str] | None = None) -> int:
             "add": commands.cmd_add,
             "info": commands.cmd_info,
             "verify": commands.cmd_verify,
+            "doctor": commands.cmd_doctor,
             "export": commands.cmd_export,
             "view": commands.cmd_view,
             "report": commands.cmd_report,

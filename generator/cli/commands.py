@@ -395,6 +395,21 @@ def cmd_verify(args) -> int:
 
 
 @_dataset_command
+def cmd_doctor(args) -> int:
+    from generator.dataset.doctor import diagnose
+
+    findings = diagnose(args.dir)
+    for f in findings:
+        console.print(f"[red]problem[/red]: {escape(f.problem)}", highlight=False, soft_wrap=True)
+        console.print(f"  [green]repair[/green]: {escape(f.repair)}", highlight=False, soft_wrap=True)
+    if findings:
+        console.print(f"[red]{len(findings)} finding(s) in {escape(str(args.dir))}[/red]")
+        return 1
+    console.print(f"[green]ok[/green]: {escape(str(args.dir))} is healthy: complete, every shard matches its manifest")
+    return 0
+
+
+@_dataset_command
 def cmd_export(args) -> int:
     from generator.export import EXPORTERS
 

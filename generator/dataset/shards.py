@@ -114,14 +114,28 @@ def read_tar_samples(path: Path, cap: int | None = None) -> list[dict]:
 def check_entries(path: Path, cap: int | None = None) -> None:
     """Refuse (DatasetError) a shard tar holding any entry that is not a sample member
     (integrity.entry_problem), from its headers alone: what readers run before streaming one."""
+    problem = entries_problem(path, cap)
+    if problem:
+        raise DatasetError(f"{path}: {problem}; see opacify verify")
+
+
+def entries_problem(path: Path, cap: int | None = None, keys: list[str] | None = None) -> str | None:
+    """What is wrong with a shard tar's entries, from the headers alone: the first one that is not a
+    sample member, or (given the `keys` its record lists) other keys than those. None: nothing; a tar
+    that does not read is judged only when `keys` are given (readers: the stream says so)."""
+    seen = set()
     try:
         with tarfile.open(path) as tar:
             for info in tar:
                 problem = integrity.entry_problem(info, cap)
                 if problem:
-                    raise DatasetError(f"{path}: {problem}; see opacify verify")
-    except (tarfile.TarError, EOFError):
-        return  # a cut or damaged tar: the stream reading it says so (CorruptShardError)
+                    return problem
+                seen.add(info.name.partition(".")[0])
+    except (tarfile.TarError, EOFError, OSError) as err:
+        return None if keys is None else f"unreadable ({type(err).__name__}: {err})"
+    if keys is not None and seen != set(keys):
+        return f"holds keys {sorted(seen)[:3]}..., its record lists {sorted(keys)[:3]}..."
+    return None
 
 
 def whole_tar_samples(path: Path, expected: set[str] | None = None, cap: int | None = None):

@@ -31,6 +31,7 @@ from pathlib import Path
 from generator.dataset import layout, lock
 from generator.dataset.layout import ASSET_DIRS, DATASET_ENTRIES, QUARANTINE, STATE
 from generator.dataset.plan import ShardPlan, record_if_planned
+from generator.dataset.shards import entries_problem
 from generator.scene.assets import StorageError
 
 URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]+://")  # two letters at least: C:\ is a path
@@ -244,18 +245,19 @@ class Target:
         return (manifest.get("writer") or {}) if manifest.get("writing") else None
 
     # -- shards ---------------------------------------------------------------------------------
-    def records(self, plans: list[ShardPlan]) -> list[dict | None]:
+    def records(self, plans: list[ShardPlan], cap: int | None = None) -> list[dict | None]:
         """The record of each planned shard finished here, else None. Finished: the record parses and
         covers its plan, and its tar is there with the size the record gives (a cut or grown tar is not:
         the run packs it again from what reads whole); in a local folder a tar modified after its record
-        was written is also hashed against the record's sha256. Cheap: sizes first, digests only of
-        what changed since."""
+        was written is also hashed against the record's sha256, and with `cap` (the member cap: a run's
+        start) its entries are checked from their headers (a re-signed tar with a link or an oversize
+        member). Cheap: sizes first, digests only of what changed since."""
         self.fs.invalidate_cache(self.path("shards"))  # workers in other processes uploaded meanwhile
         sizes = self._sizes("shards")
         wanted = [self.path(layout.record_rel(p.name)) for p in plans if f"{p.name}.tar" in sizes]
         raw = self.fs.cat(wanted, on_error="omit") if wanted else {}
         found = {posixpath.basename(k).removesuffix(".json"): _parse_record(v) for k, v in raw.items()}
-        return [self._finished(found.get(p.name), p, sizes.get(f"{p.name}.tar")) for p in plans]
+        return [self._finished(found.get(p.name), p, sizes.get(f"{p.name}.tar"), cap) for p in plans]
 
     def _sizes(self, rel: str) -> dict[str, int]:
         try:
@@ -264,12 +266,14 @@ class Target:
             return {}
         return {posixpath.basename(e["name"].rstrip("/")): e.get("size") for e in entries if e.get("type") == "file"}
 
-    def _finished(self, record: dict | None, plan: ShardPlan, size: int | None) -> dict | None:
+    def _finished(self, record: dict | None, plan: ShardPlan, size: int | None, cap: int | None) -> dict | None:
         if record is None or size is None or record_if_planned(record, plan) is None or record["bytes"] != size:
             return None
         if self.local:
             tar, rec = self.folder / "shards" / f"{plan.name}.tar", self.folder / layout.record_rel(plan.name)
             if tar.stat().st_mtime_ns > rec.stat().st_mtime_ns and layout.sha256_file(tar) != record["sha256"]:
+                return None
+            if cap is not None and entries_problem(tar, cap, record["keys"]) is not None:
                 return None
         return record
 

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from generator.dataset import lock
 from generator.dataset.manifest import write_manifest
+from generator.dataset.members import recipe_member_cap
 from generator.dataset.plan import ShardPlan, select_shards, shard_plans
 from generator.dataset.staging import Staging, rendered_in_the_run
 from generator.dataset.target import Target
@@ -293,10 +294,10 @@ class _LiveManifest:
 
     def __init__(self, root: Path, target: Target, recipe: Recipe, plans, run_id: dict):
         self.root, self.target, self.recipe, self.plans, self.run_id = root, target, recipe, plans, run_id
-        self.records = self._read(plans)
+        self.records = self._read(plans, recipe_member_cap(recipe))  # at the start, each tar's entries too
 
-    def _read(self, plans) -> dict[str, dict | None]:
-        found = self.target.records(plans)
+    def _read(self, plans, cap: int | None = None) -> dict[str, dict | None]:
+        found = self.target.records(plans, cap)
         return {p.name: r for p, r in zip(plans, found, strict=True)}
 
     def shard_done(self, tar_name: str) -> None:
