@@ -1,4 +1,4 @@
-"""Camera-like pictures of the shipped recipes: clipping, crushed black, coverage, EV (issue 12).
+"""Camera-like pictures of the shipped recipes: clipping, crushed black, coverage, EV.
 
     python bench/bench_camera.py                                   # every recipes/*.yaml, 50 samples each
     python bench/bench_camera.py --recipes recipes/quickstart.yaml recipes/tabletop.yaml --samples 6 \
@@ -10,7 +10,7 @@ unless `--outputs recipe`), reads them back and computes generator.report.image_
 transparent image. Prints one row per recipe: median and p95 of the clipped-white share, the
 medians of the any-channel clipped share, the clipped share of the glass, the crushed-black share,
 glass and object coverage, objects per frame and the metered EV (meta.json imaging.exposure, when
-recorded), then PASS / FAIL against issue 12's targets (image_stats.THRESHOLDS; glass coverage only
+recorded), then PASS / FAIL against the targets (image_stats.THRESHOLDS; glass coverage only
 for quickstart, tabletop, depth_completion). Under-water recipes also get each channel's share of
 pixels at 255 (no channel may be pinned at white). Exit status 1 when a target is missed.
 """
@@ -117,7 +117,7 @@ def channel_rows(result: dict) -> list[str]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--recipes", type=Path, nargs="+", default=sorted((ROOT / "recipes").glob("*.yaml")))
-    ap.add_argument("--samples", type=int, default=50, help="samples per recipe (issue 12: 50)")
+    ap.add_argument("--samples", type=int, default=50, help="samples per recipe (the targets are stated over 50)")
     ap.add_argument("--render-samples", type=int, default=None, help="Cycles samples (default: the recipe's)")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument(

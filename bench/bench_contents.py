@@ -1,4 +1,4 @@
-"""Solid contents (issue 14): what the drop into the vessels places, loses and costs.
+"""Solid contents: what the drop into the vessels places, loses and costs.
 
     python bench/bench_contents.py --scenes 30 [--recipe recipes/liquids.yaml]
 

@@ -1,4 +1,4 @@
-"""Pose-plate labels against OpenCV's ArUco detector (issue 15, part 4).
+"""Pose-plate labels against OpenCV's ArUco detector.
 
     python bench/bench_markers.py [--recipe recipes/marker_plate.yaml] [--views 12] [--spp 32]
 
@@ -7,7 +7,7 @@ spp and outputs are overridden), detects the markers with cv2.aruco (sub-pixel c
 per view: markers found, the median distance between detected corners and the stored
 `corners_world` projected with the stored pose / K / distortion, its inward part (towards each
 marker's centre) and the PnP (RANSAC + LM, generator.scene.markers.camera_pose_from_image) error
-against the stored camera pose. The issue's targets, on views with at least 4 markers: median
+against the stored camera pose. The targets, on views with at least 4 markers: median
 distance < 0.6 px on every view, PnP within 0.5 deg and 0.5 % of the distance on >= 90 % of them.
 Exit status 1 when a target is missed.
 """

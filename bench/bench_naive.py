@@ -327,7 +327,7 @@ def bench_config(name: str, spec: dict, n: int, work: Path) -> dict:
     print(
         f"RATIO naive/opacify: wall {res['ratio']:.2f}x amortised, {res['ratio_steady']:.2f}x steady | "
         f"CPU {res['ratio_cpu']:.2f}x amortised, {res['ratio_cpu_steady']:.2f}x steady "
-        f"(issue 7 target >= 1.3x at quickstart settings)",
+        f"(target >= 1.3x at quickstart settings)",
         flush=True,
     )
     return res

@@ -1,4 +1,4 @@
-"""Physics placement (issue 13): contact quality of settled scenes, pose shares, and what physics
+"""Physics placement: contact quality of settled scenes, pose shares, and what physics
 costs next to a render.
 
     python bench/bench_physics.py --scenes 50 [--recipe recipes/clutter.yaml] [--render-samples 2]

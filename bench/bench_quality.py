@@ -1,4 +1,4 @@
-"""Equal-quality throughput (issue 17): Cycles time against noise, for a grid of render settings.
+"""Equal-quality throughput: Cycles time against noise, for a grid of render settings.
 
     python bench/bench_quality.py [--recipe recipes/quickstart.yaml] [--scenes 3] [--start 0] [--resolution 320x240]
         [--reference-samples 1024] [--samples 16,32,64,128] [--thresholds 0.01,0.05] [--denoise on,off]

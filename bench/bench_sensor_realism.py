@@ -1,4 +1,4 @@
-"""Does the simulated raw depth fail where a real RealSense fails, and only there? (issue 20)
+"""Does the simulated raw depth fail where a real RealSense fails, and only there?
 
     python bench/bench_sensor_realism.py                         # depth_completion.yaml, 20 samples, 640x480
     python bench/bench_sensor_realism.py --samples 4 --size 320x240 --models rule

@@ -1,4 +1,4 @@
-"""Mitsuba polarization samples against Stokes noise (issue 17): what `polarization.samples` buys.
+"""Mitsuba polarization samples against Stokes noise: what `polarization.samples` buys.
 
     python bench/bench_stokes.py [--recipe recipes/polarization_bottles.yaml] [--scenes 2]
         [--resolution 320x240] [--reference-spp 2048] [--spp 16,32,64,128,256]
@@ -38,7 +38,7 @@ from generator.render.base import LABELS, RGB_PAIR  # noqa: E402
 from generator.scene import sampling  # noqa: E402
 from generator.scene.assets import DatasetStore  # noqa: E402
 
-POLARIZED = 0.1  # DoLP above which AoLP is defined well enough to score (issue 17)
+POLARIZED = 0.1  # DoLP above which AoLP is defined well enough to score
 
 
 def stokes_errors(stokes: np.ndarray, reference: np.ndarray) -> dict[str, float]:

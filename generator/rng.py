@@ -16,7 +16,7 @@ class Stream(IntEnum):
     VIEW = 1  # rng_for(seed, scene_index, view_index, VIEW): the camera of one view
     RENDER = 2  # rng_for(seed, index, RENDER): the Cycles noise seed
     SENSOR = 3  # rng_for(seed, index, SENSOR): simulated raw sensor depth
-    WATER = 4  # rng_for(seed, scene_index, WATER): water type, surface height, caustics (3 before issue 16)
+    WATER = 4  # rng_for(seed, scene_index, WATER): water type, surface height, caustics (apart from SENSOR)
     IMAGING = 5  # rng_for(seed, index, IMAGING): exposure offset, white balance, vignetting, sensor noise
     PHYSICS = 6  # rng_for(seed, scene_index, PHYSICS): container, friction, drop orientations and spots
     SET = 7  # rng_for(seed, scene_index, SET): the room, library surfaces of table and room, lights

@@ -124,15 +124,15 @@ def rendered(tmp_path_factory):
 
 @render_fixture(scope="session")
 def rendered_clutter(tmp_path_factory):
-    """The tiny recipe with physics placement: piled into a container (issue 13), rendered like `rendered`."""
+    """The tiny recipe with physics placement: piled into a container, rendered like `rendered`."""
     recipe = tiny_recipe(placement={"mode": "pile", "container": {"probability": 1.0}}, distractors={"count": [2, 3]})
     return render_tiny(recipe, tmp_path_factory.mktemp("rendered_clutter"))
 
 
 @render_fixture(scope="session")
 def rendered_room(tmp_path_factory):
-    """The tiny recipe in a room (library table, walls, floor, a user PBR set, lights; issue 13
-    part 2), objects dropped: rendered like `rendered`."""
+    """The tiny recipe in a room (library table, walls, floor, a user PBR set, lights), objects
+    dropped: rendered like `rendered`."""
     from pbr_files import write_pbr_set
 
     pbr = write_pbr_set(tmp_path_factory.mktemp("pbr")).parent
@@ -148,7 +148,7 @@ def rendered_room(tmp_path_factory):
 
 @render_fixture(scope="session")
 def rendered_liquids(tmp_path_factory):
-    """The tiny recipe with every vessel holding liquid (issue 14) and the mask_content output; a
+    """The tiny recipe with every vessel holding liquid and the mask_content output; a
     fixed exposure, so a render of the same scenes without the liquid is comparable pixel by pixel."""
     recipe = tiny_recipe(
         camera={"exposure": {"mode": "fixed"}},
@@ -163,7 +163,7 @@ def rendered_liquids(tmp_path_factory):
 @render_fixture(scope="session")
 def rendered_contents(tmp_path_factory):
     """The tiny recipe with solid contents in every open vessel (pills, beans, pebbles, spoons) and
-    liquid around them in some (issue 14), seen from above, with the content outputs."""
+    liquid around them in some, seen from above, with the content outputs."""
     recipe = tiny_recipe(
         camera={"elevation_deg": [45, 65]},
         contents={"probability": 1.0},

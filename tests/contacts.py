@@ -1,4 +1,4 @@
-"""Independent contact checks of settled scenes (issue 13): on the stored meshes and poses, with
+"""Independent contact checks of settled scenes: on the stored meshes and poses, with
 trimesh's closest-point queries and signed distances (rtree), not the physics engine and not the
 FCL distances the generator snaps with. Used by tests/test_physics.py and bench/bench_physics.py."""
 

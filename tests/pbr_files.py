@@ -1,4 +1,4 @@
-"""Tiny PBR texture sets on disk in the ambientCG / Poly Haven naming, for tests (issue 13)."""
+"""Tiny PBR texture sets on disk in the ambientCG / Poly Haven naming, for tests."""
 
 from __future__ import annotations
 

@@ -112,8 +112,9 @@ def test_the_grid_sets_the_twin_on_its_own():
 
 
 @pytest.mark.parametrize("path", sorted((BENCH / "baselines").glob("*-before-17.yaml")), ids=lambda p: p.stem)
-def test_a_shipped_baseline_is_its_recipe_before_issue_17(path):
-    """bench/baselines/NAME-before-17.yaml: recipes/NAME.yaml's render settings before issue 17."""
+def test_a_shipped_baseline_is_its_recipe_with_blender_defaults(path):
+    """bench/baselines/NAME-before-17.yaml: recipes/NAME.yaml's render settings with Blender's adaptive
+    sampling defaults, the row the recipe's own tuned `render.quality` is measured against."""
     from generator.recipe import Quality, load_recipe
 
     recipe = load_recipe(BENCH.parent / "recipes" / f"{path.name.removesuffix('-before-17.yaml')}.yaml")

@@ -1,4 +1,4 @@
-"""`opacify benchmark depth-completion` (issue 18): real-frame readers on frames the tests write in
+"""`opacify benchmark depth-completion`: real-frame readers on frames the tests write in
 ClearGrasp's and TransCG's layouts, resampling to the model's camera checked against an independent
 projection, metric aggregation equal to `opacify eval`, refusals of bad input (exit 2), and, where
 torch is installed, a 2-step training run end to end (resumed bit for bit)."""

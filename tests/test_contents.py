@@ -1,4 +1,4 @@
-"""Solid contents of transparent vessels (issue 14): pieces dropped into a vessel with physics,
+"""Solid contents of transparent vessels: pieces dropped into a vessel with physics,
 checked on the meshes with trimesh's own collision manager and containment (not the separation code
 that placed them), the liquid filled around them, the scene records, and the real Cycles render
 against a ray cast of the stored meshes."""

@@ -311,8 +311,8 @@ def _transcg_normal_error(K_file: np.ndarray, depth: np.ndarray, normal: np.ndar
 @pytest.mark.parametrize("scale", [1, 2], ids=["working_size_rendered", "working_size_halved"])
 def test_transcg_loader_normals_agree_with_normal_exr(dataset_320, tmp_path, scale):
     """K read from the export, rescaled from 1280x720 to the loader's working size, depth -> points ->
-    normals: < 1 degree (median) from normal.exr on a 320x240 dataset; the rendered-size K that the
-    export used to write is 15+ degrees off."""
+    normals: < 1 degree (median) from normal.exr on a 320x240 dataset; the rendered-size K (what an
+    export that ignores the loader's scaling writes) is 15+ degrees off."""
     recipe, root, samples = dataset_320
     out = tmp_path / "tcg"
     export_transcg(root, out)
@@ -329,7 +329,7 @@ def test_transcg_loader_normals_agree_with_normal_exr(dataset_320, tmp_path, sca
             # forward-difference normals 5-9 degrees off at 320x240, whatever K is
             depth = s["depth"].astype(np.float64)
             assert _transcg_normal_error(K_file, depth, s["normal"], size) < 1.0, key
-            rendered_K = np.asarray(s["meta"]["K"])  # the old export: K of the rendered size
+            rendered_K = np.asarray(s["meta"]["K"])  # K of the rendered size, unscaled
             assert _transcg_normal_error(rendered_K, depth, s["normal"], size) > 5.0, key
 
 

@@ -147,7 +147,7 @@ def test_blender_abort_on_one_sample(tmp_path):
     assert len(lost) == RECIPE["retries"] + 1  # one fresh pool per attempt
     assert all(e["crashed_samples"] == ["s0000002_v000"] for e in lost)
     # a later run with --keep-failed does not retry the failed sample and keeps reporting it; a plain
-    # rerun retries it (issue 19 case 7: a failure is not for good) and, the crash gone, renders it
+    # rerun retries it (a failure is not for good) and, the crash gone, renders it
     assert main(["run", str(recipe), "--out", str(out), "--keep-failed"]) == 1
     assert main(["run", str(recipe), "--out", str(out)]) == 0
     assert [s["__key__"] for s in read_samples(out)] == KEYS6[:4]
@@ -349,7 +349,7 @@ def test_rebuild_manifest_from_shards(tmp_path):
     assert _without_volatile(read_manifest(tmp_path)) == _without_volatile(original)
 
     # manifest and records gone: the same shards, keys and sha256 where whole; the failed key, known
-    # only as absent from its tar, is not done (issue 19 case 12: a run renders it, not a failure)
+    # only as absent from its tar, is not done (a run renders it, not a failure)
     (tmp_path / "manifest.json").unlink()
     shutil.rmtree(tmp_path / STATE / "shards")
     rebuilt = rebuild_manifest(tmp_path)

@@ -1,4 +1,4 @@
-"""Fuzzed recipes (issue 19, "what must hold"): seeded random mutations of the shipped recipes.
+"""Fuzzed recipes: seeded random mutations of the shipped recipes.
 
 Every mutation either validates -- and then its scene descriptions sample with finite K, camera and
 object poses that serialize as strict JSON -- or raises RecipeError naming a field. Never another

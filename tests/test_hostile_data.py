@@ -1,4 +1,4 @@
-"""Issue 19 cases 11-16: damaged or hostile data never becomes (or escapes) a dataset.
+"""Damaged or hostile data never becomes (or escapes) a dataset.
 
 Rebuilding a manifest decodes every member and quarantines damaged tars instead of blessing them;
 missing samples are re-planned; a recipe that disagrees with the data is refused; damaged staging
@@ -125,11 +125,10 @@ def set_byte(path: Path, key: str, member: str, value: int) -> None:
     path.write_bytes(bytes(data))
 
 
-# ----------------------------------------------------------------------- case 11: rebuild decodes first
+# -------------------------------------------------------------------------------- rebuild decodes first
 
 
 def test_rebuild_quarantines_a_bit_flipped_png_instead_of_blessing_it(tmp_path, fake_render):
-    # issue 19 case 11
     recipe = make_recipe()
     pipeline.run(recipe, tmp_path)
     flip_in_sample(shard(tmp_path, 1), "s0000004_v000", "transparent.png")
@@ -154,7 +153,7 @@ def test_rebuild_quarantines_a_bit_flipped_png_instead_of_blessing_it(tmp_path, 
 
 
 def test_rebuild_survives_a_non_utf8_byte_in_meta_json(tmp_path, fake_render, capsys):
-    # issue 19 case 11: used to crash with UnicodeDecodeError
+    # a non-UTF-8 meta.json is damage to quarantine, not a UnicodeDecodeError crash
     pipeline.run(make_recipe(), tmp_path)
     set_byte(shard(tmp_path, 0), "s0000001_v000", "meta.json", 0xFF)
     assert main(["verify", str(tmp_path), "--rebuild-manifest"]) == 0
@@ -165,13 +164,13 @@ def test_rebuild_survives_a_non_utf8_byte_in_meta_json(tmp_path, fake_render, ca
 
 
 def test_verify_names_an_undecodable_member_even_when_the_sha256_was_blessed(tmp_path, fake_render):
-    # issue 19 case 11: a manifest rebuilt by the old code from corrupt bytes still fails verify
+    # a manifest rebuilt from corrupt bytes (as an older rebuild did) still fails verify
     manifest_path = tmp_path / "manifest.json"
     pipeline.run(make_recipe(), tmp_path)
     path = shard(tmp_path, 1)
     flip_in_sample(path, "s0000005_v000", "transparent.png")
     manifest = json.loads(manifest_path.read_text())
-    manifest["shards"][1]["sha256"] = sha256_file(path)  # what the old rebuild wrote
+    manifest["shards"][1]["sha256"] = sha256_file(path)  # what a rebuild that trusts the bytes writes
     manifest_path.write_text(json.dumps(manifest))
     problems = verify(tmp_path)
     assert problems == [
@@ -182,11 +181,11 @@ def test_verify_names_an_undecodable_member_even_when_the_sha256_was_blessed(tmp
     assert "transparent.png does not decode as PNG" in problems[1]
 
 
-# ------------------------------------------------------------- case 12: lost samples are re-planned
+# ---------------------------------------------------------------------- lost samples are re-planned
 
 
 def test_half_a_shard_rebuilt_then_run_renders_what_was_lost(tmp_path, fake_render, capsys):
-    # issue 19 case 12: was "done: 0 rendered", exit 0
+    # samples lost with half a shard are rendered again, not reported "done: 0 rendered", exit 0
     recipe = make_recipe()
     pipeline.run(recipe, tmp_path)
     path = shard(tmp_path, 0)
@@ -204,7 +203,7 @@ def test_half_a_shard_rebuilt_then_run_renders_what_was_lost(tmp_path, fake_rend
 
 
 def test_keys_absent_from_a_whole_tar_are_not_recorded_as_failures(tmp_path, fake_render):
-    # issue 19 case 12: absent = not done (re-rendered), never "failed"
+    # absent = not done (re-rendered), never "failed"
     recipe = make_recipe()
     pipeline.run(recipe, tmp_path)
     path = shard(tmp_path, 1)
@@ -221,7 +220,7 @@ def test_keys_absent_from_a_whole_tar_are_not_recorded_as_failures(tmp_path, fak
 
 
 def test_restaging_a_truncated_tar_keeps_its_whole_samples(tmp_path, fake_render):
-    # issue 19 case 12: restage_existing reads what is whole and does not crash on the cut
+    # restage_existing reads what is whole and does not crash on the cut
     recipe = make_recipe()
     pipeline.run(recipe, tmp_path)
     path = shard(tmp_path, 1)
@@ -232,11 +231,11 @@ def test_restaging_a_truncated_tar_keeps_its_whole_samples(tmp_path, fake_render
     assert 1 <= restaged <= 2 and all(staging.intact(k) for k in keys(3 + restaged)[3:])
 
 
-# ---------------------------------------------------------------- case 13: a recipe that disagrees
+# ------------------------------------------------------------------------- a recipe that disagrees
 
 
 def test_rebuild_refuses_a_recipe_that_disagrees_with_the_samples(tmp_path, fake_render, capsys):
-    # issue 19 case 13: was exit 0 with the manifest rewritten for 12 samples at 320x240
+    # refused, not exit 0 with the manifest rewritten for 12 samples at 320x240
     pipeline.run(make_recipe(samples=8, samples_per_shard=2), tmp_path)
     shutil.rmtree(tmp_path / STATE)
     (tmp_path / "manifest.json").unlink()
@@ -263,11 +262,11 @@ def test_rebuild_refuses_a_recipe_that_disagrees_with_the_samples(tmp_path, fake
     assert (tmp_path / STATE / "recipe.json").exists()  # a run can resume after the rebuild
 
 
-# ------------------------------------------------------------- case 14: damaged staging is re-rendered
+# ---------------------------------------------------------------------- damaged staging is re-rendered
 
 
 def test_damaged_staged_samples_are_rendered_again_not_packed(tmp_path, fake_render):
-    # issue 19 case 14: was "3 resumed, 0 failed" and the damage packed into the shard
+    # damaged staged samples are rendered again, not "3 resumed, 0 failed" with the damage packed
     recipe = make_recipe(samples=3)
     plan = shard_plans(recipe)[0]
     staging = Staging(tmp_path, plan)
@@ -289,7 +288,7 @@ def test_damaged_staged_samples_are_rendered_again_not_packed(tmp_path, fake_ren
 
 
 def test_staging_samples_discards_a_sample_damaged_after_the_check(tmp_path):
-    # issue 19 case 14: the packing step itself re-checks
+    # the packing step itself re-checks
     recipe = make_recipe(samples=2)
     staging = Staging(tmp_path, shard_plans(recipe)[0])
     for i, key in enumerate(keys(2)):
@@ -303,7 +302,7 @@ def test_staging_samples_discards_a_sample_damaged_after_the_check(tmp_path):
     assert staging.intact("s0000001_v000")
 
 
-# ------------------------------------------------------------------- case 15: path traversal from data
+# ---------------------------------------------------------------------------- path traversal from data
 
 
 def evil_tar(path: Path, key: str, recipe) -> None:
@@ -317,7 +316,7 @@ def evil_tar(path: Path, key: str, recipe) -> None:
 
 
 def test_a_hostile_key_fails_verify_and_every_reader(tmp_path, fake_render, capsys):
-    # issue 19 case 15: `/abs/path/EVIL` (manifest updated to match) used to pass verify
+    # `/abs/path/EVIL` fails verify even with the manifest updated to match
     recipe = make_recipe(samples=3)
     pipeline.run(recipe, tmp_path)
     evil = str(tmp_path / "outside" / "EVIL")
@@ -347,7 +346,7 @@ def test_a_hostile_key_fails_verify_and_every_reader(tmp_path, fake_render, caps
 
 
 def test_export_paths_stay_inside_out(tmp_path):
-    # issue 19 case 15: the exporters' one guard
+    # the exporters' one guard
     out = tmp_path / "out"
     assert integrity.inside(out, "image", "s0000000_v000_o1.png") == out / "image" / "s0000000_v000_o1.png"
     for name in (str(tmp_path / "EVIL_o1.png"), "../EVIL.png", "../../x/y.npy"):
@@ -356,7 +355,7 @@ def test_export_paths_stay_inside_out(tmp_path):
 
 
 def test_meta_paths_are_resolved_under_the_dataset(tmp_path):
-    # issue 19 case 15: no absolute or '..' path from meta.json is honoured
+    # no absolute or '..' path from meta.json is honoured
     assert asset_path(tmp_path, "meshes/abc.ply") == tmp_path / "meshes" / "abc.ply"
     for rel in ("/etc/passwd", "../x.ply", "meshes/../../x.ply", "C:\\x.ply", ""):
         with pytest.raises(DatasetError):
@@ -367,11 +366,11 @@ def test_meta_paths_are_resolved_under_the_dataset(tmp_path):
         asset_path(tmp_path, "meshes/link.ply")
 
 
-# ------------------------------------------------------------ case 16: storage and manifest errors
+# --------------------------------------------------------------------- storage and manifest errors
 
 
 def test_truncated_manifest_is_one_line_exit_2(tmp_path, fake_render, capsys):
-    # issue 19 case 16: was a JSONDecodeError traceback in info / verify
+    # info / verify print one line, not a JSONDecodeError traceback
     pipeline.run(make_recipe(samples=3), tmp_path)
     path = tmp_path / "manifest.json"
     path.write_bytes(path.read_bytes()[:100])
@@ -386,7 +385,7 @@ def test_truncated_manifest_is_one_line_exit_2(tmp_path, fake_render, capsys):
 
 
 def test_rebuild_on_a_read_only_disk_is_one_line_exit_3(tmp_path, fake_render, monkeypatch, capsys):
-    # issue 19 case 16: was an OSError traceback
+    # one line, not an OSError traceback
     pipeline.run(make_recipe(samples=3), tmp_path)
 
     def read_only(path, data):
@@ -400,7 +399,7 @@ def test_rebuild_on_a_read_only_disk_is_one_line_exit_3(tmp_path, fake_render, m
 
 
 def test_disk_full_writing_a_mesh_or_environment_names_the_path(tmp_path, monkeypatch):
-    # issue 19 case 16: the OSError of a full disk named no path
+    # the StorageError of a full disk names the path (the OSError alone names none)
     import trimesh
 
     from generator.scene import meshes
@@ -422,7 +421,7 @@ def test_disk_full_writing_a_mesh_or_environment_names_the_path(tmp_path, monkey
 
 
 def test_add_on_a_full_disk_is_one_line_exit_3(synthetic, tmp_path, monkeypatch, capsys):
-    # issue 19 case 16: was a StorageError traceback, exit 1
+    # one line with exit 3, not a StorageError traceback with exit 1
     _, root, _ = synthetic
     copy = tmp_path / "copy"
     shutil.copytree(root, copy)
@@ -438,12 +437,12 @@ def test_add_on_a_full_disk_is_one_line_exit_3(synthetic, tmp_path, monkeypatch,
     assert verify(copy) == []  # nothing half-written
 
 
-# ----------------------------------------------------------------- real renders: cases 11, 12 and 15
+# ------------------------------------------------------ real renders: damaged, lost and hostile data
 
 
 @pytest.mark.render
 def test_rendered_dataset_flipped_png_rebuilt_and_rerendered(tmp_path):
-    # issue 19 cases 11 and 12 on a real Cycles dataset: the damaged sample is re-rendered
+    # a flipped byte and a lost sample on a real Cycles dataset: the damaged sample is re-rendered
     recipe = recipe_from_dict(
         {
             "name": "tiny-hostile",
@@ -466,7 +465,7 @@ def test_rendered_dataset_flipped_png_rebuilt_and_rerendered(tmp_path):
 
 @pytest.mark.render
 def test_rendered_dataset_hostile_key_and_mesh_path_cannot_escape(rendered, tmp_path, capsys):
-    # issue 19 case 15 on a real dataset: controlnet wrote /abs/path/EVIL_o1.png outside OUT
+    # path traversal on a real dataset: a hostile key must not make controlnet write /abs/path/EVIL_o1.png outside OUT
     _, root, _ = rendered
     copy = tmp_path / "copy"
     shutil.copytree(root, copy)
@@ -501,7 +500,7 @@ def test_rendered_dataset_hostile_key_and_mesh_path_cannot_escape(rendered, tmp_
 
 
 def test_rebuild_refuses_changed_bytes_that_still_decode(tmp_path, fake_render):
-    # issue 19 case 11: a value flip in an uncompressed EXR decodes fine; the recorded digest catches it
+    # a value flip in an uncompressed EXR decodes fine; the recorded digest catches it
     pipeline.run(make_recipe(), tmp_path)
     flip_in_sample(shard(tmp_path, 1), "s0000005_v000", "depth.exr")
     (tmp_path / "manifest.json").unlink()
@@ -511,7 +510,7 @@ def test_rebuild_refuses_changed_bytes_that_still_decode(tmp_path, fake_render):
 
 
 def test_url_rebuild_quarantines_and_a_truncated_url_manifest_is_one_line(tmp_path, fake_render, capsys):
-    # issue 19 cases 11, 12 and 16 through fsspec (generator.dataset.target.Target)
+    # damaged shards, lost samples and a truncated manifest through fsspec (generator.dataset.target.Target)
     import uuid
 
     import fsspec
@@ -537,7 +536,7 @@ def test_url_rebuild_quarantines_and_a_truncated_url_manifest_is_one_line(tmp_pa
 
 
 def test_add_on_a_damaged_meta_json_is_one_line_exit_2(synthetic, tmp_path, capsys):
-    # issue 19 case 16: `opacify add` ended in a UnicodeDecodeError traceback
+    # `opacify add` prints one line, not a UnicodeDecodeError traceback
     _, root, _ = synthetic
     copy = tmp_path / "copy"
     shutil.copytree(root, copy)
@@ -552,7 +551,7 @@ def test_add_on_a_damaged_meta_json_is_one_line_exit_2(synthetic, tmp_path, caps
 
 
 def test_rebuild_manifest_waits_for_no_writer(tmp_path, fake_render, capsys):
-    # issue 19 case 9: a rebuild rewrote records and the manifest under a running writer
+    # a rebuild must not rewrite records and the manifest under a running writer
     from generator.dataset.lock import DatasetLock
 
     pipeline.run(make_recipe(), tmp_path)

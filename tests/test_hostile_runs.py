@@ -1,4 +1,4 @@
-"""Issue 19 cases 7-10 and 17: killed jobs are no crashes, failed samples are retried, workers die
+"""Killed jobs are no crashes, failed samples are retried, workers die
 with their parent, one writer per folder, readers see only what the manifest lists, `opacify add`
 then `run` resumes; and a small run of the kill harness (bench/bench_kill.py)."""
 
@@ -71,7 +71,7 @@ def wait_until(predicate, timeout=240.0) -> bool:
     return False
 
 
-# ------------------------------------------------------------------ case 9: one writer per folder
+# -------------------------------------------------------------------------- one writer per folder
 
 
 def hold_lock(root: Path, *extra: str) -> subprocess.Popen:
@@ -87,7 +87,7 @@ def hold_lock(root: Path, *extra: str) -> subprocess.Popen:
 
 
 def test_second_writer_is_refused_at_once(tmp_path, capsys):
-    # issue 19 case 9: a second `run` (or `add`) on a folder another writer holds exits 2 at once,
+    # a second `run` (or `add`) on a folder another writer holds exits 2 at once,
     # naming the holder; nothing is rendered or changed
     fake_dataset(tmp_path / "ds")
     recipe = tmp_path / "r.yaml"
@@ -115,7 +115,7 @@ def test_second_writer_is_refused_at_once(tmp_path, capsys):
 
 
 def test_shard_jobs_share_the_folder_a_whole_run_does_not(tmp_path):
-    # issue 19 case 9: a SLURM array's jobs (--shard I --num-shards N) write one folder side by side
+    # a SLURM array's jobs (--shard I --num-shards N) write one folder side by side
     job0 = hold_lock(tmp_path, "0", "2")
     try:
         with lock.DatasetLock(tmp_path, "opacify run", 1, 2):  # another job of the array
@@ -133,7 +133,7 @@ def test_shard_jobs_share_the_folder_a_whole_run_does_not(tmp_path):
 
 
 def test_lock_file_without_flock_is_stale_when_its_pid_is_dead(tmp_path, monkeypatch):
-    # issue 19 case 9: where flock is not supported the lock file is the lock; a dead holder's is stale
+    # where flock is not supported the lock file is the lock; a dead holder's is stale
     def no_flock(f, mode):
         raise OSError(errno.ENOLCK, "No locks available")
 
@@ -151,11 +151,11 @@ def test_lock_file_without_flock_is_stale_when_its_pid_is_dead(tmp_path, monkeyp
     assert not (state / "lock.pid").exists()
 
 
-# ----------------------------------------------- case 7: killed jobs are no crashes; failures retried
+# ------------------------------------------------------- killed jobs are no crashes; failures retried
 
 
 def test_staging_forgets_earlier_runs():
-    # issue 19 case 7: a new run drops earlier runs' in-flight markers (not crashes) and, unless
+    # a new run drops earlier runs' in-flight markers (not crashes) and, unless
     # --keep-failed, their failures and crash records
     import tempfile
 
@@ -192,8 +192,8 @@ def test_charge_crash_charges_only_this_runs_markers(tmp_path):
 
 @pytest.mark.render
 def test_three_killed_jobs_are_no_crashes(tmp_path):
-    # issue 19 case 7: the whole job SIGKILLed three times while the same sample renders (a preempted
-    # cluster job): the fourth run renders it; before, it was recorded as failed for good
+    # the whole job SIGKILLed three times while the same sample renders (a preempted cluster job):
+    # the fourth run renders it; a killed job is no crash, so the sample is not failed for good
     recipe, out = write_recipe(tmp_path, samples=2, retries=2), tmp_path / "out"
     marker = out / STATE / "staging" / "train-000000" / "s0000001_v000.inflight.json"
 
@@ -218,7 +218,7 @@ def test_three_killed_jobs_are_no_crashes(tmp_path):
 
 @pytest.mark.render
 def test_rerun_retries_failed_samples_unless_keep_failed(tmp_path, capsys):
-    # issue 19 case 7: a sample recorded as failed in a written shard is rendered again by the next
+    # a sample recorded as failed in a written shard is rendered again by the next
     # run (its shard's other samples come back from the tar, untouched); --keep-failed keeps it failed
     out = tmp_path / "ds"
     recipe, _ = fake_dataset(out, recipe=fake_recipe(render={"width": 16, "height": 12, "samples": 1}), fail={4})
@@ -240,20 +240,20 @@ def test_rerun_retries_failed_samples_unless_keep_failed(tmp_path, capsys):
     assert verify(out) == []
 
 
-# ------------------------------------------------------------ case 8 (+9): workers die with the parent
+# ------------------------------------------------------------------------- workers die with the parent
 
 
 @pytest.mark.render
 def test_killed_parent_takes_its_workers_along(tmp_path, capsys):
-    # issue 19 case 8: kill -9 of the parent of --workers 2: every child process is gone within
-    # seconds and publishes nothing after it; a second run meanwhile is refused at once (case 9)
+    # kill -9 of the parent of --workers 2: every child process is gone within
+    # seconds and publishes nothing after it; a second run meanwhile is refused at once
     recipe, out = write_recipe(tmp_path, samples=8), tmp_path / "out"
     run = run_cli(recipe, "--out", out, "--workers", 2)
     assert wait_until(lambda: len(run.worker_pids()) == 2 and run.work() >= 1 or not run.alive()), run.finish()
     assert run.alive(), run.finish()
 
     capsys.readouterr()
-    assert main(["run", str(recipe), "--out", str(out)]) == 2  # case 9, with a real run holding the folder
+    assert main(["run", str(recipe), "--out", str(out)]) == 2  # one writer per folder, with a real run holding it
     assert f"pid {run.pid}" in capsys.readouterr().err
 
     family = {pid: bench_kill.process_start(pid) for pid in bench_kill.descendants(run.pid)}
@@ -262,7 +262,7 @@ def test_killed_parent_takes_its_workers_along(tmp_path, capsys):
     os.kill(run.pid, signal.SIGKILL)
     run.finish()
     assert wait_until(lambda: not bench_kill.still_running(family), timeout=10), bench_kill.still_running(family)
-    time.sleep(2)  # an orphan used to publish its shard seconds later
+    time.sleep(2)  # an orphaned worker would publish its shard seconds later
     late = (
         [p.name for p in (out / "shards").glob("*.tar") if p.stat().st_mtime > killed_at + 0.5]
         if (out / "shards").exists()
@@ -276,11 +276,11 @@ def test_killed_parent_takes_its_workers_along(tmp_path, capsys):
     assert verify(out) == []
 
 
-# -------------------------------------------------- case 10: readers see only what the manifest lists
+# ----------------------------------------------------------- readers see only what the manifest lists
 
 
 def test_read_samples_yields_only_manifest_keys(tmp_path):
-    # issue 19 case 10: a tar rewritten with more samples than its manifest entry lists (a run
+    # a tar rewritten with more samples than its manifest entry lists (a run
     # growing the dataset) yields only the listed ones
     fake_dataset(tmp_path)
     path = tmp_path / "shards" / "train-000001.tar"
@@ -292,7 +292,7 @@ def test_read_samples_yields_only_manifest_keys(tmp_path):
 
 @pytest.mark.render
 def test_manifest_tells_the_truth_while_a_run_grows_the_dataset(tmp_path):
-    # issue 19 case 10: while a run grows a dataset, manifest.json (atomically rewritten at the start
+    # while a run grows a dataset, manifest.json (atomically rewritten at the start
     # and after each shard) says it is being written, `info` says so, and verify / read_samples agree
     from rich.console import Console
 
@@ -326,11 +326,11 @@ def test_manifest_tells_the_truth_while_a_run_grows_the_dataset(tmp_path):
     assert verify(out) == []
 
 
-# --------------------------------------------------- case 17: run after add; the rate of a resume
+# ------------------------------------------------------------ run after add; the rate of a resume
 
 
 def test_run_accepts_the_outputs_opacify_add_added(tmp_path):
-    # issue 19 case 17: `opacify add` extends .opacify/recipe.json; the original recipe resumes it
+    # `opacify add` extends .opacify/recipe.json; the original recipe resumes it
     recipe = recipe_from_dict({**TINY})
     output.prepare_output(recipe, tmp_path, overwrite=False)
     added = recipe.model_copy(update={"outputs": [*recipe.outputs, "plane_distance"]})
@@ -341,7 +341,7 @@ def test_run_accepts_the_outputs_opacify_add_added(tmp_path):
 
 
 def test_refusal_names_the_difference_and_the_way_out(tmp_path):
-    # issue 19 case 17: the advice is not always --overwrite (which would delete added modalities)
+    # the advice is not always --overwrite (which would delete added modalities)
     recipe = recipe_from_dict({**TINY})
     output.prepare_output(recipe, tmp_path, overwrite=False)
     wider = recipe.with_overrides(render={"width": 64})
@@ -355,7 +355,7 @@ def test_refusal_names_the_difference_and_the_way_out(tmp_path):
 
 @pytest.mark.render
 def test_add_then_rerun_and_grow(tmp_path, capsys):
-    # issue 19 case 17: after `opacify add`, the original command resumes (nothing to do) and a
+    # after `opacify add`, the original command resumes (nothing to do) and a
     # bigger --samples renders the new samples with the added output too
     recipe_path, out = write_recipe(tmp_path, samples=2), tmp_path / "out"
     assert main(["run", str(recipe_path), "--out", str(out)]) == 0
@@ -371,7 +371,7 @@ def test_add_then_rerun_and_grow(tmp_path, capsys):
 
 
 def test_rate_leaves_resumed_samples_out():
-    # issue 19 case 17: 8 resumed samples at once, then 2 rendered in 2 minutes: 1 sample/min, ETA
+    # 8 resumed samples at once, then 2 rendered in 2 minutes: 1 sample/min, ETA
     # at that rate (rich's own speed counts the resumed samples)
     from rich.progress import Progress
 
@@ -397,7 +397,7 @@ def test_rate_leaves_resumed_samples_out():
 
 @pytest.mark.render
 def test_kill_harness_three_kills(tmp_path):
-    # issue 19 "what must hold": random SIGKILLs of the parent or a worker across a 2-worker run;
+    # random SIGKILLs of the parent or a worker across a 2-worker run;
     # afterwards every planned key exactly once, verify clean, no process left (bench/bench_kill.py)
     recipe = write_recipe(tmp_path, samples=8)
     record = bench_kill.campaign(recipe, tmp_path / "out", 3, seed=7, workers=2, log=lambda *a: None)

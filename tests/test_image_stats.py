@@ -90,7 +90,7 @@ def test_summarize_median_p95_and_missing_values():
     assert list(S.summarize([{"ev": 1.0, "clipped_any": 0.0}])) == ["clipped_any", "ev"]  # STATISTICS first
 
 
-def test_checks_hold_the_issue_12_targets():
+def test_checks_hold_the_camera_image_targets():
     summary = S.summarize([{"clipped_white": 0.005, "clipped_any": 0.2, "glass_coverage": 0.03}])
     rows = {(r["statistic"], r["aggregate"]): r for r in S.check(summary, "quickstart")}
     assert rows["clipped_white", "median"]["passed"] is True and rows["clipped_white", "p95"]["passed"] is True
@@ -134,7 +134,7 @@ def test_report_shows_image_statistics(tiny_dataset, tmp_path, capsys):
     _, folder, decoded = tiny_dataset
     out = tmp_path / "report.html"
     assert main(["report", str(folder), "--out", str(out)]) == 0
-    assert "clipped_white median" in capsys.readouterr().err  # the CLI prints issue 12's targets
+    assert "clipped_white median" in capsys.readouterr().err  # the CLI prints the image targets
     stats = report.collect(folder)
     expected = [expected_stats(s) for s in decoded]
     for got, want in zip(stats["image_stats"], expected, strict=True):

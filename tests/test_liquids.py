@@ -1,4 +1,4 @@
-"""Liquid in transparent vessels (issue 14, liquid fill): the volume checked on the stored meshes
+"""Liquid in transparent vessels: the volume checked on the stored meshes
 with trimesh (containment, horizontal rays, the free surface), mask_content against a ray cast of
 the stored meshes, and the real Cycles render with and without the liquid."""
 

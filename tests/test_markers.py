@@ -149,7 +149,7 @@ def _check(samples, label, median=0.7, worst=2.0):
     err = np.concatenate(all_err)
     print(f"{label}: {len(err) // 4} markers, corner error median {np.median(err):.3f} px, max {err.max():.3f} px")
     # cv2.aruco's corners lie ~0.5 px inside the true corners of an anti-aliased sRGB marker (1.0-1.3 px
-    # while the plate's white clipped, issue 15), the same inward bias for every marker: no shift
+    # where the plate's white clips), the same inward bias for every marker: no shift
     assert np.median(err) < median and err.max() < worst, (np.median(err), err.max())
     shift = np.concatenate(shifts).mean(0)
     assert np.all(np.abs(shift) < 0.25), shift
@@ -170,8 +170,8 @@ RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "marker_plate.yaml"
 
 @render_fixture(scope="module")
 def marker_plate_views(tmp_path_factory):
-    """Two 640x480 views of recipes/marker_plate.yaml's plate and lens (the issue's size), at the
-    near end of its camera range and 16 spp to stay quick."""
+    """Two 640x480 views of recipes/marker_plate.yaml's plate and lens (the size the pose targets are
+    stated for), at the near end of its camera range and 16 spp to stay quick."""
     from generator.run.pipeline import run
 
     data = yaml.safe_load(RECIPE.read_text())
@@ -193,7 +193,7 @@ def marker_plate_views(tmp_path_factory):
 
 
 def test_detected_corners_are_the_stored_corners_at_640x480(marker_plate_views):
-    """Issue 15: the detector's sub-pixel corners against `corners_world` projected with the stored
+    """The detector's sub-pixel corners against `corners_world` projected with the stored
     pose, K and distortion: median < 0.6 px on every view with >= 4 markers, PnP within 0.5 deg / 0.5 %."""
     for s in marker_plate_views:
         meta = s["meta"]
@@ -234,5 +234,5 @@ def test_pnp_recovers_the_camera_pose(distorted_plate_renders):
             true_eye - np.array(meta["markers"]["plate_to_world"])[:3, 3]
         )
         print(f"PnP: rotation error {angle:.3f} deg, translation error {100 * rel:.3f} % of distance")
-        # 320x240 with ~1 px detector bias; the issue's < 0.5 % target is for 640x480
+        # 320x240 with ~1 px detector bias; the < 0.5 % target is for 640x480
         assert angle < 0.5 and rel < 0.015

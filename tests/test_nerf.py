@@ -187,7 +187,7 @@ def multi_view(request, tmp_path_factory):
 
 @pytest.mark.parametrize("depth", ["png", "npy"])
 def test_views_agree_through_the_exported_cameras(multi_view, tmp_path, depth):
-    """The issue's check: a frame's depth unprojected through its transforms.json camera lands where
+    """Cameras agree across views: a frame's depth unprojected through its transforms.json camera lands where
     the other frame's depth agrees, median < 1 mm at 1 m (uint16 mm PNG or float32 .npy)."""
     summary = EXPORTERS["nerf"](multi_view, tmp_path / "nerf", depth=depth)
     scenes = _two_view_scenes(tmp_path / "nerf")

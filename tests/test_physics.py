@@ -1,4 +1,4 @@
-"""Physics placement (issue 13): PyBullet settles, checked on the stored meshes with trimesh
+"""Physics placement: PyBullet settles, checked on the stored meshes with trimesh
 (tests/contacts.py), not with the engine's contacts; determinism; bad input."""
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ def _scenes(recipe, n: int, root: Path):
 
 
 def test_settled_objects_touch_without_interpenetrating(tmp_path):
-    """The issue's contact checks on drop and pile scenes (bench/bench_physics.py runs 50 of each)."""
+    """The contact checks (tests/contacts.py) on drop and pile scenes (bench/bench_physics.py runs 50 of each)."""
     rows = {}
     for mode, extra in (("drop", {}), ("pile", {"container": {"probability": 0.5}})):
         rows[mode] = []

@@ -1,4 +1,4 @@
-"""Portable asset references (issue 19 case 18): meta.json names bpy's studio lights by catalog name +
+"""Portable asset references: meta.json names bpy's studio lights by catalog name +
 sha256 and user HDRIs by the dataset's own copy, never by a path of the rendering machine; a dataset
 moved to another folder (the user HDRI folder gone) still re-renders and takes `opacify add`."""
 
@@ -57,7 +57,7 @@ def assert_no_machine_paths(meta: dict) -> None:
 # -- pure ---------------------------------------------------------------------------------------
 
 
-def test_studio_light_is_a_catalog_name_with_its_hash():  # issue 19 case 18
+def test_studio_light_is_a_catalog_name_with_its_hash():
     requires_studio_lights()
     recipe = tiny_recipe(environment={"blender_weight": 1.0, "procedural_weight": 0.0})
     env = sampling.sample_scene(recipe, 0, NamingStore()).environment
@@ -67,7 +67,7 @@ def test_studio_light_is_a_catalog_name_with_its_hash():  # issue 19 case 18
     assert len(env.sha256) == 64
 
 
-def test_user_hdri_is_copied_into_the_dataset(tmp_path):  # issue 19 case 18
+def test_user_hdri_is_copied_into_the_dataset(tmp_path):
     folder = hdr_folder(tmp_path)
     recipe = tiny_recipe(environment={"blender_weight": 0.0, "procedural_weight": 0.0, "folders": [str(folder)]})
     root = tmp_path / "ds"
@@ -82,7 +82,7 @@ def test_user_hdri_is_copied_into_the_dataset(tmp_path):  # issue 19 case 18
     assert environments.resolve_environment(env, root) == root / env.path
 
 
-def test_meta_json_names_no_path_of_this_machine(tmp_path):  # issue 19 case 18
+def test_meta_json_names_no_path_of_this_machine(tmp_path):
     from generator.dataset.encode import sample_meta
 
     requires_studio_lights()
@@ -107,7 +107,7 @@ def env_map(path: str, source: str = "blender", sha256: str = "") -> Environment
     return EnvironmentMap(source=source, name=Path(path).name, path=path, rotation_deg=0.0, strength=1.0, sha256=sha256)
 
 
-def test_missing_catalog_asset_names_the_reference(monkeypatch, tmp_path):  # issue 19 case 18
+def test_missing_catalog_asset_names_the_reference(monkeypatch, tmp_path):
     monkeypatch.setattr(environments, "blender_datafiles", lambda: (tmp_path,))
     with pytest.raises(environments.EnvironmentAssetError, match=f"environment {SUNSET}: .*not in the bpy package"):
         environments.resolve_environment(env_map(SUNSET), tmp_path)
@@ -116,7 +116,7 @@ def test_missing_catalog_asset_names_the_reference(monkeypatch, tmp_path):  # is
         environments.resolve_environment(env_map(SUNSET), tmp_path)
 
 
-def test_changed_asset_is_refused(tmp_path):  # issue 19 case 18
+def test_changed_asset_is_refused(tmp_path):
     requires_studio_lights()
     with pytest.raises(environments.EnvironmentAssetError, match=f"environment {SUNSET}: .*different content"):
         environments.resolve_environment(env_map(SUNSET, sha256="0" * 64), tmp_path)
@@ -127,7 +127,7 @@ def test_changed_asset_is_refused(tmp_path):  # issue 19 case 18
 
 
 @pytest.mark.parametrize("ref", ["/etc/hosts", "environments/../../x.exr", "environments/missing.exr", ""])
-def test_dataset_references_stay_inside_the_dataset(tmp_path, ref):  # issue 19 cases 15 + 18
+def test_dataset_references_stay_inside_the_dataset(tmp_path, ref):  # no path traversal from data
     with pytest.raises(environments.EnvironmentAssetError, match="environment "):
         environments.resolve_environment(env_map(ref, "folder"), tmp_path)
 
@@ -177,7 +177,7 @@ def moved(tmp_path_factory):
     return base / "elsewhere"
 
 
-def test_moved_dataset_re_renders_its_scenes(moved):  # issue 19 case 18
+def test_moved_dataset_re_renders_its_scenes(moved):
     from generator.render.cycles.session import CyclesRenderer
 
     samples = list(read_samples(moved))
@@ -193,7 +193,7 @@ def test_moved_dataset_re_renders_its_scenes(moved):  # issue 19 case 18
         renderer.close()
 
 
-def test_moved_dataset_takes_opacify_add(moved, tmp_path, monkeypatch):  # issue 19 case 18
+def test_moved_dataset_takes_opacify_add(moved, tmp_path, monkeypatch):
     pytest.importorskip("mitsuba")
     from generator.cli import main
     from generator.run.add import add_outputs

@@ -1,4 +1,4 @@
-"""render.quality (issue 17): adaptive sampling, denoiser settings and the opaque twin's own samples,
+"""render.quality: adaptive sampling, denoiser settings and the opaque twin's own samples,
 noise threshold, prefilter and light paths are validated, recorded in meta.json with the samples each
 image took, and never touch the labels (byte-identical depth, normals, masks: they come from a
 1-sample geometry pass)."""

@@ -1,4 +1,4 @@
-"""The named random streams: distinct ids, and the water and sensor streams no longer collide."""
+"""The named random streams: distinct ids, and the water and sensor streams never collide."""
 
 import numpy as np
 
@@ -12,7 +12,7 @@ def test_every_stream_id_is_distinct():
 
 
 def test_shipped_stream_ids_are_unchanged():
-    # changing an id changes every dataset drawn from it; WATER moved off SENSOR's 3 in issue 16
+    # changing an id changes every dataset drawn from it; WATER has its own id, apart from SENSOR's
     assert {s.name: int(s) for s in Stream} == {
         "SCENE": 0,
         "VIEW": 1,
@@ -20,16 +20,16 @@ def test_shipped_stream_ids_are_unchanged():
         "SENSOR": 3,
         "WATER": 4,
         "IMAGING": 5,
-        "PHYSICS": 6,  # issue 13
-        "SET": 7,  # issue 13: room, library surfaces, lights
-        "CONTENT": 8,  # issue 14: liquids
-        "SOLIDS": 9,  # issue 14: solid contents
+        "PHYSICS": 6,
+        "SET": 7,  # room, library surfaces, lights
+        "CONTENT": 8,  # liquids
+        "SOLIDS": 9,  # solid contents
         "PATTERN": 31,
     }
 
 
 def test_water_and_sensor_draws_differ():
-    # sample index == scene index when views_per_scene is 1: the two streams used to be the same
+    # sample index == scene index when views_per_scene is 1: one shared id would make the two draws the same
     water = rng_for(7, 5, Stream.WATER).random(16)
     assert not np.array_equal(water, sensor_rng(7, 5).random(16))
     np.testing.assert_array_equal(sensor_rng(7, 5).random(16), rng_for(7, 5, Stream.SENSOR).random(16))

@@ -356,7 +356,7 @@ def test_blender_environment_only():
     for i in range(10):
         env = sampling.sample_scene(r, i, NamingStore()).environment
         assert env.source == "blender"
-        assert env.path in {environments.catalog_reference(p) for p in hdris}  # portable (issue 19 case 18)
+        assert env.path in {environments.catalog_reference(p) for p in hdris}  # portable: a catalog name, not a path
         names.add(env.name)
     assert len(names) > 1
 

@@ -1,4 +1,4 @@
-"""A place, not a void (issue 13, part 2): the material library, user PBR sets, the room around a
+"""A place, not a void: the material library, user PBR sets, the room around a
 table on legs, area / spot lights, and their Mitsuba mirror. Geometry checked on the stored meshes;
 every family rendered with the real Cycles."""
 
@@ -143,10 +143,10 @@ def _canonical(value, names: dict):
 
 
 def test_without_room_lights_or_library_descriptions_are_unchanged():
-    """Shipped recipes that use none of part 2 describe their first scenes exactly as before it
-    existed (hashes taken at ad771cf, the same scenes as at 0355f63): the set's draws come from
-    their own stream. The render quality (quickstart's since issue 17) is a render setting, not the
-    scene, so it stays out of the hash."""
+    """Shipped recipes that use no room, lights or library describe their first scenes exactly as
+    before those existed (hashes taken at ad771cf, the same scenes as at 0355f63): the set's draws
+    come from their own stream. The render quality (quickstart sets its own) is a render setting,
+    not the scene, so it stays out of the hash."""
     golden = {
         "quickstart": "eb8b9fe5d8496672",
         "marker_plate": "9801d3dd42a6b491",

@@ -1,4 +1,4 @@
-"""generator.report.sensor_stats against hand-made depth maps with known answers (issue 20)."""
+"""generator.report.sensor_stats against hand-made depth maps with known answers."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Soak: every shipped recipe renders >= 50 views, several per scene, in one long-lived renderer.
 
-Each recipe runs in its own `opacify run` process so that a Cycles crash (issue 19 case 0: a
+Each recipe runs in its own `opacify run` process so that a Cycles crash (e.g. a
 segfault with persistent render data after a few views) fails the test instead of pytest. Tiny
 images and 1 sample per pixel keep it fast; everything else (outputs, objects, materials, water,
 lens, markers, polarization) is the shipped recipe's.

@@ -226,7 +226,7 @@ def test_full_target_stops_cleanly_and_resumes(rendered, tmp_path, capsys):
     assert "run the same command again" in message
     assert names(url, "shards") == ["train-000000.tar"]
     assert names(url, f"{STATE}/shards") == ["train-000000.json"]
-    stopped = read_manifest(url)  # kept true while the run went (issue 19 case 10): shard 0 only
+    stopped = read_manifest(url)  # kept true while the run went: shard 0 only
     assert [s["name"] for s in stopped["shards"]] == ["train-000000.tar"]
     assert not stopped["complete"] and "writing" not in stopped
 

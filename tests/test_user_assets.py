@@ -44,7 +44,7 @@ def test_user_meshes_are_scaled_posed_and_broken_ones_reported(tmp_path):
     for scene in range(8):
         build = sample_scene(recipe, scene, store)
         dropped += build.dropped
-        env = build.environment  # the dataset's own copy of the user HDRI (issue 19 case 18)
+        env = build.environment  # the dataset's own copy of the user HDRI (portable)
         assert env.source == "folder" and env.name == sky.name and env.path.startswith("environments/")
         assert (tmp_path / "out" / env.path).read_bytes() == sky.read_bytes()
         for obj in build.objects[:-1]:

@@ -1,5 +1,6 @@
-# quickstart's render settings before issue 17 (bench_quality.py --baseline): Blender's adaptive
-# sampling (threshold 0.01, automatic minimum) and its automatic-size importance map of the HDR.
+# quickstart's render settings before its render.quality was tuned (bench_quality.py --baseline):
+# Blender's adaptive sampling (threshold 0.01, automatic minimum) and its automatic-size importance
+# map of the HDR.
 render:
   samples: 32
   denoise: true

@@ -1,5 +1,6 @@
-# underwater_markers' render settings before issue 17 (bench_quality.py --baseline): 64 samples for
-# both images of the pair, Blender's adaptive sampling defaults. `quality: {}` is the defaults.
+# underwater_markers' render settings before its render.quality was tuned (bench_quality.py
+# --baseline): 64 samples for both images of the pair, Blender's adaptive sampling defaults.
+# `quality: {}` is the defaults.
 render:
   samples: 64
   denoise: true

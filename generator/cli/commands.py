@@ -489,7 +489,7 @@ def cmd_report(args) -> int:
         task = bar.add_task("statistics + contact sheets", total=total + min(args.samples, total))
         stats = report(args.dir, args.out, max_samples=args.samples, progress=lambda e: bar.advance(task))
     console.print(f"[green]done[/green]: {args.out}")
-    for line in format_checks(stats["image_checks"]):  # issue 12's image targets, as in the report
+    for line in format_checks(stats["image_checks"]):  # the image targets (image_stats.THRESHOLDS), as in the report
         console.print(f"  {line}", markup=False, highlight=False, soft_wrap=True)
     return 0
 

@@ -1,4 +1,4 @@
-"""Checks that keep damaged or hostile data out of a dataset (issue 19): sample keys, member
+"""Checks that keep damaged or hostile data out of a dataset: sample keys, member
 decoding and output paths named by data (generator.scene.assets.asset_path guards the paths meta.json names).
 
 A dataset may come from anywhere (a download, a shared drive): nothing read from it may name a

@@ -40,7 +40,7 @@ def read_samples(root: Path, on_error: str = "raise", check_sha256: bool = False
     urls = [str(Path(root) / s["path"]) for s in shards]
     listed = {
         url: set(s["keys"]) for url, s in zip(urls, shards, strict=True)
-    }  # only what the manifest lists (issue 19 #10)
+    }  # only what the manifest lists, not members a tar gained after its manifest entry
     handler = wds.reraise_exception if on_error == "raise" else wds.warn_and_continue
     stream = wds.WebDataset(
         urls,

@@ -9,7 +9,7 @@ Voronoi cells of about ``region_px``² pixels) with recipe-set probabilities. A 
 from the geometry along the camera ray: a mix, drawn per region, of the front surface and either
 the glass' far side (its back wall, ``depth_exit``) or the first opaque surface behind the glass
 (``depth_behind``) — a real D435's reading through glass sits a few centimetres behind the front
-surface, not on the far background (issue 20). Every returned depth
+surface, not on the far background. Every returned depth
 then goes through a named **sensor profile**: depth-dependent Gaussian noise σ(z) = a·z² + b,
 disparity quantization (stereo sensors: z -> d = f·B/z rounded to the subpixel step -> f·B/d),
 min/max range, dropout near depth discontinuities, random speckle holes, and 16-bit millimetres.

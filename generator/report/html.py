@@ -6,9 +6,9 @@ No server, no scripts, no network: contact sheets are PNG and charts are SVG, al
 (dtype, shape, min / mean / max over all samples), depth histogram (valid pixels) and per-sample
 depth ranges, transparent-area fraction (``mask_tr`` pixels / image pixels) per sample, IOR and
 roughness of the transparent materials, image statistics of the transparent images
-(``generator.report.image_stats``: clipping, crushed black, glass and object coverage against issue
-12's targets, the metered exposure when meta.json records it, a luma histogram), per-sample timings
-(``meta.json`` ``timings``), and the full recipe.
+(``generator.report.image_stats``: clipping, crushed black, glass and object coverage against the
+targets of ``image_stats.THRESHOLDS``, the metered exposure when meta.json records it, a luma
+histogram), per-sample timings (``meta.json`` ``timings``), and the full recipe.
 """
 
 from __future__ import annotations
@@ -275,7 +275,7 @@ def _stat_text(name: str, value) -> str:
 
 
 def _image_section(stats: dict) -> str:
-    """Image statistics: medians / p95 against issue 12's targets, the luma histogram, per sample."""
+    """Image statistics: medians / p95 against image_stats.THRESHOLDS, the luma histogram, per sample."""
     summary, checks = stats["image_summary"], stats["image_checks"]
     rows = []
     for name, agg in summary.items():
@@ -286,7 +286,7 @@ def _image_section(stats: dict) -> str:
                 "samples": agg["n"],
                 "median": _stat_text(name, agg["median"]),
                 "p95": _stat_text(name, agg["p95"]),
-                "target (issue 12)": "; ".join(
+                "target": "; ".join(
                     c["target"] + ("" if c["applies"] else f" (for {', '.join(c['required_of'])})") for c in mine
                 ),
                 "verdict": ", ".join(istats.verdict(c["passed"]) for c in mine),
@@ -311,7 +311,7 @@ def _image_section(stats: dict) -> str:
 black = every channel &le; {istats.CRUSH_LEVEL}, glass / object coverage = <code>mask_tr</code> /
 <code>mask_obj</code> (without table and marker plate) share of the frame, mean luma = Rec. 709 Y' / 255,
 at_255_r/g/b = share of pixels with that channel at 255 (docs/camera.md). {exposure_note}</p>
-{_table(rows, ["statistic", "samples", "median", "p95", "target (issue 12)", "verdict"])}
+{_table(rows, ["statistic", "samples", "median", "p95", "target", "verdict"])}
 <div class="charts">{_svg_img(chart, "luma histogram")}</div>
 {_table(per_sample, columns)}
 """

@@ -1,9 +1,10 @@
 """Per-image statistics a camera engineer checks first: clipping, crushed shadows, how much of the
-frame is glass, the metered exposure (issue 12; docs/camera.md "Image statistics").
+frame is glass, the metered exposure (docs/camera.md "Image statistics").
 
 Pure numpy on decoded members: `image_stats` takes one 8-bit sRGB image with its masks, `summarize`
-turns a list of them into median / p95 per statistic, and `check` holds a summary against the
-THRESHOLDS of issue 12. Shared by `opacify report` (generator.report.html) and bench/bench_camera.py.
+turns a list of them into median / p95 per statistic, and `check` holds a summary against
+THRESHOLDS, the targets a camera-like image must meet. Shared by `opacify report`
+(generator.report.html) and bench/bench_camera.py.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ EXPOSURE_FIELDS = ("ev_metered", "ev_offset", "ev")  # meta.json imaging.exposur
 
 @dataclass(frozen=True)
 class Threshold:
-    """One figure of issue 12's "What must hold": `aggregate` of `statistic` `op` `limit`."""
+    """One target a camera-like image must meet: `aggregate` of `statistic` `op` `limit`."""
 
     statistic: str
     aggregate: str  # "median" or "p95"

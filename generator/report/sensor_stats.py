@@ -1,4 +1,4 @@
-"""How a raw depth map fails, per frame, the way issue 20 compares simulated with real RealSense
+"""How a raw depth map fails, per frame, measured the same way on simulated and real RealSense
 depth: holes on the glass, returns behind the glass and how far, holes on everything else.
 
 Pure numpy on metres (0 = no return / no label). `sensor_stats` takes one frame's raw depth, its
@@ -104,8 +104,8 @@ class Reference:
 
 
 def reference(name: str, frames: int, median: dict, ranges: dict) -> Reference:
-    """A Reference with issue 20's targets: glass holes and glass behind inside the real range, the
-    glass error within 2x of the real median, other holes at most the real maximum."""
+    """A Reference whose targets say "fails like the real sensor": glass holes and glass behind inside
+    the real range, the glass error within 2x of the real median, other holes at most the real maximum."""
     targets = {
         "glass_holes": ranges["glass_holes"],
         "glass_behind": ranges["glass_behind"],
@@ -126,7 +126,7 @@ def reference_from_summary(name: str, summary: dict) -> Reference:
     )
 
 
-# ClearGrasp real-val D435 (4 frames of glass on a table; GT = the spray-painted replica), issue 20's table.
+# The real D435 frames' statistics: ClearGrasp real-val (4 frames of glass on a table; GT = the spray-painted replica).
 REAL_D435 = reference(
     "RealSense D435 (ClearGrasp real-val, 4 frames)",
     4,

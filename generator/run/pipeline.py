@@ -1,7 +1,7 @@
 """Run a recipe into a dataset folder: plan -> workers (one long-lived renderer each) -> shards.
 
 The renderer is chosen by name and imported inside the worker, so this module stays bpy-free.
-About 440 lines on purpose: `run()`, the live manifest and the process pool that only `run()` drives;
+One module on purpose: `run()`, the live manifest and the process pool that only `run()` drives;
 the worker (run/worker.py), the output guard (run/output.py) and the encoder (dataset/encode.py) live
 apart.
 """

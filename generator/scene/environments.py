@@ -1,5 +1,5 @@
 """The HDR pool: HDRIs the bpy package ships, procedural HDRs synthesized here, user folders,
-and the portable references a scene description stores for them (issue 19 case 18):
+and the portable references a scene description stores for them (so a dataset can move to another machine):
 
     blender:studiolights/world/sunset.exr   a file of the bpy package's datafiles (+ its sha256)
     environments/<hash>.exr                 a file inside the dataset (procedural HDRs, copies of user HDRIs)

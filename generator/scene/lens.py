@@ -94,7 +94,7 @@ def warp(image: np.ndarray, rc: RenderCamera, nearest: bool = False, cubic: bool
 
 def warp_passes(passes: dict[str, np.ndarray], rc: RenderCamera, index: str = "IndexOB.V") -> dict[str, np.ndarray]:
     """Every pass of one render: colour bicubic (bilinear resampling blurs a pixel more: marker
-    corners, seen through the sRGB curve, drifted 0.5-0.6 px towards the black; issue 15); ids
+    corners, seen through the sRGB curve, drift 0.5-0.6 px towards the black); ids
     nearest; depth and normals bilinear where the four render pixels around the ray belong to one
     object (inside a surface: sub-pixel exact on slanted planes), nearest elsewhere (silhouettes
     never mix two surfaces)."""

@@ -7,7 +7,7 @@ the top face exactly; markers sit at whole texture pixels, so the recorded corne
 The texture's white and black are matte print albedos (PAPER_ALBEDO, INK_ALBEDO), not 1 and 0: an
 albedo-1 white under the recipes' environments (1.6-2.6x the sRGB clip level on the plate) saturates
 the 8-bit image, and a clipped white side moves every black/white edge into the black, so cv2.aruco
-found the corners ~1.2 px inside the recorded ones (issue 15).
+would find the corners ~1.2 px inside the recorded ones.
 
 Corner order is OpenCV's detector order: the marker image's top-left, top-right, bottom-right,
 bottom-left. Pure numpy + OpenCV, no bpy.

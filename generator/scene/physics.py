@@ -38,7 +38,7 @@ SECTORS = 12  # wedges per slice of a vessel or ring (convex_pieces)
 MAX_HULL_POINTS = 20000  # points a hull is computed from (thinned evenly beyond)
 TABLE_DEPTH = 0.5  # collision thickness under the table top (anti-tunnelling)
 # Bullet pads every shape by its margin (1 mm by default: resting objects float 1 mm, twice that
-# between two objects); 0.1 mm keeps contacts within the 0.1 mm the checks of issue 13 resolve
+# between two objects); 0.1 mm keeps contacts within the 0.1 mm the contact checks resolve
 MARGIN = 1e-4
 
 

@@ -2,7 +2,7 @@
 
 Meshes and procedural HDRs are content-named files; the caller passes the `store` that
 writes them (into a dataset folder) or only names them (for dry runs and tests).
-About 540 lines on purpose: a scene's draws come from one stream in a fixed order, and one module
+One module on purpose: a scene's draws come from one stream in a fixed order, and one module
 read top to bottom is how that order (and so reproducibility) is reviewed.
 """
 
@@ -258,7 +258,7 @@ def _environment(recipe: Recipe, rng, store: AssetStore) -> EnvironmentMap:
             source=source, name=Path(path).stem, path=path, rotation_deg=rotation, strength=strength, params=params
         )
     path = _pick(rng, pools[source][1])
-    # stored portably (issue 19 case 18): bpy's maps by catalog name, a user's map as the dataset's own copy
+    # stored portably: bpy's maps by catalog name, a user's map as the dataset's own copy
     ref = environments.catalog_reference(path) if source == "blender" else store.environment_file(path)
     return EnvironmentMap(
         source=source,

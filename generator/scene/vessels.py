@@ -6,7 +6,7 @@ self-intersect), cut by a floor plane at the base thickness. The closed (r, z) p
 axis -> bottom -> outer wall -> rim -> inner wall -> floor -> axis is revolved around +Z, giving
 a watertight, outward-oriented mesh with its base centred on the origin at z = 0.
 No bpy, no global random state: every draw comes from the passed np.random.Generator.
-About 480 lines on purpose: the vessel kinds are one family (a profile function each) sharing the
+One module on purpose: the vessel kinds are one family (a profile function each) sharing the
 erode/revolve/part-labelling machinery above them.
 """
 

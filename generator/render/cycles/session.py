@@ -161,7 +161,7 @@ class CyclesRenderer:
         """Keep BVH and kernels between renders (same pixels, ~12 % less Cycles time) only in scenes
         without volumes. With persistent data, Cycles 5.0's volume octree segfaults
         (`ccl::VolumeManager::update_root_indices`) once the set of volume objects changes between
-        renders - the metal swap of absorbing glass, the next scene (issue 19). Each scene starts from
+        renders - the metal swap of absorbing glass, the next scene. Each scene starts from
         a fresh Cycles session (turning the flag off frees what the previous scene kept), so its pixels
         never depend on what the process rendered before. A user's scene (the add-on) keeps its own
         setting unless the scene has volumes."""

@@ -26,7 +26,7 @@ Design
 * **Ambient.** An IR-pass filter sees little of the visible HDR: the world is swapped for a
   uniform sky (:func:`ambient_radiance`: ``stereo.ambient`` times a dot's irradiance at 1 m),
   invisible to camera rays; other lights are scaled by ``ambient``. The HDR's sun and softboxes
-  only added Monte-Carlo noise that drowned the dots (issue 20).
+  would only add Monte-Carlo noise that drowns the dots.
 * **Wider on the left.** Both views are rendered :func:`sensor_depth.ir_margin` columns wider on
   the left (same fx, the principal point moved), so SGBM's unmatched band falls outside the RGB
   frame, as a RealSense's wider depth imagers do.
