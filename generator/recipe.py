@@ -2,12 +2,13 @@
 
 Every field is declared once here; docs/recipe-reference.md is generated from these models. This is
 the bottom layer: it imports nothing from `generator`, so the names the later stages build on (the
-vessel kinds, the sensor profiles) are declared here too. One module of ~920 lines on purpose: it is
-declarations, one section model after another, which the generated reference mirrors field by field.
+vessel kinds, the sensor profiles) are declared here too. One module on purpose: it is declarations,
+one section model after another, which the generated reference mirrors field by field.
 """
 
 from __future__ import annotations
 
+import types
 import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -106,6 +107,42 @@ RGB = tuple[
 class Strict(BaseModel):
     # allow_inf_nan=False: every float (in tuples, lists and mappings too) must be finite
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_boolean_numbers(cls, data: Any) -> Any:
+        """pydantic reads `true` as 1 in an int or float field, so `seed: true` would be seed 1: a
+        boolean is refused wherever a number is meant, in every model, tuple, list and mapping."""
+        for name, value in data.items() if isinstance(data, dict) else ():
+            field = cls.model_fields.get(name) if isinstance(name, str) else None
+            found = _boolean_as_number(field.annotation, value, (name,)) if field else None
+            if found:
+                path, boolean, meant = found
+                raise FieldProblem(".".join(map(str, path)), boolean, f"{meant}, not a boolean")
+        return data
+
+
+def _boolean_as_number(annotation: Any, value: Any, path: tuple) -> tuple[tuple, bool, str] | None:
+    """(path, boolean, what is meant) of the first boolean in `value` that `annotation` would read
+    as a number; nested models are left to their own check."""
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin is Annotated:
+        return _boolean_as_number(args[0], value, path)
+    if origin in (typing.Union, types.UnionType):
+        if isinstance(value, bool) and bool in args:
+            return None
+        return next((f for f in (_boolean_as_number(a, value, path) for a in args) if f), None)
+    if isinstance(value, bool):
+        meant = "an integer" if annotation is int else "a number" if annotation is float else None
+        return (path, value, meant) if meant else None
+    if origin in (tuple, list) and isinstance(value, (list, tuple)):
+        members = args[:1] * len(value) if origin is list or args[-1:] == (Ellipsis,) else args
+        found = (_boolean_as_number(a, v, (*path, i)) for i, (a, v) in enumerate(zip(members, value, strict=False)))
+        return next((f for f in found if f), None)
+    if origin is dict and isinstance(value, dict) and len(args) == 2:
+        found = (_boolean_as_number(args[1], v, (*path, k)) for k, v in value.items())
+        return next((f for f in found if f), None)
+    return None
 
 
 class FieldProblem(ValueError):
@@ -1372,6 +1409,7 @@ def _parse_yaml(text: str, source: str) -> Any:
         if node is None:
             return None
         _check_expanded_size(node, source)
+        _check_plain(loader, node, source)
         return loader.construct_document(node)
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None) or getattr(err, "context_mark", None)
@@ -1420,6 +1458,57 @@ def _check_expanded_size(root: yaml.Node, source: str) -> None:
         return total
 
     size(root)
+
+
+_YAML_TAG = "tag:yaml.org,2002:"
+_PLAIN_TAGS = frozenset(_YAML_TAG + t for t in ("str", "int", "float", "bool", "null", "seq", "map"))
+_PLAIN = "a string, number, boolean, null, list or mapping"
+
+
+def _check_plain(loader: yaml.SafeLoader, root: yaml.Node, source: str) -> None:
+    """Refuse what safe_load reads without a word: a key given twice in one mapping (the later one
+    silently wins) and any tag but the plain ones (`!!binary` becomes bytes a string field takes,
+    `!!set`, `!!omap`, a timestamp). Explicit plain tags must fit their text (`!!int abc`)."""
+    seen: set[int] = set()
+
+    def walk(node: yaml.Node, path: tuple) -> None:
+        if id(node) in seen:  # an alias: checked where it was defined
+            return
+        seen.add(id(node))
+        where = " at ".join(filter(None, (".".join(map(str, path)), _where(node))))  # the field, if any
+        if node.tag not in _PLAIN_TAGS:
+            tag = "!!" + node.tag.removeprefix(_YAML_TAG) if node.tag.startswith(_YAML_TAG) else node.tag
+            what = f"the date {node.value}: quote it for a string" if tag == "!!timestamp" else f"a {tag} tag"
+            raise RecipeError(source, [("<yaml>", where, f"{_PLAIN}, not {what}")])
+        if isinstance(node, yaml.ScalarNode):
+            try:
+                loader.construct_object(node)  # memoized: construct_document reuses it
+            except (ValueError, KeyError, IndexError):
+                tag = "!!" + node.tag.removeprefix(_YAML_TAG)
+                raise RecipeError(
+                    source, [("<yaml>", where, f"text that reads as {tag}, not {node.value!r}")]
+                ) from None
+        elif isinstance(node, yaml.SequenceNode):
+            for i, child in enumerate(node.value):
+                walk(child, (*path, i))
+        else:
+            keys: dict[Any, yaml.Node] = {}
+            for key, value in node.value:
+                if key.tag == _YAML_TAG + "merge":  # `<<: *base`: its keys may be overridden, as YAML says
+                    walk(value, path)
+                    continue
+                walk(key, path)
+                name = "<key>"  # a list or mapping as a key: refused when the mapping is built
+                if isinstance(key, yaml.ScalarNode):
+                    name = loader.construct_object(key)
+                    if name in keys:
+                        both = f"{_where(keys[name])} and {_where(key)}"
+                        allowed = "a key given once per mapping (the second would silently replace the first)"
+                        raise RecipeError(source, [(".".join(map(str, (*path, name))), both, allowed)])
+                    keys[name] = key
+                walk(value, (*path, name))
+
+    walk(root, ())
 
 
 def _where(node: yaml.Node) -> str:

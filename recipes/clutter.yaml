@@ -59,9 +59,6 @@ placement:
     probability: 0.5
     kinds: [tray, bin, box]
 
-table:
-  size: [1.2, 2.0]
-
 environment:
   blender_weight: 1.0
   procedural_weight: 1.0
