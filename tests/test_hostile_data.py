@@ -493,7 +493,8 @@ def test_rendered_dataset_hostile_key_and_mesh_path_cannot_escape(rendered, tmp_
     target["mesh"] = "../../../../../../etc/hostname"
     samples[0]["meta.json"] = json.dumps(meta).encode()
     path.write_bytes(tar_bytes(samples))
-    shutil.rmtree(copy / STATE / "shards")  # no recorded digest: the edited tar is taken as it is
+    shutil.rmtree(copy / STATE / "shards")  # no digest survives: the edited tar is taken as it is
+    (copy / "manifest.json").unlink()
     assert rebuild_manifest(copy)["complete"]
     assert main(["export", str(copy), "--format", "bop", str(tmp_path / "bop")]) == 2
     assert "is not a dataset path" in capsys.readouterr().err
