@@ -40,7 +40,7 @@ lint: setup
 	$(BIN)/lint-imports
 
 test: lint $(VENV45)/.installed
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=15
 	@echo "== Blender 4.5 LTS (bpy $(BPY45)): render, add-on, polarization, resume and soak tests =="
 	$(VENV45)/bin/python -m pytest -q tests/test_render.py tests/test_addon.py tests/test_polarization.py tests/test_resume.py tests/test_soak.py
 
