@@ -370,9 +370,8 @@ def test_rebuild_manifest_needs_a_recipe(tmp_path, capsys):
     recipe_path = tmp_path / "r.yaml"
     recipe_path.write_text(yaml.safe_dump(recipe.model_dump(mode="json")))
     assert main(["verify", str(tmp_path), "--rebuild-manifest", "--recipe", str(recipe_path)]) == 0
-    rebuilt = read_manifest(tmp_path)
-    assert rebuilt.pop("rederived") == ["train-000000.tar", "train-000001.tar"]  # no digest survived
-    assert _without_volatile(rebuilt) == _without_volatile(original)
+    assert "no digest survived for train-000000.tar, train-000001.tar" in " ".join(capsys.readouterr().err.split())
+    assert _without_volatile(read_manifest(tmp_path)) == _without_volatile(original)
 
 
 @pytest.mark.render

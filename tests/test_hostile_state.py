@@ -167,10 +167,11 @@ def test_a_sample_that_crashes_a_single_process_run_ends_as_failed(tmp_path):
     )
     assert proc.returncode == 1, proc.stderr  # done, with one failed sample
     err = " ".join(proc.stderr.split())
-    assert "died while rendering s0000001_v000" in err and "Traceback" not in err, err
+    assert "crashed while rendering s0000001_v000" in err and "Traceback" not in err, err
     manifest = json.loads((out / "manifest.json").read_text())
     assert [f["key"] for f in manifest["failures"]] == ["s0000001_v000"] and manifest["samples"] == 5
-    assert len(manifest["failures"][0]["errors"]) == 2
+    errors = manifest["failures"][0]["errors"]
+    assert len(errors) == 2 and all("Fatal Python error: Aborted" in e for e in errors), errors
     assert verify(out) == []
 
 

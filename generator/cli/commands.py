@@ -89,8 +89,8 @@ def cmd_run(args) -> int:
                 )
             elif event["event"] == "earlier_crash":
                 bar.console.print(
-                    f"[yellow]the last run's process died while rendering {', '.join(event['keys'])} (a crash in "
-                    f"the renderer, or the job was killed): one attempt used; after {event['attempts']} such "
+                    f"[yellow]the last run's process crashed while rendering {', '.join(event['keys'])} "
+                    f"(see .opacify/staging/*/*.crashes.json): one attempt used; after {event['attempts']} such "
                     "crashes a sample is recorded as failed and the run goes on (--workers 2 survives a crash "
                     "within one run)[/yellow]",
                     highlight=False,

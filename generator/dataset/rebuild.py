@@ -34,7 +34,8 @@ def rebuild_manifest(out: str | Path | Target, recipe: Recipe | None = None) -> 
     Digests that survive judge the bytes: a sample whose digest differs from its shard record's is
     damaged, and a shard without a record whose sha256 differs from the old manifest's is damaged
     whole. Where neither survives, each meta.json is checked against the recipe's own description of
-    the sample (K, camera pose, render seed) and the manifest lists the shard under `rederived`."""
+    the sample (K, camera pose, render seed); the returned manifest lists those shards under
+    `rederived` (not written: the file equals the one the run wrote)."""
     target = Target.of(out)
     recipe, given = _rebuild_recipe(target, recipe)
     plans = shard_plans(recipe)
@@ -72,12 +73,10 @@ def rebuild_manifest(out: str | Path | Target, recipe: Recipe | None = None) -> 
                 target.write_json(rel, record)
             records.append(record_if_planned(record, plan) if record else None)
         step = target.location("manifest.json")
-        extra = {"quarantined": quarantined} if quarantined else {}
-        if unsigned:  # no digest survived: what was checked instead (rebuild_manifest's docstring)
-            extra["rederived"] = [f"{plan.name}.tar" for plan in unsigned]
-        manifest = build_manifest(recipe, plans, records, extra=extra or None)
+        manifest = build_manifest(recipe, plans, records, extra={"quarantined": quarantined} if quarantined else None)
         target.write_json("manifest.json", manifest)
-        return manifest
+        # no digest survived for these: what was checked instead (said, not stored: the manifest stays as written)
+        return {**manifest, "rederived": [f"{plan.name}.tar" for plan in unsigned]} if unsigned else manifest
     except StorageError:
         raise
     except OSError as err:

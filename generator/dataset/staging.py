@@ -7,6 +7,8 @@ one is discarded, never packed. Samples of an existing tar are restaged from it 
 
 from __future__ import annotations
 
+import contextlib
+import faulthandler
 import hashlib
 import json
 import os
@@ -127,11 +129,11 @@ class Staging:
         the crashes a living run counted, so failed samples get a fresh budget of attempts.
 
         A marker of a pool worker or Ray actor whose run died too is no crash (the job was killed).
-        A marker of a renderer that ran in the run's own process (--workers 1) is one: that process
-        died while rendering the sample, and no process was left to count it. Such crashes are
-        recorded and kept from run to run, so the sample that aborts Blender every time ends as
-        failed after `recipe.retries` + 1 runs instead of stopping every run. Returns the keys of the
-        markers settled."""
+        Neither is one of a renderer that ran in the run's own process (--workers 1) and left an empty
+        fault log (`fault_log`: a SIGKILL writes nothing). A marker whose fault log holds a fatal-signal
+        report is a crash the dead process could not count: it is recorded, and such crashes are kept
+        from run to run, so the sample that aborts Blender every time ends as failed after
+        `recipe.retries` + 1 runs instead of stopping every run. Returns the keys of the markers settled."""
         markers = self.inflight()
         for marker in markers:
             self.end(marker["key"])
@@ -144,17 +146,51 @@ class Staging:
                     layout.write_json_atomic(path, kept)
                 else:
                     path.unlink(missing_ok=True)
-        for marker in filter(rendered_in_the_run, markers):
-            attempt = marker.get("attempt", 0) + 1
-            why = (
-                f"the run's own process {marker['pid']} died while rendering it (attempt {attempt}): "
-                "a crash in the renderer, or the whole job was killed"
-            )
-            layout.write_json_atomic(
-                self.dir / f"{marker['key']}.crashes.json",
-                [*self.crashes(marker["key"]), {"error": why, "in_process": True}],
-            )
+        for marker in markers:
+            report = self._fault_report(marker["key"])
+            if report and rendered_in_the_run(marker):
+                why = (
+                    f"the run's own process {marker['pid']} crashed while rendering it "
+                    f"(attempt {marker.get('attempt', 0) + 1}): {report}"
+                )
+                layout.write_json_atomic(
+                    self.dir / f"{marker['key']}.crashes.json",
+                    [*self.crashes(marker["key"]), {"error": why, "in_process": True}],
+                )
         return [m["key"] for m in markers]
+
+    @contextlib.contextmanager
+    def fault_log(self, key: str):
+        """While a sample renders in the run's own process: Python's faulthandler writes a fatal signal
+        (SIGSEGV, SIGABRT, SIGBUS, ...: a crashing Blender) to <key>.fault.log, which the next run reads
+        to tell a crash from a killed job (forget_earlier_runs)."""
+        self.dir.mkdir(parents=True, exist_ok=True)
+        path = self.dir / f"{key}.fault.log"
+        was_enabled = faulthandler.is_enabled()
+        with open(path, "w") as log:
+            faulthandler.enable(file=log)
+            try:
+                yield
+            finally:
+                faulthandler.disable()
+                if was_enabled:
+                    faulthandler.enable()
+        path.unlink(missing_ok=True)
+
+    def crashed_in_the_run(self) -> list[str]:
+        """The samples an earlier run's own process crashed on (what forget_earlier_runs will record)."""
+        return [m["key"] for m in self.inflight() if rendered_in_the_run(m) and self._fault_report(m["key"], keep=True)]
+
+    def _fault_report(self, key: str, keep: bool = False) -> str | None:
+        """The first line of a fault log an earlier run left (None: none, or empty); removed unless `keep`."""
+        path = self.dir / f"{key}.fault.log"
+        try:
+            text = path.read_text(errors="replace").strip()
+        except OSError:
+            return None
+        if not keep:
+            path.unlink(missing_ok=True)
+        return text.splitlines()[0][:200] if text else None
 
     def crashes(self, key: str) -> list[dict]:
         path = self.dir / f"{key}.crashes.json"

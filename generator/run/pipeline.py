@@ -19,7 +19,7 @@ from generator.dataset import lock
 from generator.dataset.manifest import write_manifest
 from generator.dataset.members import recipe_member_cap
 from generator.dataset.plan import ShardPlan, select_shards, shard_plans
-from generator.dataset.staging import Staging, rendered_in_the_run
+from generator.dataset.staging import Staging
 from generator.dataset.target import Target
 from generator.recipe import Recipe
 from generator.run.output import _output, prepare_output, stored_recipe_state, with_added_outputs
@@ -224,7 +224,7 @@ def _run_locked(
     crashed = []  # samples an earlier single-process run died on (Staging.forget_earlier_runs)
     for p in mine:  # no earlier run lives (we hold the lock): its pool workers' markers are no crashes
         staging = Staging(root, p)
-        crashed += [m["key"] for m in staging.inflight() if rendered_in_the_run(m)]
+        crashed += staging.crashed_in_the_run()
         staging.forget_earlier_runs(keep_failed)
     if crashed:
         _emit(progress, {"event": "earlier_crash", "keys": crashed, "attempts": recipe.retries + 1})

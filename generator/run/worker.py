@@ -6,6 +6,7 @@ bpy-free until a worker starts.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 import traceback
@@ -204,8 +205,10 @@ class Worker:
         for attempt in range(len(errors), self.recipe.retries + 1):
             self._exit_if_orphaned()
             staging.begin(key, attempt, self.run_id)
+            in_the_run = isinstance(self.run_id, dict) and self.run_id.get("pid") == os.getpid()
             try:
-                _, members = self.render_sample(scene_index, view_index)
+                with staging.fault_log(key) if in_the_run else contextlib.nullcontext():
+                    _, members = self.render_sample(scene_index, view_index)
             except Exception as err:  # noqa: BLE001 - recorded per sample, the run goes on
                 staging.end(key)
                 if isinstance(err, OSError) and err.errno in DISK_ERRNOS:
