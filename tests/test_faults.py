@@ -32,7 +32,7 @@ from generator.dataset.shards import CorruptShardError
 from generator.dataset.staging import Staging
 from generator.dataset.verify import verify
 from generator.recipe import recipe_from_dict
-from generator.scene.assets import StorageError
+from generator.storage import StorageError
 
 RECIPE = {
     "name": "faults",

@@ -38,7 +38,8 @@ from generator.recipe import recipe_from_dict
 from generator.run import pipeline
 from generator.run import worker as worker_mod
 from generator.scene import assets
-from generator.scene.assets import DatasetError, DatasetStore, StorageError, asset_path
+from generator.scene.assets import DatasetStore
+from generator.storage import DatasetError, StorageError, asset_path
 
 WIDTH, HEIGHT = 16, 12
 RECIPE = {

@@ -31,7 +31,7 @@ from generator.dataset.verify import verify
 from generator.run import output
 from generator.run import worker as worker_mod
 from generator.run.pipeline import run
-from generator.scene.assets import StorageError
+from generator.storage import StorageError
 
 VOLATILE_META = ("timings", "versions")
 

@@ -40,7 +40,7 @@ def _load(args) -> Recipe:
 def cmd_run(args) -> int:
     from generator.run.output import DatasetExistsError
     from generator.run.pipeline import ManagerLost, run
-    from generator.scene.assets import DatasetError
+    from generator.storage import DatasetError
 
     recipe = _load(args)
     if (args.shard is None) != (args.num_shards is None) or (
@@ -137,7 +137,7 @@ def _dataset_command(cmd):
     @functools.wraps(cmd)
     def run_command(args) -> int:
         from generator.dataset.shards import CorruptShardError
-        from generator.scene.assets import DatasetError
+        from generator.storage import DatasetError
 
         try:
             return cmd(args)

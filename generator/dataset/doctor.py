@@ -15,7 +15,7 @@ from generator.dataset import layout
 from generator.dataset.manifest import read_manifest, read_recipe_state
 from generator.dataset.target import Target
 from generator.dataset.verify import verify
-from generator.scene.assets import DatasetError
+from generator.storage import DatasetError
 
 RECIPE = "RECIPE"  # how a repair names the recipe file the dataset was made with
 

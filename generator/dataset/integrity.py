@@ -1,5 +1,5 @@
 """Checks that keep damaged or hostile data out of a dataset: sample keys, member
-decoding and output paths named by data (generator.scene.assets.asset_path guards the paths meta.json names).
+decoding and output paths named by data (generator.storage.asset_path guards the paths meta.json names).
 
 A dataset may come from anywhere (a download, a shared drive): nothing read from it may name a
 file outside its folder, or outside an export's folder, and bytes that do not decode must never
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from generator.scene.assets import DatasetError
+from generator.storage import DatasetError
 
 KEY_PATTERN = re.compile(r"s[0-9]{7,}_v[0-9]{3,}")  # scene.sample_key: s{scene:07d}_v{view:03d}
 KEY_RULE = "s<scene:07d>_v<view:03d>, e.g. s0000012_v003"

@@ -20,7 +20,7 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
-from generator.scene.assets import DatasetError
+from generator.storage import DatasetError
 
 STATE = ".opacify"
 ASSET_DIRS = ("meshes", "environments", "textures")  # content-named files that samples name in meta.json

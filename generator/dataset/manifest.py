@@ -15,7 +15,7 @@ from generator.dataset.members import member_names
 from generator.dataset.plan import ShardPlan
 from generator.dataset.target import Target
 from generator.recipe import Recipe
-from generator.scene.assets import DatasetError
+from generator.storage import DatasetError
 
 MAX_IMAGE_SIDE = 8192  # recipe render.width / height allow no more
 MANIFEST_FIELDS = ("recipe", "members", "shards", "samples", "planned_samples", "complete", "failures")

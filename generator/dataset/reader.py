@@ -12,7 +12,7 @@ from generator.dataset import integrity
 from generator.dataset.layout import sha256_file
 from generator.dataset.manifest import member_cap_of, read_manifest
 from generator.dataset.shards import CorruptShardError, check_entries
-from generator.scene.assets import DatasetError
+from generator.storage import DatasetError
 
 
 def read_samples(root: Path, on_error: str = "raise", check_sha256: bool = False):

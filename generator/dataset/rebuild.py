@@ -15,8 +15,9 @@ from generator.dataset.shards import TarScan, scan_tar
 from generator.dataset.staging import Staging
 from generator.dataset.target import Target
 from generator.recipe import Recipe
-from generator.scene.assets import DatasetError, NamingStore, StorageError
+from generator.scene.assets import NamingStore
 from generator.scene.sampling import describe, sample_scene
+from generator.storage import DatasetError, StorageError
 
 
 def rebuild_manifest(out: str | Path | Target, recipe: Recipe | None = None) -> dict:

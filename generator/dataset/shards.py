@@ -15,7 +15,7 @@ import webdataset as wds
 
 from generator.dataset import integrity, layout
 from generator.dataset.plan import ShardPlan
-from generator.scene.assets import DatasetError, StorageError
+from generator.storage import DatasetError, StorageError
 
 TAR_MTIME = 0  # reproducible tar files
 

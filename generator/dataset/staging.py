@@ -20,7 +20,7 @@ from pathlib import Path
 from generator.dataset import integrity, layout, lock
 from generator.dataset.plan import ShardPlan, plan_keys
 from generator.dataset.shards import whole_tar_samples
-from generator.scene.assets import StorageError
+from generator.storage import StorageError
 
 STAGED_SHA256 = ".sha256.json"  # in each staged sample folder: its members' sha256 (Staging.put)
 _DELETE_MARKER = "delete it and run again (it marks a sample being rendered: that sample is rendered again)"

@@ -32,7 +32,7 @@ from generator.dataset import layout, lock
 from generator.dataset.layout import ASSET_DIRS, DATASET_ENTRIES, QUARANTINE, STATE
 from generator.dataset.plan import ShardPlan, record_if_planned
 from generator.dataset.shards import entries_problem
-from generator.scene.assets import StorageError
+from generator.storage import StorageError
 
 URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]+://")  # two letters at least: C:\ is a path
 OBJECT_STORES = {"s3", "s3a", "gs", "gcs", "az", "abfs", "abfss", "adl", "oci", "oss"}

@@ -43,9 +43,9 @@ from generator.dataset.integrity import inside
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
 from generator.export.folder import prepare_folder
-from generator.scene.assets import asset_path
 from generator.scene.description import CONTENTS, SCENERY
 from generator.scene.meshes import load_ply
+from generator.storage import asset_path
 
 NOT_TARGETS = SCENERY + CONTENTS  # the set (table, plate, container, room) and liquids: no pose targets
 DEPTH_SCALE = 0.1  # depth PNG units of 0.1 mm: up to 6.55 m

@@ -25,8 +25,8 @@ from generator.dataset.shards import read_tar_samples, write_shard
 from generator.dataset.target import Target
 from generator.recipe import OUTPUTS, Recipe, RecipeError
 from generator.scene import environments
-from generator.scene.assets import DatasetError, StorageError
 from generator.scene.description import SceneDescription
+from generator.storage import DatasetError, StorageError
 
 ADDABLE = ("stokes", "plane_distance", "linear_exr")  # linear_exr: render.linear_exr's transparent/opaque.exr
 

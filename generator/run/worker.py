@@ -23,8 +23,9 @@ from generator.recipe import Recipe, RecipeError
 from generator.render import base as render_base
 from generator.render.base import STOKES, Renderer
 from generator.scene import environments
-from generator.scene.assets import DISK_ERRNOS, DatasetStore
+from generator.scene.assets import DatasetStore
 from generator.scene.sampling import SceneBuild, describe, sample_scene
+from generator.storage import DISK_ERRNOS
 
 Progress = Callable[[dict], None]
 

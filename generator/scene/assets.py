@@ -1,16 +1,13 @@
 """Content-named assets of a dataset folder (meshes/, environments/, textures/) and the paths
-samples name them by: written while a scene is sampled, read by every renderer.
-
-`asset_path` is the one guard on a path read from a dataset (meta.json, the manifest): it never
-leaves the dataset folder. Storage failures (disk full, read-only) are `StorageError`, not sample
-failures.
+samples name them by: written while a scene is sampled, read by every renderer. Storage failures
+(disk full, read-only) while writing them are `generator.storage.StorageError`, not sample failures.
 """
 
 from __future__ import annotations
 
 import contextlib
 import hashlib
-from pathlib import Path, PurePosixPath, PureWindowsPath
+from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -18,54 +15,7 @@ import trimesh
 from generator.scene.environments import copy_user_hdri, materialize_procedural, procedural_name, user_copy_name
 from generator.scene.meshes import save_ply
 from generator.scene.surfaces import copy_texture, file_digest
-
-
-class DatasetError(ValueError):
-    """A dataset's own files are malformed or hostile (bad JSON, unsafe key or path, recipe mismatch)."""
-
-
-DISK_ERRNOS = {28, 122, 30, 5}  # ENOSPC, EDQUOT, EROFS, EIO: the storage, not the sample, is at fault
-
-
-class StorageError(OSError):
-    """Writing to the dataset folder failed (disk full, quota, read-only, I/O error).
-
-    Not a sample failure: the run stops, finished and staged samples are kept, and running the
-    same command again after freeing space resumes where it stopped."""
-
-    def __init__(self, path, what: str, cause: OSError):
-        self.path = str(path)
-        super().__init__(
-            getattr(cause, "errno", None) or 0,
-            f"{what}: writing {path} failed: {cause.strerror or cause}; finished samples are kept "
-            "- free space (or fix the target) and run the same command again to resume",
-        )
-
-    def __reduce__(self):  # picklable across process pools and Ray
-        return (_storage_error, (self.errno, self.strerror, self.path))
-
-
-def _storage_error(errno_, message, path):
-    err = StorageError.__new__(StorageError)
-    OSError.__init__(err, errno_, message)
-    err.path = path
-    return err
-
-
-def asset_path(root, rel) -> Path:
-    """`rel`, a path read from a dataset (meta.json, manifest), as a file under `root`. A dataset must not
-    reach outside itself: absolute paths, `..` and paths that escape `root` through symlinks raise
-    DatasetError (a ValueError)."""
-    text = str(rel)
-    posix = PurePosixPath(text.replace("\\", "/"))
-    if not text or posix.is_absolute() or PureWindowsPath(text).drive or ".." in posix.parts:
-        raise DatasetError(
-            f"{text!r} is not a dataset path: allowed are relative paths inside the dataset folder, without '..'"
-        )
-    path = Path(root) / posix
-    if not path.resolve().is_relative_to(Path(root).resolve()):
-        raise DatasetError(f"{text!r} is not a dataset path: it leaves the dataset folder through a symlink")
-    return path
+from generator.storage import DISK_ERRNOS, StorageError
 
 
 class DatasetStore:

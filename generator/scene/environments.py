@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from generator.codecs import read_image_file
+from generator.storage import asset_path
 
 HDR_EXTENSIONS = (".hdr", ".exr")
 CATALOG = "blender:"  # prefix of references into the bpy package's datafiles folder
@@ -113,8 +114,6 @@ def resolve_environment(env, root: Path) -> Path:
 
 
 def _catalog_file(ref: str) -> Path:
-    from generator.scene.assets import asset_path
-
     roots = blender_datafiles()
     if not roots:
         raise EnvironmentAssetError(
@@ -135,8 +134,6 @@ def _catalog_file(ref: str) -> Path:
 
 
 def _dataset_file(root: Path, ref: str) -> Path:
-    from generator.scene.assets import asset_path
-
     try:
         path = asset_path(root, ref)
     except ValueError as err:

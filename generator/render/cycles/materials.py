@@ -12,9 +12,9 @@ from pathlib import Path
 import bpy
 import numpy as np
 
+from generator import storage
 from generator.labels.masks import TRANSPARENT_PASS_INDEX
 from generator.render.cycles import compat
-from generator.scene import assets
 from generator.scene.description import Light, Material, Water
 
 
@@ -205,7 +205,7 @@ def add_image(tree, m: Material, dataset_dir: Path) -> None:
     mapping.inputs["Scale"].default_value = (1.0 / (x1 - x0), 1.0 / (y1 - y0), 1.0)
     mapping.inputs["Location"].default_value = (-x0 / (x1 - x0), -y0 / (y1 - y0), 0.0)
     tex = nodes.new("ShaderNodeTexImage")
-    tex.image = bpy.data.images.load(str(assets.asset_path(dataset_dir, m.image.path)), check_existing=True)
+    tex.image = bpy.data.images.load(str(storage.asset_path(dataset_dir, m.image.path)), check_existing=True)
     tex.interpolation, tex.extension = "Closest", "EXTEND"
     links.new(coords.outputs["Object"], mapping.inputs["Vector"])
     links.new(mapping.outputs["Vector"], tex.inputs["Vector"])

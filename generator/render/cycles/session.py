@@ -29,6 +29,7 @@ if "embreex" in sys.modules:  # both ship libembree4.so.4; bpy needs its own, ne
 import bpy
 import numpy as np
 
+from generator import storage
 from generator.labels.masks import TRANSPARENT_PASS_INDEX
 from generator.recipe import LightPaths, SensorDepth
 from generator.render.base import CONTENT_DEPTHS, DEPTH_BEHIND, IR_PAIR, LABELS, RGB_PAIR, RawRender
@@ -45,7 +46,7 @@ from generator.render.cycles.materials import (
 )
 from generator.render.cycles.passes import configure_passes, render_passes, samples_taken
 from generator.render.cycles.surfaces import add_box_uvs, add_surface, needs_uvs
-from generator.scene import assets, environments, lens
+from generator.scene import environments, lens
 from generator.scene.camera import to_blender_camera
 from generator.scene.description import Material, SceneDescription, SceneObject
 from generator.scene.meshes import load_ply
@@ -348,7 +349,7 @@ class CyclesRenderer:
 
     def _build_objects(self, objects: list[SceneObject], outside_ior: float = 1.0) -> None:
         for desc in objects:
-            vertices, faces, face_part = load_ply(assets.asset_path(self.dataset_dir, desc.mesh))
+            vertices, faces, face_part = load_ply(storage.asset_path(self.dataset_dir, desc.mesh))
             mesh = mesh_from_arrays(desc.name, vertices, faces, face_part)
             obj = bpy.data.objects.new(desc.name, mesh)
             obj.pass_index = desc.mask_id  # a liquid is its vessel in mask_obj

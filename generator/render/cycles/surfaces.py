@@ -13,7 +13,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from generator.scene import assets
+from generator import storage
 from generator.scene.description import Material, Surface
 
 UV_NAME = "opacify_box_uv"
@@ -217,7 +217,7 @@ def _pbr(tree, bsdf, s: Surface, dataset_dir: Path) -> list:
 
     def image(kind: str, colour: bool):
         node = nodes.new("ShaderNodeTexImage")
-        node.image = bpy.data.images.load(str(assets.asset_path(dataset_dir, s.maps[kind])), check_existing=True)
+        node.image = bpy.data.images.load(str(storage.asset_path(dataset_dir, s.maps[kind])), check_existing=True)
         if not colour:
             node.image.colorspace_settings.is_data = True
         links.new(mapping.outputs["Vector"], node.inputs["Vector"])

@@ -22,10 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
+from generator import storage
 from generator.labels.polarization import PolarizationUnavailable
 from generator.render.base import STOKES
 from generator.render.mitsuba.scene_dict import scene_dict
-from generator.scene import assets, environments
+from generator.scene import environments
 from generator.scene.description import SceneDescription
 from generator.scene.meshes import part_ply
 
@@ -138,7 +139,7 @@ class MitsubaRenderer:
         self._parts = Path(tempfile.mkdtemp(prefix="opacify-mitsuba-"))
 
     def _part_mesh(self, mesh: str, part: int) -> str | None:
-        path = part_ply(assets.asset_path(self.dataset_dir, mesh), part, self._parts)
+        path = part_ply(storage.asset_path(self.dataset_dir, mesh), part, self._parts)
         return None if path is None else str(path)
 
     def render(self, desc: SceneDescription, needs: frozenset[str] = frozenset({STOKES})) -> StokesRender:
