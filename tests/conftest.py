@@ -175,6 +175,15 @@ def rendered_contents(tmp_path_factory):
     return render_tiny(recipe, tmp_path_factory.mktemp("rendered_contents"))
 
 
+@render_fixture(scope="session")
+def rendered_per_object(tmp_path_factory):
+    """The tiny recipe with the per-object passes (each object alone: amodal masks and depths)."""
+    recipe = tiny_recipe(
+        samples=2, views_per_scene=2, outputs=["transparent", "mask_obj", "mask_tr", "depth", "per_object"]
+    )
+    return render_tiny(recipe, tmp_path_factory.mktemp("rendered_per_object"))
+
+
 @pytest.fixture(scope="session")
 def synthetic(tmp_path_factory):
     """The same tiny recipe's dataset with z-buffer pixels instead of Cycles' (tests/synthetic.py),

@@ -4,7 +4,8 @@ each object rendered alone, composed back into the scene."""
 from __future__ import annotations
 
 import numpy as np
-from conftest import decode, render_fixture, tiny_recipe
+import pytest
+from conftest import decode
 
 from generator.dataset.reader import read_samples
 from generator.labels import per_object as compose
@@ -21,16 +22,9 @@ def test_compose_pure():
     np.testing.assert_array_equal(S, [[0, 4], [4, 0]])
 
 
-@render_fixture(scope="module")
-def per_object(tmp_path_factory):
-    from generator.run.pipeline import run
-
-    recipe = tiny_recipe(
-        samples=2, views_per_scene=2, outputs=["transparent", "mask_obj", "mask_tr", "depth", "per_object"]
-    )
-    out = tmp_path_factory.mktemp("per_object")
-    summary = run(recipe, out)
-    assert summary.failed == 0, summary.failures
+@pytest.fixture(scope="module")
+def per_object(rendered_per_object):
+    _, out, _ = rendered_per_object
     raw = list(read_samples(out))
     return [(decode(s), *compose.read_per_object(s)) for s in raw], raw
 

@@ -169,6 +169,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--mask-aug-strength", type=float, help="perturb M_tr with default MaskAugmentation at this strength"
     )
     cn.add_argument("--seed", type=int, help="seed of the mask augmentation (default 0)")
+    coco = export.add_argument_group("coco (instance segmentation, see docs/dataset-format.md)")
+    coco.add_argument("--images", choices=["transparent", "opaque", "both"], help="which render(s) to export")
+    coco.add_argument("--min-visible-px", type=int, help="leave out instances with fewer visible pixels (default 1)")
+    coco.add_argument(
+        "--categories", type=Path, metavar="YAML", help="category map {name: id}: only these are annotated"
+    )
 
     view = sub.add_parser("view", help="contact sheet of a dataset (PNG)")
     view.add_argument("dir", type=Path)

@@ -409,6 +409,9 @@ def cmd_doctor(args) -> int:
     return 0
 
 
+SUMMARY_COUNTS = ("samples", "scenes", "triplets", "images", "annotations")  # what `export` says it wrote
+
+
 @_dataset_command
 def cmd_export(args) -> int:
     from generator.export import EXPORTERS
@@ -436,10 +439,8 @@ def cmd_export(args) -> int:
         except ValueError as err:  # an option out of range, a sample the format cannot take
             console.print(f"[red]{escape(str(err))}[/red]", highlight=False, soft_wrap=True)
             return 2
-    console.print(
-        f"[green]done[/green]: {args.format} export of {args.dir} -> {args.out} "
-        f"({', '.join(f'{k} {v}' for k, v in summary.items() if k in ('samples', 'scenes', 'triplets'))})"
-    )
+    counts = ", ".join(f"{k} {v}" for k, v in summary.items() if k in SUMMARY_COUNTS)
+    console.print(f"[green]done[/green]: {args.format} export of {args.dir} -> {args.out} ({counts})")
     for warning in summary.get("warnings", []):
         console.print(f"[yellow]warning[/yellow]: {escape(warning)}", highlight=False, soft_wrap=True)
     return 0
@@ -449,7 +450,16 @@ def _exporter_options(exporter, args) -> dict:
     """The format-specific options given on the command line that this exporter accepts."""
     import inspect
 
-    opts = {k: getattr(args, k, None) for k in ("size", "margin", "prompt", "trigger", "seed")}
+    opts = {
+        k: getattr(args, k, None) for k in ("size", "margin", "prompt", "trigger", "seed", "images", "min_visible_px")
+    }
+    if getattr(args, "categories", None) is not None:
+        import yaml
+
+        try:
+            opts["category_map"] = yaml.safe_load(args.categories.read_text())
+        except (OSError, yaml.YAMLError) as err:
+            raise ValueError(f"--categories {args.categories}: {' '.join(str(err).split())[:160]}") from None
     if getattr(args, "mask_aug", None) is not None or getattr(args, "mask_aug_strength", None) is not None:
         import yaml
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from generator.export.bop import export_bop
 from generator.export.cleargrasp import export_cleargrasp
+from generator.export.coco import export_coco
 from generator.export.controlnet import export_controlnet
 from generator.export.nerf import export_nerf
 from generator.export.transcg import export_transcg
@@ -22,3 +23,4 @@ EXPORTERS["transcg"] = export_transcg
 EXPORTERS["cleargrasp"] = export_cleargrasp
 EXPORTERS["bop"] = export_bop
 EXPORTERS["nerf"] = export_nerf
+EXPORTERS["coco"] = export_coco
