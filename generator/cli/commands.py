@@ -387,10 +387,15 @@ def cmd_verify(args) -> int:
     problems = verify(target)
     for p in problems:
         console.print(f"[red]{escape(p)}[/red]", highlight=False, soft_wrap=True)
-    if problems:
-        console.print(f"[red]{len(problems)} problem(s) in {escape(str(args.dir))}[/red]")
+    return _verdict(args.dir, len(problems), "problem(s)", f"every shard in {args.dir} matches its manifest")
+
+
+def _verdict(where, found: int, what: str, healthy: str) -> int:
+    """The last line of `verify` and `doctor`: how many findings (exit 1), or the healthy line (exit 0)."""
+    if found:
+        console.print(f"[red]{found} {what} in {escape(str(where))}[/red]")
         return 1
-    console.print(f"[green]ok[/green]: every shard in {args.dir} matches its manifest")
+    console.print(f"[green]ok[/green]: {escape(healthy)}", highlight=False)
     return 0
 
 
@@ -402,11 +407,8 @@ def cmd_doctor(args) -> int:
     for f in findings:
         console.print(f"[red]problem[/red]: {escape(f.problem)}", highlight=False, soft_wrap=True)
         console.print(f"  [green]repair[/green]: {escape(f.repair)}", highlight=False, soft_wrap=True)
-    if findings:
-        console.print(f"[red]{len(findings)} finding(s) in {escape(str(args.dir))}[/red]")
-        return 1
-    console.print(f"[green]ok[/green]: {escape(str(args.dir))} is healthy: complete, every shard matches its manifest")
-    return 0
+    healthy = f"{args.dir} is healthy: complete, every shard matches its manifest"
+    return _verdict(args.dir, len(findings), "finding(s)", healthy)
 
 
 SUMMARY_COUNTS = ("samples", "scenes", "triplets", "images", "annotations")  # what `export` says it wrote
