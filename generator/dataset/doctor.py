@@ -71,9 +71,8 @@ def run_command(name: str) -> str:
 
 def _repair(problem: str, name: str, no_state: bool) -> str:
     """The command that repairs one `verify` problem."""
-    if problem.startswith("shards/") and "not named by manifest.json" in problem:
-        return f"rm {Path(name) / problem.split(':', 1)[0]}"
-    if problem.startswith("shards/") and "twice" in problem:  # a copy of a listed shard
+    stray = "not named by manifest.json" in problem or "twice" in problem  # a stray file, a copy of a listed shard
+    if problem.startswith("shards/") and stray:
         return f"rm {Path(name) / problem.split(':', 1)[0]}"
     # the manifest's own arithmetic, a changed or damaged shard, an unlisted planned tar: re-derived from
     # the tars (damaged ones quarantined), then the run renders what was lost
