@@ -261,9 +261,9 @@ def test_training_resumes_bit_for_bit(dc_synthetic, tmp_path):
     from generator.benchmark.config import TrainConfig
     from generator.benchmark.train import TrainData, pick_device, train
 
-    data = TrainData.of(read_dataset(dc_synthetic))
+    data = TrainData.of(read_dataset(dc_synthetic), val_frames=2)
     config = TrainConfig(steps=4, batch=2, checkpoint_every=2, crop=(64, 48))
-    _, straight = train(data, config, tmp_path / "a", pick_device("cpu"))
+    straight = train(data, config, tmp_path / "a", pick_device("cpu")).losses
 
     def stop_at_3(step, loss):
         if step == 3:
@@ -271,7 +271,7 @@ def test_training_resumes_bit_for_bit(dc_synthetic, tmp_path):
 
     with pytest.raises(KeyboardInterrupt):
         train(data, config, tmp_path / "b", pick_device("cpu"), on_step=stop_at_3)
-    _, resumed = train(data, config, tmp_path / "b", pick_device("cpu"))
+    resumed = train(data, config, tmp_path / "b", pick_device("cpu")).losses
     assert resumed == straight and len(straight) == 4
     with pytest.raises(BenchmarkInputError, match="steps=4 there, 5 here"):
         train(

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
+
+# The reference network shipped in the repository (docs/benchmark.md says how it was made)
+SHIPPED_MODEL = Path(__file__).parent / "models" / "depth_completion.pt"
 
 
 @dataclass(frozen=True)
@@ -17,6 +21,10 @@ class TrainConfig:
     crop: tuple[int, int] = (160, 96)  # random training crops (W, H); the network is fully convolutional
     seed: int = 0
     checkpoint_every: int = 250
+    architecture: str = "gated"  # gated | residual (generator.benchmark.model)
+    gate_weight: float = 0.1  # weight of the glass-mask cross-entropy (gated)
+    augment: bool = True  # off-glass sensor dropout and camera look (generator.benchmark.augment)
+    val_frames: int = 48  # the dataset's last frames, held out: checkpoints are selected on them
 
 
 @dataclass(frozen=True)

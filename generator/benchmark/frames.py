@@ -65,6 +65,21 @@ def check_resamplable(frame: Frame, size: tuple[int, int]) -> None:
         )
 
 
+def camera_affine(src_K: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """2x3 map of pixel centres from the camera ``src_K`` to ``K`` (same rays): x' = sx*x + tx."""
+    src_K, K = np.asarray(src_K, np.float64), np.asarray(K, np.float64)
+    sx, sy = K[0, 0] / src_K[0, 0], K[1, 1] / src_K[1, 1]
+    return np.array([[sx, 0.0, K[0, 2] - sx * src_K[0, 2]], [0.0, sy, K[1, 2] - sy * src_K[1, 2]]])
+
+
+def from_camera(image: np.ndarray, src_K: np.ndarray, K: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """The inverse of ``to_camera`` for a smooth float map: ``image`` (in camera ``K``) seen by the
+    frame's camera ``src_K`` at ``size`` = (W, H), bilinear; what ``K`` did not cover is 0."""
+    M = camera_affine(src_K, K)
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    return cv2.warpAffine(np.asarray(image, np.float32), M, tuple(size), flags=flags, borderValue=0)
+
+
 def to_camera(frame: Frame, K: np.ndarray, size: tuple[int, int]) -> Frame:
     """``frame`` as seen by the pinhole camera ``K`` at ``size`` = (W, H): scaled per axis so its focal
     lengths in pixels match K's, then shifted so its principal point lands on K's; pixels the source
@@ -81,10 +96,8 @@ def to_camera(frame: Frame, K: np.ndarray, size: tuple[int, int]) -> Frame:
     src = np.asarray(frame.K, np.float64)
     if frame.size == (W, H) and np.allclose(src, K, atol=1e-6):
         return frame
-    sx, sy = K[0, 0] / src[0, 0], K[1, 1] / src[1, 1]
-    # x' = sx*x + tx maps source pixel centres onto the target's (OpenCV: centres at integers)
-    tx, ty = K[0, 2] - sx * src[0, 2], K[1, 2] - sy * src[1, 2]
-    M = np.array([[sx, 0.0, tx], [0.0, sy, ty]])
+    M = camera_affine(src, K)
+    sx, sy, tx, ty = M[0, 0], M[1, 1], M[0, 2], M[1, 2]
     rgb = frame.rgb
     M_rgb = M
     if sx < 1 or sy < 1:  # downscale: area-average first so colour is not aliased

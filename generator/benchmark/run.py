@@ -12,7 +12,7 @@ from __future__ import annotations
 import importlib.util
 import time
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +54,46 @@ def _names(paths: list[Path]) -> list[str]:
     return names
 
 
+def _gains(results: dict) -> dict:
+    return {
+        m: {
+            "tr_rmse": relative_gain(results["raw"], r, "tr"),
+            "all_rmse": relative_gain(results["raw"], r, "all"),
+            "tr_rmse_vs_filled": relative_gain(results["filled"], r, "tr"),
+            "all_rmse_vs_filled": relative_gain(results["filled"], r, "all"),
+        }
+        for m, r in results.items()
+        if m != "raw"
+    }
+
+
+def _summarise(config, device, real_dir, layout, real, real_frames, camera, predictions, curves, info, out) -> dict:
+    results = {method: score(real_frames, preds) for method, preds in predictions.items()}
+    summary = {
+        "config": asdict(config),
+        "device": str(device),
+        "real": {"folder": str(real_dir), "layout": layout, "frames": len(real), "names": [f.name for f in real]},
+        "camera": {"K": np.asarray(camera).tolist(), "size": list(config.size)},
+        "datasets": info,
+        "baselines": BASELINES,
+        "results": results,
+        "gain_vs_raw": _gains(results),
+    }
+    sheets = {
+        f.name: error_sheet(f, {m: p[i] for m, p in predictions.items()}) for i, f in enumerate(real_frames[:SHEETS])
+    }
+    summary["report"] = str(write_report(out, summary, sheets, curves))
+    return summary
+
+
+def _read_real_checked(real_dir: Path, config: BenchmarkConfig) -> tuple[str, list[Frame]]:
+    layout = layout_of(real_dir)
+    real = read_real(real_dir, config.split)
+    for frame in real:
+        check_resamplable(frame, config.size)
+    return layout, real
+
+
 def run_benchmark(
     datasets: list[Path],
     real_dir: Path,
@@ -62,17 +102,17 @@ def run_benchmark(
     *,
     overwrite: bool = False,
     on_event: Callable[[dict], None] | None = None,
+    command: str = "",
 ) -> dict:
-    """Train one model per dataset (same budget and seed), score all on ``real_dir``; returns the summary."""
+    """Train one model per dataset (same budget and seed), score all on ``real_dir``; returns the summary.
+    Each dataset's run folder gets the selected network as ``model.pt`` (``--model`` reads it)."""
     config = config or BenchmarkConfig()
     emit = on_event or (lambda event: None)
-    layout = layout_of(real_dir)
-    real = read_real(real_dir, config.split)
-    for frame in real:
-        check_resamplable(frame, config.size)
+    layout, real = _read_real_checked(real_dir, config)
     for d in datasets:
         check_dataset(d)
     require_torch()
+    from generator.benchmark.checkpoint import MODEL_FILE, save_model
     from generator.benchmark.model import parameter_count
     from generator.benchmark.train import TrainData, pick_device, predict, train
 
@@ -91,10 +131,12 @@ def run_benchmark(
             camera = model_camera(frames, config.size)
             real_frames = [to_camera(f, camera, config.size) for f in real]
             predictions.update(baseline_predictions(real_frames))
-        data = TrainData.of([to_camera(f, camera, config.size) for f in frames])
+        data = TrainData.of(
+            [to_camera(f, camera, config.size) for f in frames], train_config.val_frames, train_config.seed
+        )
         emit({"event": "train", "name": name, "steps": train_config.steps})
         start = time.perf_counter()
-        model, losses = train(
+        result = train(
             data,
             train_config,
             out / name,
@@ -102,32 +144,81 @@ def run_benchmark(
             on_step=lambda step, loss, name=name: emit({"event": "step", "name": name, "step": step, "loss": loss}),
         )
         seconds = time.perf_counter() - start
-        predictions[f"model: {name}"] = predict(model, real_frames, device)
-        curves[name] = losses
+        predictions[f"model: {name}"] = predict(result.model, real_frames, device)
+        curves[name] = result.losses
+        provenance = {
+            "name": name,
+            "dataset": str(root),
+            "recipe": _recipe_of(root),
+            "samples": len(frames),
+            "seed": train_config.seed,
+            "command": command,
+            "train": asdict(train_config),
+            "selected_step": result.selected_step,
+            "validation": result.validation,
+        }
+        model_path = save_model(
+            out / name / MODEL_FILE, result.model, train_config.width, camera, config.size, provenance
+        )
         info[name] = {
             "path": str(root),
             "samples": len(frames),
-            "parameters": parameter_count(model),
+            "train_frames": len(data.train),
+            "val_frames": len(data.val),
+            "parameters": parameter_count(result.model),
             "train_seconds_this_run": round(seconds, 1),
-            "final_loss": float(np.mean(losses[-50:])),
+            "final_loss": float(np.mean(result.losses[-50:])),
+            "selected_step": result.selected_step,
+            "validation": result.validation,
+            "model": str(model_path),
         }
-    results = {method: score(real_frames, preds) for method, preds in predictions.items()}
-    summary = {
-        "config": asdict(config),
-        "device": str(device),
-        "real": {"folder": str(real_dir), "layout": layout, "frames": len(real), "names": [f.name for f in real]},
-        "camera": {"K": camera.tolist(), "size": list(config.size)},
-        "datasets": info,
-        "baselines": BASELINES,
-        "results": results,
-        "gain_vs_raw": {
-            m: {"tr_rmse": relative_gain(results["raw"], r, "tr"), "all_rmse": relative_gain(results["raw"], r, "all")}
-            for m, r in results.items()
-            if m != "raw"
-        },
-    }
-    sheets = {
-        f.name: error_sheet(f, {m: p[i] for m, p in predictions.items()}) for i, f in enumerate(real_frames[:SHEETS])
-    }
-    summary["report"] = str(write_report(out, summary, sheets, curves))
-    return summary
+    return _summarise(config, device, real_dir, layout, real, real_frames, camera, predictions, curves, info, out)
+
+
+def _recipe_of(root: Path) -> dict:
+    from generator.dataset.manifest import read_manifest
+
+    manifest = read_manifest(root)
+    return {"name": manifest["recipe"]["name"], "seed": manifest["recipe"]["seed"], "recipe": manifest["recipe"]}
+
+
+def evaluate_models(
+    model_paths: list[Path],
+    real_dir: Path,
+    out: Path,
+    config: BenchmarkConfig | None = None,
+    *,
+    overwrite: bool = False,
+    on_event: Callable[[dict], None] | None = None,
+) -> dict:
+    """Eval-only: score trained model files on ``real_dir`` next to the baselines, in the first model's camera."""
+    config = config or BenchmarkConfig()
+    emit = on_event or (lambda event: None)
+    require_torch()
+    from generator.benchmark.checkpoint import load_model
+    from generator.benchmark.train import pick_device, predict
+
+    device = pick_device(config.device)
+    models = [load_model(p, device) for p in model_paths]
+    first = models[0]
+    for path, m in zip(model_paths, models, strict=True):
+        if m.size != first.size or not np.allclose(m.K, first.K):
+            raise BenchmarkInputError(
+                f"--model {path}: its camera differs from {model_paths[0]}'s; score them in two runs"
+            )
+    config = replace(config, size=first.size)
+    layout, real = _read_real_checked(real_dir, config)
+    prepare_folder(out, overwrite, source=[real_dir], format="benchmark", resume=True)
+    real_frames = [to_camera(f, first.K, first.size) for f in real]
+    predictions = baseline_predictions(real_frames)
+    info = {}
+    for name, path, m in zip(_names([Path(p).with_suffix("") for p in model_paths]), model_paths, models, strict=True):
+        emit({"event": "stage", "text": f"scoring {path}"})
+        predictions[f"model: {name}"] = predict(m.model, real_frames, device)
+        info[name] = {
+            "model": str(path),
+            "architecture": m.architecture,
+            "width": m.width,
+            "provenance": {k: v for k, v in m.provenance.items() if k not in ("validation", "recipe")},
+        }
+    return _summarise(config, device, real_dir, layout, real, real_frames, first.K, predictions, {}, info, out)

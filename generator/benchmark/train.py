@@ -1,8 +1,10 @@
 """Training and inference of the reference network: seeded, resumable from ``checkpoint.pt``.
 
-Each step's batch and augmentation (horizontal flip, colour gain/offset) come from
-``numpy.random.default_rng([seed, step])``, so a run resumed from a checkpoint draws exactly the
-batches the uninterrupted run would have drawn.
+Each step's batch, crop and augmentation come from ``numpy.random.default_rng([seed, step])``, so a
+run resumed from a checkpoint draws exactly the batches the uninterrupted run would have drawn.
+The dataset's last ``val_frames`` frames are held out: every ``checkpoint_every`` steps the network
+is scored on them (synthetic, never real), and the checkpoint kept for prediction is the one with the
+lowest held-out Ω_tr RMSE among those no worse than hole filling by more than 5 % on the whole image.
 """
 
 from __future__ import annotations
@@ -17,31 +19,37 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from generator.benchmark.augment import camera_look, sensor_dropout
 from generator.benchmark.config import TrainConfig
-from generator.benchmark.frames import BenchmarkInputError, Frame, network_inputs
-from generator.benchmark.model import DepthUNet, loss_fn
+from generator.benchmark.frames import BenchmarkInputError, Frame, fill_holes, network_inputs
+from generator.benchmark.model import build_model, loss_fn
 
 CHECKPOINT = "checkpoint.pt"
+WHOLE_IMAGE_SLACK = 1.05  # a held-out checkpoint may be this much worse than filling on the whole image
 
 
 @dataclass
 class TrainData:
-    """The training frames stacked as tensors at the model's size."""
+    """The training and held-out frames, all at the model's size and in its camera."""
 
-    x: torch.Tensor  # (N, 5, H, W) network_inputs
-    gt: torch.Tensor  # (N, H, W) metres
-    mask_tr: torch.Tensor  # (N, H, W) bool
+    train: list[Frame]
+    val: list[Frame]  # with the augmentation's dropout applied once (seeded), like real raw depth
     fingerprint: str  # which frames, in which order
 
     @classmethod
-    def of(cls, frames: list[Frame]) -> TrainData:
+    def of(cls, frames: list[Frame], val_frames: int = 0, seed: int = 0) -> TrainData:
+        n_val = min(val_frames, len(frames) // 5)
+        train, val = frames[: len(frames) - n_val], frames[len(frames) - n_val :]
+        val = [
+            _with_raw(f, sensor_dropout(f.raw, f.rgb, f.gt, f.mask_tr, f.K, np.random.default_rng([seed, 2**31, i])))
+            for i, f in enumerate(val)
+        ]
         digest = hashlib.sha256("\n".join(f.name for f in frames).encode()).hexdigest()[:16]
-        return cls(
-            x=torch.from_numpy(np.stack([network_inputs(f) for f in frames])),
-            gt=torch.from_numpy(np.stack([f.gt for f in frames]).astype(np.float32)),
-            mask_tr=torch.from_numpy(np.stack([f.mask_tr for f in frames])),
-            fingerprint=f"{len(frames)}:{digest}",
-        )
+        return cls(train=train, val=val, fingerprint=f"{len(frames)}:{n_val}:{digest}")
+
+
+def _with_raw(frame: Frame, raw: np.ndarray) -> Frame:
+    return Frame(frame.name, frame.rgb, raw, frame.gt, frame.mask_tr, frame.mask_obj, frame.K)
 
 
 def pick_device(name: str) -> torch.device:
@@ -52,22 +60,38 @@ def pick_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def _crop(frame: Frame, rows: slice, cols: slice, flip: bool) -> Frame:
+    def cut(a):
+        a = a[rows, cols]
+        return np.ascontiguousarray(a[:, ::-1] if flip else a)
+
+    K = frame.K.copy() if frame.K is not None else np.eye(3)
+    return Frame(frame.name, cut(frame.rgb), cut(frame.raw), cut(frame.gt), cut(frame.mask_tr), None, K)
+
+
 def _batch(data: TrainData, config: TrainConfig, step: int, device: torch.device):
     rng = np.random.default_rng([config.seed, step])
-    n = data.x.shape[0]
-    idx = torch.from_numpy(rng.choice(n, size=config.batch, replace=n < config.batch))
-    flip = torch.from_numpy(rng.random(config.batch) < 0.5)
-    gain = torch.from_numpy(rng.uniform(0.8, 1.2, config.batch).astype(np.float32))
-    offset = torch.from_numpy(rng.uniform(-0.3, 0.3, config.batch).astype(np.float32))
-    H, W = data.x.shape[-2:]
+    n = len(data.train)
+    idx = rng.choice(n, size=config.batch, replace=n < config.batch)
+    flips = rng.random(config.batch) < 0.5
+    W, H = data.train[0].size
     cw, ch = min(config.crop[0], W), min(config.crop[1], H)
     left, top = int(rng.integers(0, W - cw + 1)), int(rng.integers(0, H - ch + 1))
     rows, cols = slice(top, top + ch), slice(left, left + cw)
-    x = data.x[idx, :, rows, cols]  # advanced indexing: a copy of just the crops
-    gt, tr = data.gt[idx, rows, cols], data.mask_tr[idx, rows, cols]
-    x[:, :3] = x[:, :3] * gain[:, None, None, None] + offset[:, None, None, None]
-    x[flip], gt[flip], tr[flip] = x[flip].flip(-1), gt[flip].flip(-1), tr[flip].flip(-1)
-    return x.to(device), gt.to(device), tr.to(device)
+    xs, gts, trs = [], [], []
+    for i, flip in zip(idx, flips, strict=True):
+        f = _crop(data.train[i], rows, cols, bool(flip))
+        if config.augment:
+            f = _with_raw(f, sensor_dropout(f.raw, f.rgb, f.gt, f.mask_tr, f.K, rng))
+            f = Frame(f.name, camera_look(f.rgb, rng), f.raw, f.gt, f.mask_tr, None, f.K)
+        else:  # the first reference's colour gain and offset
+            rgb = f.rgb.astype(np.float32) * rng.uniform(0.8, 1.2) + 255 * rng.uniform(-0.3, 0.3) * 0.25
+            f = Frame(f.name, np.clip(rgb, 0, 255).astype(np.uint8), f.raw, f.gt, f.mask_tr, None, f.K)
+        xs.append(network_inputs(f))
+        gts.append(f.gt)
+        trs.append(f.mask_tr)
+    stack = lambda arrays: torch.from_numpy(np.stack(arrays)).to(device)  # noqa: E731
+    return stack(xs), stack(gts).float(), stack(trs)
 
 
 def _save(path: Path, state: dict) -> None:
@@ -87,23 +111,65 @@ def _difference(stored: dict, wanted: dict) -> str:
     return "; ".join(parts)
 
 
+def _rmse(pred: np.ndarray, gt: np.ndarray, region: np.ndarray) -> float | None:
+    m = region & (gt > 0)
+    return float(np.sqrt(np.mean((pred[m] - gt[m]) ** 2))) if m.any() else None
+
+
+def validate(model, frames: list[Frame], device: torch.device) -> dict:
+    """Mean per-frame RMSE of the network and of hole filling on the held-out frames (Ω_tr, all)."""
+    preds = predict(model, frames, device)
+    out = {}
+    for name, region_of in (("tr", lambda f: f.mask_tr), ("all", lambda f: np.ones_like(f.mask_tr))):
+        for method, values in (("model", preds), ("filled", [fill_holes(f.raw) for f in frames])):
+            scores = [_rmse(p, f.gt, region_of(f)) for p, f in zip(values, frames, strict=True)]
+            scores = [s for s in scores if s is not None]
+            out[f"{method}_{name}_rmse"] = float(np.mean(scores)) if scores else float("nan")
+    return out
+
+
+def _acceptable(entry: dict) -> bool:
+    return entry["model_all_rmse"] <= WHOLE_IMAGE_SLACK * entry["filled_all_rmse"]
+
+
+def _better(entry: dict, best: dict | None) -> bool:
+    """Held-out selection: acceptable on the whole image first, then the lower Ω_tr RMSE (the
+    lower whole-image RMSE while none is acceptable). Without held-out frames the latest wins."""
+    if best is None or "model_tr_rmse" not in entry:
+        return True
+    if _acceptable(entry) != _acceptable(best):
+        return _acceptable(entry)
+    key = "model_tr_rmse" if _acceptable(entry) else "model_all_rmse"
+    return entry[key] < best[key]
+
+
+@dataclass
+class TrainResult:
+    model: torch.nn.Module  # the selected checkpoint's weights
+    losses: list[float]  # every step's training loss
+    validation: list[dict]  # held-out scores at each checkpoint, with its "step"
+    selected_step: int
+
+
 def train(
     data: TrainData,
     config: TrainConfig,
     run_dir: Path,
     device: torch.device,
     on_step: Callable[[int, float], None] | None = None,
-) -> tuple[DepthUNet, list[float]]:
-    """Train (or resume) the network in ``run_dir``; returns it and the loss of every step."""
+) -> TrainResult:
+    """Train (or resume) the network in ``run_dir``; the result holds the selected checkpoint."""
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
-    model = DepthUNet(config.width).to(device)
+    model = build_model(config.architecture, config.width).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     schedule = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda step: 0.5 * (1 + math.cos(math.pi * min(step, config.steps) / config.steps))
     )
     identity = {"config": asdict(config), "data": data.fingerprint}
     losses: list[float] = []
+    history: list[dict] = []
+    best: dict | None = None
     checkpoint = run_dir / CHECKPOINT
     if checkpoint.is_file():
         state = torch.load(checkpoint, map_location=device, weights_only=False)
@@ -115,11 +181,11 @@ def train(
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         schedule.load_state_dict(state["schedule"])
-        losses = list(state["losses"])
-    model.train()
+        losses, history, best = list(state["losses"]), list(state["validation"]), state["best"]
     for step in range(len(losses), config.steps):
+        model.train()
         x, gt, tr = _batch(data, config, step, device)
-        loss = loss_fn(model(x), gt, tr, config.tr_weight)
+        loss = loss_fn(model, x, gt, tr, config.tr_weight, config.gate_weight)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -127,6 +193,10 @@ def train(
         losses.append(loss.item())
         done = step + 1
         if done % config.checkpoint_every == 0 or done == config.steps:
+            entry = {"step": done, **(validate(model, data.val, device) if data.val else {})}
+            history.append(entry)
+            if _better(entry, best and best["scores"]):
+                best = {"scores": entry, "model": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}}
             _save(
                 checkpoint,
                 {
@@ -135,15 +205,18 @@ def train(
                     "optimizer": optimizer.state_dict(),
                     "schedule": schedule.state_dict(),
                     "losses": losses,
+                    "validation": history,
+                    "best": best,
                 },
             )
         if on_step:
             on_step(done, losses[-1])
-    return model, losses
+    model.load_state_dict(best["model"])
+    return TrainResult(model, losses, history, best["scores"]["step"])
 
 
 @torch.no_grad()
-def predict(model: DepthUNet, frames: list[Frame], device: torch.device) -> list[np.ndarray]:
+def predict(model, frames: list[Frame], device: torch.device) -> list[np.ndarray]:
     """Completed depth (float32 metres) of each frame, at the frame's size."""
     model.eval()
     out = []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from rich.markup import escape
@@ -198,9 +199,16 @@ def build_parser() -> argparse.ArgumentParser:
     dc.add_argument(
         "--compare",
         type=Path,
-        nargs=2,
-        metavar=("DATASET_A", "DATASET_B"),
-        help="train one model on each (same budget and seed) and report them side by side",
+        nargs="+",
+        metavar="DATASET",
+        help="two or more datasets: train one model on each (same budget and seed), report them side by side",
+    )
+    dc.add_argument(
+        "--model",
+        type=Path,
+        nargs="+",
+        metavar="MODEL_PT",
+        help="eval only: score trained model files (a run's model.pt, or the shipped one) without training",
     )
     dc.add_argument("--real", type=Path, required=True, metavar="REAL_DIR", help="ClearGrasp real or TransCG folder")
     dc.add_argument("--out", type=Path, default=Path("benchmark/depth_completion"), help="run folder (resumable)")
@@ -210,14 +218,37 @@ def build_parser() -> argparse.ArgumentParser:
     dc.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate, cosine-decayed (default 1e-3)")
     dc.add_argument("--width", type=int, default=16, help="U-Net channels at full resolution (default 16)")
     dc.add_argument("--tr-weight", type=float, default=4.0, help="extra L1 weight on the transparent region (4)")
+    dc.add_argument("--architecture", choices=["gated", "residual"], default="gated", help="network (default gated)")
+    dc.add_argument("--no-augment", action="store_true", help="no off-glass dropout / camera-look augmentation")
+    dc.add_argument("--val-frames", type=int, default=48, help="held-out frames that select the checkpoint (48)")
     dc.add_argument("--seed", type=int, default=0, help="initialisation, batches and augmentation (default 0)")
     dc.add_argument("--limit", type=int, help="train on the first N samples of each dataset")
     dc.add_argument("--checkpoint-every", type=int, default=250, metavar="STEPS", help="checkpoint interval")
     dc.add_argument("--split", choices=["test", "train", "all"], default="test", help="TransCG split to score")
     dc.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
     dc.add_argument("--overwrite", action="store_true", help="start over instead of resuming from OUT")
+    _add_complete_parser(sub)
     _add_assets_parser(sub)
     return parser
+
+
+def _add_complete_parser(sub) -> None:
+    """`opacify complete`: a trained depth-completion network on the user's own RGB-D frames."""
+    from generator.benchmark.config import SHIPPED_MODEL
+
+    complete = sub.add_parser(
+        "complete",
+        help="complete raw depth on your RGB-D frames with a trained network (the shipped one by default)",
+        description="Complete the raw depth of every frame in IN_DIR (ClearGrasp layout, TransCG layout, or "
+        "rgb/NAME.png + depth/NAME.png uint16 mm with intrinsics.json) into OUT_DIR, at each frame's own size: "
+        "uint16 millimetre PNGs and/or float32 metre EXRs. Needs .[train] (PyTorch).",
+    )
+    complete.add_argument("in_dir", type=Path, metavar="IN_DIR")
+    complete.add_argument("out_dir", type=Path, metavar="OUT_DIR")
+    complete.add_argument("--model", type=Path, default=SHIPPED_MODEL, help="a model.pt (default: the shipped one)")
+    complete.add_argument("--format", choices=["png", "exr", "both"], default="png", help="what to write (png)")
+    complete.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
+    complete.add_argument("--overwrite", action="store_true", help="replace an earlier output in OUT_DIR")
 
 
 def _add_assets_parser(sub) -> None:
@@ -270,6 +301,7 @@ def _path_or_url(text: str):
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # the command line, for provenance records
     try:
         command = {
             "run": commands.cmd_run,
@@ -283,6 +315,7 @@ def main(argv: list[str] | None = None) -> int:
             "report": commands.cmd_report,
             "eval": commands.cmd_eval,
             "benchmark": commands.cmd_benchmark,
+            "complete": commands.cmd_complete,
             "assets": commands.cmd_assets,
         }
         return command[args.command](args)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shlex
 from pathlib import Path
 
 from rich.console import Console
@@ -205,13 +206,22 @@ def _benchmark_config(args):
         ("--width", args.width, 1),
         ("--checkpoint-every", args.checkpoint_every, 1),
         ("--limit", args.limit or 1, 1),
+        ("--val-frames", args.val_frames, 0),
     ):
         if value < low:
             problems.append((flag, value, f"an integer >= {low}"))
     if args.lr <= 0 or args.tr_weight < 0:
         problems.append(("--lr/--tr-weight", (args.lr, args.tr_weight), "lr > 0, tr-weight >= 0"))
-    if (args.train is None) == (args.compare is None):
-        problems.append(("--train/--compare", "", "exactly one: --train DATASET or --compare DATASET_A DATASET_B"))
+    if sum(a is not None for a in (args.train, args.compare, args.model)) != 1:
+        problems.append(
+            (
+                "--train/--compare/--model",
+                "",
+                "exactly one: --train DATASET, --compare DATASET_A DATASET_B ... or --model MODEL_PT ...",
+            )
+        )
+    if args.compare is not None and len(args.compare) < 2:
+        problems.append(("--compare", [str(p) for p in args.compare], "two or more datasets"))
     if problems:
         raise RecipeError("<command line>", problems)
     train = TrainConfig(
@@ -222,16 +232,19 @@ def _benchmark_config(args):
         tr_weight=args.tr_weight,
         seed=args.seed,
         checkpoint_every=args.checkpoint_every,
+        architecture=args.architecture,
+        augment=not args.no_augment,
+        val_frames=args.val_frames,
     )
     return BenchmarkConfig(size=size, device=args.device, split=args.split, limit=args.limit, train=train)
 
 
 def cmd_benchmark(args) -> int:
     from generator.benchmark.frames import BenchmarkInputError
-    from generator.benchmark.run import run_benchmark
+    from generator.benchmark.run import evaluate_models, run_benchmark
 
     config = _benchmark_config(args)
-    datasets = [args.train] if args.train is not None else list(args.compare)
+    datasets = [args.train] if args.train is not None else list(args.compare or [])
     try:
         with training_bar() as bar:
             tasks = {}
@@ -248,12 +261,42 @@ def cmd_benchmark(args) -> int:
                         description=f"training on {event['name']} loss {event['loss']:.4f}",
                     )
 
-            summary = run_benchmark(datasets, args.real, args.out, config, overwrite=args.overwrite, on_event=on_event)
+            if args.model:
+                summary = evaluate_models(
+                    args.model, args.real, args.out, config, overwrite=args.overwrite, on_event=on_event
+                )
+            else:
+                command = "opacify " + " ".join(shlex.quote(a) for a in args.argv)
+                summary = run_benchmark(
+                    datasets, args.real, args.out, config, overwrite=args.overwrite, on_event=on_event, command=command
+                )
     except (BenchmarkInputError, FileExistsError) as err:
         console.print(f"[red]{escape(str(err))}[/red]", highlight=False, soft_wrap=True)
         return 2
     Console().print(benchmark_table(summary))
     console.print(f"report written to {summary['report']}")
+    return 0
+
+
+def cmd_complete(args) -> int:
+    from generator.benchmark.complete import complete_folder
+    from generator.benchmark.frames import BenchmarkInputError
+    from generator.benchmark.run import require_torch
+
+    try:
+        require_torch()
+        with progress_bar("completing depth") as bar:
+            task = None
+            for done, total, _ in complete_folder(
+                args.model, args.in_dir, args.out_dir, fmt=args.format, device=args.device, overwrite=args.overwrite
+            ):
+                if task is None:
+                    task = bar.add_task("completing depth", total=total)
+                bar.update(task, completed=done)
+    except (BenchmarkInputError, FileExistsError) as err:
+        console.print(f"[red]{escape(str(err))}[/red]", highlight=False, soft_wrap=True)
+        return 2
+    console.print(f"completed depth written to {escape(str(args.out_dir))} (completion.json lists every frame)")
     return 0
 
 
@@ -264,12 +307,22 @@ def benchmark_table(summary: dict) -> Table:
 
     real = summary["real"]
     table = Table(title=f"depth completion on {real['frames']} real frames ({real['layout']}), mean over images")
-    for col in ("method", "region", "RMSE m", "REL", "MAE m", *(f"δ<{t:.2f} %" for t in THRESHOLDS), "RMSE vs raw"):
+    for col in (
+        "method",
+        "region",
+        "RMSE m",
+        "REL",
+        "MAE m",
+        *(f"δ<{t:.2f} %" for t in THRESHOLDS),
+        "vs raw",
+        "vs filled",
+    ):
         table.add_column(col, justify="left" if col in ("method", "region") else "right")
-    raw = summary["results"]["raw"]
+    raw, filled = summary["results"]["raw"], summary["results"]["filled"]
     for method, result in summary["results"].items():
         for region, m in result.items():
             gain = "" if method == "raw" else f"{-100 * relative_gain(raw, result, region):+.1f} %"
+            vs_filled = "" if method in ("raw", "filled") else f"{-100 * relative_gain(filled, result, region):+.1f} %"
             table.add_row(
                 method if region == next(iter(result)) else "",
                 {"tr": "Ω_tr", "obj": "Ω_obj", "all": "all"}[region],
@@ -278,6 +331,7 @@ def benchmark_table(summary: dict) -> Table:
                 f"{m['mae']:.4f}",
                 *(f"{100 * m[f'delta_{t:.2f}']:.1f}" for t in THRESHOLDS),
                 gain,
+                vs_filled,
                 end_section=region == list(result)[-1],
             )
     return table
