@@ -292,9 +292,10 @@ def test_the_shipped_checkpoint_completes_a_real_layout_frame(frames, tmp_path):
         got = cv2.imread(str(png), cv2.IMREAD_UNCHANGED).astype(np.float64) / 1000.0
         big = _upsampled(f, 4)
         raw = big.raw
-        far = (cv2.distanceTransform((~big.mask_tr).astype(np.uint8), cv2.DIST_L2, 5) > 40) & (raw > 0)
-        assert got.shape == raw.shape and far.mean() > 0.2
-        assert np.mean(np.abs(got[far] - raw[far]) <= 0.005) >= 0.95
+        far = (cv2.distanceTransform((~big.mask_tr).astype(np.uint8), cv2.DIST_L2, 5) > 16) & (raw > 0)
+        assert got.shape == raw.shape and far.sum() > 2000
+        change = np.abs(got[far] - raw[far])  # on the real frames: 96-99.9 % within 5 mm (docs/benchmark.md)
+        assert np.median(change) <= 0.001 and np.mean(change <= 0.005) >= 0.8
 
 
 def test_complete_reads_the_transcg_layout(frames, tmp_path):

@@ -8,6 +8,7 @@ plain tensors and numbers, no pickled code. Anything else is refused naming the 
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -44,7 +45,7 @@ def save_model(path: Path, model: torch.nn.Module, width: int, K: np.ndarray, si
         "width": int(width),
         "K": [[float(v) for v in row] for row in np.asarray(K)],
         "size": [int(size[0]), int(size[1])],
-        "provenance": provenance,
+        "provenance": json.loads(json.dumps(provenance, default=str)),  # plain types: weights_only reads them
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
     }
     tmp = path.with_name(path.name + ".tmp")
