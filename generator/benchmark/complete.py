@@ -31,13 +31,13 @@ from generator.benchmark.real import (
     CLEARGRASP_RGB,
     TRANSCG_CAMERAS,
     TRANSCG_SIZE,
-    _cleargrasp_colour_files,
-    _cleargrasp_K,
-    _exr_depth,
-    _K_file,
-    _read_gray,
-    _read_rgb,
-    _same_size,
+    K_file,
+    cleargrasp_colour_files,
+    cleargrasp_K,
+    exr_depth,
+    read_gray,
+    read_rgb,
+    same_size,
 )
 from generator.scene.camera import resized_K
 
@@ -60,9 +60,9 @@ class InputFrame:
 
 def _cleargrasp(folder: Path) -> list[InputFrame]:
     frames = []
-    for rgb in _cleargrasp_colour_files(folder):
+    for rgb in cleargrasp_colour_files(folder):
         stem = rgb.name[: -len(CLEARGRASP_RGB)]
-        K, K_size = _cleargrasp_K(rgb.parent) or (None, None)
+        K, K_size = cleargrasp_K(rgb.parent) or (None, None)
         rel = rgb.parent.relative_to(folder)
         frames.append(
             InputFrame(
@@ -87,7 +87,7 @@ def _transcg(root: Path) -> list[InputFrame]:
                 root / "camera_intrinsics" / f"camIntrinsics-{label}.npy",
             ]
             source = next((p for p in [view_K, *shared] if p.is_file()), None)
-            K = None if source is None else _K_file(source)
+            K = None if source is None else K_file(source)
             rel = rgb.parent.relative_to(root)
             frames.append(
                 InputFrame(
@@ -118,10 +118,10 @@ def _plain_K(folder: Path) -> tuple[np.ndarray | None, tuple[int, int] | None, s
             raise BenchmarkInputError(f"{json_path}: needs numbers fx, fy, cx, cy, width, height ({err})") from None
         return K, own, str(json_path)
     if yaml_path.is_file():
-        K, own = _cleargrasp_K(folder)
+        K, own = cleargrasp_K(folder)
         return K, own, str(yaml_path)
     if npy_path.is_file():
-        return _K_file(npy_path), None, str(npy_path)
+        return K_file(npy_path), None, str(npy_path)
     return None, None, f"{json_path} (or camera_intrinsics.yaml, intrinsics.npy)"
 
 
@@ -137,7 +137,7 @@ def find_inputs(folder: Path) -> tuple[str, list[InputFrame]]:
     folder = Path(folder)
     if not folder.is_dir():
         raise BenchmarkInputError(f"{folder}: not a folder")
-    if _cleargrasp_colour_files(folder):
+    if cleargrasp_colour_files(folder):
         layout, frames = "cleargrasp", _cleargrasp(folder)
     elif any(folder.glob("scene*/*/rgb[12].png")):
         layout, frames = "transcg", _transcg(folder)
@@ -157,15 +157,15 @@ def read_input(item: InputFrame, model_size: tuple[int, int]) -> Frame:
     """One user frame in metres with its K, checked: companion file, sizes, units, intrinsics."""
     if not item.depth.is_file():
         raise BenchmarkInputError(f"{item.rgb}: its raw depth {item.depth} is missing")
-    rgb = _read_rgb(item.rgb)
+    rgb = read_rgb(item.rgb)
     if item.depth.suffix == ".exr":
-        raw = _exr_depth(item.depth)
+        raw = exr_depth(item.depth)
     else:
-        image = _read_gray(item.depth)
+        image = read_gray(item.depth)
         if image.dtype != np.uint16:
             raise BenchmarkInputError(f"{item.depth}: raw depth PNGs are uint16 millimetres, got {image.dtype}")
         raw = image.astype(np.float32) / 1000.0
-    _same_size(str(item.rgb), rgb=rgb, depth=raw)
+    same_size(str(item.rgb), rgb=rgb, depth=raw)
     check_units(raw, str(item.depth))
     size = (rgb.shape[1], rgb.shape[0])
     K = item.K_for(size)

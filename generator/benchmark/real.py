@@ -49,7 +49,7 @@ def layout_of(folder: Path) -> str:
         raise BenchmarkInputError(f"--real {folder}: not a folder")
     if (folder / "metadata.json").is_file() and any(folder.glob("scene*")):
         return "transcg"
-    if _cleargrasp_colour_files(folder):
+    if cleargrasp_colour_files(folder):
         return "cleargrasp"
     raise BenchmarkInputError(
         f"--real {folder}: neither a ClearGrasp real folder (*{CLEARGRASP_RGB} with "
@@ -67,7 +67,7 @@ def read_real(folder: Path, split: str = "test") -> list[Frame]:
     return frames
 
 
-def _cleargrasp_colour_files(folder: Path) -> list[Path]:
+def cleargrasp_colour_files(folder: Path) -> list[Path]:
     """Every ClearGrasp colour frame below ``folder``, symbolic links to camera folders followed."""
     return sorted(
         Path(parent) / name
@@ -77,7 +77,7 @@ def _cleargrasp_colour_files(folder: Path) -> list[Path]:
     )
 
 
-def _exr_depth(path: Path) -> np.ndarray:
+def exr_depth(path: Path) -> np.ndarray:
     """The depth of a single-valued EXR (ClearGrasp writes it in R, G and B, or as one channel)."""
     try:
         channels = read_exr(path)
@@ -92,7 +92,7 @@ def _exr_depth(path: Path) -> np.ndarray:
     return clean_depth(first[..., 0] if first.ndim == 3 else first)
 
 
-def _cleargrasp_K(folder: Path) -> tuple[np.ndarray, tuple[int, int]] | None:
+def cleargrasp_K(folder: Path) -> tuple[np.ndarray, tuple[int, int]] | None:
     """K and the image size it is expressed for; None without camera_intrinsics.yaml."""
     path = folder / CLEARGRASP_K
     if not path.is_file():
@@ -108,21 +108,21 @@ def _cleargrasp_K(folder: Path) -> tuple[np.ndarray, tuple[int, int]] | None:
     return K, (int(data["xres"]), int(data["yres"]))
 
 
-def _read_rgb(path: Path) -> np.ndarray:
+def read_rgb(path: Path) -> np.ndarray:
     bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if bgr is None:
         raise BenchmarkInputError(f"{path}: not a readable image")
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
-def _read_gray(path: Path) -> np.ndarray:
+def read_gray(path: Path) -> np.ndarray:
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise BenchmarkInputError(f"{path}: not a readable image")
     return image if image.ndim == 2 else image[..., 0]
 
 
-def _same_size(name: str, **arrays: np.ndarray) -> None:
+def same_size(name: str, **arrays: np.ndarray) -> None:
     shapes = {k: v.shape[:2] for k, v in arrays.items()}
     if len(set(shapes.values())) > 1:
         raise BenchmarkInputError(f"{name}: images differ in size {shapes}")
@@ -131,19 +131,19 @@ def _same_size(name: str, **arrays: np.ndarray) -> None:
 def read_cleargrasp(folder: Path) -> list[Frame]:
     """ClearGrasp real frames under ``folder`` (a camera folder, or a folder of camera folders)."""
     frames = []
-    for rgb_path in _cleargrasp_colour_files(Path(folder)):
+    for rgb_path in cleargrasp_colour_files(Path(folder)):
         stem = rgb_path.name[: -len(CLEARGRASP_RGB)]
         paths = {suffix: rgb_path.with_name(stem + suffix) for suffix in CLEARGRASP_FILES}
         missing = [str(p) for p in paths.values() if not p.is_file()]
         if missing:
             raise BenchmarkInputError(f"{rgb_path}: its companion files are missing: {missing}")
-        camera = _cleargrasp_K(rgb_path.parent)
+        camera = cleargrasp_K(rgb_path.parent)
         name = f"{rgb_path.parent.name}/{stem}"
-        rgb = _read_rgb(rgb_path)
-        raw = _exr_depth(paths["-transparent-depth-img.exr"])
-        gt = _exr_depth(paths["-opaque-depth-img.exr"])
-        mask = _read_gray(paths["-mask.png"]) > 127
-        _same_size(name, rgb=rgb, raw=raw, gt=gt, mask=mask)
+        rgb = read_rgb(rgb_path)
+        raw = exr_depth(paths["-transparent-depth-img.exr"])
+        gt = exr_depth(paths["-opaque-depth-img.exr"])
+        mask = read_gray(paths["-mask.png"]) > 127
+        same_size(name, rgb=rgb, raw=raw, gt=gt, mask=mask)
         check_units(gt, str(paths["-opaque-depth-img.exr"]))
         size = (rgb.shape[1], rgb.shape[0])
         K = None if camera is None else resized_K(camera[0], camera[1], size)
@@ -156,11 +156,11 @@ def _transcg_K(root: Path, camera: int) -> np.ndarray | None:
     for name in (f"{camera}-camIntrinsics-{label}.npy", f"camIntrinsics-{label}.npy"):
         path = root / "camera_intrinsics" / name
         if path.is_file():
-            return _K_file(path)
+            return K_file(path)
     return None
 
 
-def _K_file(path: Path) -> np.ndarray:
+def K_file(path: Path) -> np.ndarray:
     """A 3x3 intrinsics matrix saved with numpy (TransCG's camIntrinsics*.npy)."""
     try:
         K = np.asarray(np.load(path, allow_pickle=False), dtype=np.float64)
@@ -225,16 +225,16 @@ def _transcg_frame(root: Path, folder: Path, camera: int, name: str) -> Frame:
     missing = [str(p) for p in paths.values() if not p.is_file()]
     if missing:
         raise BenchmarkInputError(f"{folder}: missing {missing}")
-    rgb = _read_rgb(paths["rgb#"])
-    raw_mm, gt_mm = _read_gray(paths["depth#"]), _read_gray(paths["depth#-gt"])
+    rgb = read_rgb(paths["rgb#"])
+    raw_mm, gt_mm = read_gray(paths["depth#"]), read_gray(paths["depth#-gt"])
     for key, image in (("depth#", raw_mm), ("depth#-gt", gt_mm)):
         if image.dtype != np.uint16:
             raise BenchmarkInputError(f"{paths[key]}: TransCG depth is a uint16 PNG in millimetres, got {image.dtype}")
     raw, gt = raw_mm.astype(np.float32) / 1000.0, gt_mm.astype(np.float32) / 1000.0
-    mask = _read_gray(paths["depth#-gt-mask"]) > 0
-    _same_size(name, rgb=rgb, raw=raw, gt=gt, mask=mask)
+    mask = read_gray(paths["depth#-gt-mask"]) > 0
+    same_size(name, rgb=rgb, raw=raw, gt=gt, mask=mask)
     check_units(gt, str(paths["depth#-gt"]))
     size = (rgb.shape[1], rgb.shape[0])
     view_K = folder / "camIntrinsics.npy"  # Opacify's export: this view's own K (focal may vary per sample)
-    K = _K_file(view_K) if view_K.is_file() else _transcg_K(root, camera)
+    K = K_file(view_K) if view_K.is_file() else _transcg_K(root, camera)
     return Frame(name, rgb, raw, gt, mask, K=None if K is None else resized_K(K, TRANSCG_SIZE, size))
