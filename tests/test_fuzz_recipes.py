@@ -41,7 +41,11 @@ def test_fuzzed_recipes_validate_or_name_a_field():
 
 def test_fuzzed_recipes_through_the_cli(tmp_path, capsys):
     codes = []
-    for i, (name, data, edits) in enumerate(mutations(seed=2019, count=12)):
+    # at least 12 mutations, and on until both exits have been seen (which ones are valid shifts
+    # whenever a recipe is added)
+    for i, (name, data, edits) in enumerate(mutations(seed=2019, count=60)):
+        if len(codes) >= 12 and {0, 2} <= set(codes):
+            break
         path = tmp_path / f"m{i}.yaml"
         path.write_text(yaml.safe_dump(data))
         code = main(["validate", str(path)])  # never raises
