@@ -34,6 +34,24 @@ def frames(tmp_path_factory):
     return read_dataset(write_dataset(dc_recipe(), tmp_path_factory.mktemp("dc")))
 
 
+def _eval_only(model: Path, real: Path, out: Path) -> int:
+    """`opacify benchmark depth-completion --model MODEL`: scored on `real`, nothing trained."""
+    return main(
+        [
+            "benchmark",
+            "depth-completion",
+            "--model",
+            str(model),
+            "--real",
+            str(real),
+            "--out",
+            str(out),
+            "--device",
+            "cpu",
+        ]
+    )
+
+
 def _trained_gated(width=4, seed=0) -> GatedDepthNet:
     """A gated network with random (not zero) heads, so its output differs from hole filling."""
     torch.manual_seed(seed)
@@ -110,20 +128,7 @@ def test_model_file_round_trip_and_refusals(frames, tmp_path, capsys):
     real = write_cleargrasp(tmp_path / "real", frames[:1])
 
     def refused(model: Path, match: str):
-        code = main(
-            [
-                "benchmark",
-                "depth-completion",
-                "--model",
-                str(model),
-                "--real",
-                str(real),
-                "--out",
-                str(tmp_path / "run"),
-                "--device",
-                "cpu",
-            ]
-        )
+        code = _eval_only(model, real, tmp_path / "run")
         captured = capsys.readouterr()
         err = captured.out + captured.err
         assert code == 2 and str(model) in " ".join(err.split()) and match in " ".join(err.split()), err
@@ -150,23 +155,7 @@ def test_eval_only_scores_a_model_file_without_training(frames, tmp_path):
     path = _model_file(tmp_path, frames)
     real = write_cleargrasp(tmp_path / "real", frames[:2])
     out = tmp_path / "run"
-    assert (
-        main(
-            [
-                "benchmark",
-                "depth-completion",
-                "--model",
-                str(path),
-                "--real",
-                str(real),
-                "--out",
-                str(out),
-                "--device",
-                "cpu",
-            ]
-        )
-        == 0
-    )
+    assert _eval_only(path, real, out) == 0
     summary = json.loads((out / "results.json").read_text())
     assert list(summary["results"]) == ["raw", "filled", "model: m"]
     assert not (out / "checkpoint.pt").exists() and not (out / "m").exists()  # nothing trained
@@ -269,23 +258,7 @@ def test_the_shipped_checkpoint_completes_a_real_layout_frame(frames, tmp_path):
     assert {"recipe", "samples", "seed", "command"} <= set(shipped.provenance)
     real = write_cleargrasp(tmp_path / "real", [_upsampled(f, 4) for f in frames[:2]], K_scale=1.0)
     out = tmp_path / "eval"
-    assert (
-        main(
-            [
-                "benchmark",
-                "depth-completion",
-                "--model",
-                str(SHIPPED_MODEL),
-                "--real",
-                str(real),
-                "--out",
-                str(out),
-                "--device",
-                "cpu",
-            ]
-        )
-        == 0
-    )
+    assert _eval_only(SHIPPED_MODEL, real, out) == 0
     assert "model: depth_completion" in json.loads((out / "results.json").read_text())["results"]
     assert main(["complete", str(real), str(tmp_path / "done")]) == 0  # --model defaults to the shipped one
     for f, png in zip(frames[:2], sorted((tmp_path / "done").rglob("*.png")), strict=True):

@@ -38,6 +38,7 @@ from generator.benchmark.real import (
     read_gray,
     read_rgb,
     same_size,
+    transcg_view_K,
 )
 from generator.scene.camera import resized_K
 
@@ -81,13 +82,8 @@ def _transcg(root: Path) -> list[InputFrame]:
     frames = []
     for camera, label in TRANSCG_CAMERAS.items():
         for rgb in sorted(root.glob(f"scene*/*/rgb{camera}.png")):
-            view_K = rgb.parent / "camIntrinsics.npy"
-            shared = [
-                root / "camera_intrinsics" / f"{camera}-camIntrinsics-{label}.npy",
-                root / "camera_intrinsics" / f"camIntrinsics-{label}.npy",
-            ]
-            source = next((p for p in [view_K, *shared] if p.is_file()), None)
-            K = None if source is None else K_file(source)
+            K = transcg_view_K(root, rgb.parent, camera)
+            where = f"{rgb.parent / 'camIntrinsics.npy'} or {root / 'camera_intrinsics'}/*camIntrinsics-{label}.npy"
             rel = rgb.parent.relative_to(root)
             frames.append(
                 InputFrame(
@@ -96,7 +92,7 @@ def _transcg(root: Path) -> list[InputFrame]:
                     rgb.with_name(f"depth{camera}.png"),
                     K,
                     TRANSCG_SIZE,
-                    str(source or view_K),
+                    where,
                 )
             )
     return frames

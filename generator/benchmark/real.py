@@ -218,6 +218,13 @@ def read_transcg(root: Path, split: str = "test") -> list[Frame]:
     return frames
 
 
+def transcg_view_K(root: Path, folder: Path, camera: int) -> np.ndarray | None:
+    """K (for 1280x720) of one view: its own ``camIntrinsics.npy`` (Opacify's export: the focal length
+    may vary per sample), else the camera's under ``camera_intrinsics/``; None without either."""
+    view_K = folder / "camIntrinsics.npy"
+    return K_file(view_K) if view_K.is_file() else _transcg_K(root, camera)
+
+
 def _transcg_frame(root: Path, folder: Path, camera: int, name: str) -> Frame:
     paths = {
         k: folder / f"{k.replace('#', str(camera))}.png" for k in ("rgb#", "depth#", "depth#-gt", "depth#-gt-mask")
@@ -235,6 +242,5 @@ def _transcg_frame(root: Path, folder: Path, camera: int, name: str) -> Frame:
     same_size(name, rgb=rgb, raw=raw, gt=gt, mask=mask)
     check_units(gt, str(paths["depth#-gt"]))
     size = (rgb.shape[1], rgb.shape[0])
-    view_K = folder / "camIntrinsics.npy"  # Opacify's export: this view's own K (focal may vary per sample)
-    K = K_file(view_K) if view_K.is_file() else _transcg_K(root, camera)
+    K = transcg_view_K(root, folder, camera)
     return Frame(name, rgb, raw, gt, mask, K=None if K is None else resized_K(K, TRANSCG_SIZE, size))

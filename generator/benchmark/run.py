@@ -109,8 +109,7 @@ def run_benchmark(
     config = config or BenchmarkConfig()
     emit = on_event or (lambda event: None)
     layout, real = _read_real_checked(real_dir, config)
-    for d in datasets:
-        check_dataset(d)
+    manifests = [check_dataset(d) for d in datasets]
     require_torch()
     from generator.benchmark.checkpoint import MODEL_FILE, save_model
     from generator.benchmark.model import parameter_count
@@ -124,7 +123,7 @@ def run_benchmark(
     real_frames: list[Frame] = []
     predictions: dict[str, list[np.ndarray]] = {}
     curves, info = {}, {}
-    for name, root in zip(names, datasets, strict=True):
+    for name, root, manifest in zip(names, datasets, manifests, strict=True):
         emit({"event": "stage", "text": f"reading {root}"})
         frames = read_dataset(root, config.limit)
         if camera is None:
@@ -149,7 +148,7 @@ def run_benchmark(
         provenance = {
             "name": name,
             "dataset": str(root),
-            "recipe": _recipe_of(root),
+            "recipe": {k: manifest["recipe"][k] for k in ("name", "seed")} | {"recipe": manifest["recipe"]},
             "samples": len(frames),
             "seed": train_config.seed,
             "command": command,
@@ -173,13 +172,6 @@ def run_benchmark(
             "model": str(model_path),
         }
     return _summarise(config, device, real_dir, layout, real, real_frames, camera, predictions, curves, info, out)
-
-
-def _recipe_of(root: Path) -> dict:
-    from generator.dataset.manifest import read_manifest
-
-    manifest = read_manifest(root)
-    return {"name": manifest["recipe"]["name"], "seed": manifest["recipe"]["seed"], "recipe": manifest["recipe"]}
 
 
 def evaluate_models(
