@@ -249,7 +249,6 @@ def _upsampled(f: Frame, n: int) -> Frame:
     return Frame(f.name, up(f.rgb), up(f.raw), up(f.gt), up(f.mask_tr.astype(np.uint8)) > 0, K=K)
 
 
-@pytest.mark.skipif(not SHIPPED_MODEL.is_file(), reason="the shipped checkpoint is not in this checkout")
 def test_the_shipped_checkpoint_completes_a_real_layout_frame(frames, tmp_path):
     """The shipped network on a ClearGrasp-layout frame at 4x its size: eval-only and complete run, and
     away from the glass, where the raw depth is valid, it keeps the sensor's depth."""
