@@ -39,25 +39,33 @@ lint: setup
 	$(BIN)/ruff format --check $(LINTED)
 	$(BIN)/lint-imports
 
+# The whole suite over pytest-xdist workers (one per core; --dist loadfile keeps a file's module
+# fixtures in one worker, tests/conftest.py shares the rendered datasets between them), then the tests of
+# the Blender 4.5 compatibility shim (generator/render/cycles/compat.py: passes, materials, the add-on's
+# scene reader, the IR projector) under bpy 4.5.
+PYTEST_WORKERS ?= 2
+SHIM_TESTS := tests/test_render.py tests/test_addon.py tests/test_stereo.py
 test: lint $(VENV45)/.installed
-	$(BIN)/python -m pytest -q --durations=15
-	@echo "== Blender 4.5 LTS (bpy $(BPY45)): render, add-on, polarization, resume and soak tests =="
-	$(VENV45)/bin/python -m pytest -q tests/test_render.py tests/test_addon.py tests/test_polarization.py tests/test_resume.py tests/test_soak.py
+	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile --durations=15
+	@echo "== Blender 4.5 LTS (bpy $(BPY45)): the compatibility shim's tests =="
+	$(VENV45)/bin/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile $(SHIM_TESTS)
 
-# The fast tier: every test that renders with neither Cycles nor Mitsuba (marker `render`, see
+# The fast tier: no render engine (marker `render`) and nothing that takes seconds (marker `slow`, see
 # tests/conftest.py); under a minute on 2 cores. `make test` (CI) still runs the whole suite.
 test-fast: setup
-	$(BIN)/python -m pytest -q -m "not render"
+	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) -m "not render and not slow"
 
 test-blender45: $(VENV45)/.installed
-	$(VENV45)/bin/python -m pytest -q tests/test_render.py tests/test_addon.py tests/test_polarization.py tests/test_resume.py tests/test_soak.py
+	$(VENV45)/bin/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile $(SHIM_TESTS)
 
 $(VENV45)/.installed: pyproject.toml $(VENV)/.installed
 	test -x $(VENV45)/bin/python || $(PYTHON) -m venv $(VENV45)
 	$(VENV45)/bin/python -m pip install --quiet --upgrade pip
+	@# the shim's tests need no torch, Ray, Hugging Face or object-store packages: those stay out
 	$(BIN)/python -c "import tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; \
+	heavy = ('torch', 'datasets', 'pyarrow', 'pandas', 'ray', 'moto', 's3fs', 'boto', 'aiobotocore', 'pycocotools', 'websocket'); \
 	print('\n'.join([d for d in p['dependencies'] if not d.startswith('bpy')] + ['bpy==$(BPY45)'] \
-	+ p['optional-dependencies']['test']))" > $(VENV45)/requirements.txt
+	+ [d for d in p['optional-dependencies']['test'] if not d.startswith(heavy)]))" > $(VENV45)/requirements.txt
 	$(VENV45)/bin/python -m pip install --quiet -r $(VENV45)/requirements.txt
 	$(VENV45)/bin/python -m pip install --quiet --no-deps -e .
 	touch $@

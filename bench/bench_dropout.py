@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from generator.benchmark.augment import sensor_dropout
+from generator.benchmark.depth_completion import model_camera
 from generator.benchmark.frames import to_camera
 from generator.benchmark.real import read_real
-from generator.benchmark.run import model_camera
 from generator.benchmark.synthetic import read_dataset
 
 

@@ -6,7 +6,7 @@ Renders the first N views of a marker recipe (its own size, camera and lens; onl
 spp and outputs are overridden), detects the markers with cv2.aruco (sub-pixel corners) and prints
 per view: markers found, the median distance between detected corners and the stored
 `corners_world` projected with the stored pose / K / distortion, its inward part (towards each
-marker's centre) and the PnP (RANSAC + LM, generator.scene.markers.camera_pose_from_image) error
+marker's centre) and the PnP (RANSAC + LM, generator.scene.set.markers.camera_pose_from_image) error
 against the stored camera pose. The targets, on views with at least 4 markers: median
 distance < 0.6 px on every view, PnP within 0.5 deg and 0.5 % of the distance on >= 90 % of them.
 Exit status 1 when a target is missed.
@@ -29,7 +29,7 @@ MIN_MARKERS, MAX_MEDIAN_PX, MAX_DEG, MAX_REL, MIN_POSE_SHARE = 4, 0.6, 0.5, 0.00
 
 
 def view_figures(image: np.ndarray, meta: dict) -> dict:
-    from generator.scene import markers
+    from generator.scene.set import markers
 
     pairs = markers.corner_offsets(image, meta)
     row = {"markers": len(pairs), "median_px": float("nan"), "inward_px": float("nan"), "deg": float("nan")}

@@ -5,7 +5,7 @@
 
 Renders the marker plate of tests/test_underwater.py (12 DICT_4X4_50 markers of 5 cm, camera
 0.5-0.6 m, mild OpenCV distortion behind a flat port) in pool and lake water at several
-turbidities, tracks the camera with generator.scene.markers.camera_pose_from_image and prints the
+turbidities, tracks the camera with generator.scene.set.markers.camera_pose_from_image and prints the
 rotation and translation errors against the stored camera poses (docs/poses-and-lenses.md).
 """
 
@@ -23,7 +23,7 @@ from generator.codecs import decode_png
 from generator.dataset.reader import read_samples
 from generator.recipe import recipe_from_dict
 from generator.run.pipeline import run
-from generator.scene import markers
+from generator.scene.set import markers
 
 WATERS = {
     "pool": {"absorption": [0.35, 0.06, 0.03], "scattering": [0.02, 0.02, 0.025]},

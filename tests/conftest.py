@@ -1,21 +1,33 @@
-"""Shared fixtures and the `render` tier.
+"""Shared fixtures and the test tiers.
 
 Render fixtures use the real bpy / Cycles (or Mitsuba) at tiny sizes, once per session or module. A
 fixture defined with `render_fixture` marks every test that uses it, directly or through other
-fixtures, as `render`; tests that render themselves carry `@pytest.mark.render`. `make test-fast`
-(`-m "not render"`) runs the rest, on `synthetic` datasets (tests/synthetic.py) where they need one.
-A test outside the render tier that starts Cycles or Mitsuba in this process fails and says so;
-renders in subprocesses (`opacify run`, worker pools) are not seen: mark those tests by hand.
+fixtures, as `render`; tests that render themselves carry `@pytest.mark.render`. Tests that need no
+engine but take seconds (physics settles, subprocess CLIs, kill harnesses) carry `slow`.
+`make test-fast` (`-m "not render and not slow"`) runs the rest, on `synthetic` datasets
+(tests/synthetic.py) where they need one. A test outside the render tier that starts Cycles or
+Mitsuba in this process fails and says so; renders in subprocesses (`opacify run`, worker pools) are
+not seen: mark those tests by hand.
+
+`render_tiny` datasets are rendered once per recipe and code version and kept under .test-cache/ (or
+$OPACIFY_TEST_CACHE): the pytest-xdist workers of one run share them, and a later run of the same
+code reuses them. The key hashes the recipe, the package's and the shipped assets' files and the
+engines' versions, so any change to what renders gives a fresh render.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import importlib.metadata
 import json
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
+from filelock import FileLock
 
 from generator.codecs import decode_png, read_exr_bytes
 from generator.dataset.reader import read_samples
@@ -106,12 +118,47 @@ def tiny_recipe(**overrides):
     return recipe_from_dict(data)
 
 
+ROOT = Path(__file__).parent.parent
+FIXTURE_CACHE = Path(os.environ.get("OPACIFY_TEST_CACHE") or ROOT / ".test-cache")
+
+
+@functools.cache
+def code_version() -> str:
+    """A digest of everything a render depends on besides its recipe: the package's files, the shipped
+    assets and the engines' versions."""
+    digest = hashlib.sha256()
+    files = [p for d in ("generator", "assets") for p in sorted((ROOT / d).rglob("*")) if p.is_file()]
+    for path in (p for p in files if "__pycache__" not in p.parts):
+        digest.update(str(path.relative_to(ROOT)).encode() + b"\0" + path.read_bytes())
+    for package in ("bpy", "mitsuba", "numpy", "trimesh"):
+        digest.update(f"{package}=={importlib.metadata.version(package)}".encode())
+    return digest.hexdigest()[:16]
+
+
+def pytest_sessionstart(session):
+    """Renders of other code versions are dropped (by the controller, not by each xdist worker)."""
+    if os.environ.get("PYTEST_XDIST_WORKER") is None and FIXTURE_CACHE.is_dir():
+        for old in FIXTURE_CACHE.iterdir():
+            if old.name != code_version():
+                shutil.rmtree(old, ignore_errors=True)
+
+
 def render_tiny(recipe, out: Path):
-    """Render `recipe` into `out` with the real pipeline: (recipe, folder, decoded samples)."""
+    """Render `recipe` into `out` with the real pipeline: (recipe, folder, decoded samples). Rendered once
+    per recipe and code version (FIXTURE_CACHE), under a lock, then copied: a test may change its copy."""
     from generator.run.pipeline import run
 
-    summary = run(recipe, out)
-    assert summary.failed == 0, summary.failures
+    key = hashlib.sha256(recipe.model_dump_json().encode()).hexdigest()[:16]
+    cached = FIXTURE_CACHE / code_version() / key
+    cached.parent.mkdir(parents=True, exist_ok=True)
+    with FileLock(f"{cached}.lock"):
+        if not cached.is_dir():
+            fresh = cached.with_name(f"{key}.rendering")
+            shutil.rmtree(fresh, ignore_errors=True)
+            summary = run(recipe, fresh)
+            assert summary.failed == 0, summary.failures
+            fresh.rename(cached)  # whole or absent: an interrupted render is not reused
+    shutil.copytree(cached, out, dirs_exist_ok=True)
     return recipe, out, [decode(s) for s in read_samples(out)]
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from generator.scene.meshes import load_ply
+from generator.scene.objects.meshes import load_ply
 
 SETS = ("table", "marker_plate", "container", "room")  # supports and the set: not objects
 SAMPLES = 2000  # surface points per object, plus its vertices

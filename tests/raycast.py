@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from generator.scene.meshes import load_ply
+from generator.scene.objects.meshes import load_ply
 
 
 def world_to_pixels(K: np.ndarray, cam_to_world: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

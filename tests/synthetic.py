@@ -26,7 +26,7 @@ from generator.labels.masks import TRANSPARENT_PASS_INDEX
 from generator.recipe import Recipe
 from generator.render.base import RawRender
 from generator.scene.assets import DatasetStore
-from generator.scene.meshes import load_ply
+from generator.scene.objects.meshes import load_ply
 from generator.scene.sampling import describe, sample_scene
 
 NO_HIT = 1e10  # Cycles' z-depth where a ray hits nothing ("huge"; the labels turn it into 0)

@@ -30,7 +30,7 @@ from generator.catalog.sources import Asset, plan
 from generator.catalog.transfer import AssetRefused, RemoteFile
 from generator.cli import main
 from generator.recipe import VESSEL_KINDS, recipe_from_dict
-from generator.scene import pbr, surfaces
+from generator.scene.set import pbr, surfaces
 
 # ---------------------------------------------------------------------------------------------
 # files the fake sites serve

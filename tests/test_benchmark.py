@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from conftest import render_fixture, tiny_recipe
 
-from generator.benchmark.evaluate import baseline_predictions, score
+from generator.benchmark.figures import error_sheet, loss_plot, write_report
 from generator.benchmark.frames import BenchmarkInputError, Frame, fill_holes, to_camera
 from generator.benchmark.real import layout_of, read_real
-from generator.benchmark.report import error_sheet, loss_plot, write_report
+from generator.benchmark.scoring import baseline_predictions, score
 from generator.benchmark.synthetic import read_dataset
 from generator.cli.app import main
 from generator.codecs import write_exr
@@ -259,7 +259,7 @@ def test_two_step_training_end_to_end(dc_dataset, tmp_path, capsys):
 
 def test_training_resumes_bit_for_bit(dc_synthetic, tmp_path):
     from generator.benchmark.config import TrainConfig
-    from generator.benchmark.train import TrainData, pick_device, train
+    from generator.benchmark.training import TrainData, pick_device, train
 
     data = TrainData.of(read_dataset(dc_synthetic), val_frames=2)
     config = TrainConfig(steps=4, batch=2, checkpoint_every=2, crop=(64, 48))
@@ -315,6 +315,6 @@ def test_network_is_scale_equivariant_and_starts_as_hole_filling():
 
 
 def test_run_folder_names_stay_distinct():
-    from generator.benchmark.run import _names
+    from generator.benchmark.depth_completion import _names
 
     assert _names([Path("/a/dc"), Path("/b/dc"), Path("/c/dc"), Path("/x")]) == ["dc", "dc-2", "dc-3", "x"]

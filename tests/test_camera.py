@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from generator.scene.camera import (
+from generator.scene.description import Camera
+from generator.scene.view.camera import (
     OPENCV_TO_BLENDER,
     from_blender_camera,
     intrinsics,
@@ -16,7 +17,6 @@ from generator.scene.camera import (
     sensor_fit_axis,
     to_blender_camera,
 )
-from generator.scene.description import Camera
 
 # ------------------------------------------------------------------------------------- intrinsics
 

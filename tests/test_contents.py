@@ -13,10 +13,11 @@ import trimesh
 from raycast import cast_contents
 
 from generator.recipe import CONTENT_KINDS, RecipeError, recipe_from_dict
-from generator.scene import contents, liquids, sampling
+from generator.scene import sampling
 from generator.scene.assets import DatasetStore
-from generator.scene.meshes import load_ply
-from generator.scene.vessels import make_vessel
+from generator.scene.objects import contents, liquids
+from generator.scene.objects.meshes import load_ply
+from generator.scene.objects.vessels import make_vessel
 
 REST_GAP = 1e-3  # a settled piece is this close to the glass or another piece (it rests on something)
 

@@ -401,7 +401,7 @@ def test_naming_store_writes_nothing(tmp_path, monkeypatch):
 def test_dataset_store_content_named(tmp_path):
     import trimesh
 
-    from generator.scene.meshes import load_ply
+    from generator.scene.objects.meshes import load_ply
 
     store = DatasetStore(tmp_path)
     mesh = trimesh.creation.box(extents=[1, 2, 3])

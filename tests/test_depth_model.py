@@ -24,7 +24,7 @@ torch = pytest.importorskip("torch", reason="the networks need the train extra (
 
 from generator.benchmark.checkpoint import load_model, save_model  # noqa: E402
 from generator.benchmark.model import DepthUNet, GatedDepthNet, loss_fn  # noqa: E402
-from generator.benchmark.train import _better, predict  # noqa: E402
+from generator.benchmark.training import _better, predict  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -161,7 +161,7 @@ def test_eval_only_scores_a_model_file_without_training(frames, tmp_path):
     assert not (out / "checkpoint.pt").exists() and not (out / "m").exists()  # nothing trained
     model = load_model(path)
     cams = [to_camera(f, model.K, model.size) for f in read_real(real)]
-    from generator.benchmark.evaluate import score
+    from generator.benchmark.scoring import score
 
     expected = score(cams, predict(model.model, cams, "cpu"))
     assert summary["results"]["model: m"] == json.loads(json.dumps(expected))

@@ -16,9 +16,9 @@ from raycast import world_to_pixels
 from generator.recipe import RecipeError
 from generator.rng import Stream, rng_for
 from generator.scene.assets import NamingStore
-from generator.scene.camera import intrinsics, look_at
 from generator.scene.description import Camera
 from generator.scene.sampling import describe, sample_camera, sample_scene
+from generator.scene.view.camera import intrinsics, look_at
 
 PINHOLE = {"look_at_jitter": 0.0, "distance": [0.05, 100.0], "distortion": {"model": "none"}}
 MARKER_SCENE = {"markers": PLATE, "transparent": {"count": [2, 2], "height": [0.05, 0.08]}}

@@ -34,9 +34,9 @@ from generator.export import EXPORTERS
 from generator.export.folder import OUTPUT_MARKER, prepare_folder
 from generator.recipe import RecipeError, recipe_from_dict
 from generator.run import pipeline
-from generator.scene import environments
 from generator.scene.assets import DatasetStore
 from generator.scene.sampling import sample_scene
+from generator.scene.set import environments
 from generator.train.loader import iter_samples
 
 FORMATS = sorted(EXPORTERS)

@@ -403,7 +403,7 @@ def test_disk_full_writing_a_mesh_or_environment_names_the_path(tmp_path, monkey
     # the StorageError of a full disk names the path (the OSError alone names none)
     import trimesh
 
-    from generator.scene import meshes
+    from generator.scene.objects import meshes
 
     def full(*a, **k):
         raise OSError(errno.ENOSPC, "No space left on device")

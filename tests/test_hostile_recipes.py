@@ -16,8 +16,9 @@ from conftest import tiny_recipe
 from generator.cli import main
 from generator.dataset.encode import encode_sample
 from generator.recipe import RecipeError, load_recipe, recipe_from_dict
-from generator.scene import meshes, placement
 from generator.scene.assets import NamingStore
+from generator.scene.layout import placement
+from generator.scene.objects import meshes
 from generator.scene.sampling import describe, sample_scene
 
 

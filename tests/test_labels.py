@@ -9,7 +9,7 @@ import pytest
 
 from generator import codecs
 from generator.labels import masks as labels
-from generator.scene.camera import look_at
+from generator.scene.view.camera import look_at
 
 
 def srgb_ref(x: float) -> float:

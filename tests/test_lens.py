@@ -1,4 +1,4 @@
-"""Lens models: OpenCV / fisheye distortion by rendering a wider pinhole and warping (generator.scene.lens)."""
+"""Lens models: OpenCV / fisheye distortion by rendering a wider pinhole and warping (generator.scene.view.lens)."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ from raycast import intersect
 
 from generator.dataset.reader import read_samples
 from generator.recipe import RecipeError
-from generator.scene import lens
-from generator.scene.camera import is_distorted, project
 from generator.scene.description import Camera, Distortion
-from generator.scene.meshes import load_ply
+from generator.scene.objects.meshes import load_ply
+from generator.scene.view import lens
+from generator.scene.view.camera import is_distorted, project
 
 OPENCV = {"model": "opencv", "coeffs": [-0.32, 0.12, 0.002, -0.0015, -0.02]}
 FISHEYE = {"model": "fisheye", "coeffs": [0.08, -0.03, 0.01, -0.002]}

@@ -13,10 +13,11 @@ from conftest import render_tiny, tiny_recipe
 from raycast import cast_contents
 
 from generator.recipe import VESSEL_KINDS, RecipeError, recipe_from_dict
-from generator.scene import liquids, sampling
+from generator.scene import sampling
 from generator.scene.assets import DatasetStore
-from generator.scene.meshes import load_ply
-from generator.scene.vessels import make_vessel
+from generator.scene.objects import liquids
+from generator.scene.objects.meshes import load_ply
+from generator.scene.objects.vessels import make_vessel
 
 TILTS = (0.0, 0.35, 0.9)  # radians about x: upright, leaning, steep
 

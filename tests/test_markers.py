@@ -13,11 +13,11 @@ from test_labels import srgb_ref
 
 from generator.dataset.reader import read_samples
 from generator.recipe import Markers, RecipeError
-from generator.scene import markers
 from generator.scene.assets import NamingStore
-from generator.scene.camera import project
 from generator.scene.description import Distortion
 from generator.scene.sampling import describe, sample_scene
+from generator.scene.set import markers
+from generator.scene.view.camera import project
 
 
 def test_plate_texture_decodes_to_its_ids_and_corners():

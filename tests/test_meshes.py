@@ -2,8 +2,15 @@ import numpy as np
 import pytest
 import trimesh
 
-from generator.scene.meshes import MESH_EXTENSIONS, MeshError, list_mesh_files, load_ply, load_user_mesh, save_ply
-from generator.scene.vessels import make_vessel
+from generator.scene.objects.meshes import (
+    MESH_EXTENSIONS,
+    MeshError,
+    list_mesh_files,
+    load_ply,
+    load_user_mesh,
+    save_ply,
+)
+from generator.scene.objects.vessels import make_vessel
 
 
 @pytest.fixture(scope="module")

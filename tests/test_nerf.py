@@ -20,8 +20,8 @@ from conftest import tiny_recipe
 
 from generator.export import EXPORTERS
 from generator.export.nerf import frame_camera, lens_fields
-from generator.scene.camera import intrinsics, project
 from generator.scene.description import Distortion
+from generator.scene.view.camera import intrinsics, project
 
 ROOT = Path(__file__).resolve().parents[1]
 MM_PER_M = 1e-3  # "1 mm at 1 m": the relative depth error the consistency check allows (median)
@@ -306,8 +306,8 @@ def test_flat_port_exports_the_water_calibration():
     water_calibration, which puts water points within its stated max_px of the exact port mapping."""
     from generator.recipe import load_recipe
     from generator.scene.assets import NamingStore
-    from generator.scene.lens import camera_meta
     from generator.scene.sampling import describe, sample_scene
+    from generator.scene.view.lens import camera_meta
 
     recipe = load_recipe(ROOT / "recipes" / "underwater_markers.yaml")
     camera = describe(recipe, sample_scene(recipe, 0, NamingStore()), view_index=0).camera

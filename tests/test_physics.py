@@ -15,9 +15,10 @@ from contacts import SETS, measure, tilt_deg, world_meshes
 from scipy.spatial import Delaunay
 
 from generator.recipe import RecipeError, recipe_from_dict
-from generator.scene import physics, sampling
+from generator.scene import sampling
 from generator.scene.assets import DatasetStore
-from generator.scene.vessels import make_vessel
+from generator.scene.layout import physics
+from generator.scene.objects.vessels import make_vessel
 
 TABLE = [physics.Box((0.5, 0.5, physics.TABLE_DEPTH / 2), trimesh.transformations.translation_matrix([0, 0, -0.25]))]
 ROOT = Path(__file__).parent.parent

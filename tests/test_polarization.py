@@ -16,10 +16,10 @@ from generator.dataset.reader import read_samples
 from generator.dataset.verify import verify
 from generator.labels import polarization
 from generator.render.mitsuba import scene_dict as mitsuba_scene
-from generator.scene import environments
-from generator.scene.camera import intrinsics, look_at, opencv_to_mitsuba
 from generator.scene.description import Camera, EnvironmentMap, Material, RenderParams, SceneDescription, SceneObject
-from generator.scene.meshes import save_ply
+from generator.scene.objects.meshes import save_ply
+from generator.scene.set import environments
+from generator.scene.view.camera import intrinsics, look_at, opencv_to_mitsuba
 
 # -- pure -------------------------------------------------------------------------------------
 

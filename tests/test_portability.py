@@ -16,9 +16,10 @@ from conftest import render_fixture, tiny_recipe
 from generator.codecs import read_exr_bytes, write_exr
 from generator.dataset.reader import read_samples
 from generator.dataset.verify import verify
-from generator.scene import environments, sampling
+from generator.scene import sampling
 from generator.scene.assets import DatasetStore, NamingStore
 from generator.scene.description import EnvironmentMap, SceneDescription
+from generator.scene.set import environments
 from generator.storage import asset_path
 
 SUNSET = "blender:studiolights/world/sunset.exr"

@@ -352,13 +352,22 @@ def test_cli_validate_reports_field_on_stderr(tmp_path, capsys):
 
 @pytest.mark.parametrize("path", RECIPES, ids=[p.name for p in RECIPES])
 def test_cli_validate_shipped_recipes_exit_0(path, capsys):
-    assert cli.main(["validate", str(path)]) == 0
+    """Every shipped recipe validates, with the checks `run` makes before a render. Their scenes are
+    sampled (and rendered) by tests/test_soak.py: here no --dry-run, which for liquids.yaml is most of
+    a minute of contents physics."""
+    assert cli.main(["validate", str(path), "--dry-run", "0"]) == 0
     assert "ok" in capsys.readouterr().err
 
 
-def test_cli_validate_without_dry_run(capsys):
+def test_cli_validate_samples_the_first_scene_by_default(capsys, monkeypatch):
+    from generator.scene import sampling
+
+    sampled = []
+    real = sampling.sample_scene
+    monkeypatch.setattr(sampling, "sample_scene", lambda *a: sampled.append(a[1]) or real(*a))
     quickstart = next(p for p in RECIPES if p.name == "quickstart.yaml")
-    assert cli.main(["validate", str(quickstart), "--dry-run", "0"]) == 0
+    assert cli.main(["validate", str(quickstart)]) == 0 and sampled == [0]
+    assert cli.main(["validate", str(quickstart), "--dry-run", "0"]) == 0 and sampled == [0]
     capsys.readouterr()
 
 
@@ -384,3 +393,18 @@ def test_cli_run_bad_flags_exit_2(tmp_path, capsys, flags):
     out = tmp_path / "out"
     assert cli.main(["run", str(path), "--out", str(out), *flags]) == 2
     assert not out.exists() or not any(out.rglob("*"))
+
+
+def test_sensor_profiles_are_data_read_back_exactly_and_checked():
+    """The built-in sensor profiles live in generator/recipe/sensor_profiles.toml: the file reads back
+    into the same SensorProfile models, and a wrong field in it is named with its profile."""
+    from importlib.resources import files
+
+    from generator.recipe import sensor
+
+    text = files("generator.recipe").joinpath(sensor.PROFILES_FILE).read_text()
+    again = sensor._load_profiles(text, sensor.PROFILES_FILE)
+    assert again == sensor.SENSOR_PROFILES and "realsense_d435" in again
+    with pytest.raises(RecipeError) as err:
+        sensor._load_profiles(text.replace("noise_a = 0.0025", 'noise_a = "loud"', 1), "profiles.toml")
+    assert "realsense_d435.noise_a" in str(err.value) and "profiles.toml" in str(err.value)

@@ -149,7 +149,7 @@ def test_intrinsics_match_blender_projection():
     from bpy_extras.object_utils import world_to_camera_view
     from mathutils import Matrix, Vector
 
-    from generator.scene.camera import intrinsics, look_at, to_blender_camera
+    from generator.scene.view.camera import intrinsics, look_at, to_blender_camera
 
     scene = bpy.context.scene
     cam = bpy.data.objects.new("k_test", bpy.data.cameras.new("k_test"))

@@ -11,11 +11,12 @@ from raycast import world_to_pixels
 
 from generator.recipe import recipe_from_dict
 from generator.rng import rng_for
-from generator.scene import environments, sampling
+from generator.scene import sampling
 from generator.scene.assets import DatasetStore, NamingStore
 from generator.scene.description import sample_key
-from generator.scene.meshes import load_ply
-from generator.scene.vessels import VESSEL_KINDS
+from generator.scene.objects.meshes import load_ply
+from generator.scene.objects.vessels import VESSEL_KINDS
+from generator.scene.set import environments
 
 BUSY = {"transparent": {"count": [3, 6]}, "distractors": {"count": [3, 6]}}
 

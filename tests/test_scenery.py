@@ -20,9 +20,10 @@ from pbr_files import write_pbr_set
 from generator.recipe import SURFACE_FAMILIES, RecipeError, load_recipe, recipe_from_dict
 from generator.render.mitsuba.scene_dict import light_dict
 from generator.rng import rng_for
-from generator.scene import pbr, room, sampling, surfaces
+from generator.scene import sampling
 from generator.scene.assets import DatasetStore, NamingStore
-from generator.scene.meshes import load_ply
+from generator.scene.objects.meshes import load_ply
+from generator.scene.set import pbr, room, surfaces
 
 ROOT = Path(__file__).parent.parent
 ROOM = {"room": {"enabled": True, "size": [3.0, 4.0]}, "camera": {"distance": [0.5, 1.0]}}

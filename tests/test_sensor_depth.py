@@ -280,7 +280,7 @@ def test_dot_pattern_seeded():
 
 
 def test_right_camera_gives_disparity_f_b_over_z():
-    from generator.scene.camera import look_at
+    from generator.scene.view.camera import look_at
 
     K = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
     left = look_at((0.3, -0.5, 0.4), (0, 0, 0))

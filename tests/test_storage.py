@@ -31,6 +31,7 @@ from generator.dataset.verify import verify
 from generator.run import output
 from generator.run import worker as worker_mod
 from generator.run.pipeline import run
+from generator.run.worker import WorkerSpec
 from generator.storage import StorageError
 
 VOLATILE_META = ("timings", "versions")
@@ -317,7 +318,8 @@ def test_recycle_after_keeps_outputs(rendered, tmp_path, monkeypatch):
 
     from generator.run.ray_backend import ShardActor  # a Ray actor's Worker gets the same setting (Ray not needed)
 
-    actor = ShardActor(recipe.model_dump_json(), str(tmp_path / "actor"), "cycles", 1, None, None, 5)
+    spec = WorkerSpec(recipe.model_dump_json(), str(tmp_path / "actor"), "cycles", 1, recycle_after=5)
+    actor = ShardActor(spec, None)
     assert (actor.worker.recycle_after, actor.worker.target) == (5, None)
     actor.worker.close()
 

@@ -9,7 +9,7 @@ from raycast import intersect, pinhole_rays
 from generator.dataset.manifest import read_manifest
 from generator.dataset.members import member_names
 from generator.dataset.verify import verify
-from generator.scene.meshes import load_ply
+from generator.scene.objects.meshes import load_ply
 
 
 def test_synthetic_dataset_is_what_a_run_writes(synthetic):

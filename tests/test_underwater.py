@@ -13,11 +13,12 @@ from generator.codecs import decode_png
 from generator.dataset.reader import read_samples
 from generator.labels import per_object as compose
 from generator.recipe import RecipeError
-from generator.scene import lens, markers
 from generator.scene.assets import NamingStore
-from generator.scene.camera import pixel_rays, project
 from generator.scene.description import Camera, Distortion, Housing
 from generator.scene.sampling import describe, sample_scene
+from generator.scene.set import markers
+from generator.scene.view import lens
+from generator.scene.view.camera import pixel_rays, project
 
 N_WATER = 1.333
 CLEAR = {"pool": {"absorption": [0.35, 0.06, 0.03], "scattering": [0.02, 0.02, 0.025], "turbidity": [1, 1]}}
@@ -25,7 +26,7 @@ CLEAR = {"pool": {"absorption": [0.35, 0.06, 0.03], "scattering": [0.02, 0.02, 0
 
 def snell_rays(air_xy: np.ndarray, n: float) -> np.ndarray:
     """Normalized air-side ray coordinates -> water side, by the vector form of Snell's law at a
-    plane with normal -z facing the incoming ray (independent of generator.scene.lens)."""
+    plane with normal -z facing the incoming ray (independent of generator.scene.view.lens)."""
     i = np.column_stack([air_xy, np.ones(len(air_xy))])
     i /= np.linalg.norm(i, axis=1, keepdims=True)
     eta, cos_i = 1.0 / n, i[:, 2]

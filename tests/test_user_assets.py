@@ -7,10 +7,10 @@ import trimesh
 
 from generator.codecs import write_exr
 from generator.recipe import recipe_from_dict
-from generator.scene import environments
 from generator.scene.assets import DatasetStore
-from generator.scene.meshes import load_ply
+from generator.scene.objects.meshes import load_ply
 from generator.scene.sampling import describe, sample_scene
+from generator.scene.set import environments
 
 
 def user_recipe(tmp_path, extra=None):
@@ -91,7 +91,7 @@ def test_bpy_loads_after_user_mesh_cleaning(tmp_path):
 
     trimesh.creation.box().export(tmp_path / "box.stl")
     code = (
-        "from pathlib import Path; from generator.scene.meshes import load_user_mesh; "
+        "from pathlib import Path; from generator.scene.objects.meshes import load_user_mesh; "
         f"load_user_mesh(Path({str(tmp_path / 'box.stl')!r}), 0.1); import bpy; print(bpy.app.version_string)"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from generator.scene.vessels import CAP_KINDS, OPAQUE_PARTS, VESSEL_KINDS, Vessel, make_vessel
+from generator.scene.objects.vessels import CAP_KINDS, OPAQUE_PARTS, VESSEL_KINDS, Vessel, make_vessel
 
 ALL_DECOS = {name: 1.0 for name in OPAQUE_PARTS}
 CASES = [(0.08, 0.001), (0.2, 0.003), (0.3, 0.006)]

@@ -40,7 +40,7 @@ from generator.benchmark.real import (
     same_size,
     transcg_view_K,
 )
-from generator.scene.camera import resized_K
+from generator.scene.view.camera import resized_K
 
 RGB_SUFFIXES = (".png", ".jpg", ".jpeg")
 FORMATS = ("png", "exr", "both")
@@ -175,7 +175,7 @@ def read_input(item: InputFrame, model_size: tuple[int, int]) -> Frame:
 
 def complete_frame(model, frame: Frame, K: np.ndarray, size: tuple[int, int], device) -> np.ndarray:
     """Completed depth (float32 metres) at the frame's own size and camera."""
-    from generator.benchmark.train import predict
+    from generator.benchmark.training import predict
 
     src_K = frame.K if frame.K is not None else K
     here = to_camera(Frame(frame.name, frame.rgb, frame.raw, frame.gt, frame.mask_tr, K=src_K), K, size)
@@ -206,7 +206,7 @@ def complete_folder(
     """Complete every frame of ``in_dir`` into ``out``; yields (done, total, frame) as it goes. Every
     frame is read and checked before the first is written."""
     from generator.benchmark.checkpoint import load_model
-    from generator.benchmark.train import pick_device
+    from generator.benchmark.training import pick_device
     from generator.export.folder import prepare_folder
 
     if fmt not in FORMATS:

@@ -32,7 +32,7 @@ import yaml
 
 from generator.benchmark.frames import BenchmarkInputError, Frame, check_units, clean_depth
 from generator.codecs import read_exr
-from generator.scene.camera import resized_K
+from generator.scene.view.camera import resized_K
 
 CLEARGRASP_RGB = "-transparent-rgb-img.jpg"
 CLEARGRASP_FILES = ("-transparent-depth-img.exr", "-opaque-depth-img.exr", "-mask.png")

@@ -17,8 +17,9 @@ from generator.report.metrics import object_ids_without_table
 NEEDED = ("transparent.png", "depth_raw.png", "depth.exr", "mask_tr.png", "mask_obj.png", "meta.json")
 
 
-def check_dataset(root: Path) -> dict:
-    """The manifest of ``root``, refusing a dataset that lacks a member the benchmark trains on."""
+def check_dataset(root: Path | str) -> dict:
+    """The manifest of ``root`` (a folder or an fsspec URL), refusing a dataset that lacks a member the
+    benchmark trains on."""
     try:
         manifest = read_manifest(root)
     except (FileNotFoundError, ValueError) as err:
@@ -50,8 +51,9 @@ def sample_frame(sample: dict) -> Frame:
     )
 
 
-def read_dataset(root: Path, limit: int | None = None) -> list[Frame]:
-    """The first ``limit`` samples (all by default) of an Opacify dataset, in dataset order."""
+def read_dataset(root: Path | str, limit: int | None = None) -> list[Frame]:
+    """The first ``limit`` samples (all by default) of an Opacify dataset (folder or URL), in dataset order:
+    a URL's shards stream through fsspec (generator.dataset.reader)."""
     check_dataset(root)
     frames = []
     for sample in read_samples(root):

@@ -1,6 +1,6 @@
 """`opacify assets check FOLDER`: what is wrong with a user asset folder, one problem per line, each
-naming its file. Meshes go through the loader recipes use (generator.scene.meshes), HDRIs and PBR
-maps are decoded, PBR sets are grouped by the shared naming rules (generator.scene.pbr).
+naming its file. Meshes go through the loader recipes use (generator.scene.objects.meshes), HDRIs and PBR
+maps are decoded, PBR sets are grouped by the shared naming rules (generator.scene.set.pbr).
 
 Severities: `error` (the asset cannot be used: it is skipped or the recipe fails), `warning`
 (usable, but probably not what was meant), `info` (usable after the loader's own repair).
@@ -15,8 +15,9 @@ import numpy as np
 import trimesh
 
 from generator.codecs import read_image_file
-from generator.scene import meshes, pbr
-from generator.scene.environments import HDR_EXTENSIONS
+from generator.scene.objects import meshes
+from generator.scene.set import pbr
+from generator.scene.set.environments import HDR_EXTENSIONS
 
 # metres: a user mesh's largest extent outside this range is probably in another unit. The loader
 # rescales every user mesh to transparent.height anyway, so this is a warning, not an error.

@@ -35,7 +35,7 @@ from generator.catalog.transfer import (
     is_complete,
 )
 from generator.codecs import read_image_file
-from generator.scene import pbr
+from generator.scene.set import pbr
 
 RECORD = ".opacify-fetch.json"
 # Unpack caps (docs/assets.md). Image maps barely compress: a 4K-PNG ambientCG set unpacks to a few

@@ -9,7 +9,8 @@ from pathlib import Path
 import yaml
 
 from generator.recipe import OPAQUE_PARTS, VESSEL_KINDS, ContainerSettings, Distractors, Recipe
-from generator.scene import environments, meshes, pbr, surfaces
+from generator.scene.objects import meshes
+from generator.scene.set import environments, pbr, surfaces
 
 
 class CatalogError(ValueError):
@@ -18,7 +19,7 @@ class CatalogError(ValueError):
 
 def material_families() -> dict[str, dict]:
     """name -> {description, covers} of the procedural families (assets/materials.yaml, read by
-    generator.scene.surfaces, the loader scenes use)."""
+    generator.scene.set.surfaces, the loader scenes use)."""
     try:
         families = surfaces.families()
     except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError) as err:

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
 from generator.catalog.transfer import AssetRequestError, FetchError, HTTPStatusError, RemoteFile, check_url, get_json
-from generator.scene import pbr
+from generator.scene.set import pbr
 
 SOURCES = ("polyhaven", "ambientcg")
 DEFAULT_API = {"polyhaven": "https://api.polyhaven.com", "ambientcg": "https://ambientcg.com/api/v2"}

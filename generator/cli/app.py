@@ -105,7 +105,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
 
     add = sub.add_parser("add", help="add modalities to an existing dataset from its stored scenes")
-    add.add_argument("dir", type=Path)
+    add.add_argument("dir", type=_path_or_url, help="dataset folder or fsspec URL")
+    add.add_argument(
+        "--staging",
+        type=Path,
+        help="with a URL: the local folder shards are rewritten in before upload (default: the one "
+        "`opacify run` stages that URL in)",
+    )
     add.add_argument(
         "--outputs",
         nargs="+",
@@ -116,7 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("eval", help="score depth predictions against a dataset's ground truth")
     ev.add_argument("pred_dir", type=Path, help="one <key>.npy / .exr (metres) or .png (uint16 mm) per sample")
-    ev.add_argument("dir", type=Path, help="Opacify dataset folder")
+    ev.add_argument("dir", type=_path_or_url, help="Opacify dataset folder or fsspec URL")
     ev.add_argument(
         "--region",
         choices=["tr", "obj", "all", "non_tr", "every"],
@@ -156,9 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
     doctor.add_argument("dir", type=_path_or_url, help="dataset folder or fsspec URL")
 
     export = sub.add_parser("export", help="write a dataset in another tool's layout (transcg, cleargrasp, ...)")
-    export.add_argument("dir", type=Path, help="Opacify dataset folder")
+    export.add_argument("dir", type=_path_or_url, help="Opacify dataset folder or fsspec URL")
     export.add_argument("--format", required=True, help="exporter name (generator.export.EXPORTERS)")
-    export.add_argument("out", type=Path, help="output folder")
+    export.add_argument("out", type=Path, help="output folder (local)")
     export.add_argument("--overwrite", action="store_true", help="replace an earlier export in OUT")
     cn = export.add_argument_group("controlnet (training triplets, see docs/training.md)")
     cn.add_argument("--size", type=int, help="square crop size in pixels (default 512)")
@@ -178,13 +184,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
 
     view = sub.add_parser("view", help="contact sheet of a dataset (PNG)")
-    view.add_argument("dir", type=Path)
+    view.add_argument("dir", type=_path_or_url, help="dataset folder or fsspec URL")
     view.add_argument("--samples", type=int, default=16, help="rows (samples) in the sheet")
     view.add_argument("--tile-height", type=int, default=128, help="tile height in pixels")
     view.add_argument("--out", type=Path, required=True, help="PNG file to write")
 
     report = sub.add_parser("report", help="static self-contained HTML report of a dataset")
-    report.add_argument("dir", type=Path)
+    report.add_argument("dir", type=_path_or_url, help="dataset folder or fsspec URL")
     report.add_argument("--out", type=Path, required=True, help="HTML file to write")
     report.add_argument("--samples", type=int, default=64, help="samples shown in the contact sheets")
     bench = sub.add_parser("benchmark", help="measure sim-to-real: train a reference model, score it on real frames")
@@ -195,10 +201,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Train the reference network (RGB + raw depth -> depth) on an Opacify dataset and score "
         "it, the raw sensor and hole filling on real frames (ClearGrasp or TransCG layout). Needs .[train].",
     )
-    dc.add_argument("--train", type=Path, metavar="DATASET", help="Opacify dataset with depth_raw")
+    dc.add_argument(
+        "--train", type=_path_or_url, metavar="DATASET", help="Opacify dataset (folder or fsspec URL) with depth_raw"
+    )
     dc.add_argument(
         "--compare",
-        type=Path,
+        type=_path_or_url,
         nargs="+",
         metavar="DATASET",
         help="two or more datasets: train one model on each (same budget and seed), report them side by side",

@@ -159,6 +159,8 @@ def _dataset_command(cmd):
 def cmd_add(args) -> int:
     from generator.run.add import add_outputs
 
+    if getattr(args, "staging", None) is not None and isinstance(args.dir, Path):
+        raise RecipeError("<command line>", [("--staging", str(args.staging), "only with an fsspec URL DIR")])
     with progress_bar("adding") as bar:
         task = bar.add_task(f"adding {', '.join(args.outputs)}", total=None)
 
@@ -168,7 +170,7 @@ def cmd_add(args) -> int:
             else:
                 bar.advance(task)
 
-        manifest = add_outputs(args.dir, args.outputs, on_event)
+        manifest = add_outputs(args.dir, args.outputs, on_event, staging=getattr(args, "staging", None))
     console.print(f"[green]done[/green]: {manifest['samples']} samples now have {', '.join(args.outputs)}")
     return 0
 
@@ -240,8 +242,8 @@ def _benchmark_config(args):
 
 
 def cmd_benchmark(args) -> int:
+    from generator.benchmark.depth_completion import evaluate_models, run_benchmark
     from generator.benchmark.frames import BenchmarkInputError
-    from generator.benchmark.run import evaluate_models, run_benchmark
 
     config = _benchmark_config(args)
     datasets = [args.train] if args.train is not None else list(args.compare or [])
@@ -280,8 +282,8 @@ def cmd_benchmark(args) -> int:
 
 def cmd_complete(args) -> int:
     from generator.benchmark.complete import complete_folder
+    from generator.benchmark.depth_completion import require_torch
     from generator.benchmark.frames import BenchmarkInputError
-    from generator.benchmark.run import require_torch
 
     try:
         require_torch()
@@ -302,7 +304,7 @@ def cmd_complete(args) -> int:
 
 def benchmark_table(summary: dict) -> Table:
     """RMSE / REL / MAE / δ per method on Ω_tr, Ω_obj (where known) and the whole image."""
-    from generator.benchmark.evaluate import relative_gain
+    from generator.benchmark.scoring import relative_gain
     from generator.report.metrics import THRESHOLDS
 
     real = summary["real"]
@@ -607,7 +609,7 @@ def _assets_list(args) -> int:
 
 def _folder_summary(folder: Path, problems: list) -> dict:
     from generator.catalog.check import scan
-    from generator.scene.pbr import find_sets
+    from generator.scene.set.pbr import find_sets
 
     found = scan(folder) if folder.is_dir() else None
     return {

@@ -16,7 +16,8 @@ from rich.progress import (
 )
 from rich.text import Text
 
-console = Console(stderr=True)
+# soft_wrap: a message is never broken inside a word, so a long path in it stays one copyable string
+console = Console(stderr=True, soft_wrap=True)
 
 
 def work_rate(task) -> float | None:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from generator.dataset import layout
 from generator.dataset.manifest import read_manifest, read_recipe_state
-from generator.dataset.target import Target
+from generator.dataset.target import Target, is_url
 from generator.dataset.verify import verify
 from generator.storage import DatasetError
 
@@ -73,7 +73,8 @@ def _repair(problem: str, name: str, no_state: bool) -> str:
     """The command that repairs one `verify` problem."""
     stray = "not named by manifest.json" in problem or "twice" in problem  # a stray file, a copy of a listed shard
     if problem.startswith("shards/") and stray:
-        return f"rm {Path(name) / problem.split(':', 1)[0]}"
+        rel = problem.split(":", 1)[0]
+        return f"delete {name}/{rel}" if is_url(name) else f"rm {Path(name) / rel}"
     # the manifest's own arithmetic, a changed or damaged shard, an unlisted planned tar: re-derived from
     # the tars (damaged ones quarantined), then the run renders what was lost
     return f"{rebuild(name, no_state)}  then  {run_command(name)}"

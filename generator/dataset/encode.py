@@ -17,7 +17,7 @@ from generator.imaging.develop import develop_pair
 from generator.labels import masks as labels
 from generator.labels.per_object import per_object_outputs
 from generator.recipe import Recipe
-from generator.scene.lens import camera_meta
+from generator.scene.view.lens import camera_meta
 
 CYCLES_MEMBERS = {
     "transparent.png",

@@ -13,6 +13,11 @@ upload completed, so it goes straight to its final name. Both are checked by siz
 
     URL/shards/*.tar, URL/manifest.json, URL/meshes/, URL/environments/, URL/textures/   what readers need
     URL/.opacify/recipe.json, URL/.opacify/shards/*.json                 what a resume needs
+
+Every reader takes a folder or a URL alike: manifest.json through `read_bytes`, a shard tar streamed
+through `open` (fsspec's file object, read ahead in blocks: never the whole dataset, nor a whole shard
+first), the asset files samples name through `assets` (downloaded on first use). `opacify add` on a
+URL stages and publishes like a run (generator.run.add).
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ from generator.dataset import layout, lock
 from generator.dataset.layout import ASSET_DIRS, DATASET_ENTRIES, QUARANTINE, STATE
 from generator.dataset.plan import ShardPlan, record_if_planned
 from generator.dataset.shards import entries_problem
-from generator.storage import StorageError
+from generator.storage import StorageError, asset_path
 
 URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]+://")  # two letters at least: C:\ is a path
 OBJECT_STORES = {"s3", "s3a", "gs", "gcs", "az", "abfs", "abfss", "adl", "oci", "oss"}
@@ -69,8 +74,9 @@ class Target:
     URL (`folder` None). `rel` paths are dataset-relative ("shards/x.tar"); `name` is how messages say it."""
 
     def __init__(self, out: str | Path):
-        import fsspec
         from fsspec.implementations.memory import MemoryFileSystem
+
+        fsspec = _fsspec()
 
         if is_url(out):
             self.url = out.rstrip("/")
@@ -89,6 +95,9 @@ class Target:
     def of(cls, out: str | Path | Target) -> Target:
         return out if isinstance(out, Target) else cls(out)
 
+    def __str__(self) -> str:
+        return self.name  # messages name the folder or the URL as the user gave it
+
     @property
     def local(self) -> bool:
         """A local folder given as a path: a run writes it in place (no staging copy, nothing published)."""
@@ -98,7 +107,20 @@ class Target:
         return posixpath.join(self.root, rel)
 
     def location(self, rel: str) -> str:
+        """How `rel` is named to users and to `open_location`: a local path, else the URL."""
         return str(self.folder / rel) if self.local else f"{self.url}/{rel}"
+
+    @property
+    def source(self) -> str:
+        """The dataset as exports and reports record it: the resolved folder, else the URL."""
+        return str(self.folder.resolve()) if self.local else self.url
+
+    @property
+    def on_disk(self) -> Path | None:
+        """The dataset's folder on this machine (a path, or a file:// URL), None for a remote target."""
+        from fsspec.implementations.local import LocalFileSystem
+
+        return Path(self.root) if isinstance(self.fs, LocalFileSystem) else None
 
     # -- reading --------------------------------------------------------------------------------
     def exists(self, rel: str) -> bool:
@@ -106,6 +128,21 @@ class Target:
 
     def read_bytes(self, rel: str) -> bytes:
         return self.fs.cat_file(self.path(rel))
+
+    def open(self, rel: str):
+        """`rel` opened for reading (a binary file object): streamed through fsspec from a URL, read
+        ahead in blocks, never downloaded whole first. FileNotFoundError when it is missing."""
+        if self.local:
+            return open(self.folder / rel, "rb")
+        return self.fs.open(self.path(rel), "rb")
+
+    def sha256(self, rel: str) -> str:
+        """SHA-256 of `rel`, streamed (a shard is not held in memory, nor downloaded to a file)."""
+        h = hashlib.sha256()
+        with self.open(rel) as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                h.update(chunk)
+        return h.hexdigest()
 
     def read_json(self, rel: str) -> dict | None:
         try:
@@ -156,6 +193,25 @@ class Target:
             os.replace(tmp, local)
         finally:
             tmp.unlink(missing_ok=True)
+
+    @contextlib.contextmanager
+    def assets(self):
+        """The dataset's asset files (meshes/, environments/, textures/) as local files for the block:
+        `Assets.path(rel)` is the file in a local folder, and for a URL a download made on first use
+        into a temporary folder (each file once; removed with the block)."""
+        if self.local:
+            yield Assets(self, self.folder)
+            return
+        with tempfile.TemporaryDirectory(prefix="opacify-assets-") as tmp:
+            yield Assets(self, Path(tmp))
+
+    def fetch_assets(self, root: Path, samples: list[dict]) -> None:
+        """The assets the samples' meta.json name, downloaded into the staging folder `root` where it lacks
+        them (a writer that extends a URL dataset renders from the staging copy); a local folder has them."""
+        if self.local:
+            return
+        for rel in sorted(_asset_paths(samples)):
+            Assets(self, Path(root)).path(rel)
 
     # -- writing --------------------------------------------------------------------------------
     def write_json(self, rel: str, data) -> None:
@@ -286,7 +342,10 @@ class Target:
 
     def publish_shard(self, root: Path, record: dict, samples: list[dict]) -> None:
         """Assets first, then the tar, then its record (which marks the shard done); then the local tar
-        is dropped (the staging folder only keeps what is not at the target yet)."""
+        is dropped (the staging folder only keeps what is not at the target yet). A local folder is its
+        own staging: nothing to do."""
+        if self.local:
+            return
         for rel in sorted(_asset_paths(samples)):
             self._publish_asset(Path(root), rel)
         name = record["name"].removesuffix(".tar")
@@ -300,6 +359,50 @@ class Target:
         if not self.exists(rel):  # content-named: same name, same bytes
             self.put(root / rel, rel)
         self._assets.add(rel)
+
+
+class Assets:
+    """Dataset-relative asset paths read from a dataset (meta.json) as local files under `folder`: the
+    dataset's own folder, or a local copy of a URL's assets filled on demand (Target.assets)."""
+
+    def __init__(self, target: Target, folder: Path):
+        self.target, self.folder = target, Path(folder)
+
+    def path(self, rel: str) -> Path:
+        """The local file of `rel`; a path leaving the dataset is a DatasetError (storage.asset_path),
+        one missing at the URL a FileNotFoundError naming it."""
+        path = asset_path(self.folder, rel)
+        if not self.target.local and not path.is_file():
+            try:
+                self.target.get(str(rel), path)
+            except FileNotFoundError:
+                raise FileNotFoundError(f"{self.target.location(str(rel))} is missing (named by a sample)") from None
+        return path
+
+
+def open_location(location: str):
+    """A file named by `Target.location` (a local path or an fsspec URL, e.g. a shard's `__url__`), opened
+    for reading: a URL is streamed through fsspec."""
+    if not is_url(location):
+        return open(location, "rb")
+    fs, path = _fsspec().core.url_to_fs(location)
+    return fs.open(path, "rb")
+
+
+_FORK_SAFE: list[bool] = []
+
+
+def _fsspec():
+    """fsspec, made safe for readers in forked processes (torch DataLoader workers): its async filesystems
+    (s3fs, gcsfs, http) run on one IO thread per process that a fork does not copy, so a child would wait
+    on the parent's forever; after a fork the child starts its own (fsspec.asyn.reset_lock)."""
+    import fsspec
+    from fsspec import asyn
+
+    if not _FORK_SAFE:
+        os.register_at_fork(after_in_child=asyn.reset_lock)
+        _FORK_SAFE.append(True)
+    return fsspec
 
 
 def _asset_paths(samples: list[dict]) -> set[str]:

@@ -42,10 +42,10 @@ from generator.codecs import decode_png, read_exr_bytes
 from generator.dataset.integrity import inside
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
+from generator.dataset.target import Assets, Target
 from generator.export.folder import prepare_folder
 from generator.scene.description import CONTENTS, SCENERY
-from generator.scene.meshes import load_ply
-from generator.storage import asset_path
+from generator.scene.objects.meshes import load_ply
 
 NOT_TARGETS = SCENERY + CONTENTS  # the set (table, plate, container, room) and liquids: no pose targets
 DEPTH_SCALE = 0.1  # depth PNG units of 0.1 mm: up to 6.55 m
@@ -76,7 +76,7 @@ def _bbox(xs: np.ndarray, ys: np.ndarray) -> list[int]:
 def rasterize_silhouette(vertices_cam: np.ndarray, faces: np.ndarray, K, distortion, w: int, h: int) -> np.ndarray:
     """Amodal mask: the pixels whose centre lies in a projected triangle (of those in front of the
     camera), the way the renders sample a pixel and bop_toolkit's renderer does with `bop_K`."""
-    from generator.scene.camera import project
+    from generator.scene.view.camera import project
 
     front = vertices_cam[:, 2] > 1e-4
     keep = front[faces].all(axis=1)
@@ -192,8 +192,8 @@ def _test_targets(scenes: dict[int, dict[str, dict]]) -> list[dict]:
 class _Export:
     """One export in progress: the objects met so far, the per-scene JSON, the warnings."""
 
-    def __init__(self, root: Path, out: Path, split: str):
-        self.root, self.out, self.split = root, out, split
+    def __init__(self, assets: Assets, out: Path, split: str):
+        self.assets, self.out, self.split = assets, out, split  # assets: the dataset's meshes as local files
         self.obj_ids: dict[str, int] = {}
         self.models_info: dict[str, dict] = {}
         self.meshes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -262,7 +262,7 @@ class _Export:
         if mesh not in self.obj_ids:
             oid = self.obj_ids[mesh] = len(self.obj_ids) + 1
             dst = self.out / "models" / f"obj_{oid:06d}.ply"
-            self.models_info[str(oid)] = _write_model(asset_path(self.root, mesh), dst)
+            self.models_info[str(oid)] = _write_model(self.assets.path(mesh), dst)
         return self.obj_ids[mesh]
 
     def _amodal(self, mesh: str, m2c: np.ndarray, from_passes, K, dist, size) -> tuple[np.ndarray, tuple]:
@@ -274,7 +274,7 @@ class _Export:
         if from_passes is not None and not (pinhole and (_touches_border(from_passes) or not from_passes.any())):
             return from_passes, none
         if mesh not in self.meshes:
-            self.meshes[mesh] = load_ply(asset_path(self.root, mesh))[:2]
+            self.meshes[mesh] = load_ply(self.assets.path(mesh))[:2]
         verts, faces = self.meshes[mesh]
         vc = verts @ m2c[:3, :3].T + m2c[:3, 3]
         if not pinhole:
@@ -322,20 +322,27 @@ class _Export:
 
 
 def export_bop(
-    root: Path, out: Path, progress=None, *, overwrite: bool = False, split: str | None = None, **_ignored
+    root: str | Path | Target,
+    out: Path,
+    progress=None,
+    *,
+    overwrite: bool = False,
+    split: str | None = None,
+    **_ignored,
 ) -> dict:
-    root, out = Path(root), Path(out)
+    root, out = Target.of(root), Path(out)  # a dataset folder or an fsspec URL; OUT a local folder
     manifest = read_manifest(root)
     prepare_folder(out, overwrite, source=root, format="bop")
     split = split or f"{manifest.get('recipe', {}).get('split', 'train')}_pbr"
     (out / "models").mkdir(parents=True, exist_ok=True)
-    export = _Export(root, out, split)
     if progress:
         progress({"event": "start", "planned": manifest.get("samples", 0), "done": 0})
-    for sample in read_samples(root):
-        key = export.add(sample)
-        if progress:
-            progress({"event": "sample", "key": key})
+    with root.assets() as assets:  # a URL's meshes: each downloaded once, on first use
+        export = _Export(assets, out, split)
+        for sample in read_samples(root):
+            key = export.add(sample)
+            if progress:
+                progress({"event": "sample", "key": key})
     export.write_json()
     return {
         "format": "bop",

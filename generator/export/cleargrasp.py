@@ -30,9 +30,10 @@ import numpy as np
 from generator.codecs import decode_png, encode_png, write_exr
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
+from generator.dataset.target import Target
 from generator.export.folder import prepare_folder
 from generator.export.transcg import decode_sample, transparent_object_mask
-from generator.scene.camera import to_blender_camera
+from generator.scene.view.camera import to_blender_camera
 
 LAYOUT_VERSION = "ClearGrasp synthetic dataset v1.0 (cleargrasp-dataset-train/<object>/ folders)"
 REQUIRED = ("transparent.png", "depth.exr", "normal.exr", "mask_obj.png", "mask_tr.png", "meta.json")
@@ -108,7 +109,7 @@ def masks_json(meta: dict) -> dict:
 
 
 def export_cleargrasp(
-    root: Path,
+    root: str | Path | Target,
     out: Path,
     progress: Callable[[dict], None] | None = None,
     *,
@@ -122,7 +123,7 @@ def export_cleargrasp(
 
     if rgb not in ("jpg", "png"):
         raise ValueError(f"rgb {rgb!r}: allowed 'jpg', 'png'")
-    root, out = Path(root), Path(out)
+    root, out = Target.of(root), Path(out)  # a dataset folder or an fsspec URL; OUT a local folder
     manifest = read_manifest(root)
     prepare_folder(out, overwrite, source=root, format="cleargrasp")
     for sub in FOLDERS:
@@ -161,7 +162,7 @@ def export_cleargrasp(
             {
                 "format": "cleargrasp",
                 "layout": LAYOUT_VERSION,
-                "source": str(root.resolve()),
+                "source": root.source,
                 "keys": keys,
                 "rgb": rgb,
                 "mask": mask,

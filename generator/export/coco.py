@@ -44,6 +44,7 @@ from generator.codecs import decode_png, read_exr_bytes
 from generator.dataset.integrity import inside
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
+from generator.dataset.target import Target
 from generator.export.folder import prepare_folder
 from generator.labels.per_object import channel_name
 from generator.recipe import CONTENT_KINDS, PRIMITIVES, VESSEL_KINDS
@@ -94,7 +95,7 @@ def bbox(mask: np.ndarray) -> list[float]:
 
 
 def export_coco(
-    root: Path,
+    root: str | Path | Target,
     out: Path,
     progress: Callable[[dict], None] | None = None,
     *,
@@ -109,7 +110,7 @@ def export_coco(
     if not isinstance(min_visible_px, int) or min_visible_px < 1:
         raise ValueError(f"min_visible_px {min_visible_px!r}: an integer >= 1")
     categories = check_category_map(category_map)
-    root, out = Path(root), Path(out)
+    root, out = Target.of(root), Path(out)  # a dataset folder or an fsspec URL; OUT a local folder
     manifest = read_manifest(root)
     variants = ("transparent", "opaque") if images == "both" else (images,)
     needed = ["mask_obj.png", "meta.json", *(f"{v}.png" for v in variants)]

@@ -28,6 +28,7 @@ import numpy as np
 from generator.codecs import encode_png
 from generator.dataset.integrity import inside
 from generator.dataset.manifest import read_manifest
+from generator.dataset.target import Target
 from generator.export.folder import prepare_folder
 from generator.train.loader import iter_samples
 from generator.train.mask_noise import MaskAugmentation
@@ -42,7 +43,7 @@ def prompt_for(template: str, trigger: str, category: str) -> str:
 
 
 def export_controlnet(
-    root: str | Path,
+    root: str | Path | Target,
     out: str | Path,
     size: int = 512,
     margin: float = 0.1,
@@ -56,7 +57,7 @@ def export_controlnet(
     progress: Callable[[dict], None] | None = None,
 ) -> dict:
     """Write every transparent object's triplet of dataset ``root`` into ``out``. Returns a summary."""
-    root, out = Path(root), Path(out)
+    root, out = Target.of(root), Path(out)  # a dataset folder or an fsspec URL; OUT a local folder
     manifest = read_manifest(root)
     prepare_folder(out, overwrite, source=root, format="controlnet")
     split_dir = out / split
@@ -93,7 +94,7 @@ def export_controlnet(
     os.replace(tmp, split_dir / "metadata.jsonl")
     summary = {
         "format": "controlnet",
-        "source": str(root.resolve()),
+        "source": root.source,
         "source_name": manifest["recipe"]["name"],
         "samples": samples,
         "triplets": len(rows),

@@ -4,7 +4,8 @@ One guard for every exporter and the benchmark. OUT may never be an input (the d
 frames), a folder inside one or a folder that holds one. A non-empty OUT is deleted (with
 `overwrite`) or written into again (a `resume`) only when it carries the marker file Opacify writes
 first into every such folder (``OUTPUT_MARKER``): a stranger's folder, or one written before the
-marker existed, is refused, never wiped.
+marker existed, is refused, never wiped. An input may be an fsspec URL (a dataset on s3://, ...): OUT is
+always a local folder; only inputs on this machine (paths, file:// URLs) can overlap it.
 """
 
 from __future__ import annotations
@@ -14,18 +15,21 @@ import shutil
 from collections.abc import Iterable
 from pathlib import Path
 
+from generator.dataset.target import Target
+
 OUTPUT_MARKER = ".opacify-output.json"
 
 
 def prepare_folder(
-    out: Path, overwrite: bool, *, source: Path | Iterable[Path], format: str, resume: bool = False
+    out: Path, overwrite: bool, *, source: str | Path | Iterable[str | Path], format: str, resume: bool = False
 ) -> Path:
-    """Make OUT ready for a `format` output made from `source` (one input folder or several); returns
-    OUT, created and marked. With `resume`, an earlier output of the same format is kept as it is."""
+    """Make OUT ready for a `format` output made from `source` (one input folder or URL, or several);
+    returns OUT, created and marked. With `resume`, an earlier output of the same format is kept as it is."""
     out = Path(out)
-    sources = [Path(source)] if isinstance(source, str | Path) else [Path(s) for s in source]
+    sources = [Target.of(s) for s in ([source] if isinstance(source, str | Path | Target) else source)]
     for src in sources:
-        _refuse_overlap(out, src)
+        if src.on_disk is not None:
+            _refuse_overlap(out, src.folder or src.on_disk)
     if out.is_symlink():
         raise FileExistsError(f"{out} is a symbolic link; write into a real folder")
     if out.exists() and not out.is_dir():
@@ -44,7 +48,7 @@ def prepare_folder(
         else:
             raise FileExistsError(f"{out} is not empty; pass overwrite=True (--overwrite) to replace it")
     out.mkdir(parents=True, exist_ok=True)
-    marker = {"format": format, "source": [str(s.resolve()) for s in sources]}
+    marker = {"format": format, "source": [s.source for s in sources]}
     (out / OUTPUT_MARKER).write_text(json.dumps(marker) + "\n")
     return out
 

@@ -41,8 +41,9 @@ from generator.codecs import decode_png, encode_png, read_exr_bytes
 from generator.dataset.integrity import inside
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
+from generator.dataset.target import Target
 from generator.export.folder import prepare_folder
-from generator.scene.camera import OPENCV_TO_BLENDER
+from generator.scene.view.camera import OPENCV_TO_BLENDER
 
 # Right-multiplying an OpenCV camera-to-world by this negates its y and z axes: the OpenGL camera
 # of nerfstudio / instant-ngp is Blender's (x right, y up, z back).
@@ -54,7 +55,7 @@ MASKS = {"objects": "mask_obj", "transparent": "mask_tr"}
 
 
 def export_nerf(
-    root: str | Path,
+    root: str | Path | Target,
     out: str | Path,
     progress: Callable[[dict], None] | None = None,
     *,
@@ -68,7 +69,7 @@ def export_nerf(
         raise ValueError(f"depth {depth!r}: allowed {', '.join(DEPTH_FORMATS)}")
     if mask is not None and mask not in MASKS:
         raise ValueError(f"mask {mask!r}: allowed None, {', '.join(MASKS)}")
-    root, out = Path(root), Path(out)
+    root, out = Target.of(root), Path(out)  # a dataset folder or an fsspec URL; OUT a local folder
     manifest = read_manifest(root)
     prepare_folder(out, overwrite, source=root, format="nerf")
     if progress:

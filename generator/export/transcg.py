@@ -33,10 +33,11 @@ from generator.codecs import decode_png, encode_png, read_exr_bytes
 from generator.dataset.integrity import inside
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
+from generator.dataset.target import Target
 from generator.export.folder import prepare_folder
 from generator.labels.sensor_depth import sensor_rng, simulate_raw_depth
 from generator.recipe import SensorDepth
-from generator.scene.camera import resized_K
+from generator.scene.view.camera import resized_K
 
 INTRINSICS_FILES = (
     "1-camIntrinsics-D435.npy",
@@ -134,7 +135,7 @@ def _write_png(path: Path, array: np.ndarray) -> None:
 
 
 def export_transcg(
-    root: Path,
+    root: str | Path | Target,
     out: Path,
     progress: Callable[[dict], None] | None = None,
     *,
@@ -149,7 +150,7 @@ def export_transcg(
     ``SensorDepth()``: RealSense D435 profile). mask: ``object`` or ``region`` (see
     :func:`transparent_object_mask`).
     """
-    root, out = Path(root), Path(out)
+    root, out = Target.of(root), Path(out)  # a dataset folder or an fsspec URL; OUT a local folder
     manifest = read_manifest(root)
     prepare_folder(out, overwrite, source=root, format="transcg")
     split = manifest["recipe"].get("split", "train")
@@ -219,7 +220,7 @@ def export_transcg(
         "test_samples": total if split == "test" else 0,
         "opacify": {
             "layout": LAYOUT_VERSION,
-            "source": str(root.resolve()),
+            "source": root.source,
             "split": split,
             "depth_unit": "millimetre (uint16), 0 = invalid",
             "raw_depth": sorted(sources),

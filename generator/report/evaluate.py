@@ -46,7 +46,9 @@ def _read_depth(path: Path, ext: str) -> np.ndarray:
     return read_image_file(path).astype(np.float32) / 1000.0  # uint16 millimetres
 
 
-def evaluate(pred_dir: Path, root: Path, *, align: str | None = None, aggregate: str = "image", progress=None) -> dict:
+def evaluate(
+    pred_dir: Path, root: Path | str, *, align: str | None = None, aggregate: str = "image", progress=None
+) -> dict:
     """Metrics per region over every sample that has a prediction; lists the samples without one."""
     evaluator = metrics.Evaluator(align_method=align)
     missing, used = [], 0

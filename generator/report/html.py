@@ -23,6 +23,7 @@ import numpy as np
 
 from generator.codecs import encode_png
 from generator.dataset.manifest import read_manifest
+from generator.dataset.target import Target
 from generator.report import image_stats as istats
 from generator.report import scene_stats
 from generator.report.viewer import contact_sheet, dataset_modalities
@@ -321,7 +322,7 @@ def render_html(root: str | Path, stats: dict, sheets: list[bytes]) -> str:
     m = stats["manifest"]
     recipe = m["recipe"]
     summary = [
-        {"field": "dataset", "value": str(Path(root).resolve())},
+        {"field": "dataset", "value": Target.of(root).source},  # the folder, or the URL
         {"field": "name", "value": recipe["name"]},
         {"field": "samples", "value": f"{m['samples']} of {m['planned_samples']} planned"},
         {"field": "shards", "value": len(m["shards"])},

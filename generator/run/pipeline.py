@@ -12,7 +12,7 @@ import multiprocessing as mp
 import os
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from generator.dataset import lock
@@ -27,6 +27,7 @@ from generator.run.worker import (
     ORPHAN_EXIT,
     Progress,
     Worker,
+    WorkerSpec,
     _emit,
     check_environments,
     check_inpainter,
@@ -70,18 +71,7 @@ _PARENT_PID: int | None = None
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
-def _init_worker(
-    recipe_json: str,
-    root: str,
-    renderer: str,
-    threads: int,
-    queue,
-    stop,
-    publish: str | None,
-    recycle_after: int,
-    run_id: dict | None = None,
-    parent_pid: int | None = None,
-) -> None:
+def _init_worker(spec: WorkerSpec, queue, stop, parent_pid: int | None = None) -> None:
     global _WORKER, _QUEUE, _STOP
     import signal
     import sys
@@ -94,16 +84,7 @@ def _init_worker(
     # there `import bpy` would find the pure-Python bpy package instead of the bpy module.
     sys.path[:] = [p for p in sys.path if not ("/bpy/" in p.replace(os.sep, "/") and "/scripts" in p)]
     _QUEUE, _STOP = queue, stop
-    _WORKER = Worker(
-        Recipe.model_validate_json(recipe_json),
-        Path(root),
-        renderer,
-        threads,
-        publish=publish,
-        recycle_after=recycle_after,
-        run_id=run_id,
-        alive=None if parent_pid is None else _parent_alive,
-    )
+    _WORKER = spec.build(alive=None if parent_pid is None else _parent_alive)
     _report({"event": "worker", "pid": os.getpid()})
 
 
@@ -253,9 +234,10 @@ def _run_locked(
             manifest.shard_done(event["name"])
         _emit(progress, event)
 
-    options = {"publish": None if target.local else target.url, "recycle_after": how["recycle_after"], "run_id": run_id}
+    publish = None if target.local else target.url
+    spec = WorkerSpec(recipe.model_dump_json(), str(root), how["renderer"], 0, publish, how["recycle_after"], run_id)
     try:
-        _render(recipe, root, how, todo, on_event, options)
+        _render(recipe, spec, how, todo, on_event)
     except BaseException:  # storage error, Ctrl-C: the manifest lists what is finished, not "writing"
         manifest.publish_if_possible()
         raise
@@ -264,22 +246,23 @@ def _run_locked(
     summary.failures = final["failures"]
 
 
-def _render(recipe, root, how: dict, todo, on_event, options: dict) -> None:
+def _render(recipe: Recipe, spec: WorkerSpec, how: dict, todo, on_event) -> None:
     if not todo:
         return
     if how["backend"] == "ray":
         from generator.run.ray_backend import run_ray
 
-        run_ray(recipe, root, how["renderer"], how["workers"], todo, on_event, **options, **(how["ray_options"] or {}))
+        run_ray(recipe, spec, how["workers"], todo, on_event, **(how["ray_options"] or {}))
     elif how["workers"] <= 1:
-        worker = Worker(recipe, root, how["renderer"], **options)
+        worker = spec.build()
         try:
             for p in todo:
                 worker.run_shard(p, on_event)
         finally:
             worker.close()
-    else:
-        _run_pool(recipe, root, how["renderer"], how["workers"], todo, on_event, options)
+    else:  # the recipe's threads, else the machine's cores shared out
+        threads = recipe.render.threads or max(1, (os.cpu_count() or 1) // how["workers"])
+        _run_pool(replace(spec, threads=threads), how["workers"], todo, on_event)
 
 
 def _needs_work(record: dict | None, keep_failed: bool) -> bool:
@@ -327,7 +310,7 @@ class _LiveManifest:
 MAX_IDLE_RESTARTS = 3  # pool restarts in a row that render nothing before the run gives up
 
 
-def _run_pool(recipe, out, renderer, workers, todo, on_event, options: dict) -> None:
+def _run_pool(spec: WorkerSpec, workers: int, todo, on_event) -> None:
     """Shards over a process pool. A worker that dies (SIGKILL, OOM, Blender abort) breaks the pool
     (BrokenProcessPool): the pool is restarted and the unfinished shards resubmitted; their staged
     samples are reused and the sample the dead process was rendering uses up one attempt."""
@@ -337,19 +320,7 @@ def _run_pool(recipe, out, renderer, workers, todo, on_event, options: dict) -> 
     manager = SyncManager(ctx=ctx)
     manager.start(_die_with_parent, (os.getpid(),))  # the queue's server process dies with the run too
     queue, stop = manager.Queue(), manager.Event()
-    threads = recipe.render.threads or max(1, (os.cpu_count() or 1) // workers)
-    initargs = (
-        recipe.model_dump_json(),
-        str(out),
-        renderer,
-        threads,
-        queue,
-        stop,
-        options["publish"],
-        options["recycle_after"],
-        options["run_id"],
-        os.getpid(),
-    )
+    initargs, out = (spec, queue, stop, os.getpid()), Path(spec.root)
     remaining = {p.name: p for p in todo}
     idle = 0
     progress = {"n": 0}
@@ -371,7 +342,7 @@ def _run_pool(recipe, out, renderer, workers, todo, on_event, options: dict) -> 
                 raise ManagerLost()
             if exitcodes is None:
                 return
-            crashed = _account_crashes(out, remaining.values(), exitcodes, options["run_id"])
+            crashed = _account_crashes(out, remaining.values(), exitcodes, spec.run_id)
             on_event(
                 {
                     "event": "workers_lost",

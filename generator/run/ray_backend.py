@@ -1,7 +1,7 @@
 """The Ray backend: the deterministic shard plan executed by long-lived Ray actors.
 
-Each actor holds one `worker_mod.Worker` (one renderer, created once, or every `recycle_after`
-renders) and renders whole shards into the shared dataset folder (or the shared staging folder
+Each actor holds one `Worker`, built from the run's `WorkerSpec` (one renderer, created once, or
+every `recycle_after` renders), and renders whole shards into the shared dataset folder (or the shared staging folder
 of an fsspec URL it publishes to), exactly as a process-pool worker does; the driver only hands out
 shards and collects progress. An actor that dies (node lost, SIGKILL, Blender abort) fails its
 call with RayActorError: the sample it was rendering is charged one attempt (its in-flight
@@ -15,11 +15,12 @@ from __future__ import annotations
 
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from generator.dataset.staging import Staging
 from generator.recipe import Recipe
-from generator.run import worker as worker_mod
+from generator.run.worker import WorkerSpec
 
 MAX_IDLE_REPLACEMENTS = 3  # actors lost in a row, without any sample rendered, before giving up
 
@@ -27,27 +28,9 @@ MAX_IDLE_REPLACEMENTS = 3  # actors lost in a row, without any sample rendered, 
 class ShardActor:
     """One renderer per actor; `run_shard` renders a whole shard and returns its record."""
 
-    def __init__(
-        self,
-        recipe_json: str,
-        root: str,
-        renderer: str,
-        threads: int,
-        queue,
-        publish: str | None = None,
-        recycle_after: int = 0,
-        run_id: dict | None = None,
-    ):
+    def __init__(self, spec: WorkerSpec, queue):
         self.queue = queue
-        self.worker = worker_mod.Worker(
-            Recipe.model_validate_json(recipe_json),
-            Path(root),
-            renderer,
-            threads,
-            publish=publish,
-            recycle_after=recycle_after,
-            run_id=run_id,
-        )
+        self.worker = spec.build()
 
     def pid(self) -> int:
         return os.getpid()
@@ -58,8 +41,7 @@ class ShardActor:
 
 def run_ray(
     recipe: Recipe,
-    out: Path,
-    renderer: str,
+    spec: WorkerSpec,
     workers: int,
     todo,
     on_event,
@@ -67,13 +49,10 @@ def run_ray(
     address: str | None = None,
     num_cpus_per_worker: float | None = None,
     num_gpus_per_worker: float | None = None,
-    publish: str | None = None,
-    recycle_after: int = 0,
-    run_id: dict | None = None,
 ) -> None:
-    """`out`: the dataset (or staging) folder, at the same path on every node; `publish`: an fsspec URL
-    each actor uploads its finished shards to; `recycle_after`: renders before an actor re-creates
-    its renderer (0 = never); `run_id`: the driver's identity, in the actors' in-flight markers."""
+    """`spec.root`: the dataset (or staging) folder, at the same path on every node; `spec.publish`: an
+    fsspec URL each actor uploads its finished shards to; `spec.run_id`: the driver's identity, in the
+    actors' in-flight markers. `workers` 0: as many as the cluster's CPUs hold."""
     try:
         import ray
         from ray.util.queue import Queue
@@ -84,49 +63,24 @@ def run_ray(
     if started:  # else: the caller's ray.init() (tests, notebooks) is used as it is
         ray.init(address=address or os.environ.get("RAY_ADDRESS"), include_dashboard=False, log_to_driver=True)
     try:
-        _run_actors(
-            ray,
-            Queue,
-            recipe,
-            out,
-            renderer,
-            workers,
-            todo,
-            on_event,
-            num_cpus_per_worker,
-            num_gpus_per_worker,
-            (publish, recycle_after, run_id),
-        )
+        cpus, gpus = num_cpus_per_worker or 1, num_gpus_per_worker or 0
+        if not workers:
+            workers = max(1, int(ray.cluster_resources().get("CPU", 1) // cpus))
+        threads = recipe.render.threads or max(1, int(cpus))  # an actor's Cycles threads: the CPUs it holds
+        spec = replace(spec, root=str(Path(spec.root).resolve()), threads=threads)
+        remote = ray.remote(ShardActor).options(num_cpus=cpus, num_gpus=gpus, max_restarts=0, max_task_retries=0)
+        _run_actors(ray, Queue(actor_options={"num_cpus": 0}), remote, spec, min(workers, len(todo)), todo, on_event)
     finally:
         if started:
             ray.shutdown()
 
 
-def _run_actors(
-    ray,
-    Queue,
-    recipe,
-    out,
-    renderer,
-    workers,
-    todo,
-    on_event,
-    num_cpus_per_worker,
-    num_gpus_per_worker,
-    worker_options: tuple,
-) -> None:
-    cpus = num_cpus_per_worker or 1
-    gpus = num_gpus_per_worker or 0
-    if not workers:
-        workers = max(1, int(ray.cluster_resources().get("CPU", 1) // cpus))
-    workers = min(workers, len(todo))
-    threads = recipe.render.threads or max(1, int(cpus))
-    queue = Queue(actor_options={"num_cpus": 0})
-    remote = ray.remote(ShardActor).options(num_cpus=cpus, num_gpus=gpus, max_restarts=0, max_task_retries=0)
-    args = (recipe.model_dump_json(), str(Path(out).resolve()), renderer, threads, queue, *worker_options)
+def _run_actors(ray, queue, remote, spec: WorkerSpec, workers: int, todo, on_event) -> None:
+    """`workers` actors of `remote` (the ShardActor class) render `todo`; a dead one is replaced."""
+    out = Path(spec.root)
 
     def new_actor():
-        actor = remote.remote(*args)
+        actor = remote.remote(spec, queue)
         return actor, actor.pid.remote()
 
     remaining = {p.name: p for p in todo}
@@ -156,7 +110,7 @@ def _run_actors(
                     ray.get(ref)
                 except ray.exceptions.RayActorError as err:
                     before = rendered["n"]
-                    charged = _charge_crash(out, shard, pid_ref, err, worker_options[2])
+                    charged = _charge_crash(out, shard, pid_ref, err, spec.run_id)
                     drain()
                     idle_losses = 0 if charged or rendered["n"] > before else idle_losses + 1
                     on_event(

@@ -11,6 +11,7 @@ import os
 import time
 import traceback
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 from generator.dataset import shards
@@ -22,9 +23,9 @@ from generator.dataset.target import Target
 from generator.recipe import Recipe, RecipeError
 from generator.render import base as render_base
 from generator.render.base import STOKES, Renderer
-from generator.scene import environments
 from generator.scene.assets import DatasetStore
 from generator.scene.sampling import SceneBuild, describe, sample_scene
+from generator.scene.set import environments
 from generator.storage import DISK_ERRNOS
 
 Progress = Callable[[dict], None]
@@ -62,7 +63,7 @@ def check_polarization(recipe: Recipe) -> str | None:
 
 def check_environments(recipe: Recipe) -> None:
     """Fail before any render when the recipe's HDRI folders hold no usable file (each one left out
-    warns, naming it: generator.scene.environments.folder_hdris)."""
+    warns, naming it: generator.scene.set.environments.folder_hdris)."""
     e = recipe.environment
     if not e.folders or e.folder_weight <= 0 or environments.folder_hdris(e.folders):
         return
@@ -105,6 +106,33 @@ def check_inpainter(recipe: Recipe) -> None:
         except ValueError as err:
             reason = str(err).removeprefix(f"augment.inpainter {recipe.augment.inpainter!r}: ")
             raise RecipeError("<recipe>", [("augment.inpainter", recipe.augment.inpainter, reason)]) from None
+
+
+@dataclass(frozen=True)
+class WorkerSpec:
+    """What every kind of worker is built from, in one picklable value: the single-process run, a
+    pool process (its initializer's argument) and a Ray actor all call `build`. The recipe travels as
+    JSON (the validated model, re-validated on the other side)."""
+
+    recipe_json: str
+    root: str
+    renderer: str = "cycles"
+    threads: int = 0
+    publish: str | None = None  # an fsspec URL each finished shard is published to
+    recycle_after: int = 0
+    run_id: dict | None = None
+
+    def build(self, alive: Callable[[], bool] | None = None) -> Worker:
+        return Worker(
+            Recipe.model_validate_json(self.recipe_json),
+            Path(self.root),
+            self.renderer,
+            self.threads,
+            publish=self.publish,
+            recycle_after=self.recycle_after,
+            run_id=self.run_id,
+            alive=alive,
+        )
 
 
 class Worker:

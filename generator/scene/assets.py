@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from generator.scene.environments import copy_user_hdri, materialize_procedural, procedural_name, user_copy_name
-from generator.scene.meshes import save_ply
-from generator.scene.surfaces import copy_texture, file_digest
+from generator.scene.objects.meshes import save_ply
+from generator.scene.set.environments import copy_user_hdri, materialize_procedural, procedural_name, user_copy_name
+from generator.scene.set.surfaces import copy_texture, file_digest
 from generator.storage import DISK_ERRNOS, StorageError
 
 
@@ -83,3 +83,17 @@ class NamingStore(DatasetStore):
 
     def texture_file(self, path) -> str:
         return "textures/" + file_digest(Path(path)) + Path(path).suffix.lower()
+
+
+def store_texture(store, png: bytes) -> str:
+    """Content-named `textures/<hash>.png` under the dataset (written unless the store only names)."""
+    name = "textures/" + hashlib.sha256(png).hexdigest()[:16] + ".png"
+    root = getattr(store, "root", None)
+    if root is not None and not isinstance(store, NamingStore):
+        path = Path(root) / name
+        if not path.exists():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(path.name + ".tmp")
+            tmp.write_bytes(png)
+            tmp.replace(path)
+    return name

@@ -5,11 +5,11 @@ A stored description (meta.json "scene") is enough to rebuild and re-render a sa
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_serializer
 
-from generator.recipe import CONTENT_KINDS, Quality
+from generator.recipe import CONTENT_KINDS, Quality, RenderSettings
 
 Matrix4 = list[list[float]]
 RGBList = list[float]
@@ -230,6 +230,16 @@ class Light(Model):
 
 
 class RenderParams(Model):
+    """The render settings of one sample: the recipe's `render` section less RECIPE_ONLY, plus the
+    sample's noise seed and its per-object passes. `of` passes the settings through by name, so a
+    render setting the renderers read is declared once more, here, and copied nowhere; one neither
+    declared here nor in RECIPE_ONLY fails the first sample (extra fields are forbidden). Declare it
+    with its default in `_serialize`'s list, or every stored description changes."""
+
+    # recipe `render` settings that are not the sample's: the image size is the camera's (Camera
+    # width / height), threads the worker's, linear_exr what the writer stores
+    RECIPE_ONLY: ClassVar[frozenset[str]] = frozenset({"width", "height", "threads", "linear_exr"})
+
     samples: int
     denoise: bool
     max_bounces: int
@@ -251,6 +261,16 @@ class RenderParams(Model):
     def settings(self) -> Quality:
         """The quality settings this sample renders with."""
         return self.quality or Quality()
+
+    @classmethod
+    def of(cls, settings: RenderSettings, *, seed: int, per_object: bool = False) -> RenderParams:
+        """A sample's render parameters: `settings` (the recipe's `render`) as they are, but for
+        RECIPE_ONLY, with the sample's noise `seed`. The default quality is recorded as None, so
+        descriptions from before the quality settings stay byte-identical."""
+        params = {name: value for name, value in settings if name not in cls.RECIPE_ONLY}
+        if params["quality"] == Quality():
+            params["quality"] = None
+        return cls(**params, seed=seed, per_object=per_object)
 
 
 class SceneDescription(Model):

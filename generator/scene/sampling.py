@@ -18,21 +18,9 @@ from typing import Protocol
 import numpy as np
 import trimesh
 
-from generator.recipe import Quality, Recipe
+from generator.recipe import Recipe
 from generator.rng import Stream, pick_weighted, render_seed, rng_for, uniform
-from generator.scene import (
-    clutter,
-    contents,
-    environments,
-    framing,
-    liquids,
-    markers,
-    physics,
-    placement,
-    room,
-    surfaces,
-)
-from generator.scene.camera import intrinsics, look_at
+from generator.scene import assets
 from generator.scene.description import (
     Camera,
     Caustics,
@@ -50,8 +38,13 @@ from generator.scene.description import (
     Water,
     sample_key,
 )
-from generator.scene.meshes import MeshError, list_mesh_files, load_user_mesh
-from generator.scene.vessels import VESSEL_KINDS, make_vessel
+from generator.scene.layout import clutter, physics, placement
+from generator.scene.objects import contents, liquids
+from generator.scene.objects.meshes import MeshError, list_mesh_files, load_user_mesh
+from generator.scene.objects.vessels import VESSEL_KINDS, make_vessel
+from generator.scene.set import environments, markers, room, surfaces
+from generator.scene.view import framing
+from generator.scene.view.camera import intrinsics, look_at
 
 LYING_KINDS = ("bottle", "beaker", "vase", "jar", "flask")  # kinds that plausibly rest on their side
 
@@ -271,98 +264,209 @@ def _environment(recipe: Recipe, rng, store: AssetStore) -> EnvironmentMap:
 
 
 def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBuild:
-    """Objects, poses, materials and environment of scene `scene_index` (deterministic)."""
-    rng = rng_for(recipe.seed, scene_index, Stream.SCENE)
-    user_files = _user_files(recipe) if recipe.transparent.user_mesh_probability > 0 else []
-    candidates, dropped = [], []
-    for _ in range(_i(rng, recipe.transparent.count)):
-        try:
-            mesh, face_part, parts, category, source, cavity = _transparent_object(recipe, rng, user_files)
-            rotation = _user_rest_rotation(mesh, source, rng) if category == "user" else None
-        except MeshError as err:  # a broken user mesh: left out, its path and reason in `dropped`
-            dropped.append(str(err))
-            continue
-        if category != "user":
-            lying = category in LYING_KINDS and rng.uniform() < recipe.transparent.lying_probability
-            rotation = placement.lying() if lying else np.eye(3)
-        materials = [transparent_material(recipe, rng)] + [part_material(p, rng) for p in parts[1:]]
-        candidates.append((mesh, face_part, parts, category, source, materials, rotation, cavity))
-    for _ in range(_i(rng, recipe.distractors.count)):
-        mesh, shape, material = _distractor(recipe, rng)
-        rotation = placement.lying() if shape == "cylinder" and rng.uniform() < 0.3 else np.eye(3)
-        candidates.append((mesh, np.zeros(len(mesh.faces), np.uint8), ["body"], shape, {}, [material], rotation, None))
+    """Objects, poses, materials and environment of scene `scene_index` (deterministic).
 
-    physical = recipe.placement.mode != "rest"
-    if not physical:
-        posed = [
-            placement.pose_footprint(np.asarray(c[0].vertices), placement.yaw(rng.uniform(0, 2 * np.pi)) @ c[6])
-            for c in candidates
-        ]
-    table_mesh, table_material = _table(recipe, rng)
-    table_half = float(table_mesh.extents[0]) / 2
-    plate = None
-    if recipe.markers.enabled:  # objects stand on the plate (inside its marker ring), plate on the table
-        plate = _plate(recipe.markers.model_dump_json())
-        plate_to_world = np.eye(4)
-        plate_to_world[:3, :3] = placement.yaw(np.radians(uniform(rng, recipe.markers.yaw_deg)))
-        on_plate = plate_to_world @ trimesh.transformations.translation_matrix([0, 0, plate.thickness])
-        table_half = plate.free_half
-    container, settled = None, None
-    if physical:
-        container, settled = _settle(
-            recipe, scene_index, candidates, table_mesh, plate, plate_to_world if plate else None
-        )
-        poses = [(m, f"scene {scene_index}: {c[3]}: {why}") for c, m, why in zip(candidates, *settled[:2], strict=True)]
-    else:
-        spots = placement.place_footprints([p.radius for p in posed], rng, table_half)
-        poses = [
-            (None, f"scene {scene_index}: {c[3]}: no free spot on the table")
-            if xy is None
-            else (
-                on_plate @ placement.object_to_world(pose, xy)
-                if plate is not None
-                else placement.object_to_world(pose, xy),
-                "",
-            )
-            for c, pose, xy in zip(candidates, posed, spots, strict=True)
-        ]
-    objects, corners, glass, vessels = [], [], [], []
+    The scene stream's draws, in this order: the candidates, their poses (with the table and the
+    plate), and last, after the parts with streams of their own (physics, contents, liquids, the
+    set, water), the environment. Reorder nothing here: every dataset's scenes would change."""
+    rng = rng_for(recipe.seed, scene_index, Stream.SCENE)
+    dropped: list[str] = []
+    candidates = _candidates(recipe, rng, dropped)
+    placed = _place(recipe, scene_index, rng, candidates)
     framed_scene = framing.enabled(recipe.camera.framing)
-    for (mesh, face_part, parts, category, source, materials, _, cavity), (m, reason) in zip(
-        candidates, poses, strict=True
-    ):
-        if m is None:
-            dropped.append(reason)
-            continue
-        objects.append(
-            SceneObject(
-                id=len(objects) + 1,
-                name=f"{category}_{len(objects) + 1}",
-                category=category,
-                transparent=any(mat.transparent for mat in materials),
-                mesh=store.mesh(mesh, face_part),
-                object_to_world=m.tolist(),
-                parts=parts,
-                materials=materials,
-                source=source,
-            )
-        )
-        corners.append(trimesh.transform_points(mesh.vertices, m))
-        if cavity is not None or (category == "user" and recipe.liquids.user_meshes):
-            vessels.append((objects[-1], cavity, mesh))  # a user mesh's cavity: found when filled
-        if framed_scene and objects[-1].transparent:  # the points framing's min_visible counts
-            glass.append(trimesh.transform_points(_glass_sample(mesh, face_part, materials), m))
+    objects, corners, glass, vessels = _objects(recipe, store, candidates, placed.poses, framed_scene, dropped)
     solids: dict[int, list[trimesh.Trimesh]] = {}  # vessel id -> its solid contents, world frame
     if recipe.contents.probability > 0:
         objects += _contents(recipe, scene_index, store, vessels, len(objects) + 1, solids, dropped)
     if recipe.liquids.probability > 0:
         objects += _liquids(recipe, scene_index, store, vessels, len(objects) + 1, solids, dropped)
-    framed = list(corners)
-    marker_meta = None
+    marker_meta, plate_points, the_set = _set_pieces(recipe, scene_index, store, objects, placed)
+    bounds = np.array([[-0.05, -0.05, 0], [0.05, 0.05, 0.1]]) if not corners else np.concatenate(corners)
+    bounds = np.stack([bounds.min(0), bounds.max(0)])
+    water = sample_water(recipe, scene_index, bounds) if recipe.underwater.enabled else None
+    environment = _environment(recipe, rng, store)
+    framed = corners + plate_points
+    return SceneBuild(
+        scene_index=scene_index,
+        objects=objects,
+        environment=environment,
+        bounds=bounds,
+        dropped=dropped,
+        markers=marker_meta,
+        water=water,
+        sphere=framing.bounding_sphere(np.concatenate(framed)) if framed_scene and framed else None,
+        glass_points=np.concatenate(glass) if glass else np.zeros((0, 3)),
+        placement=placed.record,
+        lights=the_set.lights,
+        room=the_set.room.record if the_set.room else None,
+    )
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """An object drawn for the table, before it is placed: its mesh (object frame, base at z = 0)
+    with a part index per face, its materials (one per part) and the rotation it rests in."""
+
+    mesh: trimesh.Trimesh
+    face_part: np.ndarray
+    parts: list[str]
+    category: str  # a vessel kind, "user", or a distractor shape
+    source: dict  # the SceneObject's `source`: vessel parameters, a user mesh's path and size
+    materials: list[Material]
+    rotation: np.ndarray  # (3,3) rest rotation, before the yaw (rest) or the drop (drop / pile)
+    cavity: trimesh.Trimesh | None  # a vessel's inside, for contents and liquids (None: no vessel)
+
+
+def _candidates(recipe: Recipe, rng, dropped: list[str]) -> list[Candidate]:
+    """The transparent objects, then the distractors, from the scene stream. A broken user mesh is
+    left out, its path and reason in `dropped`."""
+    user_files = _user_files(recipe) if recipe.transparent.user_mesh_probability > 0 else []
+    candidates = []
+    for _ in range(_i(rng, recipe.transparent.count)):
+        try:
+            candidates.append(_transparent_candidate(recipe, rng, user_files))
+        except MeshError as err:
+            dropped.append(str(err))
+    for _ in range(_i(rng, recipe.distractors.count)):
+        candidates.append(_distractor_candidate(recipe, rng))
+    return candidates
+
+
+def _transparent_candidate(recipe: Recipe, rng, user_files: list[Path]) -> Candidate:
+    """A user mesh in a drawn rest pose, or a vessel standing (lying, for LYING_KINDS, with
+    transparent.lying_probability), with its materials. MeshError: a broken user mesh."""
+    mesh, face_part, parts, category, source, cavity = _transparent_object(recipe, rng, user_files)
+    if category == "user":
+        rotation = _user_rest_rotation(mesh, source, rng)
+    else:
+        lying = category in LYING_KINDS and rng.uniform() < recipe.transparent.lying_probability
+        rotation = placement.lying() if lying else np.eye(3)
+    materials = [transparent_material(recipe, rng)] + [part_material(p, rng) for p in parts[1:]]
+    return Candidate(
+        mesh=mesh,
+        face_part=face_part,
+        parts=parts,
+        category=category,
+        source=source,
+        materials=materials,
+        rotation=rotation,
+        cavity=cavity,
+    )
+
+
+def _distractor_candidate(recipe: Recipe, rng) -> Candidate:
+    """An opaque distractor, one part; a cylinder lies on its side three times in ten."""
+    mesh, shape, material = _distractor(recipe, rng)
+    rotation = placement.lying() if shape == "cylinder" and rng.uniform() < 0.3 else np.eye(3)
+    return Candidate(
+        mesh=mesh,
+        face_part=np.zeros(len(mesh.faces), np.uint8),
+        parts=["body"],
+        category=shape,
+        source={},
+        materials=[material],
+        rotation=rotation,
+        cavity=None,
+    )
+
+
+@dataclass
+class _Placement:
+    """The table (and the pose plate on it), and where each candidate stands: its object_to_world,
+    or None and the reason (in `dropped`) it found no place. Drop / pile add the container (if
+    drawn) and their meta.json record."""
+
+    table_mesh: trimesh.Trimesh
+    table_material: Material
+    poses: list[tuple[np.ndarray | None, str]]
+    plate: markers.Plate | None = None
+    plate_to_world: np.ndarray | None = None
+    container: clutter.Container | None = None
+    record: dict | None = None
+
+
+def _place(recipe: Recipe, scene_index: int, rng, candidates: list[Candidate]) -> _Placement:
+    """The candidates' poses. Scene-stream draws in this order: the yaws (placement.mode rest), the
+    table, the plate's yaw (markers), the footprints (rest); drop / pile settle from the physics
+    stream instead of drawing yaws and footprints."""
+    physical = recipe.placement.mode != "rest"
+    posed = (
+        []
+        if physical
+        else [
+            placement.pose_footprint(np.asarray(c.mesh.vertices), placement.yaw(rng.uniform(0, 2 * np.pi)) @ c.rotation)
+            for c in candidates
+        ]
+    )
+    table_mesh, table_material = _table(recipe, rng)
+    table_half = float(table_mesh.extents[0]) / 2
+    plate, plate_to_world = None, None
+    if recipe.markers.enabled:  # objects stand on the plate (inside its marker ring), plate on the table
+        plate = _plate(recipe.markers.model_dump_json())
+        plate_to_world = np.eye(4)
+        plate_to_world[:3, :3] = placement.yaw(np.radians(uniform(rng, recipe.markers.yaw_deg)))
+        table_half = plate.free_half
+    if physical:
+        container, outcome = _settle(recipe, scene_index, candidates, table_mesh, plate, plate_to_world)
+        poses = [
+            (m, f"scene {scene_index}: {c.category}: {why}")
+            for c, m, why in zip(candidates, outcome.poses, outcome.reasons, strict=True)
+        ]
+        return _Placement(table_mesh, table_material, poses, plate, plate_to_world, container, outcome.record)
+    spots = placement.place_footprints([p.radius for p in posed], rng, table_half)
+    on_plate = None
     if plate is not None:
-        texture = markers.store_texture(store, plate.png)
+        on_plate = plate_to_world @ trimesh.transformations.translation_matrix([0, 0, plate.thickness])
+    poses = []
+    for c, pose, xy in zip(candidates, posed, spots, strict=True):
+        if xy is None:
+            poses.append((None, f"scene {scene_index}: {c.category}: no free spot on the table"))
+            continue
+        m = placement.object_to_world(pose, xy)
+        poses.append((m if on_plate is None else on_plate @ m, ""))
+    return _Placement(table_mesh, table_material, poses, plate, plate_to_world)
+
+
+def _objects(recipe: Recipe, store: AssetStore, candidates, poses, framed_scene: bool, dropped: list[str]):
+    """The placed candidates as SceneObjects (ids from 1, candidate order); one without a pose goes to
+    `dropped`. Also returns their world vertices (the scene's bounds and framed sphere), their
+    transparent surface samples (framing's min_visible; only while framing is on) and the vessels
+    contents and liquids fill: (object, cavity, mesh), a user mesh's cavity found when filled."""
+    objects, corners, glass, vessels = [], [], [], []
+    for c, (m, reason) in zip(candidates, poses, strict=True):
+        if m is None:
+            dropped.append(reason)
+            continue
+        obj = SceneObject(
+            id=len(objects) + 1,
+            name=f"{c.category}_{len(objects) + 1}",
+            category=c.category,
+            transparent=any(mat.transparent for mat in c.materials),
+            mesh=store.mesh(c.mesh, c.face_part),
+            object_to_world=m.tolist(),
+            parts=c.parts,
+            materials=c.materials,
+            source=c.source,
+        )
+        objects.append(obj)
+        corners.append(trimesh.transform_points(c.mesh.vertices, m))
+        if c.cavity is not None or (c.category == "user" and recipe.liquids.user_meshes):
+            vessels.append((obj, c.cavity, c.mesh))
+        if framed_scene and obj.transparent:
+            glass.append(trimesh.transform_points(_glass_sample(c.mesh, c.face_part, c.materials), m))
+    return objects, corners, glass, vessels
+
+
+def _set_pieces(recipe: Recipe, scene_index: int, store: AssetStore, objects: list[SceneObject], placed: _Placement):
+    """The set's SceneObjects, appended to `objects`: the pose plate, the container, the table (its
+    library surface, legs in a room, from the SET stream) and the room. Returns the plate's meta.json
+    entry, its world vertices (framed with the objects) and the drawn set (its lights and room)."""
+    marker_meta, plate_points = None, []
+    plate, plate_to_world = placed.plate, placed.plate_to_world
+    if plate is not None:
+        texture = assets.store_texture(store, plate.png)
         mesh = markers.plate_mesh(plate)
-        framed.append(trimesh.transform_points(mesh.vertices, plate_to_world))
+        plate_points.append(trimesh.transform_points(mesh.vertices, plate_to_world))
         sx, sy = plate.size
         material = Material(
             name="marker_plate",
@@ -376,42 +480,20 @@ def sample_scene(recipe: Recipe, scene_index: int, store: AssetStore) -> SceneBu
             _set_piece(objects, store, "marker_plate", "marker_plate", mesh, [material], pose=plate_to_world)
         )
         marker_meta = markers.plate_meta(recipe.markers.dictionary, plate, plate_to_world, len(objects), texture)
+    container = placed.container
     if container is not None:
         mesh = container.mesh()
         source = {"kind": container.kind, "inner_half": list(container.inner_half)}
-        objects.append(
-            _set_piece(
-                objects, store, f"container_{container.kind}", "container", mesh, [container.material], source=source
-            )
-        )
-    the_set = _set(recipe, scene_index, store, table_mesh, table_material)
+        name = f"container_{container.kind}"
+        objects.append(_set_piece(objects, store, name, "container", mesh, [container.material], source=source))
+    the_set = _set(recipe, scene_index, store, placed.table_mesh, placed.table_material)
     objects.append(_set_piece(objects, store, "table", "table", the_set.table_mesh, [the_set.table_material]))
     if the_set.room is not None:
         built = the_set.room
         objects.append(
             _set_piece(objects, store, "room", "room", built.mesh, built.materials, built.parts, built.face_part)
         )
-    bounds = np.array([[-0.05, -0.05, 0], [0.05, 0.05, 0.1]]) if not corners else np.concatenate(corners)
-    bounds = np.stack([bounds.min(0), bounds.max(0)])
-    water = sample_water(recipe, scene_index, bounds) if recipe.underwater.enabled else None
-    environment = _environment(recipe, rng, store)
-    sphere = framing.bounding_sphere(np.concatenate(framed)) if framed_scene and framed else None
-    glass_points = np.concatenate(glass) if glass else np.zeros((0, 3))
-    record = settled[2] if settled else None
-    return SceneBuild(
-        scene_index,
-        objects,
-        environment,
-        bounds,
-        dropped,
-        marker_meta,
-        water,
-        sphere,
-        glass_points,
-        record,
-        the_set.lights,
-        the_set.room.record if the_set.room else None,
-    )
+    return marker_meta, plate_points, the_set
 
 
 def _contents(recipe: Recipe, scene_index: int, store: AssetStore, vessels, first_id: int, solids, dropped):
@@ -533,12 +615,14 @@ def _set(recipe: Recipe, scene_index: int, store: AssetStore, table_mesh, table_
     return _Set(table_mesh, table_material, built, lights)
 
 
-def _settle(recipe: Recipe, scene_index: int, candidates, table_mesh, plate, plate_to_world):
+def _settle(
+    recipe: Recipe, scene_index: int, candidates: list[Candidate], table_mesh, plate, plate_to_world
+) -> tuple[clutter.Container | None, clutter.Outcome]:
     """Physics placement (placement.mode drop / pile) from the scene's PHYSICS stream: the container
-    (if drawn), then clutter.drop. Returns (container, (poses, reasons, placement record))."""
+    (if drawn), then clutter.drop. Returns the container (None: none drawn) and the drop's outcome."""
     settings = recipe.placement
     rng = rng_for(recipe.seed, scene_index, Stream.PHYSICS)
-    bodies = [clutter.body(c[0], c[3]) for c in candidates]
+    bodies = [clutter.body(c.mesh, c.category) for c in candidates]
     side = float(table_mesh.extents[0])
     table = physics.Box(
         (side / 2, side / 2, physics.TABLE_DEPTH / 2), clutter.translation(0, 0, -physics.TABLE_DEPTH / 2)
@@ -555,7 +639,7 @@ def _settle(recipe: Recipe, scene_index: int, candidates, table_mesh, plate, pla
         container = clutter.sample_container(kind, rng, [clutter.radius(b) for b in bodies])
         floor_z, free = container.floor_z, container.inner_half
     outcome = clutter.drop(bodies, settings, rng, supports, floor_z, free, origin, container)
-    return container, (outcome.poses, outcome.reasons, outcome.record)
+    return container, outcome
 
 
 GLASS_POINTS = 256  # surface points per transparent object that framing's min_visible counts
@@ -720,7 +804,6 @@ def _housing(recipe: Recipe) -> Housing | None:
 
 def describe(recipe: Recipe, build: SceneBuild, view_index: int) -> SceneDescription:
     index = build.scene_index * recipe.views_per_scene + view_index
-    r = recipe.render
     return SceneDescription(
         key=sample_key(build.scene_index, view_index),
         index=index,
@@ -730,17 +813,8 @@ def describe(recipe: Recipe, build: SceneBuild, view_index: int) -> SceneDescrip
         objects=build.objects,
         camera=sample_camera(recipe, build, view_index),
         environment=build.environment,
-        render=RenderParams(
-            samples=r.samples,
-            denoise=r.denoise,
-            max_bounces=r.max_bounces,
-            transmission_bounces=r.transmission_bounces,
-            caustics=r.caustics,
-            device=r.device,
-            seed=render_seed(recipe.seed, index),
-            per_object="per_object" in recipe.outputs,
-            filter_width=r.filter_width,
-            quality=None if r.quality == Quality() else r.quality,  # descriptions stay as they were
+        render=RenderParams.of(
+            recipe.render, seed=render_seed(recipe.seed, index), per_object="per_object" in recipe.outputs
         ),
         opaque_target=opaque_target(recipe),
         dropped=build.dropped,

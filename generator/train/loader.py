@@ -19,9 +19,11 @@ the members of the modalities asked for, and yield dicts keyed by modality name:
 | ``depth_raw`` | ``depth_raw.png`` | uint16 (H, W) simulated sensor depth, millimetres, 0 = invalid |
 | ``meta`` | ``meta.json`` | dict |
 
-plus ``__key__`` (the sample key) and ``__url__`` (the shard). Shard order is the manifest's, or a
-permutation drawn from ``(seed, epoch)`` with ``shuffle_shards=True``; ``shuffle_buffer > 0`` adds
-webdataset's seeded sample-level buffer shuffle. The member and channel tables live in
+plus ``__key__`` (the sample key) and ``__url__`` (the shard). ``root`` is a dataset folder or an
+fsspec URL (``s3://bucket/ds``, ``gs://...``; s3 needs ``pip install "opacify[s3]"``): a URL's shards
+stream through fsspec, one sequential read each, nothing downloaded first. Shard order is the
+manifest's, or a permutation drawn from ``(seed, epoch)`` with ``shuffle_shards=True``;
+``shuffle_buffer > 0`` adds webdataset's seeded sample-level buffer shuffle. The member and channel tables live in
 ``generator.train.decoders`` (shared with ``opacify_handler``, the handler for stock webdataset decoding).
 """
 
@@ -33,11 +35,11 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
-import webdataset as wds
 
 from generator.codecs import decode_png
 from generator.dataset.manifest import member_cap_of, read_manifest
-from generator.dataset.reader import member_files_only
+from generator.dataset.reader import ShardStream, shard_stream
+from generator.dataset.target import Target
 from generator.train.decoders import EXR_CHANNELS, MODALITIES, decode_exr
 
 DEFAULT_MODALITIES = ("transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "meta")
@@ -63,8 +65,10 @@ def opacify_decoder(key: str, data: bytes):
     return None  # not ours: let other handlers (or raw bytes) take it
 
 
-def shard_urls(root: str | Path) -> list[str]:
-    return [str(Path(root) / s["path"]) for s in read_manifest(root)["shards"]]
+def shard_urls(root: str | Path | Target) -> list[str]:
+    """The manifest's shards of a dataset folder or URL, as local paths or URLs (what ``__url__`` says)."""
+    target = Target.of(root)
+    return [target.location(s["path"]) for s in read_manifest(target)["shards"]]
 
 
 def order_shards(urls: list[str], shuffle: bool, seed: int, epoch: int = 0) -> list[str]:
@@ -100,17 +104,21 @@ def _rename(modalities: tuple[str, ...]):
 
 
 def pipeline(
-    root: str | Path,
+    root: str | Path | Target,
     modalities: Iterable[str] = DEFAULT_MODALITIES,
     shuffle_shards: bool = False,
     seed: int = 0,
     epoch: int = 0,
     shuffle_buffer: int = 0,
     urls: list[str] | None = None,
-) -> wds.WebDataset:
-    """The webdataset pipeline both loaders iterate (splits shards over torch workers when used in one)."""
+) -> ShardStream:
+    """The webdataset pipeline both loaders iterate (splits shards over torch workers when used in one).
+    ``root`` is a dataset folder or an fsspec URL (``s3://bucket/ds``): its shards are streamed through
+    fsspec (generator.dataset.reader.shard_stream)."""
     modalities = _check_modalities(modalities)
-    manifest = read_manifest(root)
+    target = Target.of(root)
+    root = target.name
+    manifest = read_manifest(target)
     if urls is None:
         missing = [m for m in modalities if MODALITIES[m][0] not in manifest["members"]]
         if missing:
@@ -118,23 +126,17 @@ def pipeline(
                 f"{root} has no {', '.join(missing)} (members: {', '.join(manifest['members'])}); "
                 "`opacify add` can add stokes / plane_distance"
             )
-        urls = [str(Path(root) / s["path"]) for s in manifest["shards"]]
+        urls = [target.location(s["path"]) for s in manifest["shards"]]
     urls = order_shards(urls, shuffle_shards, seed, epoch)
     wanted = {MODALITIES[m][0] for m in modalities}
-    ds = wds.WebDataset(
-        urls,
-        shardshuffle=False,
-        empty_check=False,
-        select_files=lambda name: name.partition(".")[2] in wanted,
-        workersplitter=member_files_only(member_cap_of(manifest)),
-    )
+    ds = shard_stream(urls, member_cap_of(manifest), select_files=lambda name: name.partition(".")[2] in wanted)
     if shuffle_buffer > 0:
         ds = ds.shuffle(shuffle_buffer, rng=random.Random(seed * 1_000_003 + epoch))
     return ds.decode(opacify_decoder).map(_rename(modalities))
 
 
-def iter_samples(root: str | Path, modalities: Iterable[str] = DEFAULT_MODALITIES, **kwargs) -> Iterator[dict]:
-    """Numpy iterator over the samples of a dataset folder (see the module docstring)."""
+def iter_samples(root: str | Path | Target, modalities: Iterable[str] = DEFAULT_MODALITIES, **kwargs) -> Iterator[dict]:
+    """Numpy iterator over the samples of a dataset folder or URL (see the module docstring)."""
     return iter(pipeline(root, modalities, **kwargs))
 
 
@@ -167,7 +169,7 @@ def _make_torch_dataset():
         raise ImportError('OpacifyIterableDataset needs torch: pip install "opacify[train]"') from err
 
     class OpacifyIterableDataset(IterableDataset):
-        """``torch.utils.data.IterableDataset`` over a dataset folder; works with
+        """``torch.utils.data.IterableDataset`` over a dataset folder or fsspec URL; works with
         ``DataLoader(num_workers=N)`` (webdataset splits the shards over the workers). Call
         ``set_epoch(e)`` to draw a new shard order each epoch (with ``shuffle_shards``)."""
 
@@ -182,7 +184,8 @@ def _make_torch_dataset():
             transform=None,
         ):
             super().__init__()
-            self.root, self.modalities = Path(root), _check_modalities(modalities)
+            target = Target.of(root)  # kept as a path or a URL string: workers pickle it
+            self.root, self.modalities = target.folder or target.url, _check_modalities(modalities)
             self.shuffle_shards, self.seed, self.shuffle_buffer = shuffle_shards, seed, shuffle_buffer
             self.channels_first, self.transform, self.epoch = channels_first, transform, 0
             self.urls = shard_urls(root)

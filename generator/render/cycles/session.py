@@ -46,10 +46,11 @@ from generator.render.cycles.materials import (
 )
 from generator.render.cycles.passes import configure_passes, render_passes, samples_taken
 from generator.render.cycles.surfaces import add_box_uvs, add_surface, needs_uvs
-from generator.scene import environments, lens
-from generator.scene.camera import to_blender_camera
 from generator.scene.description import Material, SceneDescription, SceneObject
-from generator.scene.meshes import load_ply
+from generator.scene.objects.meshes import load_ply
+from generator.scene.set import environments
+from generator.scene.view import lens
+from generator.scene.view.camera import to_blender_camera
 
 EXIT_LAYERS = 3  # surfaces peeled after the first: a thick-walled vessel has 4 along a ray through it
 

@@ -54,7 +54,7 @@ from generator.render.cycles import compat
 from generator.render.cycles.geometry import blender_matrix
 from generator.render.cycles.passes import render_passes
 from generator.rng import Stream, rng_for
-from generator.scene.camera import to_blender_camera
+from generator.scene.view.camera import to_blender_camera
 
 AMBIENT_FRACTION = 0.05  # IR ambient to a dot at 1 m, when the settings carry no stereo.ambient
 CONE_MARGIN = 1.05  # extra tangent of the projector's half cone beyond the camera frustum

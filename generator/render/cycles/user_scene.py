@@ -19,10 +19,10 @@ import numpy as np
 import trimesh
 
 from generator.labels.masks import TRANSPARENT_PASS_INDEX
+from generator.recipe import RenderSettings
 from generator.render.base import RawRender
 from generator.render.cycles import compat
 from generator.render.cycles.passes import configure_passes, render_passes
-from generator.scene.camera import from_blender_camera, intrinsics
 from generator.scene.description import (
     Camera,
     EnvironmentMap,
@@ -32,7 +32,8 @@ from generator.scene.description import (
     SceneObject,
     sample_key,
 )
-from generator.scene.meshes import save_ply
+from generator.scene.objects.meshes import save_ply
+from generator.scene.view.camera import from_blender_camera, intrinsics
 
 TRANSPARENT_NODES = {"BSDF_GLASS", "BSDF_TRANSPARENT", "BSDF_REFRACTION"}
 
@@ -238,15 +239,16 @@ def render_user_scene(
             rotation_deg=0.0,
             strength=1.0,
         ),
-        render=RenderParams(
-            samples=samples,
-            denoise=False,
-            max_bounces=user_scene.cycles.max_bounces,
-            transmission_bounces=user_scene.cycles.transmission_bounces,
-            caustics=False,
-            device="cpu",
+        # the scene's own light paths and sharpness, the recipe defaults for the rest; not validated:
+        # Blender's ranges are not the recipe's (0 bounces, more than 65536 samples)
+        render=RenderParams.of(
+            RenderSettings.model_construct(
+                samples=samples,
+                max_bounces=user_scene.cycles.max_bounces,
+                transmission_bounces=user_scene.cycles.transmission_bounces,
+                filter_width=user_scene.cycles.filter_width,
+            ),
             seed=seed,
-            filter_width=user_scene.cycles.filter_width,  # the user's own sharpness
         ),
         opaque_target=Material(
             name="opaque_target",

@@ -27,8 +27,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from generator.scene.camera import opencv_to_mitsuba
 from generator.scene.description import Camera, EnvironmentMap, Light, Material, SceneDescription
+from generator.scene.view.camera import opencv_to_mitsuba
 
 SMOOTH = 0.01  # below this roughness a surface is treated as perfectly smooth
 

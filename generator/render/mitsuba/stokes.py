@@ -26,9 +26,9 @@ from generator import storage
 from generator.labels.polarization import PolarizationUnavailable
 from generator.render.base import STOKES
 from generator.render.mitsuba.scene_dict import scene_dict
-from generator.scene import environments
 from generator.scene.description import SceneDescription
-from generator.scene.meshes import part_ply
+from generator.scene.objects.meshes import part_ply
+from generator.scene.set import environments
 
 MIN_LLVM = 16
 

@@ -15,9 +15,7 @@ bottom-left. Pure numpy + OpenCV, no bpy.
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -106,22 +104,6 @@ def plate_mesh(plate: Plate) -> trimesh.Trimesh:
     return mesh
 
 
-def store_texture(store, png: bytes) -> str:
-    """Content-named `textures/<hash>.png` under the dataset (written unless the store only names)."""
-    from generator.scene.assets import NamingStore
-
-    name = "textures/" + hashlib.sha256(png).hexdigest()[:16] + ".png"
-    root = getattr(store, "root", None)
-    if root is not None and not isinstance(store, NamingStore):
-        path = Path(root) / name
-        if not path.exists():
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(path.name + ".tmp")
-            tmp.write_bytes(png)
-            tmp.replace(path)
-    return name
-
-
 def plate_meta(dictionary: str, plate: Plate, plate_to_world: np.ndarray, object_id: int, texture: str) -> dict:
     """The meta.json `markers` entry: corners in world coordinates, detector order."""
     m = np.asarray(plate_to_world, float)
@@ -162,8 +144,8 @@ def recorded_detections(image_rgb: np.ndarray, meta: dict) -> list[tuple[int, np
 def corner_offsets(image_rgb: np.ndarray, meta: dict) -> list[tuple[int, np.ndarray, np.ndarray]]:
     """The detected markers of a sample next to where its labels put them: [(id, detected 4x2,
     projected 4x2)], `corners_world` projected with the stored pose, K, distortion and housing."""
-    from generator.scene.camera import project
     from generator.scene.description import Camera
+    from generator.scene.view.camera import project
 
     camera = Camera.model_validate(meta["scene"]["camera"])
     w2c = np.linalg.inv(np.asarray(meta["cam_to_world"], np.float64))
@@ -180,8 +162,8 @@ def camera_pose_from_image(image_rgb: np.ndarray, meta: dict) -> tuple[np.ndarra
     RANSAC against the recorded corners. Returns (cam_to_world in OpenCV axes or None, markers found)."""
     import cv2
 
-    from generator.scene.camera import pixel_rays
     from generator.scene.description import Camera
+    from generator.scene.view.camera import pixel_rays
 
     found = recorded_detections(image_rgb, meta)
     if len(found) < 2:

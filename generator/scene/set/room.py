@@ -15,8 +15,8 @@ import trimesh
 
 from generator.recipe import ROOM_MARGIN, Lights, Recipe
 from generator.rng import uniform
-from generator.scene import surfaces
 from generator.scene.description import Light, Material
+from generator.scene.set import surfaces
 
 WALL_THICKNESS = 0.1
 FLOOR_THICKNESS = 0.05

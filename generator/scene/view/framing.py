@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from generator.scene.camera import pixel_rays, project
+from generator.scene.view.camera import pixel_rays, project
 
 # angular radii of the share table, 0.25 degree steps (linear interpolation is exact to ~1e-5 here)
 _ANGLES = np.radians(np.linspace(0.0, 89.0, 357))

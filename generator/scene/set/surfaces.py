@@ -21,10 +21,10 @@ import yaml
 
 from generator.recipe import Surfaces
 from generator.rng import uniform
-from generator.scene import pbr
 from generator.scene.description import Material, Surface
+from generator.scene.set import pbr
 
-LIBRARY = Path(__file__).resolve().parents[2] / "assets" / "materials.yaml"
+LIBRARY = Path(__file__).resolve().parents[3] / "assets" / "materials.yaml"
 PLACES = ("table", "floor", "wall", "shelf")
 
 

@@ -18,13 +18,14 @@ from pathlib import Path
 import numpy as np
 
 from generator.benchmark.config import BenchmarkConfig
-from generator.benchmark.evaluate import BASELINES, baseline_predictions, relative_gain, score
+from generator.benchmark.figures import error_sheet, write_report
 from generator.benchmark.frames import BenchmarkInputError, Frame, check_resamplable, to_camera
 from generator.benchmark.real import layout_of, read_real
-from generator.benchmark.report import error_sheet, write_report
+from generator.benchmark.scoring import BASELINES, baseline_predictions, relative_gain, score
 from generator.benchmark.synthetic import check_dataset, median_K, read_dataset
+from generator.dataset.target import is_url
 from generator.export.folder import prepare_folder
-from generator.scene.camera import resized_K
+from generator.scene.view.camera import resized_K
 
 SHEETS = 4  # real frames shown as error maps
 
@@ -41,11 +42,12 @@ def model_camera(frames: list[Frame], size: tuple[int, int]) -> np.ndarray:
     return resized_K(median_K(frames), frames[0].size, size)
 
 
-def _names(paths: list[Path]) -> list[str]:
-    """One run-folder name per dataset: its folder's name, numbered when two share one (a/dc, b/dc -> dc, dc-2)."""
+def _names(paths: list[Path | str]) -> list[str]:
+    """One run-folder name per dataset: its folder's name (a URL's last part), numbered when two share one
+    (a/dc, s3://b/dc -> dc, dc-2)."""
     names: list[str] = []
     for p in paths:
-        base = Path(p).resolve().name or "dataset"
+        base = (p.rstrip("/").rsplit("/", 1)[-1] if is_url(p) else Path(p).resolve().name) or "dataset"
         name, n = base, 1
         while name in names:
             n += 1
@@ -113,7 +115,7 @@ def run_benchmark(
     require_torch()
     from generator.benchmark.checkpoint import MODEL_FILE, save_model
     from generator.benchmark.model import parameter_count
-    from generator.benchmark.train import TrainData, pick_device, predict, train
+    from generator.benchmark.training import TrainData, pick_device, predict, train
 
     train_config = config.train
     device = pick_device(config.device)
@@ -188,7 +190,7 @@ def evaluate_models(
     emit = on_event or (lambda event: None)
     require_torch()
     from generator.benchmark.checkpoint import load_model
-    from generator.benchmark.train import pick_device, predict
+    from generator.benchmark.training import pick_device, predict
 
     device = pick_device(config.device)
     models = [load_model(p, device) for p in model_paths]

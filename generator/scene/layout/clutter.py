@@ -18,8 +18,8 @@ import trimesh
 
 from generator.recipe import Placement
 from generator.rng import uniform
-from generator.scene import physics
 from generator.scene.description import Material
+from generator.scene.layout import physics
 
 CONTACT_TOL = 1e-3  # metres: an object farther than this from every surface floats
 SNAP_MAX = 0.008  # a float this small is a chord of the collision pieces, not a missing support

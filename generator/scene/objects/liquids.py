@@ -16,8 +16,8 @@ import trimesh
 from generator.recipe import LiquidType
 from generator.rng import uniform
 from generator.scene.description import Material
-from generator.scene.packing import Packing
-from generator.scene.vessels import CAVITY_GAP
+from generator.scene.objects.packing import Packing
+from generator.scene.objects.vessels import CAVITY_GAP
 
 LEVEL_STEPS = 30  # bisection steps of the surface height (the cavity's height / 2**30: far below 1 um)
 SPILL_MARGIN = 1e-5  # the surface stays this far under the rim's lowest point (no face in the rim plane)

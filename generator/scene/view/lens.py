@@ -1,7 +1,7 @@
 """Rendering a distorted lens: render an undistorted pinhole image at a margin, then warp it to the
 distorted one; and the meta.json lens entries (the in-water calibration of a flat port).
 
-The lens models and the projection both ways are generator.scene.camera's (`project`, `pixel_rays`).
+The lens models and the projection both ways are generator.scene.view.camera's (`project`, `pixel_rays`).
 K in meta.json stays the pinhole matrix of the model: a camera-frame point X lands on the pixel
 ``cv2.projectPoints(X, 0, 0, K, coeffs)`` (or the fisheye variant). The renderer renders with a
 wider pinhole ``K_render`` whose image covers every distorted pixel's ray, and each distorted
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from generator.scene.camera import intrinsics, is_distorted, pixel_rays, project
+from generator.scene.view.camera import intrinsics, is_distorted, pixel_rays, project
 
 MAX_RENDER_SCALE = 2.5  # the undistorted render is at most this many times the image side
 PAD = 2  # render pixels beyond the outermost ray on each side (bilinear needs a neighbour)

@@ -6,7 +6,7 @@ Lens models and coefficient order are OpenCV's (the meta.json `distortion` entry
 k1, k2, p1, p2[, k3[, k4, k5, k6]] as in ``cv2.projectPoints``, ``fisheye`` is k1..k4 of OpenCV's
 equidistant model. A flat port (underwater) adds Snell's law between lens and scene
 (``port_to_water``). Rendering such a camera (the wider pinhole render and the warp) is
-generator.scene.lens. The Blender camera (-Z forward, +Y up) is converted here and nowhere else.
+generator.scene.view.lens. The Blender camera (-Z forward, +Y up) is converted here and nowhere else.
 """
 
 from __future__ import annotations

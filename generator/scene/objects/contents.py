@@ -18,9 +18,9 @@ import trimesh
 
 from generator.recipe import ContentKind, Contents
 from generator.rng import pick_weighted, uniform
-from generator.scene import clutter, physics
 from generator.scene.description import Material
-from generator.scene.packing import Packing
+from generator.scene.layout import clutter, physics
+from generator.scene.objects.packing import Packing
 
 SPAWN_GAP = 1e-3  # metres a starting piece keeps from the cavity's wall and from the other pieces
 SPAWN_CANDIDATES = 600  # points drawn in the cavity's bounding box for the starting spots
