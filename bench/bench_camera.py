@@ -54,8 +54,8 @@ def bench_recipe(data: dict, args) -> dict:
 
 def read_back(folder: Path) -> dict:
     """Per-sample image statistics and recorded EVs of a rendered dataset."""
-    from generator.codecs import decode_png
     from generator.dataset.reader import read_samples
+    from generator.image_codecs import decode_png
     from generator.report import image_stats as S
 
     keys, per_sample = [], []

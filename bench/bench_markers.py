@@ -57,8 +57,8 @@ def main() -> int:
     args = ap.parse_args()
     data = yaml.safe_load(args.recipe.read_text())
     work, _ = prepare_work(args, "bench_markers_")
-    from generator.codecs import decode_png
     from generator.dataset.reader import read_samples
+    from generator.image_codecs import decode_png
     from generator.recipe import recipe_from_dict
     from generator.run.pipeline import run
 

@@ -19,8 +19,8 @@ import time
 
 import numpy as np
 
-from generator.codecs import decode_png
 from generator.dataset.reader import read_samples
+from generator.image_codecs import decode_png
 from generator.recipe import recipe_from_dict
 from generator.run.pipeline import run
 from generator.scene.set import markers

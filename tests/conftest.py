@@ -29,8 +29,8 @@ import numpy as np
 import pytest
 from filelock import FileLock
 
-from generator.codecs import decode_png, read_exr_bytes
 from generator.dataset.reader import read_samples
+from generator.image_codecs import decode_png, read_exr_bytes
 from generator.recipe import recipe_from_dict
 
 # tests/faults/sitecustomize.py: with OPACIFY_TEST_ABORT_KEYS set, processes that have this first on

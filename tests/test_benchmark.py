@@ -19,8 +19,8 @@ from generator.benchmark.real import layout_of, read_real
 from generator.benchmark.scoring import baseline_predictions, score
 from generator.benchmark.synthetic import read_dataset
 from generator.cli.app import main
-from generator.codecs import write_exr
 from generator.export.transcg import export_transcg, transparent_object_mask
+from generator.image_codecs import write_exr
 
 DC_OUTPUTS = ["transparent", "mask_obj", "mask_tr", "depth", "depth_raw"]
 
@@ -242,6 +242,7 @@ def test_bad_flags(dc_synthetic, tmp_path, capsys):
 # -- training (torch present) -------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_two_step_training_end_to_end(dc_dataset, tmp_path, capsys):
     real = write_cleargrasp(tmp_path / "real", read_dataset(dc_dataset)[:2])
     out = tmp_path / "run"
@@ -257,6 +258,7 @@ def test_two_step_training_end_to_end(dc_dataset, tmp_path, capsys):
     assert "Ω_tr" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_training_resumes_bit_for_bit(dc_synthetic, tmp_path):
     from generator.benchmark.config import TrainConfig
     from generator.benchmark.training import TrainData, pick_device, train
@@ -279,6 +281,7 @@ def test_training_resumes_bit_for_bit(dc_synthetic, tmp_path):
         )
 
 
+@pytest.mark.slow
 def test_compare_trains_one_model_per_dataset_on_the_same_pixels(dc_synthetic, tmp_path):
     import shutil
 

@@ -22,9 +22,9 @@ from conftest import tiny_recipe
 from raycast import intersect
 
 from generator.cli import main
-from generator.codecs import decode_png, read_exr_bytes
 from generator.dataset.reader import read_samples
 from generator.export import EXPORTERS
+from generator.image_codecs import decode_png, read_exr_bytes
 
 ONE_SAMPLE = {"samples": 1, "views_per_scene": 1}
 # the export writes every model as ASCII PLY (about 0.5 s each): the synthetic scenes hold 2 vessels and the table

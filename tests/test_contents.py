@@ -40,6 +40,7 @@ def _intersecting(meshes: list[trimesh.Trimesh]) -> set[tuple[int, int]]:
 
 @pytest.mark.parametrize("kind", CONTENT_KINDS)
 @pytest.mark.parametrize("vessel_kind, tilt", [("cup", 0.0), ("jar", 0.0), ("beaker", 0.3), ("vase", 0.0)])
+@pytest.mark.slow
 def test_pieces_rest_inside_the_vessel_without_interpenetration(kind, vessel_kind, tilt):
     rng = np.random.default_rng(3)
     vessel = make_vessel(vessel_kind, rng, height=0.15, wall_thickness=0.003, decorations={})
@@ -68,6 +69,7 @@ def test_pieces_rest_inside_the_vessel_without_interpenetration(kind, vessel_kin
         assert pieces[0].material.metallic == 1.0 and pieces[0].size >= 0.12 - 1e-9
 
 
+@pytest.mark.slow
 def test_the_liquid_fills_around_the_pieces_and_rises_by_what_they_displace():
     rng = np.random.default_rng(4)
     vessel = make_vessel("jar", rng, height=0.15, wall_thickness=0.003, decorations={})
@@ -90,6 +92,7 @@ def _scene(recipe, root, index=0):
     return build, sampling.describe(recipe, build, 0)
 
 
+@pytest.mark.slow
 def test_scenes_link_the_pieces_to_their_vessel_and_leave_the_rest_unchanged(tmp_path):
     base = {"transparent": {"count": [3, 3], "kinds": ["cup", "jar", "beaker"], "decorations": {"cap": 0.0}}}
     with_contents = recipe_from_dict({**base, "contents": {"probability": 1.0}, "liquids": {"probability": 1.0}})

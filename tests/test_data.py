@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from generator.codecs import exr_bytes
 from generator.dataset.manifest import read_manifest
+from generator.image_codecs import exr_bytes
 from generator.train import loader as data
 
 EXPECTED = {  # modality -> (dtype, shape for an H x W render)
@@ -101,8 +101,8 @@ def test_torch_iterable_dataset(tiny_dataset):
 
 def test_controlnet_export_layout(tiny_dataset, tmp_path):
     """The files against the documented layout (runs without the `datasets` library)."""
-    from generator.codecs import decode_png
     from generator.export import EXPORTERS
+    from generator.image_codecs import decode_png
     from generator.train.triplets import sample_triplets
 
     _, folder, decoded = tiny_dataset
@@ -123,6 +123,7 @@ def test_controlnet_export_layout(tiny_dataset, tmp_path):
         assert set(np.unique(decode_png((out / "train" / r["mask_file_name"]).read_bytes()))) <= {0, 255}
 
 
+@pytest.mark.slow
 def test_controlnet_export_loads_with_datasets(synthetic, tmp_path, monkeypatch):
     import datasets  # pinned in the test extra
 

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import webdataset as wds
 
-from generator.codecs import decode_png, encode_png, exr_bytes, read_exr_bytes
 from generator.dataset.layout import STATE, sha256_file
 from generator.dataset.manifest import read_manifest, recipe_fingerprint, write_manifest
 from generator.dataset.members import member_names
@@ -18,6 +17,7 @@ from generator.dataset.reader import read_samples
 from generator.dataset.shards import tar_bytes, write_shard
 from generator.dataset.staging import Staging
 from generator.dataset.verify import verify
+from generator.image_codecs import decode_png, encode_png, exr_bytes, read_exr_bytes
 from generator.recipe import recipe_from_dict
 from generator.run.output import DatasetExistsError, prepare_output
 from generator.scene.assets import DatasetStore, NamingStore

@@ -75,6 +75,7 @@ def _model_file(tmp_path, frames, net=None, name="m") -> Path:
     )
 
 
+@pytest.mark.slow
 def test_gated_network_starts_as_hole_filling_and_its_shut_gate_keeps_the_sensor(frames):
     x = torch.from_numpy(np.stack([network_inputs(f) for f in frames]))
     net = GatedDepthNet(4).eval()
@@ -212,7 +213,7 @@ def test_complete_writes_depth_in_the_frames_own_camera(frames, tmp_path, capsys
         assert np.abs(expected - fill_holes(frame.raw)).max() > 0.005  # the network changed something
         big = cv2.imread(str(tmp_path / "out2" / f"f{i}.png"), cv2.IMREAD_UNCHANGED)
         assert big.shape == (2 * f.raw.shape[0], 2 * f.raw.shape[1])
-        from generator.codecs import read_exr
+        from generator.image_codecs import read_exr
 
         assert np.allclose(read_exr(tmp_path / "out2" / f"f{i}.exr")["Z"] * 1000, big, atol=0.51)
         change = big.astype(np.float64)[::2, ::2] - got  # same surfaces, twice the pixels
@@ -249,6 +250,7 @@ def _upsampled(f: Frame, n: int) -> Frame:
     return Frame(f.name, up(f.rgb), up(f.raw), up(f.gt), up(f.mask_tr.astype(np.uint8)) > 0, K=K)
 
 
+@pytest.mark.slow
 def test_the_shipped_checkpoint_completes_a_real_layout_frame(frames, tmp_path):
     """The shipped network on a ClearGrasp-layout frame at 4x its size: eval-only and complete run, and
     away from the glass, where the raw depth is valid, it keeps the sensor's depth."""
@@ -270,6 +272,7 @@ def test_the_shipped_checkpoint_completes_a_real_layout_frame(frames, tmp_path):
         assert np.median(change) <= 0.001 and np.mean(change <= 0.005) >= 0.8
 
 
+@pytest.mark.slow
 def test_complete_reads_the_transcg_layout(frames, tmp_path):
     """An `opacify export --format transcg` folder: every view's depth1 completed beside its name, the
     same depth as completing the frame TransCG's reader gives (the view's own K)."""

@@ -10,9 +10,9 @@ from conftest import decode, tiny_recipe
 from raycast import cast, cast_far_side
 
 from generator.cli import main
-from generator.codecs import decode_png
 from generator.dataset.reader import read_samples
 from generator.dataset.verify import verify
+from generator.image_codecs import decode_png
 from generator.recipe import SENSOR_PROFILES
 from generator.render.base import DEPTH_BEHIND, LABELS
 from generator.render.cycles.session import CyclesRenderer

@@ -14,13 +14,13 @@ import pytest
 from conftest import decode, tiny_recipe
 
 from generator.cli import main
-from generator.codecs import encode_png, read_exr
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
 from generator.dataset.shards import tar_bytes
 from generator.export import EXPORTERS
 from generator.export.cleargrasp import export_cleargrasp
 from generator.export.transcg import export_transcg, transcg_intrinsics
+from generator.image_codecs import encode_png, read_exr
 
 
 def _read(path):

@@ -21,7 +21,6 @@ import yaml
 from conftest import abort_env
 
 from generator.cli import main
-from generator.codecs import encode_png
 from generator.dataset import layout, shards
 from generator.dataset.layout import STATE
 from generator.dataset.manifest import read_manifest, recipe_fingerprint, write_manifest
@@ -31,6 +30,7 @@ from generator.dataset.rebuild import rebuild_manifest
 from generator.dataset.shards import CorruptShardError
 from generator.dataset.staging import Staging
 from generator.dataset.verify import verify
+from generator.image_codecs import encode_png
 from generator.recipe import recipe_from_dict
 from generator.storage import StorageError
 
@@ -251,7 +251,7 @@ def fake_recipe(**extra):
 
 
 def fake_dataset(root: Path, recipe=None, fail=()):
-    from generator.codecs import exr_bytes
+    from generator.image_codecs import exr_bytes
 
     recipe = recipe or fake_recipe()
     plans = shard_plans(recipe)

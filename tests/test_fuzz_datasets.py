@@ -147,6 +147,7 @@ def cases(root_files: list[str]) -> list[tuple[str, str]]:
     return [(rel, op) for rel in root_files for op in OPS]
 
 
+@pytest.mark.slow
 def test_every_mutation_is_caught_or_harmless_and_run_restores_the_plan(pristine, tmp_path, fake_render, capsys):
     planned = [k for p in shard_plans(make_recipe()) for k in plan_keys(p)]
     recipe = tmp_path / "r.yaml"

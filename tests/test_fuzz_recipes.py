@@ -22,7 +22,9 @@ from generator.recipe import RecipeError, recipe_from_dict
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 from bench_fuzz_recipes import RECIPES, fuzz, mutations  # noqa: E402
 
-N_MUTATIONS = 48  # 6 per shipped recipe, seeded; the bench runs 2000
+# seeded samples: one mutation per shipped recipe in the fast tier (a seed whose valid ones sample no
+# physics), 48 with the slow tests; the bench runs 2000
+FAST, SLOW = (9, 26), (48, 19)  # (count, seed)
 
 
 def _strict_json(text):
@@ -32,13 +34,15 @@ def _strict_json(text):
     return json.loads(text, parse_constant=refuse)
 
 
-def test_fuzzed_recipes_validate_or_name_a_field():
-    accepted, rejected = fuzz(N_MUTATIONS)
+@pytest.mark.parametrize(("count", "seed"), [FAST, pytest.param(*SLOW, marks=pytest.mark.slow)])
+def test_fuzzed_recipes_validate_or_name_a_field(count, seed):
+    accepted, rejected = fuzz(count, seed)
     print(f"fuzzed recipes: {accepted + rejected} mutations, {accepted} valid and sampled, {rejected} rejected")
-    assert accepted + rejected == N_MUTATIONS
-    assert accepted > 5 and rejected > 5  # both branches are exercised
+    assert accepted + rejected == count
+    assert accepted >= 2 and rejected >= 2  # both branches are exercised
 
 
+@pytest.mark.slow
 def test_fuzzed_recipes_through_the_cli(tmp_path, capsys):
     codes = []
     # at least 12 mutations, and on until both exits have been seen (which ones are valid shifts

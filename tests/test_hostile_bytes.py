@@ -22,7 +22,6 @@ from test_hostile_data import fake_members, make_recipe, shard
 from test_hostile_data import fake_render as fake_render  # a fixture, used by name
 
 from generator.cli import main
-from generator.codecs import decode_png, write_exr
 from generator.dataset import integrity
 from generator.dataset.layout import sha256_file
 from generator.dataset.plan import plan_keys, shard_plans
@@ -32,6 +31,7 @@ from generator.dataset.staging import STAGED_SHA256, Staging
 from generator.dataset.verify import verify
 from generator.export import EXPORTERS
 from generator.export.folder import OUTPUT_MARKER, prepare_folder
+from generator.image_codecs import decode_png, write_exr
 from generator.recipe import RecipeError, recipe_from_dict
 from generator.run import pipeline
 from generator.scene.assets import DatasetStore

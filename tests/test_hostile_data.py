@@ -24,7 +24,6 @@ import yaml
 from test_faults import flip_in_sample
 
 from generator.cli import main
-from generator.codecs import encode_png, exr_bytes
 from generator.dataset import integrity, layout
 from generator.dataset.layout import QUARANTINE, STATE, sha256_file
 from generator.dataset.manifest import read_manifest
@@ -34,6 +33,7 @@ from generator.dataset.rebuild import rebuild_manifest
 from generator.dataset.shards import CorruptShardError, read_tar_samples, tar_bytes
 from generator.dataset.staging import STAGED_SHA256, Staging, restage_existing
 from generator.dataset.verify import verify
+from generator.image_codecs import encode_png, exr_bytes
 from generator.recipe import recipe_from_dict
 from generator.run import pipeline
 from generator.run import worker as worker_mod

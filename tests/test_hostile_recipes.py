@@ -135,6 +135,7 @@ def test_yaml_alias_bomb_is_refused_quickly(tmp_path, capsys):
     assert time.perf_counter() - t0 < 5
 
 
+@pytest.mark.slow
 def test_recursive_alias_deep_nesting_and_huge_files_are_refused(tmp_path):
     for text, words in [
         ("a: &x [1, *x]\n", "recursive"),
@@ -231,6 +232,7 @@ def test_non_manifold_mesh_is_dropped_with_its_path(tmp_path):
     assert any("fan.obj" in d and "2-manifold" in d for d in dropped), dropped
 
 
+@pytest.mark.slow
 def test_sphere_mesh_rests_instead_of_crashing(tmp_path):
     folder = tmp_path / "meshes"
     folder.mkdir()

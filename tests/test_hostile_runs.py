@@ -86,6 +86,7 @@ def hold_lock(root: Path, *extra: str) -> subprocess.Popen:
     return proc
 
 
+@pytest.mark.slow
 def test_second_writer_is_refused_at_once(tmp_path, capsys):
     # a second `run` (or `add`) on a folder another writer holds exits 2 at once,
     # naming the holder; nothing is rendered or changed
@@ -114,6 +115,7 @@ def test_second_writer_is_refused_at_once(tmp_path, capsys):
         pass
 
 
+@pytest.mark.slow
 def test_shard_jobs_share_the_folder_a_whole_run_does_not(tmp_path):
     # a SLURM array's jobs (--shard I --num-shards N) write one folder side by side
     job0 = hold_lock(tmp_path, "0", "2")

@@ -152,6 +152,7 @@ def fake_run(recipe: Path, out: Path, *args, env=None, wait=True):
     return proc
 
 
+@pytest.mark.slow
 def test_a_sample_that_crashes_a_single_process_run_ends_as_failed(tmp_path):
     recipe = tmp_path / "r.yaml"
     recipe.write_text(yaml.safe_dump({**RECIPE, "retries": 1}))
@@ -175,6 +176,7 @@ def test_a_sample_that_crashes_a_single_process_run_ends_as_failed(tmp_path):
     assert verify(out) == []
 
 
+@pytest.mark.slow
 def test_a_killed_manager_stops_the_pool_with_one_line(tmp_path):
     recipe = tmp_path / "r.yaml"
     recipe.write_text(yaml.safe_dump({**RECIPE, "samples": 12}))

@@ -75,7 +75,7 @@ def test_defaults_change_nothing_but_exposure():
     rng = np.random.default_rng(1)
     image = rng.uniform(0, 1, (16, 16, 3)).astype(np.float32)
     pair = develop.develop_pair(image, image, _camera(exposure={"mode": "fixed", "ev": 0.0}), seed=0, index=0)
-    from generator.codecs import srgb8
+    from generator.image_codecs import srgb8
 
     np.testing.assert_array_equal(pair.transparent, srgb8(image))  # fixed 0 EV, standard: today's images
     assert pair.meta["sensor"] == {
@@ -175,7 +175,7 @@ def _render(tmp_path, name, **camera):
 
 @pytest.mark.render
 def test_metering_unclips_an_over_bright_recipe_and_leaves_labels_alone(tmp_path):
-    from generator.codecs import decode_png, read_exr_bytes
+    from generator.image_codecs import decode_png, read_exr_bytes
     from generator.report.image_stats import image_stats
 
     metered = _render(tmp_path, "metered")
@@ -198,8 +198,8 @@ def test_metering_unclips_an_over_bright_recipe_and_leaves_labels_alone(tmp_path
 def test_add_linear_exr_renders_what_the_pngs_were_developed_from(tmp_path):
     import json
 
-    from generator.codecs import decode_png, read_exr_bytes
     from generator.dataset.reader import read_samples
+    from generator.image_codecs import decode_png, read_exr_bytes
     from generator.run.add import add_outputs
     from generator.run.pipeline import run
 
@@ -235,8 +235,8 @@ def test_filter_width_is_recorded_only_when_set():
 def test_a_sharper_pixel_filter_reaches_cycles(tmp_path):
     import json
 
-    from generator.codecs import decode_png
     from generator.dataset.reader import read_samples
+    from generator.image_codecs import decode_png
     from generator.run.pipeline import run
 
     images = {}

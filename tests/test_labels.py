@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from generator import codecs
+from generator import image_codecs as codecs
 from generator.labels import masks as labels
 from generator.scene.view.camera import look_at
 

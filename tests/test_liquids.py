@@ -45,6 +45,7 @@ def _inside_the_wall(vessel: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.parametrize("kind", ["cup", "bottle", "wine_glass", "jar"])
+@pytest.mark.slow
 def test_the_liquid_stays_inside_the_wall_with_a_level_surface(kind):
     vessel = make_vessel(kind, np.random.default_rng(3), height=0.12, wall_thickness=0.003)
     for angle in TILTS:
@@ -72,6 +73,7 @@ def test_a_lying_open_vessel_spills_and_a_fill_of_zero_is_no_liquid():
     assert liquids.fill_cavity(cup.cavity, _posed(0.0), 0.0) is None
 
 
+@pytest.mark.slow
 def test_bubbles_are_air_pockets_inside_the_liquid_clear_of_its_surface():
     jar = make_vessel("jar", np.random.default_rng(2), height=0.12, wall_thickness=0.003)
     plain = liquids.fill_cavity(jar.cavity, _posed(0.35), 0.7)
@@ -91,6 +93,7 @@ def test_bubbles_are_air_pockets_inside_the_liquid_clear_of_its_surface():
     assert len(clinging) >= placed // 2  # most sit on the glass or under the surface
 
 
+@pytest.mark.slow
 def test_every_vessel_kind_has_a_closed_cavity_clear_of_the_glass():
     for kind in VESSEL_KINDS:
         vessel = make_vessel(kind, np.random.default_rng(5), height=0.15, wall_thickness=0.003)
@@ -104,6 +107,7 @@ def _scene(recipe, tmp_path, index=0):
     return sampling.describe(recipe, build, 0)
 
 
+@pytest.mark.slow
 def test_scenes_link_each_liquid_to_its_vessel_and_record_it(tmp_path):
     recipe = recipe_from_dict({"liquids": {"probability": 1.0}, "transparent": {"count": [3, 3]}})
     desc = _scene(recipe, tmp_path)
@@ -125,6 +129,7 @@ def test_scenes_link_each_liquid_to_its_vessel_and_record_it(tmp_path):
     assert "inside" not in next(o for o in stored["objects"] if o["category"] != "liquid")
 
 
+@pytest.mark.slow
 def test_a_fill_of_zero_gives_no_content_and_liquids_are_seeded(tmp_path):
     none = recipe_from_dict({"liquids": {"probability": 1.0, "fill": [0.0, 0.0]}})
     assert not [o for o in _scene(none, tmp_path).objects if o.category == "liquid"]
@@ -132,6 +137,7 @@ def test_a_fill_of_zero_gives_no_content_and_liquids_are_seeded(tmp_path):
     assert _scene(full, tmp_path / "a").model_dump_json() == _scene(full, tmp_path / "b").model_dump_json()
 
 
+@pytest.mark.slow
 def test_user_meshes_with_a_cavity_hold_liquid_and_others_are_recorded(tmp_path):
     folder = tmp_path / "meshes"
     folder.mkdir()

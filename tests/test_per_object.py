@@ -62,7 +62,7 @@ def test_composition_equals_the_full_scene(per_object):
 
 
 def test_mask_member_matches_depth(per_object):
-    from generator.codecs import read_exr_bytes
+    from generator.image_codecs import read_exr_bytes
 
     _, raw = per_object
     for r in raw:

@@ -28,6 +28,7 @@ def _inside(pieces, point) -> bool:
     return any(Delaunay(p.vertices).find_simplex(point) >= 0 for p in pieces)
 
 
+@pytest.mark.slow
 def test_convex_pieces_keep_a_cup_open_and_its_wall_solid():
     cup = make_vessel("cup", np.random.default_rng(0), height=0.1, wall_thickness=0.004).mesh
     pieces = physics.convex_pieces(cup, sectors=physics.SECTORS)
@@ -75,6 +76,7 @@ def _scenes(recipe, n: int, root: Path):
     return [sampling.sample_scene(recipe, i, store) for i in range(n)]
 
 
+@pytest.mark.slow
 def test_settled_objects_touch_without_interpenetrating(tmp_path):
     """The contact checks (tests/contacts.py) on drop and pile scenes (bench/bench_physics.py runs 50 of each)."""
     rows = {}
@@ -98,6 +100,7 @@ def test_settled_objects_touch_without_interpenetrating(tmp_path):
     assert leaning, "objects leaning on others"
 
 
+@pytest.mark.slow
 def test_same_seed_gives_byte_identical_descriptions(tmp_path):
     recipe = _recipe("pile", container={"probability": 1.0})
     first = [sampling.describe(recipe, b, 0).model_dump_json() for b in _scenes(recipe, 2, tmp_path / "a")]

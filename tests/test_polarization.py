@@ -10,10 +10,10 @@ import pytest
 import trimesh
 from conftest import decode, render_fixture, tiny_recipe
 
-from generator.codecs import read_exr_bytes, write_exr
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
 from generator.dataset.verify import verify
+from generator.image_codecs import read_exr_bytes, write_exr
 from generator.labels import polarization
 from generator.render.mitsuba import scene_dict as mitsuba_scene
 from generator.scene.description import Camera, EnvironmentMap, Material, RenderParams, SceneDescription, SceneObject

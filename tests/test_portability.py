@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from conftest import render_fixture, tiny_recipe
 
-from generator.codecs import read_exr_bytes, write_exr
 from generator.dataset.reader import read_samples
 from generator.dataset.verify import verify
+from generator.image_codecs import read_exr_bytes, write_exr
 from generator.scene import sampling
 from generator.scene.assets import DatasetStore, NamingStore
 from generator.scene.description import EnvironmentMap, SceneDescription

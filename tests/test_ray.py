@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from conftest import abort_env
 
-from generator.codecs import decode_png, read_exr_bytes
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
 from generator.dataset.verify import verify
+from generator.image_codecs import decode_png, read_exr_bytes
 from generator.recipe import recipe_from_dict
 from generator.run.pipeline import run
 
@@ -29,6 +29,7 @@ RECIPE = {
 VOLATILE_META = ("timings", "versions")
 
 
+@pytest.mark.slow
 def test_import_generator_does_not_import_ray():
     code = (
         "import sys, generator, generator.run.pipeline, generator.dataset.shards, generator.cli; "

@@ -122,6 +122,7 @@ def comparable(sample: dict) -> dict:
     return {k: v for k, v in sample.items() if k not in ("__url__", "__local_path__")}
 
 
+@pytest.mark.slow
 def test_s3_dataset_reads_exports_and_grows_like_a_local_one(s3, tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(render_base.RENDERERS, RENDERER, f"{__name__}:ZBufferRenderer")
     recipe = tiny_recipe()  # 3 samples in 2 shards

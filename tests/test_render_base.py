@@ -37,6 +37,7 @@ def fakes(monkeypatch):
     monkeypatch.setitem(base.RENDERERS, "fake_polarizer", f"{__name__}:FakePolarizer")
 
 
+@pytest.mark.slow
 def test_importing_the_registry_loads_no_engine():
     code = (
         "import sys, generator.render.base as b, generator.run.worker; "
@@ -91,6 +92,7 @@ def test_missing_capability_names_it_and_what_asks_for_it(fakes):
     assert "no configured renderer (fake)" in message and "labels" not in message
 
 
+@pytest.mark.slow
 def test_cycles_and_mitsuba_declare_what_the_recipes_need():
     """Every capability a recipe can ask for is declared by Cycles or Mitsuba (as the Worker configures them)."""
     code = (

@@ -143,6 +143,7 @@ def _canonical(value, names: dict):
     return value
 
 
+@pytest.mark.slow
 def test_without_room_lights_or_library_descriptions_are_unchanged():
     """Shipped recipes that use no room, lights or library describe their first scenes exactly as
     before those existed (hashes taken at ad771cf, the same scenes as at 0355f63): the set's draws
@@ -204,6 +205,7 @@ def test_the_room_encloses_every_camera_and_the_table_stands_on_its_floor(tmp_pa
             assert np.linalg.norm(light.target[:2]) < 0.5 and max(light.color) == pytest.approx(1.0)
 
 
+@pytest.mark.slow
 def test_the_report_counts_placement_room_families_and_poses():
     from generator.report.scene_stats import pose_class, rows, scene_stats
 

@@ -97,6 +97,7 @@ def test_behind_return_known_answers():
     np.testing.assert_allclose(sd.behind_return(depth, behind, None, out), [[1.0, 0.9, 0.0, 1.2, 0.0]], atol=1e-7)
 
 
+@pytest.mark.slow
 def test_behind_returns_follow_the_geometry(tiny_dataset):
     """With the far side as every target and a fixed mix, each behind return sits that far along
     the ray from the glass surface to the ray-cast far side of the glass (ideal sensor, mm)."""

@@ -1,4 +1,4 @@
-"""Tone curves (generator.imaging.tone): standard is codecs.srgb8's curve byte for byte; AgX and Filmic
+"""Tone curves (generator.imaging.tone): standard is image_codecs.srgb8's curve byte for byte; AgX and Filmic
 are Blender's views reproduced from its config.ocio, checked on known points, on a miniature config
 with closed-form answers, and (render tier) against Blender's own colour management."""
 
@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from generator import codecs
+from generator import image_codecs as codecs
 from generator.imaging import tone
 from generator.recipe import TONE_CURVES
 

@@ -9,8 +9,8 @@ import pytest
 from conftest import PLATE, decode, render_fixture, tiny_recipe
 from test_lens import _cast_rays
 
-from generator.codecs import decode_png
 from generator.dataset.reader import read_samples
+from generator.image_codecs import decode_png
 from generator.labels import per_object as compose
 from generator.recipe import RecipeError
 from generator.scene.assets import NamingStore

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import trimesh
 
-from generator.codecs import write_exr
+from generator.image_codecs import write_exr
 from generator.recipe import recipe_from_dict
 from generator.scene.assets import DatasetStore
 from generator.scene.objects.meshes import load_ply
@@ -84,6 +85,7 @@ def test_folder_hdris_listing(tmp_path):
     assert environments.folder_hdris([sky.parent]) == (sky,)
 
 
+@pytest.mark.slow
 def test_bpy_loads_after_user_mesh_cleaning(tmp_path):
     """pymeshlab and bpy ship different libembree4 builds; cleaning a mesh first must not break bpy."""
     import subprocess

@@ -13,7 +13,7 @@ import urllib.request
 import numpy as np
 import pytest
 
-from generator.codecs import decode_png
+from generator.image_codecs import decode_png
 from generator.report import html as report
 from generator.report import viewer
 
@@ -115,6 +115,7 @@ class _CDP:
         raise TimeoutError(method)
 
 
+@pytest.mark.slow
 def test_report_in_headless_chromium(synthetic, tmp_path):
     pytest.importorskip("websocket")
     browser = _chromium()

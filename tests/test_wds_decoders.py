@@ -12,8 +12,8 @@ import pytest
 import webdataset as wds
 from conftest import render_fixture, tiny_recipe
 
-from generator.codecs import encode_png, read_exr_bytes
 from generator.dataset.manifest import read_manifest
+from generator.image_codecs import encode_png, read_exr_bytes
 from generator.train.decoders import MODALITIES, is_16bit_png, opacify_handler
 from generator.train.loader import iter_samples
 
@@ -70,7 +70,7 @@ def _assert_same(member: str, got, expect) -> None:
 
 def _reference(root: Path, members: list[str]) -> dict:
     """{key: {member: array}} from the project's own loader (and, for EXRs it has no modality for,
-    the channel dict of generator.codecs)."""
+    the channel dict of generator.image_codecs)."""
     modalities = [m for m, (member, _) in MODALITIES.items() if member in members]
     out = {}
     for s in iter_samples(root, modalities):

@@ -185,7 +185,7 @@ def complete_frame(model, frame: Frame, K: np.ndarray, size: tuple[int, int], de
 
 
 def write_depth(out: Path, name: str, depth: np.ndarray, fmt: str) -> list[Path]:
-    from generator.codecs import encode_png, write_exr
+    from generator.image_codecs import encode_png, write_exr
 
     path = out / name
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from generator.benchmark.frames import Frame
-from generator.codecs import encode_png
+from generator.image_codecs import encode_png
 from generator.report.metrics import THRESHOLDS
 
 ERROR_RANGE_M = 0.10  # error maps saturate at 10 cm

@@ -31,7 +31,7 @@ import numpy as np
 import yaml
 
 from generator.benchmark.frames import BenchmarkInputError, Frame, check_units, clean_depth
-from generator.codecs import read_exr
+from generator.image_codecs import read_exr
 from generator.scene.view.camera import resized_K
 
 CLEARGRASP_RGB = "-transparent-rgb-img.jpg"

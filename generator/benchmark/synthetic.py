@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from generator.benchmark.frames import BenchmarkInputError, Frame, clean_depth
-from generator.codecs import decode_png, read_exr_bytes
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
+from generator.image_codecs import decode_png, read_exr_bytes
 from generator.report.metrics import object_ids_without_table
 
 NEEDED = ("transparent.png", "depth_raw.png", "depth.exr", "mask_tr.png", "mask_obj.png", "meta.json")

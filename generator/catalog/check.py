@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from generator.codecs import read_image_file
+from generator.image_codecs import read_image_file
 from generator.scene.objects import meshes
 from generator.scene.set import pbr
 from generator.scene.set.environments import HDR_EXTENSIONS

@@ -34,7 +34,7 @@ from generator.catalog.transfer import (
     file_md5,
     is_complete,
 )
-from generator.codecs import read_image_file
+from generator.image_codecs import read_image_file
 from generator.scene.set import pbr
 
 RECORD = ".opacify-fetch.json"

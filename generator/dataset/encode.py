@@ -10,9 +10,9 @@ import time
 
 import numpy as np
 
-from generator.codecs import encode_png, exr_bytes, to_half
 from generator.dataset.manifest import software_versions
 from generator.dataset.members import member_names
+from generator.image_codecs import encode_png, exr_bytes, to_half
 from generator.imaging.develop import develop_pair
 from generator.labels import masks as labels
 from generator.labels.per_object import per_object_outputs

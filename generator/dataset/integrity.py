@@ -82,7 +82,7 @@ def strict_json(data: bytes):
 
 def member_problem(name: str, data: bytes, size: tuple[int, int] | None = None) -> str | None:
     """Why one member's bytes do not decode (None: they do). `size` = (width, height) of the
-    sample: its images must have it. PNG via OpenCV, EXR via generator.codecs, JSON strictly."""
+    sample: its images must have it. PNG via OpenCV, EXR via generator.image_codecs, JSON strictly."""
     ext = name.rsplit(".", 1)[-1].lower()
     try:
         if ext == "png":
@@ -92,7 +92,7 @@ def member_problem(name: str, data: bytes, size: tuple[int, int] | None = None) 
             if array is None:
                 return f"{name} does not decode as PNG ({len(data)} bytes)"
         elif ext == "exr":
-            from generator.codecs import read_exr_bytes
+            from generator.image_codecs import read_exr_bytes
 
             channels = read_exr_bytes(data)
             if not channels:  # OpenEXR warns and returns no channel when pixel data is corrupt

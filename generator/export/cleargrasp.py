@@ -27,12 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
-from generator.codecs import decode_png, encode_png, write_exr
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
 from generator.dataset.target import Target
 from generator.export.folder import prepare_folder
 from generator.export.transcg import decode_sample, transparent_object_mask
+from generator.image_codecs import decode_png, encode_png, write_exr
 from generator.scene.view.camera import to_blender_camera
 
 LAYOUT_VERSION = "ClearGrasp synthetic dataset v1.0 (cleargrasp-dataset-train/<object>/ folders)"

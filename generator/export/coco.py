@@ -40,12 +40,12 @@ from pathlib import Path
 
 import numpy as np
 
-from generator.codecs import decode_png, read_exr_bytes
 from generator.dataset.integrity import inside
 from generator.dataset.manifest import read_manifest
 from generator.dataset.reader import read_samples
 from generator.dataset.target import Target
 from generator.export.folder import prepare_folder
+from generator.image_codecs import decode_png, read_exr_bytes
 from generator.labels.per_object import channel_name
 from generator.recipe import CONTENT_KINDS, PRIMITIVES, VESSEL_KINDS
 

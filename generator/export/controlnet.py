@@ -25,11 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from generator.codecs import encode_png
 from generator.dataset.integrity import inside
 from generator.dataset.manifest import read_manifest
 from generator.dataset.target import Target
 from generator.export.folder import prepare_folder
+from generator.image_codecs import encode_png
 from generator.train.loader import iter_samples
 from generator.train.mask_noise import MaskAugmentation
 from generator.train.triplets import sample_triplets

@@ -2,8 +2,8 @@
 
 The recipe's `camera.tone` picks one of `generator.recipe.TONE_CURVES`:
 
-- `standard`: the IEC 61966-2-1 sRGB curve on values clipped to [0, 1] (`generator.codecs.srgb_encode`,
-  the curve `codecs.srgb8` quantises), i.e. Blender's "Standard" view. It needs no Blender files.
+- `standard`: the IEC 61966-2-1 sRGB curve on values clipped to [0, 1] (`generator.image_codecs.srgb_encode`,
+  the curve `image_codecs.srgb8` quantises), i.e. Blender's "Standard" view. It needs no Blender files.
 - `agx`, `filmic`: Blender's "AgX" and "Filmic" views on the "sRGB" display, look "None", exposure 0,
   gamma 1, reproduced in numpy from the OpenColorIO config Blender ships (`config.ocio` with its LUT
   files, in bpy's `<version>/datafiles/colormanagement/`; the `OCIO` environment variable overrides it,
@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from generator.codecs import quantize8, srgb_encode
+from generator.image_codecs import quantize8, srgb_encode
 from generator.recipe import TONE_CURVES
 
 BLENDER_VIEWS = {"agx": "AgX", "filmic": "Filmic"}  # TONE_CURVES -> Blender's view names
@@ -90,7 +90,7 @@ def linear_white(curve: str) -> float:
 
 
 def to_uint8(display: np.ndarray) -> np.ndarray:
-    """Display-referred [0, 1] -> uint8: round(x * 255), clipped (the rounding of codecs.srgb8)."""
+    """Display-referred [0, 1] -> uint8: round(x * 255), clipped (the rounding of image_codecs.srgb8)."""
     return quantize8(display)
 
 

@@ -50,7 +50,7 @@ def channel_name(object_id: int) -> str:
 
 
 def per_object_members(ids, depths: np.ndarray) -> dict[str, bytes]:
-    from generator.codecs import exr_bytes
+    from generator.image_codecs import exr_bytes
 
     depths = np.asarray(depths, np.float32)
     return {
@@ -63,7 +63,7 @@ def per_object_members(ids, depths: np.ndarray) -> dict[str, bytes]:
 
 def read_per_object(sample: dict) -> tuple[list[int], np.ndarray]:
     """A raw webdataset sample -> (ids, (N,H,W) depths) from per_object_depth.exr."""
-    from generator.codecs import read_exr_bytes
+    from generator.image_codecs import read_exr_bytes
 
     channels = read_exr_bytes(sample["per_object_depth.exr"])
     ids = sorted(int(k) for k in channels)

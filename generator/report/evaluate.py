@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from generator.codecs import decode_png, read_exr, read_exr_bytes, read_image_file
 from generator.dataset.reader import read_samples
+from generator.image_codecs import decode_png, read_exr, read_exr_bytes, read_image_file
 from generator.report import metrics
 
 REGIONS = ("tr", "obj", "all", "non_tr")

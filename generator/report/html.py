@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from generator.codecs import encode_png
 from generator.dataset.manifest import read_manifest
 from generator.dataset.target import Target
+from generator.image_codecs import encode_png
 from generator.report import image_stats as istats
 from generator.report import scene_stats
 from generator.report.viewer import contact_sheet, dataset_modalities

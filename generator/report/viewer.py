@@ -17,8 +17,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from generator.codecs import encode_png
 from generator.dataset.manifest import read_manifest
+from generator.image_codecs import encode_png
 from generator.train.loader import MODALITIES, iter_samples
 
 GAP = 4

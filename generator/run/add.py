@@ -21,7 +21,6 @@ from pathlib import Path
 
 import numpy as np
 
-from generator.codecs import read_exr_bytes
 from generator.dataset.integrity import strict_json
 from generator.dataset.layout import RECIPE_STATE, record_rel
 from generator.dataset.lock import DatasetLock
@@ -30,6 +29,7 @@ from generator.dataset.members import member_names, recipe_member_cap
 from generator.dataset.plan import ShardPlan, shard_plans
 from generator.dataset.shards import read_tar_samples, write_shard
 from generator.dataset.target import Target, default_staging
+from generator.image_codecs import read_exr_bytes
 from generator.recipe import OUTPUTS, Recipe, RecipeError
 from generator.scene.description import SceneDescription
 from generator.scene.set import environments

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from generator.codecs import decode_png, read_exr_bytes
+from generator.image_codecs import decode_png, read_exr_bytes
 
 # modality -> (tar member, EXR channel order or None for non-EXR)
 MODALITIES: dict[str, tuple[str, tuple[str, ...] | None]] = {

@@ -36,10 +36,10 @@ from pathlib import Path
 
 import numpy as np
 
-from generator.codecs import decode_png
 from generator.dataset.manifest import member_cap_of, read_manifest
 from generator.dataset.reader import ShardStream, shard_stream
 from generator.dataset.target import Target
+from generator.image_codecs import decode_png
 from generator.train.decoders import EXR_CHANNELS, MODALITIES, decode_exr
 
 DEFAULT_MODALITIES = ("transparent", "opaque", "mask_obj", "mask_tr", "depth", "normal", "meta")

@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from generator.codecs import encode_png, exr_bytes
+from generator.image_codecs import encode_png, exr_bytes
 from generator.run import worker
 from generator.scene.description import sample_key
 

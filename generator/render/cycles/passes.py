@@ -12,7 +12,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from generator.codecs import read_exr
+from generator.image_codecs import read_exr
 from generator.render.cycles import compat
 
 SAMPLE_COUNT_SOCKET = "Debug Sample Count"

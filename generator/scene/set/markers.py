@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from generator.codecs import srgb8
+from generator.image_codecs import srgb8
 
 # Linear albedos of the plate's white and black: the white dark enough to stay below the 8-bit clip
 # level under recipes/marker_plate.yaml's brightest environments (it renders at <= 0.77 linear, 95th
