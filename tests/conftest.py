@@ -84,10 +84,18 @@ def render_fixture(*args, **kwargs):
     return define
 
 
+# the longest files first (seconds on 2 cores): pytest-xdist hands files out in collection order, and
+# one that starts last would finish alone
+LONGEST_FIRST = ["test_soak.py", "test_contents.py", "test_hostile_runs.py", "test_coco.py", "test_ray.py"]
+LONGEST_FIRST += ["test_faults.py", "test_physics.py", "test_liquids.py", "test_markers.py", "test_render.py"]
+
+
 def pytest_collection_modifyitems(items):
     for item in items:
         if RENDER_FIXTURES.intersection(getattr(item, "fixturenames", ())):  # the fixture closure
             item.add_marker(pytest.mark.render)
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: each file's own order stays
 
 
 @pytest.fixture(autouse=True)

@@ -1,4 +1,4 @@
-"""Soak: every shipped recipe renders >= 50 views, several per scene, in one long-lived renderer.
+"""Soak: every shipped recipe renders >= 50 views, many per scene, in one long-lived renderer.
 
 Each recipe runs in its own `opacify run` process so that a Cycles crash (e.g. a
 segfault with persistent render data after a few views) fails the test instead of pytest. Tiny
@@ -23,7 +23,7 @@ from generator.dataset.verify import verify
 
 RECIPES = sorted((Path(__file__).parent.parent / "recipes").glob("*.yaml"))
 VIEWS = 50
-VIEWS_PER_SCENE = 10  # at least: 5 scenes, 4 scene changes; scene building (physics, liquids) is not what this tests
+VIEWS_PER_SCENE = 25  # at least: 2 scenes, a scene change; building scenes (physics, liquids) is not what this tests
 
 
 def soak_recipe(path: Path) -> dict:
@@ -67,7 +67,7 @@ def test_every_shipped_recipe_survives_many_views(recipe, tmp_path):
     keys = [k for s in manifest["shards"] for k in s["keys"]]
     assert len(keys) == len(set(keys)) == VIEWS
     scenes = {json.loads(s["meta.json"])["scene_index"] for s in read_samples(tmp_path / "out")}
-    assert 1 < len(scenes) <= VIEWS / VIEWS_PER_SCENE  # several views of each built scene, and scene changes
+    assert 1 < len(scenes) <= VIEWS / VIEWS_PER_SCENE  # many views of each built scene, and a scene change
 
 
 def test_soak_covers_every_recipe_with_several_views_per_scene():
