@@ -151,7 +151,7 @@ def fuzz(count: int, seed: int = 19) -> tuple[int, int]:
             continue
         try:
             check_descriptions(recipe)
-        except Exception as exc:  # noqa: BLE001 - report which mutation broke sampling
+        except Exception as exc:
             raise AssertionError(f"{name} with {edits}: validated, then sampling raised {exc!r}") from exc
         accepted += 1
     return accepted, rejected

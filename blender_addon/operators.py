@@ -187,7 +187,7 @@ class OPACIFY_OT_opacify_scene(_GeneratorOperator, bpy.types.Operator):
     bl_label = "Opacify this scene"
 
     def execute(self, context):
-        from generator.run.user_scene import opacify_scene
+        from generator.opacify_scene import opacify_scene
 
         s = context.scene.opacify
         if not s.output:

@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
         print(Path(__file__).resolve())
         return 0
     try:
-        from generator.cli import main as opacify
+        from generator.cli import main as opacify  # noqa: PLC0415 - inside Blender the package may not import: the ImportError prints how to fix that
     except ImportError as err:
         root = Path(__file__).resolve().parents[1]
         sys.stderr.write(HELP.format(error=err, root=root, script=Path(__file__).resolve()))
@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _inside_blender_binary() -> bool:
     try:
-        import bpy
+        import bpy  # noqa: PLC0415 - a probe: is this a Blender binary (bpy loads only here)
     except ImportError:
         return False
     return bool(bpy.app.binary_path) and Path(bpy.app.binary_path).name.startswith("blender")

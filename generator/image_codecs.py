@@ -5,6 +5,7 @@ curve that turns linear colour into 8-bit."""
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -27,8 +28,6 @@ def write_exr(path: str | Path, channels: dict[str, np.ndarray], compression=Ope
 
 
 def exr_bytes(channels: dict[str, np.ndarray]) -> bytes:
-    import tempfile
-
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / "x.exr"
         write_exr(p, channels)
@@ -48,7 +47,7 @@ def read_exr(path: str | Path) -> dict[str, np.ndarray]:
 def read_image_file(path: str | Path) -> np.ndarray:
     """The pixels of an image file on disk (EXR through OpenEXR, anything else through OpenCV, quietly):
     what a user's HDRI or texture map holds. ValueError, saying why, when it does not decode."""
-    import cv2
+    import cv2  # noqa: PLC0415 - cv2 loads only where an image is coded (this module's importers stay light)
 
     path = Path(path)
     if path.suffix.lower() == ".exr":
@@ -70,8 +69,6 @@ def read_image_file(path: str | Path) -> np.ndarray:
 
 
 def read_exr_bytes(data: bytes) -> dict[str, np.ndarray]:
-    import tempfile
-
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / "x.exr"
         p.write_bytes(data)
@@ -80,7 +77,7 @@ def read_exr_bytes(data: bytes) -> dict[str, np.ndarray]:
 
 def encode_png(array: np.ndarray) -> bytes:
     """uint8 / uint16 array (colour as RGB) -> PNG bytes."""
-    import cv2
+    import cv2  # noqa: PLC0415 - cv2 loads only where an image is coded (this module's importers stay light)
 
     img = array[..., ::-1] if array.ndim == 3 else array
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(img))
@@ -91,7 +88,7 @@ def encode_png(array: np.ndarray) -> bytes:
 
 def decode_png(data: bytes) -> np.ndarray:
     """PNG bytes -> uint8 / uint16 array as stored (colour as RGB). ValueError when they do not decode."""
-    import cv2
+    import cv2  # noqa: PLC0415 - cv2 loads only where an image is coded (this module's importers stay light)
 
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:

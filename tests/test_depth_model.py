@@ -277,7 +277,7 @@ def test_complete_reads_the_transcg_layout(frames, tmp_path):
     """An `opacify export --format transcg` folder: every view's depth1 completed beside its name, the
     same depth as completing the frame TransCG's reader gives (the view's own K)."""
     from synthetic import write_dataset
-    from test_benchmark import export_transcg  # noqa: F401 - the exporter the TransCG reader test uses
+    from test_benchmark import export_transcg
 
     dataset = write_dataset(dc_recipe(), tmp_path / "dc")
     export_transcg(dataset, tmp_path / "transcg")

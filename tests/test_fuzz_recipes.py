@@ -20,7 +20,7 @@ from generator.cli import main
 from generator.recipe import RecipeError, recipe_from_dict
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
-from bench_fuzz_recipes import RECIPES, fuzz, mutations  # noqa: E402
+from bench_fuzz_recipes import RECIPES, fuzz, mutations
 
 # seeded samples: one mutation per shipped recipe in the fast tier (a seed whose valid ones sample no
 # physics), 48 with the slow tests; the bench runs 2000

@@ -30,8 +30,8 @@ from generator.recipe import recipe_from_dict
 from generator.run import output, pipeline
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
-import bench_kill  # noqa: E402 - the kill harness: Run, descendants, process_start, campaign
-from test_faults import fake_dataset, fake_recipe  # noqa: E402
+import bench_kill
+from test_faults import fake_dataset, fake_recipe
 
 TINY = {
     "name": "hostile",

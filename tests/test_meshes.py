@@ -58,12 +58,9 @@ def test_load_foreign_ply(tmp_path):
 
 
 def test_ply_loads_in_mitsuba(tmp_path, vessel):
-    try:
-        import mitsuba as mi
+    import mitsuba as mi  # a dependency; scalar_rgb is in every build
 
-        mi.set_variant("scalar_rgb")
-    except Exception as exc:  # no mitsuba / variant in this environment
-        pytest.skip(f"mitsuba scalar_rgb unavailable: {exc}")
+    mi.set_variant("scalar_rgb")
     name = save_ply(vessel.mesh, vessel.face_part, tmp_path)
     shape = mi.load_dict({"type": "ply", "filename": str(tmp_path / name)})
     assert shape.face_count() == len(vessel.mesh.faces)

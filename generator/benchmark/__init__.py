@@ -1,4 +1,4 @@
-"""Sim-to-real benchmark: a reference depth-completion network trained on Opacify data, scored on real frames.
+"""Sim-to-real benchmarks: reference networks trained on Opacify data, scored on real frames.
 
 depth_completion  the `opacify benchmark depth-completion` driver: train or load, score, compare
 training          the training loop, held-out selection, prediction

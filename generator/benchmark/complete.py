@@ -40,6 +40,8 @@ from generator.benchmark.real import (
     same_size,
     transcg_view_K,
 )
+from generator.export.folder import prepare_folder
+from generator.image_codecs import encode_png, write_exr
 from generator.scene.view.camera import resized_K
 
 RGB_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -175,7 +177,7 @@ def read_input(item: InputFrame, model_size: tuple[int, int]) -> Frame:
 
 def complete_frame(model, frame: Frame, K: np.ndarray, size: tuple[int, int], device) -> np.ndarray:
     """Completed depth (float32 metres) at the frame's own size and camera."""
-    from generator.benchmark.training import predict
+    from generator.benchmark.training import predict  # noqa: PLC0415 - torch (the train extra) loads only when a network runs
 
     src_K = frame.K if frame.K is not None else K
     here = to_camera(Frame(frame.name, frame.rgb, frame.raw, frame.gt, frame.mask_tr, K=src_K), K, size)
@@ -185,8 +187,6 @@ def complete_frame(model, frame: Frame, K: np.ndarray, size: tuple[int, int], de
 
 
 def write_depth(out: Path, name: str, depth: np.ndarray, fmt: str) -> list[Path]:
-    from generator.image_codecs import encode_png, write_exr
-
     path = out / name
     path.parent.mkdir(parents=True, exist_ok=True)
     written = []
@@ -205,9 +205,8 @@ def complete_folder(
 ) -> Iterator[tuple[int, int, InputFrame]]:
     """Complete every frame of ``in_dir`` into ``out``; yields (done, total, frame) as it goes. Every
     frame is read and checked before the first is written."""
-    from generator.benchmark.checkpoint import load_model
-    from generator.benchmark.training import pick_device
-    from generator.export.folder import prepare_folder
+    from generator.benchmark.checkpoint import load_model  # noqa: PLC0415 - torch (the train extra) loads only when a network runs
+    from generator.benchmark.training import pick_device  # noqa: PLC0415 - torch (the train extra) loads only when a network runs
 
     if fmt not in FORMATS:
         raise BenchmarkInputError(f"--format {fmt!r}: one of {FORMATS}")

@@ -69,12 +69,17 @@ def _gains(results: dict) -> dict:
     }
 
 
-def _summarise(config, device, real_dir, layout, real, real_frames, camera, predictions, curves, info, out) -> dict:
+def _real_record(real_dir, layout: str, real: list) -> dict:
+    """What results.json says of the real frames: where, which layout, how many, their names."""
+    return {"folder": str(real_dir), "layout": layout, "frames": len(real), "names": [f.name for f in real]}
+
+
+def _summarise(config, device, real: dict, real_frames, camera, predictions, curves, info, out) -> dict:
     results = {method: score(real_frames, preds) for method, preds in predictions.items()}
     summary = {
         "config": asdict(config),
         "device": str(device),
-        "real": {"folder": str(real_dir), "layout": layout, "frames": len(real), "names": [f.name for f in real]},
+        "real": real,
         "camera": {"K": np.asarray(camera).tolist(), "size": list(config.size)},
         "datasets": info,
         "baselines": BASELINES,
@@ -113,9 +118,9 @@ def run_benchmark(
     layout, real = _read_real_checked(real_dir, config)
     manifests = [check_dataset(d) for d in datasets]
     require_torch()
-    from generator.benchmark.checkpoint import MODEL_FILE, save_model
-    from generator.benchmark.model import parameter_count
-    from generator.benchmark.training import TrainData, pick_device, predict, train
+    from generator.benchmark.checkpoint import MODEL_FILE, save_model  # noqa: PLC0415 - torch (the train extra) loads only when a network runs
+    from generator.benchmark.model import parameter_count  # noqa: PLC0415 - torch (the train extra) loads only when a network runs
+    from generator.benchmark.training import TrainData, pick_device, predict, train  # noqa: PLC0415 - torch (the train extra) loads only when a network runs
 
     train_config = config.train
     device = pick_device(config.device)
@@ -173,7 +178,19 @@ def run_benchmark(
             "validation": result.validation,
             "model": str(model_path),
         }
-    return _summarise(config, device, real_dir, layout, real, real_frames, camera, predictions, curves, info, out)
+    real_info = _real_record(real_dir, layout, real)
+    return _summarise(config, device, real_info, real_frames, camera, predictions, curves, info, out)
+
+
+def one_camera(model_paths: list[Path], models: list):
+    """The first of `models`, once every one has its camera (K and size): eval-only scores them all in it."""
+    first = models[0]
+    for path, m in zip(model_paths, models, strict=True):
+        if m.size != first.size or not np.allclose(m.K, first.K):
+            raise BenchmarkInputError(
+                f"--model {path}: its camera differs from {model_paths[0]}'s; score them in two runs"
+            )
+    return first
 
 
 def evaluate_models(
@@ -189,17 +206,12 @@ def evaluate_models(
     config = config or BenchmarkConfig()
     emit = on_event or (lambda event: None)
     require_torch()
-    from generator.benchmark.checkpoint import load_model
-    from generator.benchmark.training import pick_device, predict
+    from generator.benchmark.checkpoint import load_model  # noqa: PLC0415 - torch (the train extra) loads only when a network runs
+    from generator.benchmark.training import pick_device, predict  # noqa: PLC0415 - torch (the train extra) loads only when a network runs
 
     device = pick_device(config.device)
     models = [load_model(p, device) for p in model_paths]
-    first = models[0]
-    for path, m in zip(model_paths, models, strict=True):
-        if m.size != first.size or not np.allclose(m.K, first.K):
-            raise BenchmarkInputError(
-                f"--model {path}: its camera differs from {model_paths[0]}'s; score them in two runs"
-            )
+    first = one_camera(model_paths, models)
     config = replace(config, size=first.size)
     layout, real = _read_real_checked(real_dir, config)
     prepare_folder(out, overwrite, source=[real_dir], format="benchmark", resume=True)
@@ -215,4 +227,5 @@ def evaluate_models(
             "width": m.width,
             "provenance": {k: v for k, v in m.provenance.items() if k not in ("validation", "recipe")},
         }
-    return _summarise(config, device, real_dir, layout, real, real_frames, first.K, predictions, {}, info, out)
+    real_info = _real_record(real_dir, layout, real)
+    return _summarise(config, device, real_info, real_frames, first.K, predictions, {}, info, out)

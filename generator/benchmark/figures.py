@@ -117,8 +117,10 @@ def _change(gain: float) -> str:
     return f"{100 * abs(gain):.1f} % {'lower' if gain >= 0 else 'higher'}"
 
 
-def write_report(run_dir: Path, summary: dict, sheets: dict[str, np.ndarray], curves: dict[str, list[float]]) -> Path:
-    """Write loss.png, errors/*.png, results.json and report.html under ``run_dir``; returns the HTML path."""
+def _write_assets(
+    run_dir: Path, summary: dict, sheets: dict[str, np.ndarray], curves: dict[str, list[float]]
+) -> np.ndarray:
+    """results.json, loss.png and errors/<frame>.png under ``run_dir``; returns the loss plot."""
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "results.json").write_text(json.dumps(summary, indent=1))
     loss = loss_plot(curves)
@@ -126,6 +128,12 @@ def write_report(run_dir: Path, summary: dict, sheets: dict[str, np.ndarray], cu
     (run_dir / "errors").mkdir(exist_ok=True)
     for name, sheet in sheets.items():
         (run_dir / "errors" / f"{name.replace('/', '_')}.png").write_bytes(encode_png(sheet))
+    return loss
+
+
+def write_report(run_dir: Path, summary: dict, sheets: dict[str, np.ndarray], curves: dict[str, list[float]]) -> Path:
+    """Write loss.png, errors/*.png, results.json and report.html under ``run_dir``; returns the HTML path."""
+    loss = _write_assets(run_dir, summary, sheets, curves)
     regions = tuple(r for r in ("tr", "obj", "all") if any(r in v for v in summary["results"].values()))
     gains = "".join(
         f"<li>{html.escape(name)}: Ω_tr RMSE {_change(g['tr_rmse'])}, whole-image RMSE {_change(g['all_rmse'])} "
@@ -144,6 +152,103 @@ td,th{{border:1px solid #ccc;padding:3px 6px;text-align:right}}img{{max-width:10
 <ul>{gains}</ul>
 <h2>Training loss</h2>{_png_tag(loss, "training loss")}
 <h2>Error maps</h2>{"".join(f"<h3>{html.escape(n)}</h3>{_png_tag(s, n)}" for n, s in sheets.items())}
+<h2>Run</h2><pre>{html.escape(json.dumps({k: summary[k] for k in ("config", "datasets", "camera")}, indent=1))}</pre>
+</body></html>"""
+    path = run_dir / "report.html"
+    path.write_text(page)
+    return path
+
+
+# -- segmentation (``opacify benchmark segmentation``) -------------------------------------------------
+
+MASK_HIT, MASK_FALSE, MASK_MISSED = (40, 200, 40), (235, 40, 40), (40, 110, 255)  # RGB: hit, false glass, missed
+MASK_METRICS = (("iou", "IoU"), ("precision", "precision"), ("recall", "recall"), ("boundary_f", "boundary F"))
+
+
+def mask_overlay(rgb: np.ndarray, pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """The picture in dim grey, glass found green, false glass red, glass missed blue."""
+    grey = np.repeat(rgb.astype(np.float32).mean(-1, keepdims=True) * 0.7, 3, -1)
+    for where, colour in ((pred & gt, MASK_HIT), (pred & ~gt, MASK_FALSE), (~pred & gt, MASK_MISSED)):
+        grey[where] = 0.35 * grey[where] + 0.65 * np.asarray(colour, np.float32)
+    return np.clip(grey, 0, 255).astype(np.uint8)
+
+
+def mask_sheet(frame: Frame, predictions: dict[str, np.ndarray], scores: dict[str, dict] | None = None) -> np.ndarray:
+    """One row: colour, the ground truth, then each method's mask over the picture (labelled with its IoU)."""
+    tiles = [_label(frame.rgb, "colour"), _label(mask_overlay(frame.rgb, frame.mask_tr, frame.mask_tr), "mask_tr")]
+    for name, pred in predictions.items():
+        text = name if scores is None else f"{name} {_score_text(scores[name]['iou'])}"
+        tiles.append(_label(mask_overlay(frame.rgb, pred, frame.mask_tr), text))
+    sheet = np.hstack(tiles)
+    scale = TILE_HEIGHT / frame.rgb.shape[0]
+    return cv2.resize(sheet, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) if scale < 1 else sheet
+
+
+def _score_text(value: float | None) -> str:
+    return "—" if value is None else f"{value:.3f}"
+
+
+def mask_rows(results: dict) -> list[tuple[str, str, list[str]]]:
+    """(method, "mean" or frame name, the four scores as text), every method's mean first."""
+    rows = []
+    for method, result in results.items():
+        for frame, scores in {"mean": result["mean"], **result["frames"]}.items():
+            rows.append((method, frame, [_score_text(scores[m]) for m, _ in MASK_METRICS]))
+    return rows
+
+
+def mask_table_markdown(summary: dict) -> str:
+    px = summary["boundary_px"]
+    head = ["method", "frame", *(f"{t} ({px} px)" if m == "boundary_f" else t for m, t in MASK_METRICS)]
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for method, frame, cells in mask_rows(summary["results"]):
+        if frame == "mean":
+            lines.append(f"| **{method}** | **mean** | " + " | ".join(f"**{c}**" for c in cells) + " |")
+        else:
+            lines.append(f"| {method} | {frame} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _mask_table_html(summary: dict) -> str:
+    px = summary["boundary_px"]
+    head = "".join(f"<th>{t}{f' ({px} px)' if m == 'boundary_f' else ''}</th>" for m, t in MASK_METRICS)
+    body = ""
+    for method, frame, cells in mask_rows(summary["results"]):
+        style = ' style="font-weight:bold"' if frame == "mean" else ""
+        body += f"<tr{style}><th>{html.escape(method)}</th><td>{html.escape(frame)}</td>"
+        body += "".join(f"<td>{c}</td>" for c in cells) + "</tr>"
+    return f"<table><tr><th>method</th><th>frame</th>{head}</tr>{body}</table>"
+
+
+def write_mask_report(
+    run_dir: Path, summary: dict, sheets: dict[str, np.ndarray], curves: dict[str, list[float]]
+) -> Path:
+    """results.json, loss.png, errors/*.png, report.md (the table) and report.html; returns the HTML path."""
+    loss = _write_assets(run_dir, summary, sheets, curves)
+    real, (w, h) = summary["real"], summary["camera"]["size"]
+    intro = (
+        f"{real['frames']} real frames ({real['layout']} layout, {real['folder']}), scored at {w}x{h} in the model's "
+        f"camera against their transparent masks; means over frames. Boundary F: DAVIS's, {summary['boundary_px']} px "
+        "tolerance. Precision is undefined (—) where a method predicts no glass."
+    )
+    baselines = "".join(f"<li><b>{html.escape(k)}</b>: {html.escape(v)}</li>" for k, v in summary["baselines"].items())
+    (run_dir / "report.md").write_text(
+        "# Segmentation: trained on Opacify, scored on real frames\n\n"
+        + intro
+        + "\n\n"
+        + "".join(f"- **{k}**: {v}\n" for k, v in summary["baselines"].items())
+        + "\n"
+        + mask_table_markdown(summary)
+    )
+    page = f"""<!doctype html><html><head><meta charset="utf-8"><title>Opacify segmentation benchmark</title>
+<style>body{{font-family:sans-serif;margin:2em}}table{{border-collapse:collapse;font-size:13px}}
+td,th{{border:1px solid #ccc;padding:3px 6px;text-align:right}}img{{max-width:100%}}</style></head><body>
+<h1>Transparent-object segmentation: trained on Opacify, scored on real frames</h1>
+<p>{html.escape(intro)}</p><ul>{baselines}</ul>
+{_mask_table_html(summary)}
+<h2>Training loss</h2>{_png_tag(loss, "training loss")}
+<h2>Masks</h2><p>Green: glass found; red: false glass; blue: glass missed.</p>
+{"".join(f"<h3>{html.escape(n)}</h3>{_png_tag(s, n)}" for n, s in sheets.items())}
 <h2>Run</h2><pre>{html.escape(json.dumps({k: summary[k] for k in ("config", "datasets", "camera")}, indent=1))}</pre>
 </body></html>"""
     path = run_dir / "report.html"

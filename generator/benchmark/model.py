@@ -159,3 +159,35 @@ def loss_fn(
 
 def parameter_count(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
+
+
+# -- transparent-object segmentation (``opacify benchmark segmentation``) -----------------------------
+
+MASK_ARCHITECTURE = "mask-unet"
+MASK_BIAS = -2.0  # an untrained network says ~12 % glass everywhere (the prior, not 50 %)
+
+
+class MaskUNet(nn.Module):
+    """RGB -> glass logit: the same U-Net body on the colour alone, one 1x1 head (as ClearGrasp's
+    mask network, a fraction of its size). Input: ``masks.rgb_inputs`` (B, 3, H, W); output (B, H, W)."""
+
+    architecture = MASK_ARCHITECTURE
+
+    def __init__(self, width: int = 16):
+        super().__init__()
+        self.body = UNetBody(3, width)
+        self.head = nn.Conv2d(width, 1, 1)
+        nn.init.constant_(self.head.bias, MASK_BIAS)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head(self.body(x))[:, 0]
+
+
+def mask_loss(logit: torch.Tensor, target: torch.Tensor, dice_weight: float = 1.0) -> torch.Tensor:
+    """Per-pixel binary cross-entropy plus ``dice_weight`` x the batch's soft Dice loss: the glass is a
+    tenth of the pixels, and Dice weighs the glass and the rest alike."""
+    target = target.float()
+    bce = F.binary_cross_entropy_with_logits(logit, target)
+    p = torch.sigmoid(logit)
+    dice = 1.0 - (2.0 * (p * target).sum() + 1.0) / (p.sum() + target.sum() + 1.0)
+    return bce + dice_weight * dice

@@ -17,18 +17,21 @@ from generator.report.metrics import object_ids_without_table
 NEEDED = ("transparent.png", "depth_raw.png", "depth.exr", "mask_tr.png", "mask_obj.png", "meta.json")
 
 
-def check_dataset(root: Path | str) -> dict:
+DEPTH_OUTPUTS = "outputs [transparent, depth, mask_obj, mask_tr, depth_raw] (depth_raw: sensor_depth in the recipe)"
+
+
+def check_dataset(root: Path | str, needed: tuple[str, ...] = NEEDED, outputs: str = DEPTH_OUTPUTS) -> dict:
     """The manifest of ``root`` (a folder or an fsspec URL), refusing a dataset that lacks a member the
-    benchmark trains on."""
+    benchmark trains on (`needed`; `outputs` says which recipe outputs render them)."""
     try:
         manifest = read_manifest(root)
     except (FileNotFoundError, ValueError) as err:
         raise BenchmarkInputError(f"--train {root}: not an Opacify dataset ({err})") from None
-    missing = [m for m in NEEDED if m not in manifest["members"]]
+    missing = [m for m in needed if m not in manifest["members"]]
     if missing:
         raise BenchmarkInputError(
             f"--train {root}: the dataset lacks {missing} (it has {sorted(manifest['members'])}); render it with "
-            "outputs [transparent, depth, mask_obj, mask_tr, depth_raw] (depth_raw: sensor_depth in the recipe)"
+            f"{outputs}"
         )
     if not manifest["samples"]:
         raise BenchmarkInputError(f"--train {root}: the dataset has no samples")

@@ -5,6 +5,7 @@ run resumed from a checkpoint draws exactly the batches the uninterrupted run wo
 The dataset's last ``val_frames`` frames are held out: every ``checkpoint_every`` steps the network
 is scored on them (synthetic, never real), and the checkpoint kept for prediction is the one with the
 lowest held-out Ω_tr RMSE among those no worse than hole filling by more than 5 % on the whole image.
+``fit`` is the loop itself, given a loss and a held-out score: the segmentation benchmark trains with it too.
 """
 
 from __future__ import annotations
@@ -162,11 +163,47 @@ def train(
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
     model = build_model(config.architecture, config.width).to(device)
+
+    def step_loss(model: torch.nn.Module, step: int) -> torch.Tensor:
+        x, gt, tr = _batch(data, config, step, device)
+        return loss_fn(model, x, gt, tr, config.tr_weight, config.gate_weight)
+
+    return fit(
+        model,
+        config,
+        {"config": asdict(config), "data": data.fingerprint},
+        run_dir,
+        device,
+        step_loss,
+        lambda model: validate(model, data.val, device) if data.val else {},
+        _better,
+        on_step,
+    )
+
+
+def fit(
+    model: torch.nn.Module,
+    config,
+    identity: dict,
+    run_dir: Path,
+    device: torch.device,
+    step_loss: Callable[[torch.nn.Module, int], torch.Tensor],
+    evaluate: Callable[[torch.nn.Module], dict],
+    better: Callable[[dict, dict | None], bool],
+    on_step: Callable[[int, float], None] | None = None,
+) -> TrainResult:
+    """The loop both benchmarks train with, resumable from ``run_dir/checkpoint.pt``.
+
+    ``model`` comes seeded and built; ``config`` has ``steps``, ``lr`` (Adam, cosine-decayed to 0) and
+    ``checkpoint_every``; ``identity`` ({"config": ..., "data": fingerprint}) is what a checkpoint must
+    match to be resumed. ``step_loss(model, step)`` draws step ``step``'s batch (seeded by the step, so a
+    resumed run draws the same batches) and returns its loss; every ``checkpoint_every`` steps and at the
+    end ``evaluate(model)`` scores the held-out frames and ``better(entry, best)`` keeps the selected one."""
+    run_dir.mkdir(parents=True, exist_ok=True)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     schedule = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda step: 0.5 * (1 + math.cos(math.pi * min(step, config.steps) / config.steps))
     )
-    identity = {"config": asdict(config), "data": data.fingerprint}
     losses: list[float] = []
     history: list[dict] = []
     best: dict | None = None
@@ -184,8 +221,7 @@ def train(
         losses, history, best = list(state["losses"]), list(state["validation"]), state["best"]
     for step in range(len(losses), config.steps):
         model.train()
-        x, gt, tr = _batch(data, config, step, device)
-        loss = loss_fn(model, x, gt, tr, config.tr_weight, config.gate_weight)
+        loss = step_loss(model, step)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -193,9 +229,9 @@ def train(
         losses.append(loss.item())
         done = step + 1
         if done % config.checkpoint_every == 0 or done == config.steps:
-            entry = {"step": done, **(validate(model, data.val, device) if data.val else {})}
+            entry = {"step": done, **evaluate(model)}
             history.append(entry)
-            if _better(entry, best and best["scores"]):
+            if better(entry, best and best["scores"]):
                 best = {"scores": entry, "model": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}}
             _save(
                 checkpoint,

@@ -78,7 +78,7 @@ def _reason(err: BaseException) -> str:
 
 def open_url(url: str, timeout: float, headers: dict | None = None):
     """The response to a GET; FetchError naming the URL for network failures and HTTP errors."""
-    request = urllib.request.Request(url, headers={"User-Agent": USER_AGENT, **(headers or {})})
+    request = urllib.request.Request(url, headers={"User-Agent": USER_AGENT, **(headers or {})})  # noqa: S310 - as below
     try:
         return urllib.request.urlopen(request, timeout=timeout)  # noqa: S310 - check_url allows http(s) only
     except urllib.error.HTTPError as err:

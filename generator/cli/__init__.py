@@ -1,5 +1,6 @@
-"""`opacify` command line: run, validate, add, info, verify, doctor, export, view, report, eval, benchmark,
-assets.
+"""`opacify` command line: run, validate, add, eval, info, verify, doctor, export, view, report,
+benchmark, complete, assets (generator/cli/app.py builds one parser per command; `opacify COMMAND
+--help` says the rest).
 
 Exit codes: 0 ok, 1 samples failed or verification found problems, 2 bad input (recipe, folder),
 3 storage error (disk full, unwritable output: free space and re-run to resume),

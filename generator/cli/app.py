@@ -8,6 +8,7 @@ from pathlib import Path
 
 from rich.markup import escape
 
+from generator.benchmark.config import SHIPPED_MODEL
 from generator.cli import commands
 from generator.cli.console import console
 from generator.dataset import lock
@@ -20,7 +21,27 @@ def build_parser() -> argparse.ArgumentParser:
         prog="opacify", description="render datasets from recipes; check, repair, export and benchmark them"
     )
     sub = parser.add_subparsers(dest="command", required=True)
+    for add_parser in (
+        _add_run_parser,
+        _add_validate_parser,
+        _add_add_parser,
+        _add_eval_parser,
+        _add_info_parser,
+        _add_verify_parser,
+        _add_doctor_parser,
+        _add_export_parser,
+        _add_view_parser,
+        _add_report_parser,
+        _add_benchmark_parser,
+        _add_complete_parser,
+        _add_assets_parser,
+    ):
+        add_parser(sub)
+    return parser
 
+
+def _add_run_parser(sub) -> None:
+    """`opacify run RECIPE --out DIR|URL`: render, resumable, on a pool or Ray."""
     run = sub.add_parser("run", help="render a recipe into a dataset folder (resumable)")
     run.add_argument("recipe", type=Path)
     run.add_argument(
@@ -98,12 +119,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="progress as a bar on stderr, or JSON lines on stdout (for the add-on and tools)",
     )
 
+
+def _add_validate_parser(sub) -> None:
+    """`opacify validate RECIPE`: the recipe's checks, and a dry run of its first scenes."""
     validate = sub.add_parser("validate", help="check a recipe without rendering")
     validate.add_argument("recipe", type=Path)
     validate.add_argument(
         "--dry-run", type=int, default=1, metavar="N", help="also sample the first N scene descriptions (no render)"
     )
 
+
+def _add_add_parser(sub) -> None:
+    """`opacify add DIR --outputs ...`: new modalities from a dataset's stored scenes."""
     add = sub.add_parser("add", help="add modalities to an existing dataset from its stored scenes")
     add.add_argument("dir", type=_path_or_url, help="dataset folder or fsspec URL")
     add.add_argument(
@@ -120,6 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="modalities to add: stokes, plane_distance, linear_exr",
     )
 
+
+def _add_eval_parser(sub) -> None:
+    """`opacify eval PRED_DIR DIR`: depth predictions against a dataset's ground truth."""
     ev = sub.add_parser("eval", help="score depth predictions against a dataset's ground truth")
     ev.add_argument("pred_dir", type=Path, help="one <key>.npy / .exr (metres) or .png (uint16 mm) per sample")
     ev.add_argument("dir", type=_path_or_url, help="Opacify dataset folder or fsspec URL")
@@ -143,10 +173,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--json", type=Path, help="write the metrics here (default PRED_DIR/metrics.json)")
 
+
+def _add_info_parser(sub) -> None:
+    """`opacify info DIR`: what a dataset holds."""
     info = sub.add_parser("info", help="summarize a dataset folder")
     info.add_argument("dir", type=_path_or_url, help="dataset folder or fsspec URL")
     info.add_argument("--json", action="store_true", help="print machine-readable JSON")
 
+
+def _add_verify_parser(sub) -> None:
+    """`opacify verify DIR`: every shard against the manifest (or the manifest rebuilt)."""
     verify = sub.add_parser("verify", help="re-check every shard against the manifest")
     verify.add_argument("dir", type=_path_or_url, help="dataset folder or fsspec URL")
     verify.add_argument(
@@ -158,9 +194,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--recipe", type=Path, help="with --rebuild-manifest: the recipe, when DIR/.opacify/recipe.json is gone"
     )
 
+
+def _add_doctor_parser(sub) -> None:
+    """`opacify doctor DIR`: each problem with the command that repairs it."""
     doctor = sub.add_parser("doctor", help="say what is wrong with a dataset folder and the command that repairs it")
     doctor.add_argument("dir", type=_path_or_url, help="dataset folder or fsspec URL")
 
+
+def _add_export_parser(sub) -> None:
+    """`opacify export DIR --format F OUT`: another tool's layout, with the exporters' own options."""
     export = sub.add_parser("export", help="write a dataset in another tool's layout (transcg, cleargrasp, ...)")
     export.add_argument("dir", type=_path_or_url, help="Opacify dataset folder or fsspec URL")
     export.add_argument("--format", required=True, help="exporter name (generator.export.EXPORTERS)")
@@ -183,16 +225,27 @@ def build_parser() -> argparse.ArgumentParser:
         "--categories", type=Path, metavar="YAML", help="category map {name: id}: only these are annotated"
     )
 
+
+def _add_view_parser(sub) -> None:
+    """`opacify view DIR --out PNG`: a contact sheet."""
     view = sub.add_parser("view", help="contact sheet of a dataset (PNG)")
     view.add_argument("dir", type=_path_or_url, help="dataset folder or fsspec URL")
     view.add_argument("--samples", type=int, default=16, help="rows (samples) in the sheet")
     view.add_argument("--tile-height", type=int, default=128, help="tile height in pixels")
     view.add_argument("--out", type=Path, required=True, help="PNG file to write")
 
+
+def _add_report_parser(sub) -> None:
+    """`opacify report DIR --out HTML`: the self-contained HTML report."""
     report = sub.add_parser("report", help="static self-contained HTML report of a dataset")
     report.add_argument("dir", type=_path_or_url, help="dataset folder or fsspec URL")
     report.add_argument("--out", type=Path, required=True, help="HTML file to write")
     report.add_argument("--samples", type=int, default=64, help="samples shown in the contact sheets")
+
+
+def _add_benchmark_parser(sub) -> None:
+    """`opacify benchmark depth-completion | segmentation`: train or load a reference network, score it on real
+    frames."""
     bench = sub.add_parser("benchmark", help="measure sim-to-real: train a reference model, score it on real frames")
     bench_sub = bench.add_subparsers(dest="benchmark", required=True)
     dc = bench_sub.add_parser(
@@ -235,15 +288,53 @@ def build_parser() -> argparse.ArgumentParser:
     dc.add_argument("--split", choices=["test", "train", "all"], default="test", help="TransCG split to score")
     dc.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
     dc.add_argument("--overwrite", action="store_true", help="start over instead of resuming from OUT")
-    _add_complete_parser(sub)
-    _add_assets_parser(sub)
-    return parser
+    seg = bench_sub.add_parser(
+        "segmentation",
+        help="train a reference glass-segmentation U-Net on Opacify RGB, score it on real frames' transparent masks",
+        description="Train a U-Net (RGB -> glass mask) on an Opacify dataset's transparent.png and mask_tr and score "
+        "it on real frames (ClearGrasp or TransCG layout): IoU, precision, recall and boundary F, next to "
+        "predicting no glass and a colour-difference threshold fitted on the held-out synthetic frames. "
+        "Needs .[train].",
+    )
+    seg.add_argument(
+        "--train", type=_path_or_url, metavar="DATASET", help="Opacify dataset (folder or fsspec URL) with mask_tr"
+    )
+    seg.add_argument(
+        "--compare",
+        type=_path_or_url,
+        nargs="+",
+        metavar="DATASET",
+        help="two or more datasets: train one network on each (same budget and seed), report them side by side",
+    )
+    seg.add_argument(
+        "--model",
+        type=Path,
+        nargs="+",
+        metavar="MODEL_PT",
+        help="eval only: score segmentation model files (a run's NAME/model.pt) without training",
+    )
+    seg.add_argument("--real", type=Path, required=True, metavar="REAL_DIR", help="ClearGrasp real or TransCG folder")
+    seg.add_argument("--out", type=Path, default=Path("benchmark/segmentation"), help="run folder (resumable)")
+    seg.add_argument("--size", default="320x180", metavar="WxH", help="the model's image size (default 320x180)")
+    seg.add_argument("--steps", type=int, default=1500, help="training steps per network (default 1500)")
+    seg.add_argument("--batch", type=int, default=8, help="batch size (default 8)")
+    seg.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate, cosine-decayed (default 1e-3)")
+    seg.add_argument("--width", type=int, default=16, help="U-Net channels at full resolution (default 16)")
+    seg.add_argument("--dice-weight", type=float, default=1.0, help="soft Dice next to the cross-entropy (1)")
+    seg.add_argument("--no-augment", action="store_true", help="no camera-look augmentation (colour, blur, JPEG)")
+    seg.add_argument(
+        "--val-frames", type=int, default=48, help="held-out frames: select the checkpoint, fit the colour baseline"
+    )
+    seg.add_argument("--seed", type=int, default=0, help="initialisation, batches and augmentation (default 0)")
+    seg.add_argument("--limit", type=int, help="train on the first N samples of each dataset")
+    seg.add_argument("--checkpoint-every", type=int, default=250, metavar="STEPS", help="checkpoint interval")
+    seg.add_argument("--split", choices=["test", "train", "all"], default="test", help="TransCG split to score")
+    seg.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
+    seg.add_argument("--overwrite", action="store_true", help="start over instead of resuming from OUT")
 
 
 def _add_complete_parser(sub) -> None:
     """`opacify complete`: a trained depth-completion network on the user's own RGB-D frames."""
-    from generator.benchmark.config import SHIPPED_MODEL
-
     complete = sub.add_parser(
         "complete",
         help="complete raw depth on your RGB-D frames with a trained network (the shipped one by default)",
@@ -296,7 +387,7 @@ def _add_assets_parser(sub) -> None:
 
 def _path_or_url(text: str):
     """A local folder (Path), or an fsspec URL kept as a string (Path would fold its "//")."""
-    from generator.dataset.target import Target, is_url
+    from generator.dataset.target import Target, is_url  # noqa: PLC0415 - the dataset layer loads for a dataset argument only
 
     if not is_url(text):
         return Path(text)

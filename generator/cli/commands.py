@@ -198,34 +198,10 @@ def cmd_eval(args) -> int:
 def _benchmark_config(args):
     from generator.benchmark.config import BenchmarkConfig, TrainConfig
 
-    problems = []
-    size = _wxh(args.size)
-    if size is None or min(size) < 16:
-        problems.append(("--size", args.size, "WIDTHxHEIGHT, each >= 16, e.g. 320x180"))
-    for flag, value, low in (
-        ("--steps", args.steps, 1),
-        ("--batch", args.batch, 1),
-        ("--width", args.width, 1),
-        ("--checkpoint-every", args.checkpoint_every, 1),
-        ("--limit", args.limit or 1, 1),
-        ("--val-frames", args.val_frames, 0),
-    ):
-        if value < low:
-            problems.append((flag, value, f"an integer >= {low}"))
+    weights = []
     if args.lr <= 0 or args.tr_weight < 0:
-        problems.append(("--lr/--tr-weight", (args.lr, args.tr_weight), "lr > 0, tr-weight >= 0"))
-    if sum(a is not None for a in (args.train, args.compare, args.model)) != 1:
-        problems.append(
-            (
-                "--train/--compare/--model",
-                "",
-                "exactly one: --train DATASET, --compare DATASET_A DATASET_B ... or --model MODEL_PT ...",
-            )
-        )
-    if args.compare is not None and len(args.compare) < 2:
-        problems.append(("--compare", [str(p) for p in args.compare], "two or more datasets"))
-    if problems:
-        raise RecipeError("<command line>", problems)
+        weights.append(("--lr/--tr-weight", (args.lr, args.tr_weight), "lr > 0, tr-weight >= 0"))
+    size = _training_flags(args, weights)
     train = TrainConfig(
         steps=args.steps,
         batch=args.batch,
@@ -241,11 +217,72 @@ def _benchmark_config(args):
     return BenchmarkConfig(size=size, device=args.device, split=args.split, limit=args.limit, train=train)
 
 
+def _segmentation_config(args):
+    from generator.benchmark.config import MaskTrainConfig, SegmentationConfig
+
+    weights = []
+    if args.lr <= 0 or args.dice_weight < 0:
+        weights.append(("--lr/--dice-weight", (args.lr, args.dice_weight), "lr > 0, dice-weight >= 0"))
+    size = _training_flags(args, weights)
+    train = MaskTrainConfig(
+        steps=args.steps,
+        batch=args.batch,
+        lr=args.lr,
+        width=args.width,
+        dice_weight=args.dice_weight,
+        seed=args.seed,
+        checkpoint_every=args.checkpoint_every,
+        augment=not args.no_augment,
+        val_frames=args.val_frames,
+    )
+    return SegmentationConfig(size=size, device=args.device, split=args.split, limit=args.limit, train=train)
+
+
+def _training_flags(args, weights: list) -> tuple[int, int]:
+    """The model size of a benchmark's flags, checked with the other flags both benchmarks share
+    (``weights``: the problems of its own loss weights); RecipeError listing every problem."""
+    problems = []
+    size = _wxh(args.size)
+    if size is None or min(size) < 16:
+        problems.append(("--size", args.size, "WIDTHxHEIGHT, each >= 16, e.g. 320x180"))
+    for flag, value, low in (
+        ("--steps", args.steps, 1),
+        ("--batch", args.batch, 1),
+        ("--width", args.width, 1),
+        ("--checkpoint-every", args.checkpoint_every, 1),
+        ("--limit", args.limit or 1, 1),
+        ("--val-frames", args.val_frames, 0),
+    ):
+        if value < low:
+            problems.append((flag, value, f"an integer >= {low}"))
+    problems += weights
+    if sum(a is not None for a in (args.train, args.compare, args.model)) != 1:
+        problems.append(
+            (
+                "--train/--compare/--model",
+                "",
+                "exactly one: --train DATASET, --compare DATASET_A DATASET_B ... or --model MODEL_PT ...",
+            )
+        )
+    if args.compare is not None and len(args.compare) < 2:
+        problems.append(("--compare", [str(p) for p in args.compare], "two or more datasets"))
+    if problems:
+        raise RecipeError("<command line>", problems)
+    return size
+
+
 def cmd_benchmark(args) -> int:
-    from generator.benchmark.depth_completion import evaluate_models, run_benchmark
     from generator.benchmark.frames import BenchmarkInputError
 
-    config = _benchmark_config(args)
+    if args.benchmark == "segmentation":
+        from generator.benchmark.segmentation import evaluate_mask_models as evaluate_models
+        from generator.benchmark.segmentation import run_segmentation as run_benchmark
+
+        config, table = _segmentation_config(args), segmentation_table
+    else:
+        from generator.benchmark.depth_completion import evaluate_models, run_benchmark
+
+        config, table = _benchmark_config(args), benchmark_table
     datasets = [args.train] if args.train is not None else list(args.compare or [])
     try:
         with training_bar() as bar:
@@ -275,7 +312,7 @@ def cmd_benchmark(args) -> int:
     except (BenchmarkInputError, FileExistsError) as err:
         console.print(f"[red]{escape(str(err))}[/red]", highlight=False, soft_wrap=True)
         return 2
-    Console().print(benchmark_table(summary))
+    Console().print(table(summary))
     console.print(f"report written to {summary['report']}")
     return 0
 
@@ -300,6 +337,20 @@ def cmd_complete(args) -> int:
         return 2
     console.print(f"completed depth written to {escape(str(args.out_dir))} (completion.json lists every frame)")
     return 0
+
+
+def segmentation_table(summary: dict) -> Table:
+    """IoU / precision / recall / boundary F per method, mean over the real frames."""
+    from generator.benchmark.figures import MASK_METRICS, mask_rows
+
+    real = summary["real"]
+    table = Table(title=f"glass segmentation on {real['frames']} real frames ({real['layout']}), mean over frames")
+    for col in ("method", *(f"{t} ({summary['boundary_px']} px)" if m == "boundary_f" else t for m, t in MASK_METRICS)):
+        table.add_column(col, justify="left" if col == "method" else "right")
+    for method, frame, cells in mask_rows(summary["results"]):
+        if frame == "mean":
+            table.add_row(method, *cells)
+    return table
 
 
 def benchmark_table(summary: dict) -> Table:

@@ -77,7 +77,9 @@ class StopOnSigint:
 
     def check(self) -> None:
         if self.requested:
-            from generator.run.pipeline import StopRequested  # workers of a pool finish their current sample too
+            # the pipeline loads when a run is stopped, not with every command; workers of a pool finish
+            # their current sample too
+            from generator.run.pipeline import StopRequested  # noqa: PLC0415 - see above
 
             raise StopRequested
 

@@ -14,8 +14,12 @@ from generator.dataset.manifest import software_versions
 from generator.dataset.members import member_names
 from generator.image_codecs import encode_png, exr_bytes, to_half
 from generator.imaging.develop import develop_pair
+from generator.labels import inpaint
 from generator.labels import masks as labels
+from generator.labels import polarization as pol
+from generator.labels import sensor_depth as sd
 from generator.labels.per_object import per_object_outputs
+from generator.labels.polarization import plane_distance
 from generator.recipe import Recipe
 from generator.scene.view.lens import camera_meta
 
@@ -101,8 +105,6 @@ def linear_members(recipe: Recipe, transparent: np.ndarray, opaque: np.ndarray |
 def augmented_member(recipe: Recipe, desc, transparent8: np.ndarray, lab) -> tuple[bytes, dict]:
     """The transparent image with the marker plate inpainted away
     (Klein et al., "Monocular Underwater Vision Pipeline for 6DoF Annotations", §2.4 Inpainting)."""
-    from generator.labels import inpaint
-
     a = recipe.augment
     remove, keep = inpaint.plate_and_objects(desc.objects)
     image = inpaint.augment(
@@ -119,8 +121,6 @@ def augmented_member(recipe: Recipe, desc, transparent8: np.ndarray, lab) -> tup
 
 def raw_depth_member(recipe: Recipe, desc, raw, lab) -> tuple[bytes, dict]:
     """Simulated raw sensor depth (uint16 mm, 0 = invalid) and its meta.json entry."""
-    from generator.labels import sensor_depth as sd
-
     settings = recipe.sensor_depth
     if settings.model == "stereo":
         if raw.ir_pair is None:
@@ -144,15 +144,11 @@ def raw_depth_member(recipe: Recipe, desc, raw, lab) -> tuple[bytes, dict]:
 def plane_distance_member(desc, depth, normal) -> bytes:
     """Eq. (7) of "Depth Estimation for Picking Transparent Objects Using a Polarization Camera":
     D(p) = depth(p) * (N(p) . K^-1 p~), so depth = D / (N . K^-1 p~)."""
-    from generator.labels.polarization import plane_distance
-
     return exr_bytes({"D": plane_distance(depth, normal, desc.camera.K)})
 
 
 def stokes_members(recipe: Recipe, polar) -> tuple[dict[str, bytes], dict]:
     """stokes/polarizers/dolp/aolp EXRs of a Mitsuba render, and its meta.json entry."""
-    from generator.labels import polarization as pol
-
     s = [polar.stokes[:, :, i] for i in range(4)]  # (H, W) mono or (H, W, 3) colour
     suffix = [""] if s[0].ndim == 2 else [".R", ".G", ".B"]
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from generator.image_codecs import read_exr_bytes
 from generator.storage import DatasetError
 
 KEY_PATTERN = re.compile(r"s[0-9]{7,}_v[0-9]{3,}")  # scene.sample_key: s{scene:07d}_v{view:03d}
@@ -86,14 +87,12 @@ def member_problem(name: str, data: bytes, size: tuple[int, int] | None = None) 
     ext = name.rsplit(".", 1)[-1].lower()
     try:
         if ext == "png":
-            import cv2
+            import cv2  # noqa: PLC0415 - cv2 loads only where an image is coded (this module's importers stay light)
 
             array = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
             if array is None:
                 return f"{name} does not decode as PNG ({len(data)} bytes)"
         elif ext == "exr":
-            from generator.image_codecs import read_exr_bytes
-
             channels = read_exr_bytes(data)
             if not channels:  # OpenEXR warns and returns no channel when pixel data is corrupt
                 return f"{name} does not decode as EXR (no readable channel, {len(data)} bytes)"

@@ -7,6 +7,7 @@ import functools
 import hashlib
 import json
 import re
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 from generator import __version__
@@ -62,8 +63,6 @@ def software_versions() -> dict:
 @functools.lru_cache(maxsize=1)
 def _software_versions() -> tuple[tuple[str, str | None], ...]:
     # importlib.metadata scans site-packages on every call: not per sample
-    from importlib.metadata import PackageNotFoundError, version
-
     out = [("opacify", __version__)]
     for pkg in ("bpy", "mitsuba", "numpy", "trimesh", "webdataset", "OpenEXR"):
         try:

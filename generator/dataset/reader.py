@@ -135,7 +135,7 @@ def read_samples(root: str | Path | Target, on_error: str = "raise", check_sha25
                 sample = next(iterator)
             except StopIteration:
                 return
-            except Exception as err:  # noqa: BLE001 - only reached with on_error="raise"
+            except Exception as err:
                 raise CorruptShardError(
                     f"damaged shard while streaming {root} (after {url or 'the start'}): {type(err).__name__}: {err}"
                 ) from err

@@ -74,7 +74,7 @@ class Target:
     URL (`folder` None). `rel` paths are dataset-relative ("shards/x.tar"); `name` is how messages say it."""
 
     def __init__(self, out: str | Path):
-        from fsspec.implementations.memory import MemoryFileSystem
+        from fsspec.implementations.memory import MemoryFileSystem  # noqa: PLC0415 - fsspec loads with the first Target, not with every module importing this one
 
         fsspec = _fsspec()
 
@@ -118,7 +118,7 @@ class Target:
     @property
     def on_disk(self) -> Path | None:
         """The dataset's folder on this machine (a path, or a file:// URL), None for a remote target."""
-        from fsspec.implementations.local import LocalFileSystem
+        from fsspec.implementations.local import LocalFileSystem  # noqa: PLC0415 - fsspec loads with the first Target, not with every module importing this one
 
         return Path(self.root) if isinstance(self.fs, LocalFileSystem) else None
 
@@ -396,8 +396,8 @@ def _fsspec():
     """fsspec, made safe for readers in forked processes (torch DataLoader workers): its async filesystems
     (s3fs, gcsfs, http) run on one IO thread per process that a fork does not copy, so a child would wait
     on the parent's forever; after a fork the child starts its own (fsspec.asyn.reset_lock)."""
-    import fsspec
-    from fsspec import asyn
+    import fsspec  # noqa: PLC0415 - fsspec loads with the first Target, not with every module importing this one
+    from fsspec import asyn  # noqa: PLC0415 - fsspec loads with the first Target, not with every module importing this one
 
     if not _FORK_SAFE:
         os.register_at_fork(after_in_child=asyn.reset_lock)

@@ -36,7 +36,9 @@ import shutil
 from collections import Counter
 from pathlib import Path
 
+import cv2
 import numpy as np
+import trimesh
 
 from generator.dataset.integrity import inside
 from generator.dataset.manifest import read_manifest
@@ -44,8 +46,9 @@ from generator.dataset.reader import read_samples
 from generator.dataset.target import Assets, Target
 from generator.export.folder import prepare_folder
 from generator.image_codecs import decode_png, read_exr_bytes
-from generator.scene.description import CONTENTS, SCENERY
+from generator.scene.description import CONTENTS, SCENERY, Distortion
 from generator.scene.objects.meshes import load_ply
+from generator.scene.view.camera import project
 
 NOT_TARGETS = SCENERY + CONTENTS  # the set (table, plate, container, room) and liquids: no pose targets
 DEPTH_SCALE = 0.1  # depth PNG units of 0.1 mm: up to 6.55 m
@@ -76,8 +79,6 @@ def _bbox(xs: np.ndarray, ys: np.ndarray) -> list[int]:
 def rasterize_silhouette(vertices_cam: np.ndarray, faces: np.ndarray, K, distortion, w: int, h: int) -> np.ndarray:
     """Amodal mask: the pixels whose centre lies in a projected triangle (of those in front of the
     camera), the way the renders sample a pixel and bop_toolkit's renderer does with `bop_K`."""
-    from generator.scene.view.camera import project
-
     front = vertices_cam[:, 2] > 1e-4
     keep = front[faces].all(axis=1)
     if not keep.any():
@@ -115,8 +116,6 @@ def _cross2(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def _write_model(src: Path, dst: Path) -> dict:
-    import trimesh
-
     verts, faces, _ = load_ply(src)
     mm = np.asarray(verts, np.float64) * 1000.0
     mesh = trimesh.Trimesh(mm, faces, process=False)
@@ -204,8 +203,6 @@ class _Export:
 
     def add(self, sample: dict) -> str:
         """Writes one image's files and notes its JSON entries; returns the sample's key."""
-        from generator.scene.description import Distortion
-
         meta = json.loads(sample["meta.json"])
         w, h, K = meta["width"], meta["height"], np.array(meta["K"], float)
         dist = Distortion(**meta.get("distortion", {"model": "none", "coeffs": []}))
@@ -284,8 +281,6 @@ class _Export:
 
     def _write_images(self, sample: dict, folder: Path, im: int) -> np.ndarray:
         """rgb (JPEG for split type pbr) and uint16 depth; returns the depth in metres."""
-        import cv2
-
         for sub in ("rgb", "depth", "mask", "mask_visib"):
             (folder / sub).mkdir(parents=True, exist_ok=True)
         rgb = folder / "rgb" / f"{im:06d}{rgb_ext(self.split)}"
@@ -305,8 +300,6 @@ class _Export:
 
     @staticmethod
     def _write_masks(folder: Path, im: int, gt: int, amodal: np.ndarray, visib: np.ndarray) -> None:
-        import cv2
-
         cv2.imwrite(str(folder / "mask" / f"{im:06d}_{gt:06d}.png"), amodal.astype(np.uint8) * 255)
         cv2.imwrite(str(folder / "mask_visib" / f"{im:06d}_{gt:06d}.png"), visib.astype(np.uint8) * 255)
 

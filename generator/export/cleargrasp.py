@@ -25,6 +25,7 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from generator.dataset.manifest import read_manifest
@@ -119,8 +120,6 @@ def export_cleargrasp(
     **_ignored,
 ) -> dict:
     """Write the dataset at `root` in ClearGrasp's synthetic layout under `out`; returns a summary."""
-    import cv2
-
     if rgb not in ("jpg", "png"):
         raise ValueError(f"rgb {rgb!r}: allowed 'jpg', 'png'")
     root, out = Target.of(root), Path(out)  # a dataset folder or an fsspec URL; OUT a local folder

@@ -42,7 +42,7 @@ def prompt_for(template: str, trigger: str, category: str) -> str:
     return template.format(trigger=trigger, category=category.replace("_", " ") or "object")
 
 
-def export_controlnet(
+def export_controlnet(  # noqa: PLR0913 - one parameter per `opacify export --format controlnet` option
     root: str | Path | Target,
     out: str | Path,
     size: int = 512,

@@ -31,6 +31,7 @@ instant-ngp src/nerf_loader.cu), converted from ours (OpenCV camera, pixel centr
 
 from __future__ import annotations
 
+import io
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -201,8 +202,6 @@ def _put(folder: Path, files: dict[str, bytes]) -> None:
 def _depth_bytes(z: np.ndarray, depth_format: str) -> bytes:
     z = np.where(np.isfinite(z) & (z > 0), z, 0.0)
     if depth_format == "npy":
-        import io
-
         buf = io.BytesIO()
         np.save(buf, z.astype(np.float32))
         return buf.getvalue()

@@ -67,7 +67,7 @@ def add_noise(linear: np.ndarray, noise: dict, z: np.ndarray) -> np.ndarray:
 
 def jpeg(image8: np.ndarray, quality: int) -> np.ndarray:
     """An 8-bit RGB image through JPEG at `quality` (OpenCV's libjpeg, 4:2:0 like cameras) and back."""
-    import cv2
+    import cv2  # noqa: PLC0415 - cv2 loads only where an image is coded (this module's importers stay light)
 
     ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(image8[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
     if not ok:

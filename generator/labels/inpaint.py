@@ -28,7 +28,7 @@ def load_inpainter(name: str, radius_px: float) -> Inpainter:
     """'telea' | 'ns' | 'module:function' -> an inpainter. A hook is user code: it runs only after
     its module is found without importing it (not a standard-library module), and it must be a
     Python function callable as function(image, mask). Problems raise ValueError naming the hook."""
-    import cv2
+    import cv2  # noqa: PLC0415 - cv2 loads only where an image is coded (this module's importers stay light)
 
     if name in ("telea", "ns"):
         flag = cv2.INPAINT_TELEA if name == "telea" else cv2.INPAINT_NS
@@ -80,7 +80,7 @@ def augment(
 ) -> np.ndarray:
     """The image (H,W,3 uint8) with the objects `remove_ids` (the plate) replaced by background and
     the objects `keep_ids` kept. `grow_px` widens the hole over anti-aliased silhouettes."""
-    import cv2
+    import cv2  # noqa: PLC0415 - cv2 loads only where an image is coded (this module's importers stay light)
 
     fill = np.isin(mask_obj, list(remove_ids) + list(keep_ids))
     if grow_px > 0:

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from generator.image_codecs import exr_bytes, read_exr_bytes
+
 
 def compose(depths: np.ndarray, ids, keep=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(N,H,W) per-object depths, their N object ids -> D (float32), M (bool), S (uint16 ids)."""
@@ -50,8 +52,6 @@ def channel_name(object_id: int) -> str:
 
 
 def per_object_members(ids, depths: np.ndarray) -> dict[str, bytes]:
-    from generator.image_codecs import exr_bytes
-
     depths = np.asarray(depths, np.float32)
     return {
         "per_object_depth.exr": exr_bytes({channel_name(i): depths[k] for k, i in enumerate(ids)}),
@@ -63,8 +63,6 @@ def per_object_members(ids, depths: np.ndarray) -> dict[str, bytes]:
 
 def read_per_object(sample: dict) -> tuple[list[int], np.ndarray]:
     """A raw webdataset sample -> (ids, (N,H,W) depths) from per_object_depth.exr."""
-    from generator.image_codecs import read_exr_bytes
-
     channels = read_exr_bytes(sample["per_object_depth.exr"])
     ids = sorted(int(k) for k in channels)
     return ids, np.stack([channels[channel_name(i)] for i in ids])

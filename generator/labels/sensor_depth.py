@@ -76,7 +76,7 @@ def _regions(pixels: np.ndarray, region_px: int, rng: np.random.Generator) -> np
     k = max(1, int(round(n / float(region_px) ** 2)))
     if k == 1:
         return np.zeros(n, int)
-    from scipy.spatial import cKDTree
+    from scipy.spatial import cKDTree  # noqa: PLC0415 - scipy loads only where the rule model draws its regions (generator.labels stays numpy-only)
 
     seeds = pixels[rng.choice(n, size=k, replace=False)]
     return cKDTree(seeds).query(pixels)[1]
@@ -161,7 +161,7 @@ def discontinuities(depth: np.ndarray, threshold: float) -> np.ndarray:
 def _dilate(mask: np.ndarray, radius: int) -> np.ndarray:
     if radius <= 0 or not mask.any():
         return mask
-    import cv2
+    import cv2  # noqa: PLC0415 - cv2 loads only where an image is coded (this module's importers stay light)
 
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
     return cv2.dilate(mask.astype(np.uint8), kernel) > 0
@@ -288,7 +288,7 @@ def dot_pattern(
     amp = rng.uniform(0.6, 1.0, n)
     img = np.zeros((height, width), np.float64)
     np.add.at(img, (np.clip(ys.astype(int), 0, height - 1), np.clip(xs.astype(int), 0, width - 1)), amp)
-    import cv2
+    import cv2  # noqa: PLC0415 - cv2 loads only where an image is coded (this module's importers stay light)
 
     sigma = max(dot_px / 2.0, 0.3)
     img = cv2.GaussianBlur(img, (0, 0), sigmaX=sigma, sigmaY=sigma)
@@ -354,7 +354,7 @@ def stereo_depth(
     fx: focal length in pixels of the pair; baseline_m: right camera at +baseline along x.
     The disparity search covers [fx·B/max_depth, fx·B/min_depth]; z = fx·B/d.
     """
-    import cv2
+    import cv2  # noqa: PLC0415 - cv2 loads only where an image is coded (this module's importers stay light)
 
     left = left_ir if np.asarray(left_ir).dtype == np.uint8 and np.ndim(left_ir) == 2 else ir_to_uint8(left_ir)
     right = right_ir if np.asarray(right_ir).dtype == np.uint8 and np.ndim(right_ir) == 2 else ir_to_uint8(right_ir)

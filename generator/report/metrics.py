@@ -236,7 +236,7 @@ class Evaluator:
 
 def format_table(result: dict[str, dict[str, float]], title: str = "depth metrics"):
     """A rich Table of ``Evaluator.result`` (δ in percent, as the papers print it)."""
-    from rich.table import Table
+    from rich.table import Table  # noqa: PLC0415 - rich loads only to print a table (the metrics stay numpy-only)
 
     table = Table(title=title)
     for col in ("region", "RMSE (m)", "REL", "MAE (m)", "δ<1.05 %", "δ<1.10 %", "δ<1.25 %", "pixels", "images"):

@@ -20,7 +20,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from pydantic import ValidationError
 
+from generator.dataset.encode import linear_members, plane_distance_member, stokes_members
 from generator.dataset.integrity import strict_json
 from generator.dataset.layout import RECIPE_STATE, record_rel
 from generator.dataset.lock import DatasetLock
@@ -31,6 +33,8 @@ from generator.dataset.shards import read_tar_samples, write_shard
 from generator.dataset.target import Target, default_staging
 from generator.image_codecs import read_exr_bytes
 from generator.recipe import OUTPUTS, Recipe, RecipeError
+from generator.render.base import LABELS, RGB_PAIR
+from generator.run.worker import check_polarization, make_polarizer, make_renderer
 from generator.scene.description import SceneDescription
 from generator.scene.set import environments
 from generator.storage import DatasetError, StorageError
@@ -79,8 +83,6 @@ def _add_outputs_locked(target: Target, root: Path, outputs: list[str], progress
     if "linear_exr" in outputs:
         update["render"] = recipe.render.model_copy(update={"linear_exr": True})
     recipe = recipe.model_copy(update=update)
-    from generator.run.worker import check_polarization, make_polarizer, make_renderer
-
     check_polarization(recipe)
     renderers = {}
     if progress:
@@ -109,9 +111,6 @@ def _add_outputs_locked(target: Target, root: Path, outputs: list[str], progress
 
 
 def _add_to_shard(target: Target, root: Path, shard, recipe, outputs, renderers, progress):
-    from generator.dataset.encode import linear_members, plane_distance_member, stokes_members
-    from generator.render.base import LABELS, RGB_PAIR
-
     path = root / shard["path"]
     if not target.local:  # the URL's tar, into the staging folder
         target.get(shard["path"], path)
@@ -159,8 +158,6 @@ def _add_to_shard(target: Target, root: Path, shard, recipe, outputs, renderers,
 def _stored_scene(root: str, shard: dict, sample: dict) -> tuple[dict, SceneDescription]:
     """A sample's meta.json and the scene it describes; damaged meta is a DatasetError naming the sample
     (before anything of the shard is rewritten)."""
-    from pydantic import ValidationError
-
     try:
         meta = strict_json(sample["meta.json"])
         return meta, SceneDescription.model_validate(meta["scene"])

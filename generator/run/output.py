@@ -8,7 +8,8 @@ from pathlib import Path
 from generator.dataset import layout
 from generator.dataset.manifest import read_recipe_state, recipe_fingerprint, write_recipe_state
 from generator.dataset.target import Target, default_staging
-from generator.recipe import Recipe
+from generator.recipe import OUTPUTS, Recipe
+from generator.run.add import ADDABLE
 
 
 class DatasetExistsError(RuntimeError):
@@ -44,9 +45,6 @@ def stored_recipe_state(target: Target) -> dict | None:
 def with_added_outputs(recipe: Recipe, state: dict | None) -> Recipe:
     """`recipe` with the outputs `opacify add` added to the stored dataset, when those are all it
     lacks (the samples a resume renders then get them too); else `recipe` as it is."""
-    from generator.recipe import OUTPUTS
-    from generator.run.add import ADDABLE
-
     if state is None:
         return recipe
     added = [o for o in state["recipe"].get("outputs", []) if o not in recipe.outputs]
@@ -72,8 +70,6 @@ def _refuse_other_recipe(where, state: dict | None, has_manifest: bool, recipe: 
 
 def _advice(where, state: dict, recipe: Recipe) -> str:
     """What to do instead: `opacify add` when the new recipe only asks for outputs it can add."""
-    from generator.run.add import ADDABLE
-
     stored_outputs = state["recipe"].get("outputs", [])
     new = [o for o in recipe.outputs if o not in stored_outputs]
     without_new = recipe.model_copy(update={"outputs": [o for o in recipe.outputs if o not in new]})

@@ -8,11 +8,16 @@ apart.
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing as mp
 import os
+import signal
+import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field, replace
+from multiprocessing.managers import SyncManager
 from pathlib import Path
 
 from generator.dataset import lock
@@ -73,9 +78,6 @@ PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 def _init_worker(spec: WorkerSpec, queue, stop, parent_pid: int | None = None) -> None:
     global _WORKER, _QUEUE, _STOP
-    import signal
-    import sys
-
     _die_with_parent(parent_pid)
     # Ctrl-C in a terminal signals the whole process group: only the parent handles it (stop after
     # the current sample, cli.console.StopOnSigint) and tells the workers through `stop`.
@@ -98,9 +100,6 @@ def _die_with_parent(parent_pid: int | None) -> None:
         return
     _PARENT_PID = parent_pid
     try:
-        import ctypes
-        import signal
-
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
     except (OSError, AttributeError):  # not Linux: the checks before each write remain
         pass
@@ -134,7 +133,7 @@ def _check_stop() -> None:
         raise KeyboardInterrupt
 
 
-def run(
+def run(  # noqa: PLR0913 - keyword-only, one per `opacify run` option
     recipe: Recipe,
     out: Path,
     *,
@@ -250,7 +249,7 @@ def _render(recipe: Recipe, spec: WorkerSpec, how: dict, todo, on_event) -> None
     if not todo:
         return
     if how["backend"] == "ray":
-        from generator.run.ray_backend import run_ray
+        from generator.run.ray_backend import run_ray  # noqa: PLC0415 - the Ray backend (the ray extra) loads only for --backend ray
 
         run_ray(recipe, spec, how["workers"], todo, on_event, **(how["ray_options"] or {}))
     elif how["workers"] <= 1:
@@ -314,8 +313,6 @@ def _run_pool(spec: WorkerSpec, workers: int, todo, on_event) -> None:
     """Shards over a process pool. A worker that dies (SIGKILL, OOM, Blender abort) breaks the pool
     (BrokenProcessPool): the pool is restarted and the unfinished shards resubmitted; their staged
     samples are reused and the sample the dead process was rendering uses up one attempt."""
-    from multiprocessing.managers import SyncManager
-
     ctx = mp.get_context("spawn")  # fork after bpy/OpenMP is unsafe; each worker imports bpy once
     manager = SyncManager(ctx=ctx)
     manager.start(_die_with_parent, (os.getpid(),))  # the queue's server process dies with the run too
@@ -369,8 +366,6 @@ def _alive(manager) -> bool:
 
 def _pool_pass(ctx, workers, initargs, queue, remaining, on_event, stop, out) -> dict | None:
     """One process pool over the remaining shards; None when all finished, else the workers' exit codes."""
-    from concurrent.futures.process import BrokenProcessPool
-
     procs, broken = {}, False
     pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=initargs)
     try:
@@ -435,8 +430,6 @@ def _account_crashes(out, plans, exitcodes: dict, run_id: dict) -> list[str]:
     """After a pool broke (this run, the parent, lives on): the sample a dead worker was rendering
     used one attempt; samples of workers the pool itself stopped (SIGTERM) did not. Returns the keys
     charged with a crash."""
-    import signal
-
     charged = []
     for plan in plans:
         staging = Staging(out, plan)

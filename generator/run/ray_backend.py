@@ -54,8 +54,8 @@ def run_ray(
     fsspec URL each actor uploads its finished shards to; `spec.run_id`: the driver's identity, in the
     actors' in-flight markers. `workers` 0: as many as the cluster's CPUs hold."""
     try:
-        import ray
-        from ray.util.queue import Queue
+        import ray  # noqa: PLC0415 - ray is optional (the ray extra)
+        from ray.util.queue import Queue  # noqa: PLC0415 - ray is optional (the ray extra)
     except ImportError as err:
         raise RuntimeError("--backend ray needs Ray: pip install 'opacify[ray]'") from err
 
@@ -144,7 +144,7 @@ def _run_actors(ray, queue, remote, spec: WorkerSpec, workers: int, todo, on_eve
 def _charge_crash(out: Path, shard, pid_ref, err, run_id: dict) -> list[str]:
     """The in-flight sample of the dead actor used one attempt: the driver lives, so this is a crash
     (markers of earlier runs, whose driver died too, were dropped when this run started)."""
-    import ray
+    import ray  # noqa: PLC0415 - ray is optional (the ray extra)
 
     try:
         pid = ray.get(pid_ref, timeout=5)

@@ -20,6 +20,8 @@ from generator.dataset.members import recipe_member_cap
 from generator.dataset.plan import ShardPlan, plan_keys
 from generator.dataset.staging import Staging, restage_existing
 from generator.dataset.target import Target
+from generator.imaging import tone
+from generator.labels.inpaint import load_inpainter
 from generator.recipe import Recipe, RecipeError
 from generator.render import base as render_base
 from generator.render.base import STOKES, Renderer
@@ -81,8 +83,6 @@ def check_tone(recipe: Recipe) -> None:
     curve = recipe.camera.tone
     if curve == "standard":
         return
-    from generator.imaging import tone
-
     try:
         tone.describe(curve)
     except Exception as err:  # noqa: BLE001 - a foreign config fails in any way its parser does
@@ -99,8 +99,6 @@ def check_inpainter(recipe: Recipe) -> None:
     """Fail before any render when `augmented` is asked for with a hook that is not a usable
     function(image, mask) (`opacify validate` runs the same check)."""
     if "augmented" in recipe.outputs:
-        from generator.labels.inpaint import load_inpainter
-
         try:
             load_inpainter(recipe.augment.inpainter, recipe.augment.radius_px)
         except ValueError as err:
@@ -238,7 +236,7 @@ class Worker:
             try:
                 with staging.fault_log(key) if in_the_run else contextlib.nullcontext():
                     _, members = self.render_sample(scene_index, view_index)
-            except Exception as err:  # noqa: BLE001 - recorded per sample, the run goes on
+            except Exception as err:
                 staging.end(key)
                 if isinstance(err, OSError) and err.errno in DISK_ERRNOS:
                     raise  # the storage is at fault, not the sample: stop, keep everything, resume later

@@ -18,7 +18,7 @@ from typing import Protocol
 import numpy as np
 import trimesh
 
-from generator.recipe import Recipe
+from generator.recipe import Markers, Recipe
 from generator.rng import Stream, pick_weighted, render_seed, rng_for, uniform
 from generator.scene import assets
 from generator.scene.description import (
@@ -693,8 +693,6 @@ def sample_water(recipe: Recipe, scene_index: int, bounds: np.ndarray) -> Water:
 
 @lru_cache(maxsize=8)
 def _plate(settings_json: str) -> markers.Plate:
-    from generator.recipe import Markers
-
     return markers.make_plate(Markers.model_validate_json(settings_json))
 
 

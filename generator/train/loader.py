@@ -32,6 +32,7 @@ from __future__ import annotations
 import json
 import random
 from collections.abc import Iterable, Iterator
+from importlib.util import find_spec
 from pathlib import Path
 
 import numpy as np
@@ -142,7 +143,7 @@ def iter_samples(root: str | Path | Target, modalities: Iterable[str] = DEFAULT_
 
 def to_torch(sample: dict, channels_first: bool = False) -> dict:
     """numpy arrays -> torch tensors (uint16 ids become int32; ``channels_first`` makes images C x H x W)."""
-    import torch
+    import torch  # noqa: PLC0415 - torch is optional (the train extra): iter_samples needs none
 
     out = {}
     for k, v in sample.items():
@@ -157,14 +158,12 @@ def to_torch(sample: dict, channels_first: bool = False) -> dict:
 
 
 def have_torch() -> bool:
-    from importlib.util import find_spec
-
     return find_spec("torch") is not None
 
 
 def _make_torch_dataset():
     try:  # torch is optional (pip install "opacify[train]")
-        from torch.utils.data import IterableDataset
+        from torch.utils.data import IterableDataset  # noqa: PLC0415 - torch is optional (the train extra): the ImportError says how to install it
     except ImportError as err:
         raise ImportError('OpacifyIterableDataset needs torch: pip install "opacify[train]"') from err
 

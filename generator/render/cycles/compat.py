@@ -76,3 +76,13 @@ def set_principled(bsdf, *, base_color, metallic, roughness, ior, transmission) 
     inputs["Roughness"].default_value = roughness
     inputs["IOR"].default_value = ior
     inputs["Transmission Weight"].default_value = transmission
+
+
+def forget_light_sampling(scene) -> None:
+    """After a render with another world and lights (the IR pair), 4.5 with persistent data keeps the
+    light sampling it built for them: the next colour render is the same picture with other noise. A
+    fresh Cycles session (turning the flag off frees the kept one) makes it the render it would be
+    without the IR pair; 5.0 rebuilds what changed by itself."""
+    if not IS_5 and scene.render.use_persistent_data:
+        scene.render.use_persistent_data = False
+        scene.render.use_persistent_data = True

@@ -7,12 +7,11 @@ import math
 
 import bpy
 import numpy as np
+from mathutils import Matrix
 
 
 def blender_matrix(rows):
     """A mathutils Matrix of a 4x4 pose (nested lists or an array)."""
-    from mathutils import Matrix
-
     return Matrix([list(map(float, r)) for r in np.asarray(rows)])
 
 

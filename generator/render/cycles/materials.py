@@ -11,6 +11,7 @@ from pathlib import Path
 
 import bpy
 import numpy as np
+from mathutils import Vector
 
 from generator import storage
 from generator.labels.masks import TRANSPARENT_PASS_INDEX
@@ -175,8 +176,6 @@ def caustics_light(scene, c) -> object:
 def scene_lights(scene, lights: list[Light]) -> list:
     """The description's area and spot lights, linked into `scene`, each aimed at its target
     (Blender lights shine along their local -Z)."""
-    from mathutils import Vector
-
     objects = []
     for k, light in enumerate(lights):
         data = bpy.data.lights.new(f"opacify_light_{k}", light.kind.upper())

@@ -303,3 +303,4 @@ def render_ir_pair(
             setattr(target, name, value)
         for world in [w for w in bpy.data.worlds if w.name.startswith(_PREFIX)]:
             bpy.data.worlds.remove(world, do_unlink=True)
+        compat.forget_light_sampling(scene)

@@ -51,8 +51,8 @@ def import_mitsuba():
     llvm = find_libllvm()
     if llvm:
         os.environ["DRJIT_LIBLLVM_PATH"] = llvm
-    import drjit
-    import mitsuba
+    import drjit  # noqa: PLC0415 - DRJIT_LIBLLVM_PATH must be set before drjit loads
+    import mitsuba  # noqa: PLC0415 - mitsuba loads drjit: after DRJIT_LIBLLVM_PATH is set
 
     return mitsuba, drjit
 

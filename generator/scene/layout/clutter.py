@@ -13,6 +13,7 @@ from __future__ import annotations
 import colorsys
 from dataclasses import dataclass
 
+import fcl
 import numpy as np
 import trimesh
 
@@ -273,8 +274,6 @@ class Contacts:
         world = trimesh.transform_points(self.meshes[i].vertices, poses[i])
         if shortcut and self._on_a_top(world):
             return 0.0, None
-        import fcl
-
         me = self._object(("object", i), self.meshes[i], poses[i])
         others = [(("surface", k), m, np.eye(4)) for k, m in enumerate(self.surfaces)]
         others += [(("object", j), m, poses[j]) for j, m in enumerate(self.meshes) if j != i]
@@ -303,8 +302,6 @@ class Contacts:
 
     def collides(self, i: int, pose: np.ndarray, poses: list[np.ndarray], other: tuple[str, int]) -> bool:
         """Whether object i at `pose` intersects `other`: ("surface", k), or ("object", j) at poses[j]."""
-        import fcl
-
         kind, j = other
         mesh, at = (self.surfaces[j], np.eye(4)) if kind == "surface" else (self.meshes[j], poses[j])
         mine = trimesh.transform_points(self.meshes[i].vertices, pose)
@@ -326,8 +323,6 @@ class Contacts:
         return False
 
     def _object(self, key, mesh: trimesh.Trimesh, pose: np.ndarray):
-        import fcl
-
         if key not in self._bvh:
             self._bvh[key] = trimesh.collision.mesh_to_BVH(mesh)
         return fcl.CollisionObject(self._bvh[key], fcl.Transform(pose[:3, :3], pose[:3, 3]))

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+from scipy.spatial import ConvexHull
 
 GRAVITY = 9.81  # m/s^2
 STEP_HZ = 480  # 2 mm vessel walls: at 240 Hz a falling object sinks 1.5 mm into one (tests/test_physics.py)
@@ -86,8 +87,6 @@ class Piece:
 
 def hull(points: np.ndarray) -> Piece:
     """The convex hull of points (qhull with joggle: many co-circular points otherwise stall it)."""
-    from scipy.spatial import ConvexHull
-
     points = np.asarray(points, np.float64)
     points = points[:: max(1, len(points) // MAX_HULL_POINTS)]
     qh = ConvexHull(points, qhull_options="QJ")
@@ -240,7 +239,7 @@ class _World:
 
     def __enter__(self) -> _World:
         with _quiet_stdout():
-            import pybullet
+            import pybullet  # noqa: PLC0415 - pybullet prints its build time on import: inside _quiet_stdout
 
             self.pb = pybullet
             self.client = pybullet.connect(pybullet.DIRECT)

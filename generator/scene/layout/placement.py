@@ -11,6 +11,7 @@ from functools import lru_cache
 
 import numpy as np
 import trimesh
+from scipy.spatial import ConvexHull
 
 CONTACT_GAP = 1e-4  # lift above the table so contact faces are not coplanar (no z-fighting)
 
@@ -75,8 +76,6 @@ def _stable_poses(key: int, vertices_bytes: bytes, faces_bytes: bytes):
 def _coarse_hull(vertices: np.ndarray) -> trimesh.Trimesh:
     """The convex hull, from evenly thinned hull vertices when it would have more than
     MAX_HULL_FACES faces (the same rest poses, in bounded time)."""
-    from scipy.spatial import ConvexHull
-
     # QJ (joggled input): qhull without it can run for minutes on many co-circular points (a
     # finely tessellated glass rim); thinning bounds the time on huge meshes
     points = vertices[:: max(1, len(vertices) // MAX_HULL_POINTS)]

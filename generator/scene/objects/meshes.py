@@ -6,7 +6,9 @@ float32 x, y, z per vertex; per face a uchar-counted int32 index list plus a uch
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
+import importlib.util
 import os
 import tempfile
 from pathlib import Path
@@ -37,16 +39,13 @@ def _import_pymeshlab():
     bpy needs its newer build (else: "undefined symbol: rtcGetSceneTraversable"). Loading bpy's
     copy first (the library only, not bpy) serves both.
     """
-    import ctypes
-    import importlib.util
-
     spec = importlib.util.find_spec("bpy")
     for root in (spec.submodule_search_locations or []) if spec else []:
         embree = Path(root) / "lib" / "libembree4.so.4"
         if embree.exists():
             ctypes.CDLL(str(embree))
             break
-    import pymeshlab
+    import pymeshlab  # noqa: PLC0415 - pymeshlab must load after bpy's libembree4 (above)
 
     return pymeshlab
 

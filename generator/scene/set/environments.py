@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from generator.image_codecs import read_image_file
+from generator.image_codecs import read_image_file, write_exr
 from generator.storage import asset_path
 
 HDR_EXTENSIONS = (".hdr", ".exr")
@@ -263,8 +263,6 @@ def procedural_name(params: dict) -> str:
 
 def materialize_procedural(params: dict, folder: Path, width: int = 512) -> Path:
     """Write the procedural HDR into `folder` once (content-named), return its path."""
-    from generator.image_codecs import write_exr
-
     path = Path(folder) / procedural_name(params)
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)

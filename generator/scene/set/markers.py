@@ -17,10 +17,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import trimesh
 
 from generator.image_codecs import srgb8
+from generator.scene.description import Camera
+from generator.scene.view.camera import pixel_rays, project
 
 # Linear albedos of the plate's white and black: the white dark enough to stay below the 8-bit clip
 # level under recipes/marker_plate.yaml's brightest environments (it renders at <= 0.77 linear, 95th
@@ -29,8 +32,6 @@ PAPER_ALBEDO, INK_ALBEDO = 0.3, 0.012
 
 
 def aruco_dictionary(name: str):
-    import cv2
-
     return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
 
 
@@ -56,8 +57,6 @@ def cells(rows: int, cols: int, layout: str) -> list[tuple[int, int]]:
 
 def make_plate(m) -> Plate:
     """The plate of a recipe `markers` section (recipe.Markers)."""
-    import cv2
-
     dictionary = aruco_dictionary(m.dictionary)
     n_dict = dictionary.bytesList.shape[0]
     bits = dictionary.markerSize + 2  # + the black border, one bit wide
@@ -125,8 +124,6 @@ def plate_meta(dictionary: str, plate: Plate, plate_to_world: np.ndarray, object
 
 def detect(image_rgb: np.ndarray, dictionary: str) -> list[tuple[int, np.ndarray]]:
     """cv2.aruco markers in an RGB image: [(id, corners 4x2 in detector order)], sub-pixel corners."""
-    import cv2
-
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
     detector = cv2.aruco.ArucoDetector(aruco_dictionary(dictionary), params)
@@ -144,9 +141,6 @@ def recorded_detections(image_rgb: np.ndarray, meta: dict) -> list[tuple[int, np
 def corner_offsets(image_rgb: np.ndarray, meta: dict) -> list[tuple[int, np.ndarray, np.ndarray]]:
     """The detected markers of a sample next to where its labels put them: [(id, detected 4x2,
     projected 4x2)], `corners_world` projected with the stored pose, K, distortion and housing."""
-    from generator.scene.description import Camera
-    from generator.scene.view.camera import project
-
     camera = Camera.model_validate(meta["scene"]["camera"])
     w2c = np.linalg.inv(np.asarray(meta["cam_to_world"], np.float64))
     return [
@@ -160,11 +154,6 @@ def camera_pose_from_image(image_rgb: np.ndarray, meta: dict) -> tuple[np.ndarra
     on one sample: detect the plate's markers in the image, turn their
     corners into scene rays (meta.json's K, distortion and flat-port housing) and solve PnP with
     RANSAC against the recorded corners. Returns (cam_to_world in OpenCV axes or None, markers found)."""
-    import cv2
-
-    from generator.scene.description import Camera
-    from generator.scene.view.camera import pixel_rays
-
     found = recorded_detections(image_rgb, meta)
     if len(found) < 2:
         return None, len(found)

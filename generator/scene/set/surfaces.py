@@ -76,7 +76,7 @@ def pbr_sets(folders: tuple[Path, ...]) -> tuple[pbr.PbrSet, ...]:
 
 
 def _decodes(path: Path) -> bool:
-    import cv2
+    import cv2  # noqa: PLC0415 - cv2 loads only where an image is coded (this module's importers stay light)
 
     return cv2.imread(str(path), cv2.IMREAD_REDUCED_GRAYSCALE_8 | cv2.IMREAD_ANYDEPTH) is not None
 
@@ -139,7 +139,7 @@ def _pbr_material(rng, found: pbr.PbrSet, settings: Surfaces, place: str, store)
 @functools.cache
 def mean_color(path: Path) -> list[float]:
     """Linear-RGB mean of an sRGB colour map (read at 1/8 size): the Mitsuba fallback colour."""
-    import cv2
+    import cv2  # noqa: PLC0415 - cv2 loads only where an image is coded (this module's importers stay light)
 
     image = cv2.imread(str(path), cv2.IMREAD_REDUCED_COLOR_8)
     if image is None:

@@ -98,7 +98,7 @@ def is_distorted(distortion) -> bool:
 
 
 def _criteria():
-    import cv2
+    import cv2  # noqa: PLC0415 - cv2 loads only where points or pixels are remapped (this module's importers stay light)
 
     return (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
 
@@ -126,7 +126,7 @@ def water_to_port(xy: np.ndarray, ior: float) -> np.ndarray:
 def project(points_cam: np.ndarray, K, distortion, housing=None) -> np.ndarray:
     """Camera-frame points (N,3), z > 0 -> distorted pixels (N,2) (OpenCV's own projection; behind a
     flat-port `housing`, the point's water ray is first refracted to its air ray)."""
-    import cv2
+    import cv2  # noqa: PLC0415 - cv2 loads only where points or pixels are remapped (this module's importers stay light)
 
     pts = np.asarray(points_cam, np.float64).reshape(-1, 3)
     if housing is not None:
@@ -161,7 +161,7 @@ def pixel_rays(uv: np.ndarray, camera) -> tuple[np.ndarray, np.ndarray]:
 def undistort_pixels(uv: np.ndarray, K, distortion) -> tuple[np.ndarray, np.ndarray]:
     """Distorted pixels (N,2) -> normalized pinhole coordinates (N,2) and a validity flag: pixels
     whose ray does not project back onto them (outside the invertible part of the model) are invalid."""
-    import cv2
+    import cv2  # noqa: PLC0415 - cv2 loads only where points or pixels are remapped (this module's importers stay light)
 
     pts = np.asarray(uv, np.float64).reshape(-1, 1, 2)
     K = np.asarray(K, np.float64)

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from generator.scene.description import Distortion
 from generator.scene.view.camera import intrinsics, is_distorted, pixel_rays, project
 
 MAX_RENDER_SCALE = 2.5  # the undistorted render is at most this many times the image side
@@ -78,7 +79,7 @@ def render_camera(camera, max_scale: float = MAX_RENDER_SCALE) -> RenderCamera:
 def warp(image: np.ndarray, rc: RenderCamera, nearest: bool = False, cubic: bool = False) -> np.ndarray:
     """An undistorted render (Hr, Wr[, C]) -> the distorted image (H, W[, C]); 0 where no ray.
     Bilinear by default; `nearest` for ids; `cubic` for colour (sharper, clamped at 0)."""
-    import cv2
+    import cv2  # noqa: PLC0415 - cv2 loads only where points or pixels are remapped (this module's importers stay light)
 
     interp = cv2.INTER_NEAREST if nearest else cv2.INTER_CUBIC if cubic else cv2.INTER_LINEAR
     a = np.ascontiguousarray(image, np.float32)
@@ -134,8 +135,6 @@ def water_calibration(camera, grid: int = 64) -> dict:
     (opencv k1, k2, p1, p2, k3 / fisheye k1..k4) fitted by least squares to the exact port mapping
     over the image. Tools without a port model (cv2.solvePnP, BOP) can use it; rms_px and max_px say
     how far it is from the exact mapping."""
-    from generator.scene.description import Distortion
-
     n = camera.housing.ior
     K = np.array(camera.K, np.float64)
     K_w = K.copy()

@@ -2,7 +2,8 @@
 
 generator.render.cycles.user_scene reads the scene and renders it; this module records the sample
 with the dataset layer's own writers: one shard per click (`shards/user-{index}.tar`, so each click
-appends atomically), then the manifest and the recipe state. Runs inside Blender (imports bpy).
+appends atomically), then the manifest and the recipe state. Runs inside Blender (imports bpy): it
+sits in the top layer with the other in-Blender entry, generator.blender_entry.
 """
 
 from __future__ import annotations
