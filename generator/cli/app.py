@@ -218,7 +218,7 @@ def _add_export_parser(sub) -> None:
         "--mask-aug-strength", type=float, help="perturb M_tr with default MaskAugmentation at this strength"
     )
     cn.add_argument("--seed", type=int, help="seed of the mask augmentation (default 0)")
-    coco = export.add_argument_group("coco (instance segmentation, see docs/dataset-format.md)")
+    coco = export.add_argument_group("coco, yolo (instance segmentation, see docs/dataset-format.md)")
     coco.add_argument("--images", choices=["transparent", "opaque", "both"], help="which render(s) to export")
     coco.add_argument("--min-visible-px", type=int, help="leave out instances with fewer visible pixels (default 1)")
     coco.add_argument(

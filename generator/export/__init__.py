@@ -16,6 +16,7 @@ from generator.export.coco import export_coco
 from generator.export.controlnet import export_controlnet
 from generator.export.nerf import export_nerf
 from generator.export.transcg import export_transcg
+from generator.export.yolo import export_yolo
 
 EXPORTERS = {}
 EXPORTERS["controlnet"] = export_controlnet
@@ -24,3 +25,4 @@ EXPORTERS["cleargrasp"] = export_cleargrasp
 EXPORTERS["bop"] = export_bop
 EXPORTERS["nerf"] = export_nerf
 EXPORTERS["coco"] = export_coco
+EXPORTERS["yolo"] = export_yolo

@@ -94,6 +94,26 @@ def bbox(mask: np.ndarray) -> list[float]:
     return [float(cols[0]), float(rows[0]), float(cols[-1] - cols[0] + 1), float(rows[-1] - rows[0] + 1)]
 
 
+def checked_instance_export(root: Target, fmt: str, images: str, min_visible_px, category_map):
+    """(categories, manifest, image variants) of an instance export (COCO, YOLO) of `root`, or
+    ValueError naming the bad option or the missing members."""
+    if images not in IMAGES:
+        raise ValueError(f"images {images!r}: allowed {', '.join(IMAGES)}")
+    if not isinstance(min_visible_px, int) or min_visible_px < 1:
+        raise ValueError(f"min_visible_px {min_visible_px!r}: an integer >= 1")
+    categories = check_category_map(category_map)
+    manifest = read_manifest(root)
+    variants = ("transparent", "opaque") if images == "both" else (images,)
+    needed = ["mask_obj.png", "meta.json", *(f"{v}.png" for v in variants)]
+    missing = [m for m in needed if m not in manifest["members"]]
+    if missing:
+        raise ValueError(
+            f"{root} has no {', '.join(missing)} (members: {', '.join(manifest['members'])}); "
+            f"a {fmt} export needs the instance masks and the images it exports"
+        )
+    return categories, manifest, variants
+
+
 def export_coco(
     root: str | Path | Target,
     out: Path,
@@ -105,21 +125,8 @@ def export_coco(
     category_map: dict | None = None,
 ) -> dict:
     """Write dataset `root` as COCO instance segmentation under `out`; returns a summary."""
-    if images not in IMAGES:
-        raise ValueError(f"images {images!r}: allowed {', '.join(IMAGES)}")
-    if not isinstance(min_visible_px, int) or min_visible_px < 1:
-        raise ValueError(f"min_visible_px {min_visible_px!r}: an integer >= 1")
-    categories = check_category_map(category_map)
     root, out = Target.of(root), Path(out)  # a dataset folder or an fsspec URL; OUT a local folder
-    manifest = read_manifest(root)
-    variants = ("transparent", "opaque") if images == "both" else (images,)
-    needed = ["mask_obj.png", "meta.json", *(f"{v}.png" for v in variants)]
-    missing = [m for m in needed if m not in manifest["members"]]
-    if missing:
-        raise ValueError(
-            f"{root} has no {', '.join(missing)} (members: {', '.join(manifest['members'])}); "
-            "a COCO export needs the instance masks and the images it exports"
-        )
+    categories, manifest, variants = checked_instance_export(root, "COCO", images, min_visible_px, category_map)
     split = manifest["recipe"].get("split", "train")
     prepare_folder(out, overwrite, source=root, format="coco")
     image_dir = out / "images" / split
@@ -175,27 +182,36 @@ def _categories(categories: dict[str, int]) -> list[dict]:
     ]
 
 
+def visible_masks(sample: dict, categories: dict[str, int], min_visible_px: int) -> list[tuple[dict, np.ndarray]]:
+    """(meta.json object, boolean visible mask) of each annotated instance of one raw sample, in
+    meta.json's order: `mask_obj == id`, for contents `mask_content == id` (where the sample has it);
+    scenery, categories not in `categories` and instances under `min_visible_px` pixels left out."""
+    meta = json.loads(sample["meta.json"])
+    ids = decode_png(sample["mask_obj.png"])
+    content = decode_png(sample["mask_content.png"]) if "mask_content.png" in sample else None
+    out = []
+    for obj in meta["objects"]:
+        if obj["category"] in SCENERY or obj["category"] not in categories:
+            continue
+        labels = content if obj.get("inside") is not None else ids
+        if labels is None:
+            continue
+        visible = labels == obj["id"]
+        if int(visible.sum()) >= min_visible_px:
+            out.append((obj, visible))
+    return out
+
+
 def _instances(sample: dict, categories: dict[str, int], min_visible_px: int) -> list[dict]:
     """The annotations of one sample (ids and image ids left to the caller; `inside` as an index)."""
     meta = json.loads(sample["meta.json"])
-    ids = decode_png(sample["mask_obj.png"])
     mask_tr = decode_png(sample["mask_tr.png"]) > 0 if "mask_tr.png" in sample else None
-    content = decode_png(sample["mask_content.png"]) if "mask_content.png" in sample else None
     depth = read_exr_bytes(sample["depth.exr"])["Z"] if "depth.exr" in sample else None
     amodal = read_exr_bytes(sample["per_object_mask.exr"]) if "per_object_mask.exr" in sample else {}
     world_to_cam = np.linalg.inv(np.asarray(meta["cam_to_world"], float))
     out, index_of = [], {}
-    for obj in meta["objects"]:
-        category = obj["category"]
-        if category in SCENERY or category not in categories:
-            continue
-        is_content = obj.get("inside") is not None
-        labels = content if is_content else ids
-        if labels is None:
-            continue
-        visible = labels == obj["id"]
-        if int(visible.sum()) < min_visible_px:
-            continue
+    for obj, visible in visible_masks(sample, categories, min_visible_px):
+        category, is_content = obj["category"], obj.get("inside") is not None
         extra = {
             "object_id": obj["id"],
             "name": obj["name"],
