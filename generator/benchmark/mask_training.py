@@ -22,7 +22,7 @@ from generator.benchmark.config import MaskTrainConfig
 from generator.benchmark.frames import Frame
 from generator.benchmark.masks import PROBABILITY, rgb_inputs, score_masks
 from generator.benchmark.model import MaskUNet, mask_loss
-from generator.benchmark.training import TrainResult, _crop, fit
+from generator.benchmark.training import TrainResult, batch_frames, fit
 
 
 def _with_rgb(frame: Frame, rgb: np.ndarray) -> Frame:
@@ -48,17 +48,9 @@ class MaskData:
 
 
 def _batch(data: MaskData, config: MaskTrainConfig, step: int, device: torch.device):
-    rng = np.random.default_rng([config.seed, step])
-    n = len(data.train)
-    idx = rng.choice(n, size=config.batch, replace=n < config.batch)
-    flips = rng.random(config.batch) < 0.5
-    W, H = data.train[0].size
-    cw, ch = min(config.crop[0], W), min(config.crop[1], H)
-    left, top = int(rng.integers(0, W - cw + 1)), int(rng.integers(0, H - ch + 1))
-    rows, cols = slice(top, top + ch), slice(left, left + cw)
+    rng, frames = batch_frames(data.train, config, step)
     xs, ys = [], []
-    for i, flip in zip(idx, flips, strict=True):
-        f = _crop(data.train[i], rows, cols, bool(flip))
+    for f in frames:
         xs.append(rgb_inputs(camera_look(f.rgb, rng) if config.augment else f.rgb))
         ys.append(f.mask_tr)
     stack = lambda arrays: torch.from_numpy(np.stack(arrays)).to(device)  # noqa: E731

@@ -70,18 +70,25 @@ def _crop(frame: Frame, rows: slice, cols: slice, flip: bool) -> Frame:
     return Frame(frame.name, cut(frame.rgb), cut(frame.raw), cut(frame.gt), cut(frame.mask_tr), None, K)
 
 
-def _batch(data: TrainData, config: TrainConfig, step: int, device: torch.device):
+def batch_frames(train: list[Frame], config, step: int):
+    """(rng, the step's cropped and flipped training frames): which frames, flips and crop window come
+    from the step's own seeded stream, so a resumed run draws the same batches; `rng` goes on to
+    draw the augmentation."""
     rng = np.random.default_rng([config.seed, step])
-    n = len(data.train)
+    n = len(train)
     idx = rng.choice(n, size=config.batch, replace=n < config.batch)
     flips = rng.random(config.batch) < 0.5
-    W, H = data.train[0].size
+    W, H = train[0].size
     cw, ch = min(config.crop[0], W), min(config.crop[1], H)
     left, top = int(rng.integers(0, W - cw + 1)), int(rng.integers(0, H - ch + 1))
     rows, cols = slice(top, top + ch), slice(left, left + cw)
+    return rng, [_crop(train[i], rows, cols, bool(flip)) for i, flip in zip(idx, flips, strict=True)]
+
+
+def _batch(data: TrainData, config: TrainConfig, step: int, device: torch.device):
+    rng, frames = batch_frames(data.train, config, step)
     xs, gts, trs = [], [], []
-    for i, flip in zip(idx, flips, strict=True):
-        f = _crop(data.train[i], rows, cols, bool(flip))
+    for f in frames:
         if config.augment:
             f = _with_raw(f, sensor_dropout(f.raw, f.rgb, f.gt, f.mask_tr, f.K, rng))
             f = Frame(f.name, camera_look(f.rgb, rng), f.raw, f.gt, f.mask_tr, None, f.K)
